@@ -1,0 +1,113 @@
+"""The key-expression scheme: the one place where pidrone's Zenoh keys are spelled.
+
+    pidrone/<drone>/sensor/range           range_t         IR / ToF range
+    pidrone/<drone>/sensor/imu             imu_t           IMU (control input)
+    pidrone/<drone>/truth/state            ground_truth_t  simulator only
+    pidrone/<drone>/state/<estimator>      state_t         ukf2d, ukf2d_student, ema, ...
+    pidrone/<drone>/analysis/<estimator>   ukf_stats_t     error and 1-sigma vs truth
+    pidrone/<drone>/alive/<service>        liveliness token of a running service
+
+``<drone>`` defaults to the host name, so drones sharing a classroom router never collide
+and a dashboard can subscribe ``pidrone/*/state/**``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+from dataclasses import dataclass
+
+from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
+
+ROOT = "pidrone"
+ANY = "*"
+
+# Characters Zenoh reserves in key expressions, and the separator.
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]")
+
+
+def sanitize_chunk(name: str) -> str:
+    """Make ``name`` a single safe key chunk (no '/', '*', '$', '#', '?', spaces)."""
+    cleaned = _UNSAFE.sub("_", name.strip()) or "drone"
+    return cleaned
+
+
+def default_drone_name() -> str:
+    """``$PIDRONE_DRONE`` if set, else this host's short name, made key-safe."""
+    return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or socket.gethostname().split(".")[0])
+
+
+@dataclass(frozen=True)
+class Keys:
+    """All keys of one drone (or of every drone, with ``Keys(ANY)``)."""
+
+    drone: str
+
+    def __post_init__(self) -> None:
+        if self.drone != ANY and sanitize_chunk(self.drone) != self.drone:
+            raise ValueError(f"drone name {self.drone!r} is not a safe key chunk")
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.drone}"
+
+    @property
+    def range(self) -> str:
+        return f"{self.prefix}/sensor/range"
+
+    @property
+    def imu(self) -> str:
+        return f"{self.prefix}/sensor/imu"
+
+    @property
+    def truth(self) -> str:
+        return f"{self.prefix}/truth/state"
+
+    def state(self, estimator: str = ANY) -> str:
+        return f"{self.prefix}/state/{estimator}"
+
+    def analysis(self, estimator: str = ANY) -> str:
+        return f"{self.prefix}/analysis/{estimator}"
+
+    def alive(self, service: str = ANY) -> str:
+        return f"{self.prefix}/alive/{service}"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.prefix}/**"
+
+
+@dataclass(frozen=True)
+class ParsedKey:
+    drone: str
+    kind: str  # "sensor/range", "sensor/imu", "truth/state", "state", "analysis", "alive"
+    name: str  # estimator or service name; "" for sensors and truth
+
+
+def parse(key: str) -> ParsedKey | None:
+    """Split a concrete pidrone key into its parts; None when it is not one of ours."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        return None
+    _, drone, group, leaf = parts
+    if group in ("sensor", "truth"):
+        return ParsedKey(drone, f"{group}/{leaf}", "")
+    if group in ("state", "analysis", "alive"):
+        return ParsedKey(drone, group, leaf)
+    return None
+
+
+_TYPE_BY_KIND: dict[str, type] = {
+    "sensor/range": lcmtypes.range_t,
+    "sensor/imu": lcmtypes.imu_t,
+    "truth/state": lcmtypes.ground_truth_t,
+    "state": lcmtypes.state_t,
+    "analysis": lcmtypes.ukf_stats_t,
+}
+
+
+def message_type_for(key: str) -> type | None:
+    """The message type the scheme assigns to a concrete key, or None."""
+    parsed = parse(key)
+    return _TYPE_BY_KIND.get(parsed.kind) if parsed else None

@@ -1,0 +1,200 @@
+"""The Node runtime: a small rospy-like API that services and the student's class are written
+against, with two backends (``ZenohNode`` for real sessions, ``ReplayNode`` for virtual time).
+
+    node.subscribe(key, range_t, callback)     # callback(msg) with a decoded, typed message
+    pub = node.publisher(key, state_t); pub.publish(msg)
+    rate = node.rate(30.0); while node.ok(): ...; rate.sleep()
+    node.now()                                 # seconds on the node's clock
+    node.log.info(...)
+
+What is shared lives here: decoding with a log line for every rejected payload (never a
+crash), isolation of exceptions raised inside callbacks (logged with the line they came from),
+and message counters that benchmarks and the summary read.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import traceback
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+from pidrone.interfaces import codec
+from pidrone.interfaces.keys import Keys
+
+M = TypeVar("M")
+RawCallback = Callable[[str, bytes], None]
+
+
+class ThrottledLog:
+    """Log a repeated warning once, then at most once per ``period`` seconds with a count.
+
+    Bad input usually comes in floods (a foreign publisher at 100 Hz); one line per payload
+    would bury everything else in the log.
+    """
+
+    def __init__(self, log: logging.Logger, period: float = 5.0) -> None:
+        self._log = log
+        self._period = period
+        self._last: dict[str, float] = {}
+        self._suppressed: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def warning(self, topic: str, message: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            last = self._last.get(topic)
+            if last is not None and now - last < self._period:
+                self._suppressed[topic] += 1
+                return
+            self._last[topic] = now
+            repeats = self._suppressed.pop(topic, 0)
+        suffix = f" (and {repeats} more like it)" if repeats else ""
+        self._log.warning("%s%s", message, suffix)
+
+
+@dataclass
+class NodeStats:
+    """Counts per key: what was delivered, rejected (bad payload), failed (callback raised)."""
+
+    received: Counter[str] = field(default_factory=Counter)
+    rejected: Counter[str] = field(default_factory=Counter)
+    failed: Counter[str] = field(default_factory=Counter)
+    published: Counter[str] = field(default_factory=Counter)
+
+
+class Publisher(Generic[M]):
+    """Publishes one message type on one key; ``publish`` refuses any other type."""
+
+    def __init__(self, node: Node, key: str, msg_type: type[M]) -> None:
+        self.node = node
+        self.key = key
+        self.msg_type = msg_type
+
+    def publish(self, msg: M) -> None:
+        if not isinstance(msg, self.msg_type):
+            raise TypeError(
+                f"publisher on {self.key!r} sends {self.msg_type.__name__}, "
+                f"got {type(msg).__name__}"
+            )
+        self.node._put(self.key, codec.encode(msg))
+        self.node.stats.published[self.key] += 1
+
+
+class Rate(ABC):
+    """Regulates a loop at ``hz`` (rospy.Rate): ``sleep()`` waits until the next tick."""
+
+    def __init__(self, hz: float) -> None:
+        if not hz > 0:
+            raise ValueError(f"rate must be positive, got {hz!r} Hz")
+        self.hz = float(hz)
+        self.period = 1.0 / self.hz
+
+    @abstractmethod
+    def sleep(self) -> None: ...
+
+
+class Node(ABC):
+    """One service's view of the bus. Use as a context manager so it always closes."""
+
+    def __init__(self, name: str, drone: str) -> None:
+        self.name = name
+        self.keys = Keys(drone)
+        self.log = logging.getLogger(f"pidrone.{name}")
+        self.stats = NodeStats()
+        self.warn = ThrottledLog(self.log)
+        self._shutdown = threading.Event()
+
+    @property
+    def drone(self) -> str:
+        return self.keys.drone
+
+    # -- the API ---------------------------------------------------------------------------
+    def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], Any]) -> object:
+        """Call ``callback(msg)`` for every valid ``msg_type`` payload on ``key`` (may hold
+        wildcards). Bad payloads are logged and counted, never passed on."""
+
+        def deliver(concrete_key: str, payload: bytes) -> None:
+            try:
+                msg = codec.decode(payload, msg_type, concrete_key)
+            except codec.DecodeError as exc:
+                self.stats.rejected[concrete_key] += 1
+                self.warn.warning(f"reject:{concrete_key}", str(exc))
+                return
+            self.stats.received[concrete_key] += 1
+            self._run_callback(callback, msg, concrete_key)
+
+        return self._subscribe_raw(key, deliver)
+
+    def subscribe_raw(self, key: str, callback: RawCallback) -> object:
+        """Call ``callback(key, payload)`` with undecoded bytes (recorder, echo)."""
+
+        def deliver(concrete_key: str, payload: bytes) -> None:
+            self.stats.received[concrete_key] += 1
+            self._run_callback(callback, (concrete_key, payload), concrete_key, unpack=True)
+
+        return self._subscribe_raw(key, deliver)
+
+    def publisher(self, key: str, msg_type: type[M]) -> Publisher[M]:
+        self._declare_publisher(key)
+        return Publisher(self, key, msg_type)
+
+    @abstractmethod
+    def rate(self, hz: float) -> Rate: ...
+
+    @abstractmethod
+    def now(self) -> float:
+        """Seconds on this node's clock (wall clock for Zenoh, virtual time for replay)."""
+
+    def now_utime(self) -> int:
+        return round(self.now() * 1e6)
+
+    def ok(self) -> bool:
+        return not self._shutdown.is_set()
+
+    def shutdown(self) -> None:
+        """Ask the node to stop: ``ok()`` turns False and ``spin()`` returns."""
+        self._shutdown.set()
+
+    def spin(self) -> None:
+        """Block until shutdown (callback-driven services)."""
+        while not self._shutdown.wait(0.1):
+            pass
+
+    def close(self) -> None:
+        self.shutdown()
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- for the backends ------------------------------------------------------------------
+    @abstractmethod
+    def _subscribe_raw(self, key: str, deliver: RawCallback) -> object: ...
+
+    @abstractmethod
+    def _put(self, key: str, payload: bytes) -> None: ...
+
+    def _declare_publisher(self, key: str) -> None:  # noqa: B027 (optional hook)
+        """Backends that declare publishers up front do it here (never inside a callback)."""
+
+    def _run_callback(self, callback: Callable, arg: Any, key: str, unpack: bool = False) -> None:
+        """Run a user callback; an exception is logged with the line it came from, and the
+        node keeps running (a student's bug must not take the other services down)."""
+        try:
+            callback(*arg) if unpack else callback(arg)
+        except Exception as exc:
+            self.stats.failed[key] += 1
+            frame = traceback.extract_tb(exc.__traceback__)[-1]
+            self.warn.warning(
+                f"callback:{key}:{frame.filename}:{frame.lineno}",
+                f"callback for {key!r} raised {type(exc).__name__}: {exc} "
+                f"(at {frame.filename}:{frame.lineno}, in {frame.name}: {frame.line})",
+            )

@@ -1,0 +1,130 @@
+"""The replay backend of the Node runtime: virtual time, deterministic, as fast as the CPU allows.
+
+Events (``utime``, key, payload) are delivered in timestamp order (ties keep their input order).
+A callback-driven service runs with ``spin()``, which delivers everything. A loop-driven one
+(the student's ``start_loop``) runs unmodified: each ``rate.sleep()`` advances the virtual clock
+to the next tick and first delivers every event due at or before it; ``ok()`` turns False once
+the events are exhausted and the clock has passed the end.
+
+What the services publish is kept in ``outputs`` and also delivered, at the current virtual time,
+to this node's own subscribers, so several services can share one replay (an estimator and the
+analytics that watches it).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import zenoh
+from pidrone.interfaces.keys import parse
+from pidrone.interfaces.node import Node, Rate, RawCallback
+
+
+@dataclass(frozen=True)
+class Output:
+    utime: int
+    key: str
+    payload: bytes
+
+
+class VirtualRate(Rate):
+    def __init__(self, node: ReplayNode, hz: float) -> None:
+        super().__init__(hz)
+        self._node = node
+        self._period_us = 1e6 / self.hz
+        self._next_us = node._now_us + self._period_us
+
+    def sleep(self) -> None:
+        self._node._advance_to(self._next_us)
+        self._next_us += self._period_us
+
+
+class ReplayNode(Node):
+    """A Node whose clock is the timestamps of a recorded or simulated event stream."""
+
+    def __init__(
+        self,
+        events: Iterable[tuple[int, str, bytes]],
+        name: str = "replay",
+        drone: str | None = None,
+        end_utime: int | None = None,
+    ) -> None:
+        self._queue: list[tuple[int, int, str, bytes]] = [
+            (int(utime), order, key, bytes(payload))
+            for order, (utime, key, payload) in enumerate(events)
+        ]
+        heapq.heapify(self._queue)
+        self._order = len(self._queue)
+        if drone is None:
+            parsed = parse(self._queue[0][2]) if self._queue else None
+            drone = parsed.drone if parsed else "replay"
+        super().__init__(name, drone)
+        self._now_us: float = float(self._queue[0][0]) if self._queue else 0.0
+        last = max((e[0] for e in self._queue), default=0)
+        self.end_utime = last if end_utime is None else end_utime
+        self._subscriptions: list[tuple[zenoh.KeyExpr, RawCallback]] = []
+        self._routes: dict[str, list[RawCallback]] = {}
+        self.outputs: list[Output] = []
+
+    # -- clock -----------------------------------------------------------------------------
+    def now(self) -> float:
+        return self._now_us / 1e6
+
+    def now_utime(self) -> int:
+        return round(self._now_us)
+
+    def rate(self, hz: float) -> Rate:
+        return VirtualRate(self, hz)
+
+    def ok(self) -> bool:
+        return super().ok() and (bool(self._queue) or self._now_us <= self.end_utime)
+
+    @property
+    def pending(self) -> int:
+        return len(self._queue)
+
+    # -- delivery --------------------------------------------------------------------------
+    def spin(self) -> None:
+        """Deliver every remaining event (callback-driven services)."""
+        self._advance_to(math.inf)
+
+    def run_until(self, utime: float) -> None:
+        self._advance_to(utime)
+
+    def _advance_to(self, target_us: float) -> None:
+        queue = self._queue
+        while queue and queue[0][0] <= target_us and super().ok():
+            utime, _, key, payload = heapq.heappop(queue)
+            if utime > self._now_us:
+                self._now_us = float(utime)
+            for deliver in self._route(key):
+                deliver(key, payload)
+        if math.isfinite(target_us):
+            self._now_us = max(self._now_us, target_us)
+        else:
+            self._now_us = max(self._now_us, float(self.end_utime)) + 1.0
+
+    def _route(self, key: str) -> list[RawCallback]:
+        routed = self._routes.get(key)
+        if routed is None:
+            concrete = zenoh.KeyExpr(key)
+            routed = [d for expr, d in self._subscriptions if expr.intersects(concrete)]
+            self._routes[key] = routed
+        return routed
+
+    def _subscribe_raw(self, key: str, deliver: RawCallback) -> object:
+        self._subscriptions.append((zenoh.KeyExpr(key), deliver))
+        self._routes.clear()
+        return deliver
+
+    def _put(self, key: str, payload: bytes) -> None:
+        utime = round(self._now_us)
+        self.outputs.append(Output(utime, key, payload))
+        heapq.heappush(self._queue, (utime, self._order, key, payload))
+        self._order += 1
+
+    def outputs_on(self, key: str) -> list[Output]:
+        return [o for o in self.outputs if o.key == key]

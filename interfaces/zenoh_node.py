@@ -1,0 +1,103 @@
+"""The Zenoh backend of the Node runtime: a real session, wall-clock time.
+
+Callbacks run on Zenoh's own threads (which is why the handout's ``in_callback`` flag exists);
+keep them short. Closing undeclares subscribers and publishers before the session, which is
+what lets a service exit promptly on SIGINT.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+from pidrone.interfaces.keys import Keys, default_drone_name
+from pidrone.interfaces.node import Node, Rate, RawCallback
+from pidrone.interfaces.transport import TransportOptions, open_session
+
+
+class WallRate(Rate):
+    """rospy.Rate on the monotonic clock; after a long stall it re-anchors instead of
+    bursting to catch up."""
+
+    def __init__(self, node: ZenohNode, hz: float) -> None:
+        super().__init__(hz)
+        self._node = node
+        self._next = time.monotonic() + self.period
+
+    def sleep(self) -> None:
+        delay = self._next - time.monotonic()
+        if delay > 0:
+            self._node._shutdown.wait(delay)
+            self._next += self.period
+        else:
+            self._next = time.monotonic() + self.period
+
+
+class ZenohNode(Node):
+    """A Node over a real Zenoh session. Declares the liveliness token
+    ``pidrone/<drone>/alive/<name>`` for as long as it is open."""
+
+    def __init__(
+        self,
+        name: str,
+        drone: str | None = None,
+        transport: TransportOptions | None = None,
+    ) -> None:
+        super().__init__(name, drone or default_drone_name())
+        self.transport = transport or TransportOptions()
+        self.session = open_session(self.transport, self.log)
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self._token = self.session.liveliness().declare_token(self.keys.alive(name))
+
+    def now(self) -> float:
+        return time.time()
+
+    def rate(self, hz: float) -> Rate:
+        return WallRate(self, hz)
+
+    def _subscribe_raw(self, key: str, deliver: RawCallback) -> zenoh.Subscriber:
+        def on_sample(sample: zenoh.Sample) -> None:
+            deliver(str(sample.key_expr), sample.payload.to_bytes())
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        with self._lock:
+            self._subscribers.append(sub)
+        return sub
+
+    def _declare_publisher(self, key: str) -> None:
+        with self._lock:
+            if key not in self._publishers:
+                self._publishers[key] = self.session.declare_publisher(key)
+
+    def _put(self, key: str, payload: bytes) -> None:
+        if self._closed:
+            return
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            self._declare_publisher(key)
+            publisher = self._publishers[key]
+        publisher.put(payload)
+
+    def alive_services(self, drone: str = "*", timeout: float = 1.0) -> list[str]:
+        """Keys of the liveliness tokens currently declared (``pidrone/<drone>/alive/*``)."""
+        replies = self.session.liveliness().get(Keys(drone).alive(), timeout=timeout)
+        return sorted(str(r.ok.key_expr) for r in replies if r.ok is not None)
+
+    def close(self) -> None:
+        self.shutdown()
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            subscribers, self._subscribers = self._subscribers, []
+            publishers, self._publishers = list(self._publishers.values()), {}
+        for entity in [*subscribers, *publishers, self._token]:
+            try:
+                entity.undeclare()
+            except zenoh.ZError as exc:
+                self.log.debug("undeclare failed during close: %s", exc)
+        self.session.close()

@@ -1,0 +1,198 @@
+"""Analytics: how far each estimator is from ground truth, and whether its σ is honest.
+
+The service publishes the handout's "UKF Analysis" samples (``ukf_stats_t``: error = estimate −
+truth, stddev = √P[0,0]) for every estimator it hears. ``RunCollector`` computes the run summary
+(the JSON that ``pidrone demo`` and ``pidrone replay`` write)::
+
+    {"estimators": {"ukf2d": {"rmse": m, "coverage_1sigma": f, "count": n}, "ema": {...},
+                    "ir_raw": {...}},
+     "rates_hz": {"<key>": hz, ...}}
+
+``coverage_1sigma`` is the share of estimates whose error lies inside ±1σ; it is null for an
+estimator that reports no uncertainty (EMA, raw IR).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+from pidrone.interfaces import (
+    DecodeError,
+    Node,
+    decode,
+    ground_truth_t,
+    range_t,
+    state_t,
+    ukf_stats_t,
+)
+from pidrone.interfaces.keys import message_type_for, parse
+
+TRUTH_HISTORY_S = 10.0
+
+
+class TruthTrack:
+    """Ground-truth altitude over time, looked up at any estimate's header time."""
+
+    def __init__(self) -> None:
+        self.utimes: list[int] = []
+        self.z: list[float] = []
+
+    def add(self, utime: int, z: float) -> None:
+        if self.utimes and utime <= self.utimes[-1]:
+            if utime == self.utimes[-1]:
+                return
+            i = bisect.bisect_left(self.utimes, utime)
+            self.utimes.insert(i, utime)
+            self.z.insert(i, z)
+            return
+        self.utimes.append(utime)
+        self.z.append(z)
+
+    def at(self, utime: int) -> float | None:
+        """Truth at ``utime``: exact, else linear between neighbours; None outside the track."""
+        i = bisect.bisect_left(self.utimes, utime)
+        if i < len(self.utimes) and self.utimes[i] == utime:
+            return self.z[i]
+        if i == 0 or i == len(self.utimes):
+            return None
+        t0, t1 = self.utimes[i - 1], self.utimes[i]
+        w = (utime - t0) / (t1 - t0)
+        return self.z[i - 1] + w * (self.z[i] - self.z[i - 1])
+
+    def forget_before(self, utime: int) -> None:
+        i = bisect.bisect_left(self.utimes, utime)
+        if i > 1000:
+            del self.utimes[:i], self.z[:i]
+
+
+@dataclass
+class Track:
+    """One estimator's estimates: header time (µs), z (m), variance of z (m²)."""
+
+    utime: list[int] = field(default_factory=list)
+    z: list[float] = field(default_factory=list)
+    var: list[float] = field(default_factory=list)
+
+
+def score(track: Track, truth: TruthTrack) -> dict[str, float | int | None]:
+    """RMSE against truth, share inside ±1σ (None when σ is 0) and count of matched estimates."""
+    errors, sigmas = [], []
+    for utime, z, var in zip(track.utime, track.z, track.var, strict=True):
+        true_z = truth.at(utime)
+        if true_z is None:
+            continue
+        errors.append(z - true_z)
+        sigmas.append(math.sqrt(var) if var > 0 else 0.0)
+    if not errors:
+        return {"rmse": None, "coverage_1sigma": None, "count": 0}
+    err = np.asarray(errors)
+    sig = np.asarray(sigmas)
+    coverage = float(np.mean(np.abs(err) <= sig)) if np.all(sig > 0) else None
+    return {
+        "rmse": float(np.sqrt(np.mean(err**2))),
+        "coverage_1sigma": coverage,
+        "count": len(errors),
+    }
+
+
+class RunCollector:
+    """Collects a run's messages (live or replayed) and summarises them."""
+
+    def __init__(self) -> None:
+        self.truth = TruthTrack()
+        self.ir_raw = Track()
+        self.estimators: dict[str, Track] = defaultdict(Track)
+        self._first: dict[str, float] = {}
+        self._last: dict[str, float] = {}
+        self._count: dict[str, int] = defaultdict(int)
+        self.rejected = 0
+
+    def add(self, key: str, payload: bytes, received_s: float) -> None:
+        """Take one raw message; ``received_s`` is its arrival time (for rates)."""
+        msg_type = message_type_for(key)
+        if msg_type is None:
+            return
+        try:
+            msg = decode(payload, msg_type, key)
+        except DecodeError:
+            self.rejected += 1
+            return
+        self._count[key] += 1
+        self._first.setdefault(key, received_s)
+        self._last[key] = received_s
+        if msg_type is ground_truth_t:
+            self.truth.add(msg.header.utime, msg.z)
+        elif msg_type is range_t:
+            if msg.min_range <= msg.range <= msg.max_range:
+                self._append(self.ir_raw, msg.header.utime, msg.range, 0.0)
+        elif msg_type is state_t and msg.n >= 1:
+            name = parse(key).name  # type: ignore[union-attr]
+            self._append(self.estimators[name], msg.header.utime, msg.mean[0], msg.covariance[0][0])
+
+    @staticmethod
+    def _append(track: Track, utime: int, z: float, var: float) -> None:
+        if math.isfinite(z) and math.isfinite(var):
+            track.utime.append(utime)
+            track.z.append(z)
+            track.var.append(var)
+
+    def rates_hz(self) -> dict[str, float]:
+        rates = {}
+        for key, n in sorted(self._count.items()):
+            span = self._last[key] - self._first[key]
+            rates[key] = (n - 1) / span if n > 1 and span > 0 else 0.0
+        return rates
+
+    def summary(self) -> dict:
+        estimators = {
+            name: score(track, self.truth) for name, track in sorted(self.estimators.items())
+        }
+        estimators["ir_raw"] = score(self.ir_raw, self.truth)
+        return {"estimators": estimators, "rates_hz": self.rates_hz()}
+
+
+class AnalyticsService:
+    """Publishes ``ukf_stats_t`` on ``analysis/<estimator>`` for every estimate that has truth."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.truth = TruthTrack()
+        self._publishers: dict[str, object] = {}
+        self._seq = 0
+        node.subscribe(node.keys.truth, ground_truth_t, self._on_truth)
+        node.subscribe(node.keys.state(), state_t, self._on_state)
+
+    def _on_truth(self, msg: ground_truth_t) -> None:
+        if math.isfinite(msg.z):
+            self.truth.add(msg.header.utime, msg.z)
+            self.truth.forget_before(msg.header.utime - round(TRUTH_HISTORY_S * 1e6))
+
+    def _on_state(self, msg: state_t) -> None:
+        if msg.n < 1 or msg.estimator.endswith("_stats"):
+            return
+        true_z = self.truth.at(msg.header.utime)
+        if true_z is None:
+            return
+        var = msg.covariance[0][0]
+        error = msg.mean[0] - true_z
+        if not (math.isfinite(error) and math.isfinite(var) and var >= 0):
+            self.node.warn.warning(
+                f"nan:{msg.estimator}", f"ignored a non-finite estimate from {msg.estimator}"
+            )
+            return
+        stats = ukf_stats_t()
+        stats.header.utime = msg.header.utime
+        stats.header.seq = self._seq
+        stats.header.frame_id = msg.header.frame_id
+        stats.estimator = msg.estimator
+        stats.error = error
+        stats.stddev = math.sqrt(var)
+        self._seq += 1
+        key = self.node.keys.analysis(msg.estimator)
+        if key not in self._publishers:
+            self._publishers[key] = self.node.publisher(key, ukf_stats_t)
+        self._publishers[key].publish(stats)  # type: ignore[attr-defined]

@@ -1,0 +1,208 @@
+"""What every altitude estimator service shares: input checks, header-time bookkeeping, locking
+and publishing a ``state_t`` that is never NaN.
+
+An estimator subclass only says what to do with a valid range or IMU reading at a given header
+time; this base decides what counts as valid and logs one clear line for everything it refuses:
+
+* non-finite readings (NaN, inf), and ranges outside the sensor's [min_range, max_range];
+* a repeat of the previous message of the same sensor (same header time and sequence number);
+* header time going backwards: by a little (reordering) the step is clamped to dt = 0; by more
+  than ``RESTART_BACKWARDS_S`` the sensor clock was restarted and the filter starts over;
+* a silence longer than ``MAX_GAP_S`` on every input: the filter starts over at the next range.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from abc import ABC, abstractmethod
+
+import numpy as np
+from pidrone.interfaces import Node, imu_t, range_t, state_t
+
+RESTART_BACKWARDS_S = 1.0
+MAX_GAP_S = 2.0
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def make_state(utime: int, seq: int, estimator: str, mean: np.ndarray, cov: np.ndarray) -> state_t:
+    msg = state_t()
+    msg.header.utime = int(utime)
+    msg.header.seq = int(seq) & 0x7FFFFFFF
+    msg.header.frame_id = "world_z_up"
+    msg.estimator = estimator
+    msg.n = len(mean)
+    msg.mean = [float(v) for v in mean]
+    msg.covariance = [[float(v) for v in row] for row in np.asarray(cov).reshape(msg.n, msg.n)]
+    return msg
+
+
+class AltitudeEstimator(ABC):
+    """The filter itself, free of any transport: times are header times in microseconds."""
+
+    @property
+    @abstractmethod
+    def initialized(self) -> bool: ...
+
+    @abstractmethod
+    def reset(self) -> None: ...
+
+    @abstractmethod
+    def on_range(self, utime: int, z: float) -> bool:
+        """Fold in a range reading (m). Return True when there is a new estimate to publish."""
+
+    @abstractmethod
+    def on_imu(self, utime: int, accel_z: float) -> bool:
+        """Fold in a vertical acceleration (m/s², gravity removed). True to publish."""
+
+    @abstractmethod
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, covariance) now."""
+
+    @property
+    @abstractmethod
+    def last_utime(self) -> int | None:
+        """Header time of the current estimate, None before initialisation."""
+
+
+class _SensorTrack:
+    """Last header seen on one sensor, to spot repeats."""
+
+    def __init__(self) -> None:
+        self.utime: int | None = None
+        self.seq: int | None = None
+
+    def is_repeat(self, utime: int, seq: int) -> bool:
+        repeat = utime == self.utime and seq == self.seq
+        self.utime, self.seq = utime, seq
+        return repeat
+
+
+class EstimatorService:
+    """Runs an ``AltitudeEstimator`` over a Node: range and IMU in, ``state_t`` out."""
+
+    def __init__(
+        self,
+        node: Node,
+        estimator_name: str,
+        estimator: AltitudeEstimator,
+        use_imu: bool = True,
+        ir_min_interval_s: float = 0.0,
+        imu_min_interval_s: float = 0.0,
+    ) -> None:
+        self.node = node
+        self.name = estimator_name
+        self.filter = estimator
+        self.log = node.log
+        self._lock = threading.Lock()
+        self._seq = 0
+        self._ranges = _SensorTrack()
+        self._imus = _SensorTrack()
+        # Throttling (the handout's --ir_throttled / --imu_throttled): process at most one
+        # message per interval of header time, drop the rest.
+        self._min_interval_us = {"range": ir_min_interval_s * 1e6, "imu": imu_min_interval_s * 1e6}
+        self._last_processed: dict[str, int] = {}
+        self.published = 0
+        self.pub = node.publisher(node.keys.state(estimator_name), state_t)
+        node.subscribe(node.keys.range, range_t, self._on_range_msg)
+        if use_imu:
+            node.subscribe(node.keys.imu, imu_t, self._on_imu_msg)
+
+    # -- message handlers (Zenoh threads) ----------------------------------------------------
+    def _on_range_msg(self, msg: range_t) -> None:
+        key = self.node.keys.range
+        if not finite(msg.range, float(msg.header.utime)):
+            self.node.warn.warning(
+                f"nan:{key}", f"ignored a non-finite range on {key!r}: {msg.range}"
+            )
+            return
+        if not msg.min_range <= msg.range <= msg.max_range:
+            self.node.warn.warning(
+                f"oor:{key}",
+                f"ignored an out-of-range reading on {key!r}: {msg.range:.3f} m outside "
+                f"[{msg.min_range:.3f}, {msg.max_range:.3f}]",
+            )
+            return
+        self._handle("range", key, msg.header.utime, msg.header.seq, float(msg.range))
+
+    def _on_imu_msg(self, msg: imu_t) -> None:
+        key = self.node.keys.imu
+        accel_z = msg.linear_acceleration[2]
+        if not finite(accel_z, float(msg.header.utime)):
+            self.node.warn.warning(f"nan:{key}", f"ignored a non-finite acceleration on {key!r}")
+            return
+        self._handle("imu", key, msg.header.utime, msg.header.seq, float(accel_z))
+
+    def _handle(self, sensor: str, key: str, utime: int, seq: int, value: float) -> None:
+        track = self._ranges if sensor == "range" else self._imus
+        with self._lock:
+            if track.is_repeat(utime, seq):
+                self.node.warn.warning(
+                    f"dup:{key}", f"dropped a repeated message on {key!r} (seq {seq})"
+                )
+                return
+            if self._throttled(sensor, utime):
+                return
+            utime = self._check_time(key, utime)
+            try:
+                publish = (self.filter.on_range if sensor == "range" else self.filter.on_imu)(
+                    utime, value
+                )
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+                self.log.error(
+                    "%s filter failed (%s): starting over at the next range", self.name, exc
+                )
+                self.filter.reset()
+                return
+            if publish:
+                self._publish()
+
+    def _throttled(self, sensor: str, utime: int) -> bool:
+        interval = self._min_interval_us[sensor]
+        last = self._last_processed.get(sensor)
+        if interval and last is not None and 0 <= utime - last < interval:
+            return True
+        self._last_processed[sensor] = utime
+        return False
+
+    def _check_time(self, key: str, utime: int) -> int:
+        """Return the header time to use, restarting the filter on clock jumps."""
+        last = self.filter.last_utime
+        if last is None:
+            return utime
+        dt = (utime - last) / 1e6
+        if dt < -RESTART_BACKWARDS_S:
+            self.log.warning(
+                "header time on %r jumped back %.3f s (sensor clock restarted?): starting over",
+                key,
+                -dt,
+            )
+            self.filter.reset()
+        elif dt < 0:
+            self.node.warn.warning(
+                f"back:{key}",
+                f"header time on {key!r} went back {-dt * 1e3:.1f} ms: dt clamped to 0",
+            )
+            return last
+        elif dt > MAX_GAP_S:
+            self.log.warning("no input for %.2f s before %r: starting over", dt, key)
+            self.filter.reset()
+        return utime
+
+    def _publish(self) -> None:
+        mean, cov = self.filter.estimate()
+        utime = self.filter.last_utime
+        if utime is None:
+            return
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+            self.log.error(
+                "%s produced a non-finite estimate: not published; starting over", self.name
+            )
+            self.filter.reset()
+            return
+        self.pub.publish(make_state(utime, self._seq, self.name, mean, cov))
+        self._seq += 1
+        self.published += 1

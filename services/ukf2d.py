@@ -1,0 +1,170 @@
+"""The reference 2D UKF: altitude and vertical velocity from IMU acceleration and a range sensor.
+
+State and model (z up, metres, seconds from header times)::
+
+    x = [z, ż]ᵀ                       u = a_z  (IMU vertical acceleration, gravity removed)
+    x⁻ = F x + B u                    F = [[1, dt], [0, 1]],   B = [½dt², dt]ᵀ
+    z_meas = H x                      H = [1, 0],              R = σ²_IR
+    Q(dt) = q · [[dt⁴/4, dt³/2], [dt³/2, dt²]]     (white acceleration noise of variance q)
+
+The model is linear, so the unscented transform is exact and this filter equals a linear Kalman
+filter with the same Q and R (a test holds it to that). Predictions run on every input, with the
+last IMU acceleration held over the interval since the previous input (a zero-order hold: the
+acceleration that acted during that interval is the one measured at its start); a range reading
+is predicted to and then fused. Q scales with dt so that a prediction over dt = 0 changes nothing
+and the uncertainty grows with time, not with message count.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from pidrone.interfaces import Node
+from pidrone.services.estimator_base import AltitudeEstimator, EstimatorService
+
+ESTIMATOR_NAME = "ukf2d"
+DEFAULT_IR_VAR = 5e-4  # m², the simulator's default range noise
+DEFAULT_ACCEL_VAR = 0.05  # (m/s²)², process noise q: calibrated for 68 % coverage on the simulator
+INITIAL_VELOCITY_VAR = 0.1  # (m/s)², the drone may be moving when the filter starts
+
+
+def transition(x: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
+    """Constant-acceleration kinematics over ``dt`` seconds.
+
+    Parameters
+    ----------
+    x : (2,) array, [z (m), ż (m/s)]
+    dt : seconds since the previous estimate (header time)
+    u : (1,) array, vertical acceleration (m/s², z up, gravity removed)
+
+    Returns
+    -------
+    (2,) array, the predicted state.
+
+    Examples
+    --------
+    >>> transition(np.array([1.0, 0.5]), 2.0, np.array([0.25])).tolist()
+    [2.5, 1.0]
+    """
+    a = float(u[0])
+    return np.array([x[0] + x[1] * dt + 0.5 * a * dt * dt, x[1] + a * dt])
+
+
+def measurement(x: np.ndarray) -> np.ndarray:
+    """The range sensor sees the altitude: h(x) = H x with H = [1, 0]; returns shape (1,)."""
+    return np.array([x[0]])
+
+
+def process_noise(dt: float, accel_var: float) -> np.ndarray:
+    """Discrete white-acceleration noise Q(dt) for the [z, ż] state, (2, 2)."""
+    dt2 = dt * dt
+    return accel_var * np.array([[dt2 * dt2 / 4.0, dt2 * dt / 2.0], [dt2 * dt / 2.0, dt2]])
+
+
+class Ukf2d(AltitudeEstimator):
+    """FilterPy UKF on the model above, initialised from the first range reading."""
+
+    def __init__(
+        self, ir_var: float = DEFAULT_IR_VAR, accel_var: float = DEFAULT_ACCEL_VAR
+    ) -> None:
+        if not ir_var > 0:
+            raise ValueError(f"IR variance must be positive, got {ir_var}")
+        if not accel_var >= 0:
+            raise ValueError(f"acceleration variance must be non-negative, got {accel_var}")
+        self.ir_var = ir_var
+        self.accel_var = accel_var
+        points = MerweScaledSigmaPoints(n=2, alpha=0.1, beta=2.0, kappa=1.0)
+        self.ukf = UnscentedKalmanFilter(
+            dim_x=2, dim_z=1, dt=0.0, hx=measurement, fx=transition, points=points
+        )
+        self.ukf.R = np.array([[ir_var]])
+        self.reset()
+
+    def reset(self) -> None:
+        self._utime: int | None = None
+        self.u = np.zeros(1)
+        self.ukf.x = np.zeros(2)
+        self.ukf.P = np.diag([self.ir_var, INITIAL_VELOCITY_VAR])
+
+    @property
+    def initialized(self) -> bool:
+        return self._utime is not None
+
+    @property
+    def last_utime(self) -> int | None:
+        return self._utime
+
+    def _predict_to(self, utime: int) -> None:
+        assert self._utime is not None
+        dt = max(0.0, (utime - self._utime) / 1e6)
+        self.ukf.Q = process_noise(dt, self.accel_var)
+        self.ukf.predict(dt=dt, u=self.u)
+        self._utime = utime
+
+    def on_imu(self, utime: int, accel_z: float) -> bool:
+        if not self.initialized:
+            self.u = np.array([accel_z])  # remembered for the first interval
+            return False
+        self._predict_to(utime)
+        self.u = np.array([accel_z])
+        return True
+
+    def on_range(self, utime: int, z: float) -> bool:
+        if not self.initialized:
+            self.ukf.x = np.array([z, 0.0])
+            self.ukf.P = np.diag([self.ir_var, INITIAL_VELOCITY_VAR])
+            self._utime = utime
+            return True
+        self._predict_to(utime)
+        self.ukf.update(np.array([z]))
+        return True
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.ukf.x.copy(), self.ukf.P.copy()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--ir-var",
+        "--ir_var",
+        type=float,
+        default=DEFAULT_IR_VAR,
+        metavar="M2",
+        help=f"range sensor variance R in m² (default {DEFAULT_IR_VAR})",
+    )
+    parser.add_argument(
+        "--accel-var",
+        type=float,
+        default=DEFAULT_ACCEL_VAR,
+        metavar="Q",
+        help=f"process noise q, (m/s²)² (default {DEFAULT_ACCEL_VAR})",
+    )
+    parser.add_argument(
+        "--ir-throttled",
+        "--ir_throttled",
+        action="store_true",
+        help="fuse at most 25 range readings a second",
+    )
+    parser.add_argument(
+        "--imu-throttled",
+        "--imu_throttled",
+        action="store_true",
+        help="use at most 15 IMU readings a second",
+    )
+
+
+IR_THROTTLED_HZ = 25.0
+IMU_THROTTLED_HZ = 15.0
+
+
+def build(node: Node, args: argparse.Namespace) -> EstimatorService:
+    """The ukf2d service on ``node``, configured from parsed flags."""
+    return EstimatorService(
+        node,
+        ESTIMATOR_NAME,
+        Ukf2d(ir_var=args.ir_var, accel_var=args.accel_var),
+        ir_min_interval_s=1.0 / IR_THROTTLED_HZ if args.ir_throttled else 0.0,
+        imu_min_interval_s=1.0 / IMU_THROTTLED_HZ if args.imu_throttled else 0.0,
+    )
