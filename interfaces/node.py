@@ -157,6 +157,14 @@ class Node(ABC):
     def ok(self) -> bool:
         return not self._shutdown.is_set()
 
+    def has_subscribers(self, key: str) -> bool:
+        """Whether anyone listens on ``key`` (a declared publisher's key). Replay: always."""
+        return True
+
+    def wait(self, seconds: float) -> bool:
+        """Sleep up to ``seconds``; return True early when the node is shut down."""
+        return self._shutdown.wait(seconds)
+
     def shutdown(self) -> None:
         """Ask the node to stop: ``ok()`` turns False and ``spin()`` returns."""
         self._shutdown.set()

@@ -19,6 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import zenoh
+
 from pidrone.interfaces.keys import parse
 from pidrone.interfaces.node import Node, Rate, RawCallback
 

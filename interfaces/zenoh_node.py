@@ -11,6 +11,7 @@ import threading
 import time
 
 import zenoh
+
 from pidrone.interfaces.keys import Keys, default_drone_name
 from pidrone.interfaces.node import Node, Rate, RawCallback
 from pidrone.interfaces.transport import TransportOptions, open_session
@@ -81,6 +82,10 @@ class ZenohNode(Node):
             self._declare_publisher(key)
             publisher = self._publishers[key]
         publisher.put(payload)
+
+    def has_subscribers(self, key: str) -> bool:
+        publisher = self._publishers.get(key)
+        return publisher is not None and publisher.matching_status.matching
 
     def alive_services(self, drone: str = "*", timeout: float = 1.0) -> list[str]:
         """Keys of the liveliness tokens currently declared (``pidrone/<drone>/alive/*``)."""

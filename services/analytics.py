@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections import defaultdict
+import threading
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from pidrone.interfaces import (
     DecodeError,
     Node,
@@ -29,7 +31,8 @@ from pidrone.interfaces import (
     state_t,
     ukf_stats_t,
 )
-from pidrone.interfaces.keys import message_type_for, parse
+from pidrone.interfaces.keys import message_type_for, parse, sanitize_chunk
+from pidrone.interfaces.node import Publisher
 
 TRUTH_HISTORY_S = 10.0
 
@@ -156,24 +159,45 @@ class RunCollector:
 
 
 class AnalyticsService:
-    """Publishes ``ukf_stats_t`` on ``analysis/<estimator>`` for every estimate that has truth."""
+    """Publishes ``ukf_stats_t`` on ``analysis/<estimator>`` for every estimate that has truth.
+
+    An estimate can arrive before the truth sample of its own time (they come over different
+    links), so estimates wait in ``_pending`` until truth has caught up with them.
+    """
+
+    MAX_PENDING = 2000
 
     def __init__(self, node: Node) -> None:
         self.node = node
         self.truth = TruthTrack()
-        self._publishers: dict[str, object] = {}
+        self._publishers: dict[str, Publisher] = {}
+        self._pending: deque[state_t] = deque(maxlen=self.MAX_PENDING)
+        self._lock = threading.Lock()
         self._seq = 0
         node.subscribe(node.keys.truth, ground_truth_t, self._on_truth)
         node.subscribe(node.keys.state(), state_t, self._on_state)
 
     def _on_truth(self, msg: ground_truth_t) -> None:
-        if math.isfinite(msg.z):
+        if not math.isfinite(msg.z):
+            self.node.warn.warning("nan:truth", "ignored a non-finite ground truth sample")
+            return
+        with self._lock:
             self.truth.add(msg.header.utime, msg.z)
             self.truth.forget_before(msg.header.utime - round(TRUTH_HISTORY_S * 1e6))
+            latest = self.truth.utimes[-1]
+            while self._pending and self._pending[0].header.utime <= latest:
+                self._score(self._pending.popleft())
 
     def _on_state(self, msg: state_t) -> None:
-        if msg.n < 1 or msg.estimator.endswith("_stats"):
+        if msg.n < 1:
             return
+        with self._lock:
+            if self.truth.utimes and msg.header.utime <= self.truth.utimes[-1]:
+                self._score(msg)
+            else:
+                self._pending.append(msg)
+
+    def _score(self, msg: state_t) -> None:
         true_z = self.truth.at(msg.header.utime)
         if true_z is None:
             return
@@ -181,7 +205,7 @@ class AnalyticsService:
         error = msg.mean[0] - true_z
         if not (math.isfinite(error) and math.isfinite(var) and var >= 0):
             self.node.warn.warning(
-                f"nan:{msg.estimator}", f"ignored a non-finite estimate from {msg.estimator}"
+                f"nan:{msg.estimator}", f"ignored a non-finite estimate from {msg.estimator!r}"
             )
             return
         stats = ukf_stats_t()
@@ -192,7 +216,15 @@ class AnalyticsService:
         stats.error = error
         stats.stddev = math.sqrt(var)
         self._seq += 1
-        key = self.node.keys.analysis(msg.estimator)
+        key = self.node.keys.analysis(sanitize_chunk(msg.estimator))
         if key not in self._publishers:
             self._publishers[key] = self.node.publisher(key, ukf_stats_t)
-        self._publishers[key].publish(stats)  # type: ignore[attr-defined]
+        self._publishers[key].publish(stats)
+
+
+def add_arguments(parser: object) -> None:
+    """Analytics has no options of its own."""
+
+
+def build(node: Node, args: object) -> AnalyticsService:
+    return AnalyticsService(node)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+
 from pidrone.interfaces import Node
 from pidrone.services.estimator_base import AltitudeEstimator, EstimatorService
 

@@ -18,6 +18,7 @@ import threading
 from abc import ABC, abstractmethod
 
 import numpy as np
+
 from pidrone.interfaces import Node, imu_t, range_t, state_t
 
 RESTART_BACKWARDS_S = 1.0

@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from pidrone.interfaces import Keys, Node, ground_truth_t, imu_t, range_t
 
 Kinematics = tuple[float, float, float]  # z (m), ż (m/s), z̈ (m/s²)
@@ -208,12 +209,25 @@ class SimulatorService:
         }
         self.published = 0
 
+    def wait_for_listeners(self, timeout: float = 3.0) -> None:
+        """Give subscribers a moment to be matched, so the first readings are not lost."""
+        deadline = self.node.now() + timeout
+        while self.node.now() < deadline and self.node.ok():
+            if all(self.node.has_subscribers(key) for key in self.publishers):
+                self.node.wait(0.2)  # routes to every subscriber settle shortly after
+                return
+            self.node.wait(0.05)
+        silent = [key for key in self.publishers if not self.node.has_subscribers(key)]
+        if silent:
+            self.node.log.info("no subscribers yet on %s: publishing anyway", ", ".join(silent))
+
     def run(self) -> None:
+        self.wait_for_listeners()
         start = self.node.now()
         start_utime = round(start * 1e6)
         for utime, key, msg in generate(self.config, self.node.keys, start_utime):
             delay = start + (utime - start_utime) / 1e6 - self.node.now()
-            if delay > 0 and self.node._shutdown.wait(delay):
+            if delay > 0 and self.node.wait(delay):
                 break
             if not self.node.ok():
                 break
@@ -262,3 +276,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         ir_var=args.ir_var,
         imu_std=args.imu_std,
     )
+
+
+def build(node: Node, args: argparse.Namespace) -> SimulatorService:
+    return SimulatorService(node, config_from_args(args))

@@ -21,6 +21,7 @@ import argparse
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
 from pidrone.interfaces import Node
 from pidrone.services.estimator_base import AltitudeEstimator, EstimatorService
 

@@ -1,0 +1,109 @@
+"""``pidrone echo KEYEXPR``: print messages as they arrive, like ``rostopic echo``.
+
+Types are recognised by their LCM fingerprint, so any pidrone key works. ``--field F`` prints one
+value per line (``--field range`` is what ``ir_sample_variance_calculation.py`` reads from
+``ir_data.txt``); nested and array fields take dots and indices (``linear_acceleration.2``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from typing import Any, TextIO
+
+from pidrone.interfaces import Node, codec
+
+
+def to_plain(msg: Any) -> Any:
+    """An LCM message as nested dicts and lists."""
+    if hasattr(msg, "__slots__"):
+        return {name: to_plain(getattr(msg, name)) for name in msg.__slots__}
+    if isinstance(msg, list | tuple):
+        return [to_plain(v) for v in msg]
+    return msg
+
+
+def field_value(plain: Any, path: str) -> Any:
+    value = plain
+    for part in path.split("."):
+        if isinstance(value, dict) and part in value:
+            value = value[part]
+        elif isinstance(value, list) and part.isdigit() and int(part) < len(value):
+            value = value[int(part)]
+        else:
+            raise KeyError(path)
+    return value
+
+
+def format_message(key: str, plain: dict, type_name: str) -> str:
+    lines = [f"--- {key} ({type_name})"]
+
+    def walk(value: Any, indent: str) -> None:
+        for name, item in value.items():
+            if isinstance(item, dict):
+                lines.append(f"{indent}{name}:")
+                walk(item, indent + "  ")
+            else:
+                lines.append(f"{indent}{name}: {item}")
+
+    walk(plain, "  ")
+    return "\n".join(lines)
+
+
+class Echo:
+    def __init__(
+        self,
+        node: Node,
+        key_expr: str,
+        field: str | None = None,
+        count: int | None = None,
+        out: TextIO = sys.stdout,
+    ) -> None:
+        self.node = node
+        self.field = field
+        self.count = count
+        self.out = out
+        self.printed = 0
+        self._lock = threading.Lock()
+        node.subscribe_raw(key_expr, self._on_message)
+
+    def _on_message(self, key: str, payload: bytes) -> None:
+        msg_type = codec.identify(payload)
+        if msg_type is None:
+            self.node.warn.warning(f"unknown:{key}", f"{key}: {len(payload)} bytes of unknown type")
+            return
+        try:
+            plain = to_plain(codec.decode(payload, msg_type, key))
+        except codec.DecodeError as exc:
+            self.node.warn.warning(f"bad:{key}", str(exc))
+            return
+        if self.field:
+            try:
+                text = str(field_value(plain, self.field))
+            except KeyError:
+                self.node.warn.warning(
+                    f"field:{key}", f"{key}: {msg_type.__name__} has no field {self.field!r}"
+                )
+                return
+        else:
+            text = format_message(key, plain, msg_type.__name__)
+        with self._lock:
+            if self.count is not None and self.printed >= self.count:
+                return
+            print(text, file=self.out, flush=True)
+            self.printed += 1
+            if self.count is not None and self.printed >= self.count:
+                self.node.shutdown()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "key", metavar="KEYEXPR", help="e.g. pidrone/<drone>/sensor/range or pidrone/**"
+    )
+    parser.add_argument("--field", metavar="F", help="print only this field, one value a line")
+    parser.add_argument("-n", "--count", type=int, metavar="N", help="exit after N messages")
+
+
+def build(node: Node, args: argparse.Namespace) -> Echo:
+    return Echo(node, args.key, field=args.field, count=args.count)

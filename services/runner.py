@@ -1,0 +1,95 @@
+"""Run one service as a process: open a Zenoh node, build the service, run until SIGINT/SIGTERM.
+
+Every service module offers ``add_arguments(parser)`` and ``build(node, args)``; what ``build``
+returns either has a ``run()`` (a main loop, like the simulator) or is driven by callbacks, in
+which case the node spins until it is told to stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from types import ModuleType
+
+from pidrone.interfaces import Node
+from pidrone.interfaces.keys import default_drone_name
+from pidrone.interfaces.transport import add_transport_arguments, options_from_args
+
+SERVICES: dict[str, tuple[str, str]] = {
+    "simulator": ("pidrone.services.simulator", "simulated sensors and ground truth"),
+    "ukf2d": ("pidrone.services.ukf2d", "the reference 2D UKF"),
+    "ema": ("pidrone.services.ema", "the EMA altitude filter"),
+    "analytics": ("pidrone.services.analytics", "error and 1-sigma of every estimator vs truth"),
+    "student": ("pidrone.services.student", "a student's UKFStateEstimator2D from its file"),
+}
+
+LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
+
+
+def setup_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO, format=LOG_FORMAT, datefmt="%H:%M:%S"
+    )
+
+
+def service_module(name: str) -> ModuleType:
+    return importlib.import_module(SERVICES[name][0])
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--drone",
+        default=default_drone_name(),
+        help="drone name in the keys pidrone/<drone>/... (default: $PIDRONE_DRONE or host name)",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_transport_arguments(parser)
+
+
+def install_stop_signals(stop: threading.Event | None, on_stop: object) -> None:
+    """SIGINT and SIGTERM call ``on_stop()`` once; a second SIGINT exits at once."""
+
+    def handler(signum: int, _frame: object) -> None:
+        if stop is not None and stop.is_set():
+            sys.exit(128 + signum)
+        if stop is not None:
+            stop.set()
+        on_stop()  # type: ignore[operator]
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run_service(
+    name: str, build: Callable[[Node, argparse.Namespace], object], args: argparse.Namespace
+) -> int:
+    """Open a Zenoh node called ``name``, ``build(node, args)`` the service on it and run it
+    until it finishes or is stopped; returns the exit code."""
+    from pidrone.interfaces.zenoh_node import ZenohNode
+
+    setup_logging(args.verbose)
+    log = logging.getLogger(f"pidrone.{name}")
+    try:
+        node = ZenohNode(name, drone=args.drone, transport=options_from_args(args))
+    except Exception as exc:  # zenoh raises ZError for bad endpoints or config
+        log.error("cannot open a Zenoh session: %s", exc)
+        return 2
+    with node:
+        install_stop_signals(threading.Event(), node.shutdown)
+        try:
+            service = build(node, args)
+        except (ValueError, FileNotFoundError, ImportError) as exc:
+            log.error("%s", exc)
+            return 2
+        log.info("%s running on drone %r", name, node.drone)
+        if hasattr(service, "run"):
+            service.run()
+        else:
+            node.spin()
+        log.info("%s stopped", name)
+    return 0

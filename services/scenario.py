@@ -1,0 +1,113 @@
+"""Scenarios offline: ``pidrone simulate`` writes one, ``pidrone replay`` runs estimators on one.
+
+Replay uses the replay backend (virtual time), so it runs as fast as the CPU allows and gives
+bit-identical estimates every time for the same log.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.console import Console
+
+from pidrone.interfaces import Keys, ReplayNode, encode
+from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
+from pidrone.interfaces.keys import default_drone_name
+from pidrone.services import ema, simulator, ukf2d
+from pidrone.services.analytics import RunCollector
+from pidrone.services.report import plot_run, print_summary, write_summary
+
+REPLAYABLE = {"ukf2d": ukf2d, "ema": ema}
+
+
+def simulated_events(config: simulator.SimConfig, drone: str, start_utime: int = 0) -> list[Event]:
+    return [(u, k, encode(m)) for u, k, m in simulator.generate(config, Keys(drone), start_utime)]
+
+
+def simulate_main(args: argparse.Namespace) -> int:
+    config = simulator.config_from_args(args)
+    events = simulated_events(config, args.drone)
+    try:
+        with EventLogWriter(args.out, overwrite=args.force) as log:
+            for utime, key, payload in events:
+                log.write(utime, key, payload)
+    except FileExistsError as exc:
+        Console(stderr=True).print(f"[red]error:[/] {exc}")
+        return 2
+    Console().print(
+        f"wrote {len(events)} events ({config.profile}, {config.duration:g} s, "
+        f"seed {config.seed}) to {args.out}"
+    )
+    return 0
+
+
+def replay_events(
+    events: list[Event], estimators: list[str], args: argparse.Namespace
+) -> tuple[ReplayNode, RunCollector]:
+    """Run ``estimators`` over ``events`` in virtual time; collect inputs and estimates."""
+    node = ReplayNode(events, name="replay")
+    for name in estimators:
+        REPLAYABLE[name].build(node, args)
+    node.spin()
+    collector = RunCollector()
+    for utime, key, payload in events:
+        collector.add(key, payload, utime / 1e6)
+    for out in node.outputs:
+        collector.add(out.key, out.payload, out.utime / 1e6)
+    return node, collector
+
+
+def replay_main(args: argparse.Namespace) -> int:
+    err = Console(stderr=True)
+    unknown = [e for e in args.estimators if e not in REPLAYABLE]
+    if unknown:
+        err.print(f"[red]error:[/] unknown estimator(s) {unknown}; choose from {list(REPLAYABLE)}")
+        return 2
+    try:
+        events = read_events(args.log)
+    except EventLogError as exc:
+        err.print(f"[red]error:[/] {exc}")
+        return 2
+    if not events:
+        err.print(f"[red]error:[/] {args.log} holds no events")
+        return 2
+    node, collector = replay_events(events, args.estimators, args)
+    summary = collector.summary()
+    print_summary(summary)
+    if node.stats.rejected:
+        err.print(
+            f"[yellow]{sum(node.stats.rejected.values())} payloads rejected:[/] "
+            f"{dict(node.stats.rejected)}"
+        )
+    if args.summary:
+        write_summary(summary, args.summary)
+        Console().print(f"summary written to {args.summary}")
+    if args.plot:
+        plot_run(collector, args.plot, title=f"Replay of {args.log.name}")
+        Console().print(f"plot written to {args.plot}")
+    return 0
+
+
+def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
+    simulator.add_arguments(parser, duration_default=30.0)
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="LOG.lcmlog", help="the LCM log to write"
+    )
+    parser.add_argument("--force", action="store_true", help="overwrite an existing log")
+    parser.add_argument("--drone", default=default_drone_name(), help="drone name used in the keys")
+
+
+def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", type=Path, metavar="LOG.lcmlog", help="a scenario or a recording")
+    parser.add_argument(
+        "--estimators",
+        nargs="+",
+        default=["ukf2d", "ema"],
+        metavar="NAME",
+        help="estimators to run (ukf2d, ema; default both)",
+    )
+    parser.add_argument("--summary", type=Path, metavar="PATH", help="write the summary JSON here")
+    parser.add_argument("--plot", type=Path, metavar="PNG", help="write a plot of the run here")
+    ukf2d.add_arguments(parser)
+    ema.add_arguments(parser)
