@@ -1,0 +1,99 @@
+"""The replay backend: virtual time, timestamp order, loop-driven and callback-driven services."""
+
+from __future__ import annotations
+
+from pidrone.interfaces import Keys, ReplayNode, encode, range_t, state_t
+
+KEYS = Keys("unit")
+
+
+def range_event(utime: int, value: float = 0.5) -> tuple[int, str, bytes]:
+    msg = range_t()
+    msg.header.utime = utime
+    msg.range, msg.max_range = value, 3.0
+    return utime, KEYS.range, encode(msg)
+
+
+def test_events_arrive_in_timestamp_order_ties_keep_input_order() -> None:
+    events = [
+        range_event(300, 3.0),
+        range_event(100, 1.0),
+        range_event(200, 2.0),
+        range_event(200, 2.5),
+    ]
+    node = ReplayNode(events)
+    seen: list[tuple[float, float]] = []
+    node.subscribe(KEYS.range, range_t, lambda m: seen.append((node.now_utime(), m.range)))
+    node.spin()
+    assert seen == [(100, 1.0), (200, 2.0), (200, 2.5), (300, 3.0)]
+    assert not node.ok()
+
+
+def test_rate_sleep_advances_the_clock_and_delivers_what_is_due() -> None:
+    events = [range_event(u) for u in (0, 10_000, 25_000, 40_000, 95_000)]
+    node = ReplayNode(events)
+    arrivals: list[int] = []
+    node.subscribe(KEYS.range, range_t, lambda m: arrivals.append(m.header.utime))
+    rate = node.rate(50.0)  # 20 ms ticks
+    ticks: list[tuple[int, int]] = []
+    while node.ok():
+        rate.sleep()
+        ticks.append((node.now_utime(), len(arrivals)))
+    # the first event (t = 0) is due at the first tick, with everything up to 20 ms
+    assert ticks[:5] == [(20_000, 2), (40_000, 4), (60_000, 4), (80_000, 4), (100_000, 5)]
+    assert arrivals == [0, 10_000, 25_000, 40_000, 95_000]
+
+
+def test_published_messages_reach_local_subscribers_and_outputs() -> None:
+    node = ReplayNode([range_event(1_000)])
+    pub = node.publisher(KEYS.state("echo"), state_t)
+
+    def republish(msg: range_t) -> None:
+        out = state_t()
+        out.header.utime = msg.header.utime
+        out.n, out.mean, out.covariance = 1, [msg.range], [[0.0]]
+        pub.publish(out)
+
+    node.subscribe(KEYS.range, range_t, republish)
+    got: list[float] = []
+    node.subscribe(KEYS.state(), state_t, lambda m: got.append(m.mean[0]))
+    node.spin()
+    assert got == [0.5]
+    assert [o.key for o in node.outputs] == [KEYS.state("echo")]
+    assert node.outputs[0].utime == 1_000
+
+
+def test_bad_payloads_are_counted_not_delivered() -> None:
+    events = [(10, KEYS.range, b"garbage"), range_event(20), (30, KEYS.range, b"")]
+    node = ReplayNode(events)
+    got: list[int] = []
+    node.subscribe(KEYS.range, range_t, lambda m: got.append(m.header.utime))
+    node.spin()
+    assert got == [20]
+    assert node.stats.rejected[KEYS.range] == 2
+
+
+def test_a_raising_callback_does_not_stop_delivery(caplog: object) -> None:
+    node = ReplayNode([range_event(u) for u in (1, 2, 3)])
+    calls: list[int] = []
+
+    def flaky(msg: range_t) -> None:
+        calls.append(msg.header.utime)
+        if msg.header.utime == 2:
+            raise ZeroDivisionError("student bug")
+
+    node.subscribe(KEYS.range, range_t, flaky)
+    node.spin()
+    assert calls == [1, 2, 3]
+    assert node.stats.failed[KEYS.range] == 1
+    assert "ZeroDivisionError: student bug" in caplog.text  # type: ignore[attr-defined]
+    assert "test_replay_node.py" in caplog.text  # type: ignore[attr-defined]
+
+
+def test_wildcard_subscriptions_match_zenoh_semantics() -> None:
+    node = ReplayNode([range_event(5)])
+    got: list[str] = []
+    node.subscribe_raw("pidrone/*/sensor/**", lambda k, p: got.append(k))
+    node.subscribe_raw("pidrone/other/**", lambda k, p: got.append("wrong"))
+    node.spin()
+    assert got == [KEYS.range]
