@@ -13,7 +13,7 @@ from rich.console import Console
 
 from pidrone.interfaces import Keys, ReplayNode, encode
 from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
-from pidrone.interfaces.keys import default_drone_name
+from pidrone.interfaces.keys import default_drone_name, parse
 from pidrone.services import ema, simulator, ukf2d
 from pidrone.services.analytics import RunCollector
 from pidrone.services.report import plot_run, print_summary, write_summary
@@ -45,7 +45,12 @@ def simulate_main(args: argparse.Namespace) -> int:
 def replay_events(
     events: list[Event], estimators: list[str], args: argparse.Namespace
 ) -> tuple[ReplayNode, RunCollector]:
-    """Run ``estimators`` over ``events`` in virtual time; collect inputs and estimates."""
+    """Run ``estimators`` over ``events`` in virtual time; collect inputs and estimates.
+
+    A recording of a live run already holds the estimates of the live estimators: those of the
+    estimators being re-run (and their analysis) are left out, so only the fresh ones count.
+    """
+    events = [e for e in events if not _is_output_of(e[1], estimators)]
     node = ReplayNode(events, name="replay")
     for name in estimators:
         REPLAYABLE[name].build(node, args)
@@ -56,6 +61,11 @@ def replay_events(
     for out in node.outputs:
         collector.add(out.key, out.payload, out.utime / 1e6)
     return node, collector
+
+
+def _is_output_of(key: str, estimators: list[str]) -> bool:
+    parsed = parse(key)
+    return parsed is not None and parsed.kind in ("state", "analysis") and parsed.name in estimators
 
 
 def replay_main(args: argparse.Namespace) -> int:

@@ -131,3 +131,14 @@ def test_first_range_initialises_the_state() -> None:
     assert mean.tolist() == [0.37, 0.0]
     assert cov[0, 0] == 0.001
     assert f.last_utime == 10
+
+
+def test_replaying_a_recording_counts_only_the_fresh_estimates(up_down_events: list) -> None:
+    first, _ = replay_events(up_down_events, ["ukf2d"], estimator_args())
+    recording = sorted(
+        [*up_down_events, *((o.utime, o.key, o.payload) for o in first.outputs)],
+        key=lambda e: e[0],
+    )
+    again, collector = replay_events(recording, ["ukf2d"], estimator_args())
+    assert len(again.outputs) == len(first.outputs)
+    assert collector.summary()["estimators"]["ukf2d"]["count"] == len(first.outputs)
