@@ -66,6 +66,7 @@ class NodeStats:
     rejected: Counter[str] = field(default_factory=Counter)
     failed: Counter[str] = field(default_factory=Counter)
     published: Counter[str] = field(default_factory=Counter)
+    throttled: Counter[str] = field(default_factory=Counter)
 
 
 class Publisher(Generic[M]):
@@ -109,6 +110,12 @@ class Node(ABC):
         self.stats = NodeStats()
         self.warn = ThrottledLog(self.log)
         self._shutdown = threading.Event()
+        # Exceptions of these types raised in a callback stop the node rather than being logged
+        # and skipped: the student runner stops at the first unfinished TODO this way.
+        self.fatal_exceptions: tuple[type[BaseException], ...] = ()
+        self.fatal_error: BaseException | None = None
+        self._throttle_us: dict[str, int] = {}
+        self._last_delivery: dict[str, int] = {}
 
     @property
     def drone(self) -> str:
@@ -120,6 +127,8 @@ class Node(ABC):
         wildcards). Bad payloads are logged and counted, never passed on."""
 
         def deliver(concrete_key: str, payload: bytes) -> None:
+            if self._throttled(concrete_key):
+                return
             try:
                 msg = codec.decode(payload, msg_type, concrete_key)
             except codec.DecodeError as exc:
@@ -139,6 +148,26 @@ class Node(ABC):
             self._run_callback(callback, (concrete_key, payload), concrete_key, unpack=True)
 
         return self._subscribe_raw(key, deliver)
+
+    def throttle(self, key: str, hz: float) -> None:
+        """Deliver at most ``hz`` messages a second on ``key`` to this node's typed
+        subscriptions, dropping the rest (the handout's throttled topics). Time is the node's
+        clock, so a replay throttles exactly as the live run did."""
+        if not hz > 0:
+            raise ValueError(f"throttle rate must be positive, got {hz!r}")
+        self._throttle_us[key] = round(1e6 / hz)
+
+    def _throttled(self, key: str) -> bool:
+        interval = self._throttle_us.get(key)
+        if interval is None:
+            return False
+        now = self.now_utime()  # integer µs: exact intervals in replay
+        last = self._last_delivery.get(key)
+        if last is not None and 0 <= now - last < interval:
+            self.stats.throttled[key] += 1
+            return True
+        self._last_delivery[key] = now
+        return False
 
     def publisher(self, key: str, msg_type: type[M]) -> Publisher[M]:
         self._declare_publisher(key)
@@ -198,6 +227,10 @@ class Node(ABC):
         node keeps running (a student's bug must not take the other services down)."""
         try:
             callback(*arg) if unpack else callback(arg)
+        except self.fatal_exceptions as exc:
+            if self.fatal_error is None:
+                self.fatal_error = exc
+            self.shutdown()
         except Exception as exc:
             self.stats.failed[key] += 1
             frame = traceback.extract_tb(exc.__traceback__)[-1]

@@ -26,6 +26,7 @@ examples:
   pidrone echo pidrone/$(hostname)/sensor/range --field range > ir_data.txt
   pidrone record 'pidrone/**' --out flight.lcmlog
   pidrone play flight.lcmlog --speed 2
+  pidrone classroom template ../ukf2d-template  # the GitHub Classroom template repo
 
 Run `pidrone COMMAND --help` for each command's options.
 """
@@ -58,7 +59,7 @@ def _service_runner(name: str, build: Callable) -> Callable[[argparse.Namespace]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from pidrone.services import demo, echo, launcher, recorder, runner, scenario
+    from pidrone.services import classroom, demo, echo, launcher, recorder, runner, scenario
 
     parser = argparse.ArgumentParser(
         prog="pidrone", description=DESCRIPTION, epilog=EXAMPLES, formatter_class=_formatter
@@ -146,6 +147,16 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_arguments(p)
     runner.add_common_arguments(p)
     p.set_defaults(func=_service_runner("echo", echo.build))
+
+    p = _add(
+        sub,
+        "classroom",
+        "make the student template repo and the reference repo",
+        classroom.__doc__ or "",
+        "example: pidrone classroom template ../ukf2d-template",
+    )
+    classroom.add_arguments(p)
+    p.set_defaults(func=classroom.classroom_main)
     return parser
 
 

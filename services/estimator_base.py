@@ -91,8 +91,6 @@ class EstimatorService:
         estimator_name: str,
         estimator: AltitudeEstimator,
         use_imu: bool = True,
-        ir_min_interval_s: float = 0.0,
-        imu_min_interval_s: float = 0.0,
     ) -> None:
         self.node = node
         self.name = estimator_name
@@ -102,10 +100,6 @@ class EstimatorService:
         self._seq = 0
         self._ranges = _SensorTrack()
         self._imus = _SensorTrack()
-        # Throttling (the handout's --ir_throttled / --imu_throttled): process at most one
-        # message per interval of header time, drop the rest.
-        self._min_interval_us = {"range": ir_min_interval_s * 1e6, "imu": imu_min_interval_s * 1e6}
-        self._last_processed: dict[str, int] = {}
         self.published = 0
         self.pub = node.publisher(node.keys.state(estimator_name), state_t)
         node.subscribe(node.keys.range, range_t, self._on_range_msg)
@@ -145,8 +139,6 @@ class EstimatorService:
                     f"dup:{key}", f"dropped a repeated message on {key!r} (seq {seq})"
                 )
                 return
-            if self._throttled(sensor, utime):
-                return
             utime = self._check_time(key, utime)
             try:
                 publish = (self.filter.on_range if sensor == "range" else self.filter.on_imu)(
@@ -160,14 +152,6 @@ class EstimatorService:
                 return
             if publish:
                 self._publish()
-
-    def _throttled(self, sensor: str, utime: int) -> bool:
-        interval = self._min_interval_us[sensor]
-        last = self._last_processed.get(sensor)
-        if interval and last is not None and 0 <= utime - last < interval:
-            return True
-        self._last_processed[sensor] = utime
-        return False
 
     def _check_time(self, key: str, utime: int) -> int:
         """Return the header time to use, restarting the filter on clock jumps."""

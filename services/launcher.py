@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import IO
 
 from pidrone.interfaces.transport import options_from_args
-from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.student import DEFAULT_STUDENT_FILE, EXIT_UNFINISHED
 
 log = logging.getLogger("pidrone.launcher")
 
@@ -97,6 +97,12 @@ class Launcher:
             if code is None:
                 continue
             if code == 0 and service.finite:
+                service.done = True
+                continue
+            if code == EXIT_UNFINISHED:
+                self._report(
+                    f"{service.name} stopped at an unfinished TODO (see its log); not restarting it"
+                )
                 service.done = True
                 continue
             if service.next_start == 0.0:

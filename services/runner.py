@@ -83,7 +83,7 @@ def run_service(
         install_stop_signals(threading.Event(), node.shutdown)
         try:
             service = build(node, args)
-        except (ValueError, FileNotFoundError, ImportError) as exc:
+        except (ValueError, FileNotFoundError, ImportError, SyntaxError) as exc:
             log.error("%s", exc)
             return 2
         log.info("%s running on drone %r", name, node.drone)

@@ -2,8 +2,12 @@
 
 The class is built exactly as the handout's ``state_estimator.py`` did, on a Node instead of
 rospy: ``UKFStateEstimator2D(node, loop_hz, ir_throttled, imu_throttled)``, then ``start_loop()``.
-Exceptions in its callbacks are logged by the Node with the line they came from; an exception
-in ``start_loop`` ends this process with the same one-line report (the launcher restarts it).
+
+* An exception in one of its callbacks is logged by the Node with the line it came from, and the
+  filter (and every other service) keeps running.
+* An unfinished TODO (the stencil raises ``NotImplementedError`` at each) stops it politely: one
+  line saying which TODO, where, and exit code 3, which the launcher does not restart.
+* An exception in ``start_loop`` ends the process with a one-line report (exit code 1).
 """
 
 from __future__ import annotations
@@ -16,9 +20,11 @@ from pathlib import Path
 from types import ModuleType
 
 from pidrone.interfaces import Node
+from pidrone.services.ukf2d import apply_throttles
 
 DEFAULT_STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
 CLASS_NAME = "UKFStateEstimator2D"
+EXIT_UNFINISHED = 3
 
 
 def load_student_module(path: Path) -> ModuleType:
@@ -37,6 +43,18 @@ def load_student_module(path: Path) -> ModuleType:
     return module
 
 
+def where(exc: BaseException) -> str:
+    """``file:line, in function: source`` of the innermost frame of ``exc``."""
+    frame = traceback.extract_tb(exc.__traceback__)[-1]
+    return f"{frame.filename}:{frame.lineno}, in {frame.name}: {frame.line}"
+
+
+def unfinished(node: Node, exc: BaseException) -> SystemExit:
+    node.log.error("your filter stops at an unfinished TODO: %s (%s)", exc, where(exc))
+    node.log.error("fill it in and run again; the other TODOs of the handout follow the same way")
+    return SystemExit(EXIT_UNFINISHED)
+
+
 class StudentService:
     def __init__(self, node: Node, estimator: object) -> None:
         self.node = node
@@ -45,17 +63,15 @@ class StudentService:
     def run(self) -> None:
         try:
             self.estimator.start_loop()  # type: ignore[attr-defined]
+        except NotImplementedError as exc:
+            raise unfinished(self.node, exc) from None
         except Exception as exc:
-            frame = traceback.extract_tb(exc.__traceback__)[-1]
             self.node.log.error(
-                "student start_loop raised %s: %s (at %s:%s: %s)",
-                type(exc).__name__,
-                exc,
-                frame.filename,
-                frame.lineno,
-                frame.line,
+                "start_loop raised %s: %s (%s)", type(exc).__name__, exc, where(exc)
             )
             raise SystemExit(1) from None
+        if self.node.fatal_error is not None:
+            raise unfinished(self.node, self.node.fatal_error)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,14 +92,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=30.0,
         help="loop rate of the student's filter (default 30)",
     )
-    parser.add_argument("--ir-throttled", "--ir_throttled", action="store_true")
-    parser.add_argument("--imu-throttled", "--imu_throttled", action="store_true")
+    parser.add_argument(
+        "--ir-throttled",
+        "--ir_throttled",
+        action="store_true",
+        help="throttle the range readings into the filter",
+    )
+    parser.add_argument(
+        "--imu-throttled",
+        "--imu_throttled",
+        action="store_true",
+        help="throttle the IMU readings into the filter",
+    )
 
 
 def build(node: Node, args: argparse.Namespace) -> StudentService:
+    apply_throttles(node, args.ir_throttled, args.imu_throttled)
+    node.fatal_exceptions = (NotImplementedError,)
     module = load_student_module(args.student)
     cls = getattr(module, CLASS_NAME)
-    estimator = cls(
-        node, loop_hz=args.hz, ir_throttled=args.ir_throttled, imu_throttled=args.imu_throttled
-    )
+    try:
+        estimator = cls(
+            node, loop_hz=args.hz, ir_throttled=args.ir_throttled, imu_throttled=args.imu_throttled
+        )
+    except NotImplementedError as exc:
+        raise unfinished(node, exc) from None
     return StudentService(node, estimator)

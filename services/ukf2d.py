@@ -29,6 +29,8 @@ ESTIMATOR_NAME = "ukf2d"
 DEFAULT_IR_VAR = 5e-4  # m², the simulator's default range noise
 DEFAULT_ACCEL_VAR = 0.05  # (m/s²)², process noise q: calibrated for 68 % coverage on the simulator
 INITIAL_VELOCITY_VAR = 0.1  # (m/s)², the drone may be moving when the filter starts
+IR_THROTTLED_HZ = 25.0  # --ir-throttled: range readings fused per second at most
+IMU_THROTTLED_HZ = 15.0  # --imu-throttled: IMU readings used per second at most
 
 
 def transition(x: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
@@ -146,26 +148,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ir-throttled",
         "--ir_throttled",
         action="store_true",
-        help="fuse at most 25 range readings a second",
+        help=f"fuse at most {IR_THROTTLED_HZ:g} range readings a second",
     )
     parser.add_argument(
         "--imu-throttled",
         "--imu_throttled",
         action="store_true",
-        help="use at most 15 IMU readings a second",
+        help=f"use at most {IMU_THROTTLED_HZ:g} IMU readings a second",
     )
-
-
-IR_THROTTLED_HZ = 25.0
-IMU_THROTTLED_HZ = 15.0
 
 
 def build(node: Node, args: argparse.Namespace) -> EstimatorService:
     """The ukf2d service on ``node``, configured from parsed flags."""
+    apply_throttles(node, args.ir_throttled, args.imu_throttled)
     return EstimatorService(
-        node,
-        ESTIMATOR_NAME,
-        Ukf2d(ir_var=args.ir_var, accel_var=args.accel_var),
-        ir_min_interval_s=1.0 / IR_THROTTLED_HZ if args.ir_throttled else 0.0,
-        imu_min_interval_s=1.0 / IMU_THROTTLED_HZ if args.imu_throttled else 0.0,
+        node, ESTIMATOR_NAME, Ukf2d(ir_var=args.ir_var, accel_var=args.accel_var)
     )
+
+
+def apply_throttles(node: Node, ir_throttled: bool, imu_throttled: bool) -> None:
+    """The handout's --ir_throttled / --imu_throttled: fewer readings into the filter."""
+    if ir_throttled:
+        node.throttle(node.keys.range, IR_THROTTLED_HZ)
+    if imu_throttled:
+        node.throttle(node.keys.imu, IMU_THROTTLED_HZ)

@@ -97,3 +97,28 @@ def test_wildcard_subscriptions_match_zenoh_semantics() -> None:
     node.subscribe_raw("pidrone/other/**", lambda k, p: got.append("wrong"))
     node.spin()
     assert got == [KEYS.range]
+
+
+def test_throttle_drops_messages_closer_than_the_interval() -> None:
+    node = ReplayNode([range_event(u) for u in range(0, 200_000, 10_000)])  # 100 Hz for 0.2 s
+    node.throttle(KEYS.range, 25.0)  # at most one every 40 ms
+    got: list[int] = []
+    node.subscribe(KEYS.range, range_t, lambda m: got.append(m.header.utime))
+    node.spin()
+    assert got == [0, 40_000, 80_000, 120_000, 160_000]
+    assert node.stats.throttled[KEYS.range] == 15
+
+
+def test_fatal_exceptions_stop_the_node() -> None:
+    node = ReplayNode([range_event(u) for u in (1, 2, 3)])
+    node.fatal_exceptions = (NotImplementedError,)
+    calls: list[int] = []
+
+    def unfinished(msg: range_t) -> None:
+        calls.append(msg.header.utime)
+        raise NotImplementedError("TODO")
+
+    node.subscribe(KEYS.range, range_t, unfinished)
+    node.spin()
+    assert calls == [1] and isinstance(node.fatal_error, NotImplementedError)
+    assert not node.ok()
