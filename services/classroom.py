@@ -163,19 +163,12 @@ def write_template(out_dir: Path, root: Path = REPO_ROOT, init_git: bool = True)
 
 
 def write_solution(out_dir: Path, root: Path = REPO_ROOT) -> Path:
-    """The complete reference repo: the stencil with every answer file from solutions/."""
+    """The complete reference repo: the stencil overlaid with solutions/ (answers, figures)."""
     _require_checkout(root)
     _fresh_dir(out_dir)
-    shutil.copytree(
-        root / "stencil",
-        out_dir,
-        dirs_exist_ok=True,
-        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
-    )
-    for source in _answer_files(root):
-        target = out_dir / source.relative_to(root / "solutions")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(source, target)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    shutil.copytree(root / "stencil", out_dir, dirs_exist_ok=True, ignore=ignore)
+    shutil.copytree(root / "solutions", out_dir, dirs_exist_ok=True, ignore=ignore)
     return out_dir
 
 

@@ -31,9 +31,9 @@ SERVICES: dict[str, tuple[str, str]] = {
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
 
-def setup_logging(verbose: bool = False) -> None:
+def setup_logging(verbose: bool = False, level: int = logging.INFO) -> None:
     logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO, format=LOG_FORMAT, datefmt="%H:%M:%S"
+        level=logging.DEBUG if verbose else level, format=LOG_FORMAT, datefmt="%H:%M:%S"
     )
 
 

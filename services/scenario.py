@@ -7,6 +7,7 @@ bit-identical estimates every time for the same log.
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 
 from rich.console import Console
@@ -14,11 +15,13 @@ from rich.console import Console
 from pidrone.interfaces import Keys, ReplayNode, encode
 from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
 from pidrone.interfaces.keys import default_drone_name, parse
-from pidrone.services import ema, simulator, ukf2d
+from pidrone.services import ema, simulator, student, ukf2d
 from pidrone.services.analytics import RunCollector
 from pidrone.services.report import plot_run, print_summary, write_summary
+from pidrone.services.runner import setup_logging
 
 REPLAYABLE = {"ukf2d": ukf2d, "ema": ema}
+STUDENT_ESTIMATOR = "ukf2d_student"  # the name the stencil publishes its state under
 
 
 def simulated_events(config: simulator.SimConfig, drone: str, start_utime: int = 0) -> list[Event]:
@@ -43,17 +46,31 @@ def simulate_main(args: argparse.Namespace) -> int:
 
 
 def replay_events(
-    events: list[Event], estimators: list[str], args: argparse.Namespace
+    events: list[Event],
+    estimators: list[str],
+    args: argparse.Namespace,
+    student_file: Path | None = None,
 ) -> tuple[ReplayNode, RunCollector]:
-    """Run ``estimators`` over ``events`` in virtual time; collect inputs and estimates.
+    """Run ``estimators`` (and a student's filter from ``student_file``) over ``events`` in
+    virtual time; collect inputs and estimates.
 
-    A recording of a live run already holds the estimates of the live estimators: those of the
-    estimators being re-run (and their analysis) are left out, so only the fresh ones count.
+    The student's ``start_loop()`` drives the clock, as it would live; the reference estimators
+    ride along on their callbacks. A recording of a live run already holds the estimates of the
+    live estimators: those of the estimators being re-run are left out, so only fresh ones count.
     """
-    events = [e for e in events if not _is_output_of(e[1], estimators)]
+    rerun = [*estimators, *([STUDENT_ESTIMATOR] if student_file else [])]
+    events = [e for e in events if not _is_output_of(e[1], rerun)]
     node = ReplayNode(events, name="replay")
     for name in estimators:
         REPLAYABLE[name].build(node, args)
+    if student_file is not None:
+        student_args = argparse.Namespace(
+            student=student_file,
+            hz=args.hz,
+            ir_throttled=args.ir_throttled,
+            imu_throttled=args.imu_throttled,
+        )
+        student.build(node, student_args).run()
     node.spin()
     collector = RunCollector()
     for utime, key, payload in events:
@@ -82,7 +99,8 @@ def replay_main(args: argparse.Namespace) -> int:
     if not events:
         err.print(f"[red]error:[/] {args.log} holds no events")
         return 2
-    node, collector = replay_events(events, args.estimators, args)
+    setup_logging(args.verbose, level=logging.WARNING)
+    node, collector = replay_events(events, args.estimators, args, args.student)
     summary = collector.summary()
     print_summary(summary)
     if node.stats.rejected:
@@ -94,7 +112,8 @@ def replay_main(args: argparse.Namespace) -> int:
         write_summary(summary, args.summary)
         Console().print(f"summary written to {args.summary}")
     if args.plot:
-        plot_run(collector, args.plot, title=f"Replay of {args.log.name}")
+        primary = STUDENT_ESTIMATOR if args.student else "ukf2d"
+        plot_run(collector, args.plot, primary=primary, title=f"Replay of {args.log.name}")
         Console().print(f"plot written to {args.plot}")
     return 0
 
@@ -119,5 +138,22 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the summary JSON here")
     parser.add_argument("--plot", type=Path, metavar="PNG", help="write a plot of the run here")
+    parser.add_argument(
+        "--student",
+        type=Path,
+        metavar="PATH",
+        help="also run a student's UKFStateEstimator2D from PATH (its start_loop drives the clock)",
+    )
+    parser.add_argument(
+        "--hz",
+        "-hz",
+        "--loop-hz",
+        "--loop_hz",
+        dest="hz",
+        type=float,
+        default=30.0,
+        help="the student filter's loop rate (default 30)",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="show every log line")
     ukf2d.add_arguments(parser)
     ema.add_arguments(parser)

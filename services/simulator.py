@@ -26,7 +26,8 @@ import numpy as np
 from pidrone.interfaces import Keys, Node, ground_truth_t, imu_t, range_t
 
 Kinematics = tuple[float, float, float]  # z (m), ż (m/s), z̈ (m/s²)
-PROFILES = ("hover", "up-down", "step", "takeoff-land", "ir-dropout")
+STATIONARY_Z = 0.3  # propped up on the bench, as for the handout's IR variance measurement
+PROFILES = ("hover", "up-down", "step", "takeoff-land", "ir-dropout", "stationary")
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,10 @@ def _hover(t: float) -> Kinematics:
     return 0.4, 0.0, 0.0
 
 
+def _stationary(t: float) -> Kinematics:
+    return STATIONARY_Z, 0.0, 0.0
+
+
 def _up_down(t: float) -> Kinematics:
     w = 2 * math.pi / 6.0
     return 0.4 + 0.2 * math.sin(w * t), 0.2 * w * math.cos(w * t), -0.2 * w * w * math.sin(w * t)
@@ -118,16 +123,18 @@ class Trajectory:
             "step": _step,
             "takeoff-land": _takeoff_land(config.duration),
             "ir-dropout": _up_down,
+            "stationary": _stationary,
         }
         self._base = base[config.profile]
         n = 4
         self._amp = rng.uniform(0.003, 0.008, n)
         self._omega = 2 * math.pi * rng.uniform(0.2, 1.5, n)
         self._phase = rng.uniform(0, 2 * math.pi, n)
+        self._drifts = config.profile != "stationary"
 
     def __call__(self, t: float) -> Kinematics:
         z, zd, zdd = self._base(t)
-        if z > 0.05:  # drift only when clear of the floor
+        if self._drifts and z > 0.05:  # drift only in flight, clear of the floor
             arg = self._omega * t + self._phase
             z += float(np.sum(self._amp * np.sin(arg)))
             zd += float(np.sum(self._amp * self._omega * np.cos(arg)))

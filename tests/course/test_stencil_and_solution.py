@@ -1,0 +1,120 @@
+"""The stencil runs before it is finished; the solution equals the reference UKF."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pidrone.interfaces import ReplayNode, decode, state_t
+from pidrone.services import classroom, simulator
+from pidrone.services.scenario import replay_events, simulated_events
+from pidrone.services.student import load_student_module
+
+ROOT = classroom.REPO_ROOT
+STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
+REFERENCE_ARGS = argparse.Namespace(
+    ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False, alpha=0.2
+)
+
+
+def replay_cli(*argv: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "pidrone.services.cli", "replay", *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+@pytest.fixture(scope="module")
+def scenario_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    log = tmp_path_factory.mktemp("scenario") / "s.lcmlog"
+    made = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pidrone.services.cli",
+            "simulate",
+            "--duration",
+            "5",
+            "--out",
+            str(log),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert made.returncode == 0, made.stderr
+    return log
+
+
+def test_bare_stencil_stops_politely_at_the_first_todo(scenario_log: Path) -> None:
+    result = replay_cli(str(scenario_log), "--student", str(ROOT / "stencil" / STUDENT_FILE))
+    assert result.returncode == 3
+    assert "unfinished TODO: TODO 1.3.3" in result.stderr
+    assert "student_state_estimator_ukf_2d.py:" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_stencil_with_r_filled_stops_at_the_next_todo(scenario_log: Path, tmp_path: Path) -> None:
+    student = tmp_path / "student.py"
+    text = (ROOT / "stencil" / STUDENT_FILE).read_text()
+    text = text.replace(
+        'raise NotImplementedError("TODO 1.3.3: set self.ukf.R")',
+        "self.ukf.R = np.array([[0.0005]])",
+    )
+    student.write_text(text)
+    result = replay_cli(str(scenario_log), "--student", str(student))
+    assert result.returncode == 3
+    assert "TODO: initialize in ir_data_callback" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_solution_equals_the_reference_ukf_within_1e_9() -> None:
+    events = simulated_events(simulator.SimConfig("up-down", 30.0, seed=2), "course")
+    module = load_student_module(ROOT / "solutions" / STUDENT_FILE)
+    node = ReplayNode(events)
+    module.UKFStateEstimator2D(node, loop_hz=30.0).start_loop()
+    mine = [decode(o.payload, state_t) for o in node.outputs]
+    reference, _ = replay_events(events, ["ukf2d"], REFERENCE_ARGS)
+    theirs = [decode(o.payload, state_t) for o in reference.outputs]
+    assert len(mine) == len(theirs) > 2000
+    for a, b in zip(mine, theirs, strict=True):
+        assert a.header.utime == b.header.utime
+        np.testing.assert_allclose(a.mean, b.mean, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(a.covariance, b.covariance, atol=1e-9, rtol=0)
+
+
+def test_solution_runs_through_the_replay_command(scenario_log: Path, tmp_path: Path) -> None:
+    summary = tmp_path / "s.json"
+    result = replay_cli(
+        str(scenario_log),
+        "--student",
+        str(ROOT / "solutions" / STUDENT_FILE),
+        "--summary",
+        str(summary),
+    )
+    assert result.returncode == 0, result.stderr
+    assert '"ukf2d_student"' in summary.read_text()
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex is not installed")
+@pytest.mark.parametrize("folder", ["stencil", "solutions"])
+def test_written_solutions_compile(folder: str, tmp_path: Path) -> None:
+    for path in (ROOT / folder).iterdir():
+        if path.suffix in (".tex", ".png"):
+            shutil.copy(path, tmp_path)
+    result = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "ukf2d_written_solutions.tex"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stdout[-2000:]
+    assert (tmp_path / "ukf2d_written_solutions.pdf").stat().st_size > 10_000
