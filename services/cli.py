@@ -23,6 +23,7 @@ examples:
   pidrone up --student --primary ukf2d --others simulator --ir_var 0.0005
   pidrone run ukf2d --ir-var 0.0005             # one service alone
   pidrone echo 'pidrone/*/state/ukf2d'
+  pidrone watch --plot run.png                  # live view beside `pidrone up`
   pidrone echo pidrone/$(hostname)/sensor/range --field range > ir_data.txt
   pidrone record 'pidrone/**' --out flight.lcmlog
   pidrone play flight.lcmlog --speed 2
@@ -59,7 +60,16 @@ def _service_runner(name: str, build: Callable) -> Callable[[argparse.Namespace]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from pidrone.services import classroom, demo, echo, launcher, recorder, runner, scenario
+    from pidrone.services import (
+        classroom,
+        demo,
+        echo,
+        launcher,
+        recorder,
+        runner,
+        scenario,
+        watch,
+    )
 
     parser = argparse.ArgumentParser(
         prog="pidrone", description=DESCRIPTION, epilog=EXAMPLES, formatter_class=_formatter
@@ -147,6 +157,17 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_arguments(p)
     runner.add_common_arguments(p)
     p.set_defaults(func=_service_runner("echo", echo.build))
+
+    p = _add(
+        sub,
+        "watch",
+        "live terminal view of a drone's estimators against truth",
+        watch.__doc__ or "",
+        "example: pidrone watch --plot run.png",
+    )
+    watch.add_arguments(p)
+    runner.add_common_arguments(p)
+    p.set_defaults(func=watch.watch_main)
 
     p = _add(
         sub,

@@ -9,64 +9,24 @@ view; at the end it prints RMSE and ±1σ coverage against ground truth, message
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import threading
 import time
 from pathlib import Path
 
-from rich.console import Console, Group
+from rich.console import Console
 from rich.live import Live
-from rich.table import Table
 
 from pidrone.interfaces.transport import options_from_args
 from pidrone.services import simulator
-from pidrone.services.analytics import RunCollector, Track
+from pidrone.services.analytics import RunCollector
 from pidrone.services.launcher import Launcher, ServiceProcess
 from pidrone.services.recorder import Recorder
-from pidrone.services.report import plot_run, print_summary, summary_table, write_summary
+from pidrone.services.report import plot_run, print_summary, write_summary
+from pidrone.services.watch import LiveView
 
 ESTIMATOR_SERVICES = ("ukf2d", "ema", "analytics")
 READY_TIMEOUT_S = 30.0
-
-
-class LiveView:
-    """What the terminal shows while the demo runs."""
-
-    def __init__(self, collector: RunCollector, lock: threading.Lock, duration: float) -> None:
-        self.collector = collector
-        self.lock = lock
-        self.duration = duration
-        self.started = time.monotonic()
-
-    @staticmethod
-    def _last(track: Track) -> str:
-        if not track.z:
-            return "–"
-        sigma = math.sqrt(track.var[-1]) if track.var[-1] > 0 else 0.0
-        return f"{track.z[-1]:.3f}" + (f" ± {sigma:.3f}" if sigma else "")
-
-    def render(self) -> Group:
-        with self.lock:
-            summary = self.collector.summary()
-            truth = f"{self.collector.truth.z[-1]:.3f}" if self.collector.truth.z else "–"
-            latest = Table(box=None, show_header=True)
-            latest.add_column("now (m)")
-            latest.add_column("truth")
-            latest.add_column("raw IR")
-            for name in self.collector.estimators:
-                latest.add_column(name)
-            latest.add_row(
-                "",
-                truth,
-                self._last(self.collector.ir_raw),
-                *(self._last(t) for t in self.collector.estimators.values()),
-            )
-        elapsed = time.monotonic() - self.started
-        done = min(1.0, elapsed / self.duration)
-        bar = "█" * int(30 * done) + "░" * (30 - int(30 * done))
-        header = f"[bold]pidrone demo[/]  {bar} {elapsed:5.1f} / {self.duration:g} s"
-        return Group(header, latest, summary_table(summary))
 
 
 def _wait_ready(node: object, launcher: Launcher, names: tuple[str, ...], drone: str) -> bool:
@@ -135,7 +95,7 @@ def demo_main(args: argparse.Namespace) -> int:
             return 1
         console.print(f"running the [bold]{args.profile}[/] profile for {args.duration:g} s ...")
         launcher.start(["simulator"])
-        view = LiveView(collector, lock, args.duration)
+        view = LiveView(collector, lock, args.duration, title="pidrone demo")
         deadline = time.monotonic() + args.duration + READY_TIMEOUT_S
         with Live(
             view.render(), console=console, refresh_per_second=4, transient=True, auto_refresh=False

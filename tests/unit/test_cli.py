@@ -28,7 +28,8 @@ def pidrone(*argv: str, cwd: Path | None = None) -> subprocess.CompletedProcess[
 @pytest.mark.parametrize(
     "argv",
     [[], ["demo"], ["simulate"], ["replay"], ["up"], ["record"], ["play"], ["echo"], ["run"]]
-    + [["run", name] for name in SERVICES],
+    + [["run", name] for name in SERVICES]
+    + [["watch"], ["classroom"]],
 )
 def test_every_command_has_help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exit_info:
