@@ -30,6 +30,7 @@ MESSAGE_TYPES: tuple[type, ...] = (
     lcmtypes.state_t,
     lcmtypes.ukf_stats_t,
 )
+_MESSAGE_TYPE_SET = frozenset(MESSAGE_TYPES)
 
 
 @functools.cache
@@ -67,7 +68,7 @@ def identify(payload: bytes) -> type | None:
 
 def encode(msg: Any) -> bytes:
     """Encode an LCM message; raises ``TypeError`` for anything that is not one of ours."""
-    if type(msg) not in _by_fingerprint().values():
+    if type(msg) not in _MESSAGE_TYPE_SET:
         raise TypeError(f"not a pidrone LCM message: {type(msg).__name__}")
     return msg.encode()
 

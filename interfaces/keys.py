@@ -17,6 +17,7 @@ import os
 import re
 import socket
 from dataclasses import dataclass
+from functools import cached_property
 
 from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 
@@ -40,7 +41,7 @@ def default_drone_name() -> str:
 
 @dataclass(frozen=True)
 class Keys:
-    """All keys of one drone (or of every drone, with ``Keys(ANY)``)."""
+    """All keys of one drone (or of every drone, with ``Keys(ANY)``); computed once each."""
 
     drone: str
 
@@ -48,19 +49,19 @@ class Keys:
         if self.drone != ANY and sanitize_chunk(self.drone) != self.drone:
             raise ValueError(f"drone name {self.drone!r} is not a safe key chunk")
 
-    @property
+    @cached_property
     def prefix(self) -> str:
         return f"{ROOT}/{self.drone}"
 
-    @property
+    @cached_property
     def range(self) -> str:
         return f"{self.prefix}/sensor/range"
 
-    @property
+    @cached_property
     def imu(self) -> str:
         return f"{self.prefix}/sensor/imu"
 
-    @property
+    @cached_property
     def truth(self) -> str:
         return f"{self.prefix}/truth/state"
 
@@ -73,7 +74,7 @@ class Keys:
     def alive(self, service: str = ANY) -> str:
         return f"{self.prefix}/alive/{service}"
 
-    @property
+    @cached_property
     def everything(self) -> str:
         return f"{self.prefix}/**"
 

@@ -73,6 +73,8 @@ class Publisher(Generic[M]):
     """Publishes one message type on one key; ``publish`` refuses any other type."""
 
     def __init__(self, node: Node, key: str, msg_type: type[M]) -> None:
+        if msg_type not in codec.MESSAGE_TYPES:
+            raise TypeError(f"not a pidrone message type: {msg_type!r}")
         self.node = node
         self.key = key
         self.msg_type = msg_type
@@ -83,7 +85,7 @@ class Publisher(Generic[M]):
                 f"publisher on {self.key!r} sends {self.msg_type.__name__}, "
                 f"got {type(msg).__name__}"
             )
-        self.node._put(self.key, codec.encode(msg))
+        self.node._put(self.key, msg.encode())  # type: ignore[attr-defined]
         self.node.stats.published[self.key] += 1
 
 

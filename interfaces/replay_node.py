@@ -16,7 +16,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import zenoh
 
@@ -24,8 +24,10 @@ from pidrone.interfaces.keys import parse
 from pidrone.interfaces.node import Node, Rate, RawCallback
 
 
-@dataclass(frozen=True)
-class Output:
+class Output(NamedTuple):
+    """One published message: a tuple of atoms, which the garbage collector soon stops
+    tracking (a long replay keeps thousands of them)."""
+
     utime: int
     key: str
     payload: bytes
@@ -124,8 +126,9 @@ class ReplayNode(Node):
     def _put(self, key: str, payload: bytes) -> None:
         utime = round(self._now_us)
         self.outputs.append(Output(utime, key, payload))
-        heapq.heappush(self._queue, (utime, self._order, key, payload))
-        self._order += 1
+        if self._route(key):  # only queued when a local subscriber wants it
+            heapq.heappush(self._queue, (utime, self._order, key, payload))
+            self._order += 1
 
     def outputs_on(self, key: str) -> list[Output]:
         return [o for o in self.outputs if o.key == key]

@@ -30,15 +30,23 @@ def finite(*values: float) -> bool:
 
 
 def make_state(utime: int, seq: int, estimator: str, mean: np.ndarray, cov: np.ndarray) -> state_t:
+    """A ``state_t`` of an n-D estimate; ``cov`` must be (n, n)."""
     msg = state_t()
     msg.header.utime = int(utime)
     msg.header.seq = int(seq) & 0x7FFFFFFF
     msg.header.frame_id = "world_z_up"
     msg.estimator = estimator
     msg.n = len(mean)
-    msg.mean = [float(v) for v in mean]
-    msg.covariance = [[float(v) for v in row] for row in np.asarray(cov).reshape(msg.n, msg.n)]
+    msg.mean = np.asarray(mean, dtype=float).ravel().tolist()
+    msg.covariance = np.asarray(cov, dtype=float).reshape(msg.n, msg.n).tolist()
     return msg
+
+
+def state_is_finite(msg: state_t) -> bool:
+    """No NaN or inf anywhere in the mean or the covariance."""
+    return all(map(math.isfinite, msg.mean)) and all(
+        math.isfinite(v) for row in msg.covariance for v in row
+    )
 
 
 class AltitudeEstimator(ABC):
@@ -178,16 +186,16 @@ class EstimatorService:
         return utime
 
     def _publish(self) -> None:
-        mean, cov = self.filter.estimate()
         utime = self.filter.last_utime
         if utime is None:
             return
-        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        msg = make_state(utime, self._seq, self.name, *self.filter.estimate())
+        if not state_is_finite(msg):
             self.log.error(
                 "%s produced a non-finite estimate: not published; starting over", self.name
             )
             self.filter.reset()
             return
-        self.pub.publish(make_state(utime, self._seq, self.name, mean, cov))
+        self.pub.publish(msg)
         self._seq += 1
         self.published += 1

@@ -125,7 +125,7 @@ class Ukf2d(AltitudeEstimator):
         return True
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.ukf.x.copy(), self.ukf.P.copy()
+        return self.ukf.x, self.ukf.P  # read-only views: make_state copies them
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
