@@ -142,6 +142,12 @@ class Node(ABC):
 
         return self._subscribe_raw(key, deliver)
 
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """Put already-encoded bytes on ``key`` (the player republishing a log)."""
+        self._declare_publisher(key)
+        self._put(key, payload)
+        self.stats.published[key] += 1
+
     def subscribe_raw(self, key: str, callback: RawCallback) -> object:
         """Call ``callback(key, payload)`` with undecoded bytes (recorder, echo)."""
 

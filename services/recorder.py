@@ -87,7 +87,7 @@ class Player:
                     break
             if not self.node.ok():
                 break
-            self.node._put(key, payload)
+            self.node.publish_raw(key, payload)
             self.published += 1
         self.node.log.info("played %d of %d events", self.published, len(self.events))
 
