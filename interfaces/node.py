@@ -129,7 +129,7 @@ class Node(ABC):
         wildcards). Bad payloads are logged and counted, never passed on."""
 
         def deliver(concrete_key: str, payload: bytes) -> None:
-            if self._throttled(concrete_key):
+            if self._throttle_us and self._throttled(concrete_key):
                 return
             try:
                 msg = codec.decode(payload, msg_type, concrete_key)

@@ -25,10 +25,6 @@ RESTART_BACKWARDS_S = 1.0
 MAX_GAP_S = 2.0
 
 
-def finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
 def make_state(utime: int, seq: int, estimator: str, mean: np.ndarray, cov: np.ndarray) -> state_t:
     """A ``state_t`` of an n-D estimate; ``cov`` must be (n, n)."""
     msg = state_t()
@@ -117,7 +113,7 @@ class EstimatorService:
     # -- message handlers (Zenoh threads) ----------------------------------------------------
     def _on_range_msg(self, msg: range_t) -> None:
         key = self.node.keys.range
-        if not finite(msg.range, float(msg.header.utime)):
+        if not math.isfinite(msg.range):  # header times are LCM int64: always finite
             self.node.warn.warning(
                 f"nan:{key}", f"ignored a non-finite range on {key!r}: {msg.range}"
             )
@@ -134,7 +130,7 @@ class EstimatorService:
     def _on_imu_msg(self, msg: imu_t) -> None:
         key = self.node.keys.imu
         accel_z = msg.linear_acceleration[2]
-        if not finite(accel_z, float(msg.header.utime)):
+        if not math.isfinite(accel_z):
             self.node.warn.warning(f"nan:{key}", f"ignored a non-finite acceleration on {key!r}")
             return
         self._handle("imu", key, msg.header.utime, msg.header.seq, float(accel_z))
