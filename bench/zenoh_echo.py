@@ -1,0 +1,52 @@
+"""A bare Zenoh echo: every sample on ``--ping`` is put back, unchanged, on ``--pong``.
+
+It is the transport baseline of the benchmarks: the same machine, the same kind of session
+(a peer listening on the rendezvous, as the first pidrone process does) and a Python callback,
+but no decoding, filtering or encoding. It stops on SIGINT/SIGTERM or after ``--max-seconds``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+import zenoh
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--rendezvous", required=True, metavar="ENDPOINT")
+    parser.add_argument("--ping", required=True, metavar="KEY")
+    parser.add_argument("--pong", required=True, metavar="KEY")
+    parser.add_argument("--max-seconds", type=float, default=120.0, metavar="S")
+    args = parser.parse_args()
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    zenoh.init_log_from_env_or("error")
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", f'["{args.rendezvous}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    try:
+        publisher = session.declare_publisher(args.pong)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            publisher.put(sample.payload)
+
+        subscriber = session.declare_subscriber(args.ping, on_sample)
+        print("echo ready", flush=True)
+        stop.wait(args.max_seconds)
+        subscriber.undeclare()
+        publisher.undeclare()
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
