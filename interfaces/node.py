@@ -198,6 +198,22 @@ class Node(ABC):
         """Whether anyone listens on ``key`` (a declared publisher's key). Replay: always."""
         return True
 
+    def wait_for_subscribers(self, keys: list[str], timeout: float = 3.0) -> list[str]:
+        """Declare publishers on ``keys`` and wait up to ``timeout`` s until each is matched by
+        a subscriber, so the first messages are not lost; log and return those still alone."""
+        for key in keys:
+            self._declare_publisher(key)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.ok():
+            if all(self.has_subscribers(key) for key in keys):
+                self.wait(0.2)  # routes to every subscriber settle shortly after the first
+                return []
+            self.wait(0.05)
+        alone = [key for key in keys if not self.has_subscribers(key)]
+        if alone:
+            self.log.info("no subscribers yet on %s: publishing anyway", ", ".join(alone))
+        return alone
+
     def wait(self, seconds: float) -> bool:
         """Sleep up to ``seconds``; return True early when the node is shut down."""
         return self._shutdown.wait(seconds)

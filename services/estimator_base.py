@@ -65,7 +65,7 @@ class AltitudeEstimator(ABC):
 
     @abstractmethod
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """(mean, covariance) now."""
+        """(mean, covariance) now; they may be the filter's own arrays: never modify them."""
 
     @property
     @abstractmethod

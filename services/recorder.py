@@ -78,6 +78,7 @@ class Player:
         if not self.events:
             self.node.log.warning("the log holds no events")
             return
+        self.node.wait_for_subscribers(sorted({key for _, key, _ in self.events}), timeout=2.0)
         first = self.events[0][0]
         start = time.monotonic()
         for utime, key, payload in self.events:

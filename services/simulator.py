@@ -216,20 +216,8 @@ class SimulatorService:
         }
         self.published = 0
 
-    def wait_for_listeners(self, timeout: float = 3.0) -> None:
-        """Give subscribers a moment to be matched, so the first readings are not lost."""
-        deadline = self.node.now() + timeout
-        while self.node.now() < deadline and self.node.ok():
-            if all(self.node.has_subscribers(key) for key in self.publishers):
-                self.node.wait(0.2)  # routes to every subscriber settle shortly after
-                return
-            self.node.wait(0.05)
-        silent = [key for key in self.publishers if not self.node.has_subscribers(key)]
-        if silent:
-            self.node.log.info("no subscribers yet on %s: publishing anyway", ", ".join(silent))
-
     def run(self) -> None:
-        self.wait_for_listeners()
+        self.node.wait_for_subscribers(list(self.publishers))
         start = self.node.now()
         start_utime = round(start * 1e6)
         for utime, key, msg in generate(self.config, self.node.keys, start_utime):

@@ -125,7 +125,7 @@ class Ukf2d(AltitudeEstimator):
         return True
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.ukf.x, self.ukf.P  # read-only views: make_state copies them
+        return self.ukf.x, self.ukf.P  # the filter's own arrays: the caller copies them
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
