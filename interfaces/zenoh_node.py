@@ -1,7 +1,12 @@
 """The Zenoh backend of the Node runtime: a real session, wall-clock time.
 
-Callbacks run on Zenoh's own threads (which is why the handout's ``in_callback`` flag exists);
-keep them short. Closing undeclares subscribers and publishers before the session, which is
+Callbacks run directly on the thread of Zenoh that receives the sample (``indirect=False``):
+zenoh-python's default gives every subscription a thread of its own, which let an IMU reading
+overtake the range reading published just before it. Now messages that come over one
+connection are handled one at a time, in the order they were sent; messages from different
+processes (a range driver and an IMU bridge) can still arrive concurrently, which is why the
+handout's ``in_callback`` flag exists. Keep callbacks short: a slow one holds up that connection
+for this process. Closing undeclares subscribers and publishers before the session, which is
 what lets a service exit promptly on SIGINT.
 """
 
@@ -51,6 +56,9 @@ class ZenohNode(Node):
         self._subscribers: list[zenoh.Subscriber] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
+        # Held across each put: zenoh refuses to undeclare a publisher while another thread is
+        # inside its put() ("RuntimeError: Already borrowed"), so close() waits for it.
+        self._put_lock = threading.Lock()
         self._closed = False
         self._token = self.session.liveliness().declare_token(self.keys.alive(name))
 
@@ -64,7 +72,9 @@ class ZenohNode(Node):
         def on_sample(sample: zenoh.Sample) -> None:
             deliver(str(sample.key_expr), sample.payload.to_bytes())
 
-        sub = self.session.declare_subscriber(key, on_sample)
+        sub = self.session.declare_subscriber(
+            key, zenoh.handlers.Callback(on_sample, indirect=False)
+        )
         with self._lock:
             self._subscribers.append(sub)
         return sub
@@ -75,13 +85,14 @@ class ZenohNode(Node):
                 self._publishers[key] = self.session.declare_publisher(key)
 
     def _put(self, key: str, payload: bytes) -> None:
-        if self._closed:
-            return
-        publisher = self._publishers.get(key)
-        if publisher is None:
-            self._declare_publisher(key)
-            publisher = self._publishers[key]
-        publisher.put(payload)
+        with self._put_lock:
+            if self._closed:
+                return
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                self._declare_publisher(key)
+                publisher = self._publishers[key]
+            publisher.put(payload)
 
     def has_subscribers(self, key: str) -> bool:
         publisher = self._publishers.get(key)
@@ -94,7 +105,7 @@ class ZenohNode(Node):
 
     def close(self) -> None:
         self.shutdown()
-        with self._lock:
+        with self._put_lock, self._lock:
             if self._closed:
                 return
             self._closed = True

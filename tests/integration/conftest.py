@@ -1,0 +1,85 @@
+"""Fixtures for the integration suite: real services in separate processes, real Zenoh sessions.
+
+Every test gets its own rendezvous port (``$PIDRONE_RENDEZVOUS`` in its subprocesses) and its
+own drone name, so tests never see each other, nor a ``pidrone`` running on the default port
+7447. Whatever a test leaves running is killed (with its process group) at teardown.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from pidrone.interfaces import Keys
+
+from .support import Bus, Processes, free_port
+
+
+@pytest.fixture
+def port() -> int:
+    """A free loopback TCP port: this test's rendezvous."""
+    return free_port()
+
+
+@pytest.fixture
+def endpoint(port: int) -> str:
+    """This test's rendezvous endpoint."""
+    return f"tcp/127.0.0.1:{port}"
+
+
+@pytest.fixture
+def drone(request: pytest.FixtureRequest) -> str:
+    """A drone name no other test uses (a safe key chunk)."""
+    base = re.sub(r"[^A-Za-z0-9_]", "_", request.node.name)[:40]
+    return f"it_{base}_{uuid.uuid4().hex[:6]}"
+
+
+@pytest.fixture
+def keys(drone: str) -> Keys:
+    return Keys(drone)
+
+
+@pytest.fixture
+def env(endpoint: str, drone: str) -> dict[str, str]:
+    """The environment of every subprocess of this test."""
+    result = dict(os.environ)
+    result.update(
+        PIDRONE_RENDEZVOUS=endpoint,
+        PIDRONE_DRONE=drone,
+        PYTHONUNBUFFERED="1",
+        MPLBACKEND="Agg",
+    )
+    return result
+
+
+@pytest.fixture
+def procs(tmp_path: Path, env: dict[str, str], drone: str) -> Iterator[Processes]:
+    """Start subprocesses (``procs.service``, ``procs.cli``); leftovers are killed."""
+    processes = Processes(tmp_path / "procs", env, drone)
+    try:
+        yield processes
+    finally:
+        processes.cleanup()
+
+
+@pytest.fixture
+def open_bus(endpoint: str) -> Iterator[Callable[[], Bus]]:
+    """Open plain Zenoh sessions on this test's endpoint; call it once a service listens there
+    (a peer retries a refused connect only after a back-off)."""
+    buses: list[Bus] = []
+
+    def factory() -> Bus:
+        bus = Bus(endpoint)
+        buses.append(bus)
+        return bus
+
+    try:
+        yield factory
+    finally:
+        for bus in buses:
+            bus.close()
