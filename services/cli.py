@@ -169,6 +169,18 @@ def build_parser() -> argparse.ArgumentParser:
     runner.add_common_arguments(p)
     p.set_defaults(func=watch.watch_main)
 
+    from pidrone.grader import cli as grader_cli
+
+    p = _add(
+        sub,
+        "grade",
+        "grade a student's filter: scores, feedback report, Gradescope results",
+        grader_cli.__doc__ or "",
+        "example: pidrone grade ../student-repo --results results.json --report-dir feedback",
+    )
+    grader_cli.add_arguments(p)
+    p.set_defaults(func=grader_cli.grade_main)
+
     p = _add(
         sub,
         "classroom",

@@ -1,0 +1,819 @@
+"""The checks: each turns what the student's code returned (raw numbers from the sandbox) into
+a score and feedback that names the cause. Expected values come from the reference model in
+``pidrone.services.ukf2d`` and are computed here, in the parent, never in the sandbox.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pidrone.grader.results import CheckResult
+from pidrone.services import ukf2d
+
+TOL = 1e-7
+# A plausible IR/ToF range variance: σ between 1 mm and about 6 cm.
+PLAUSIBLE_R = (1e-6, 4e-3)
+
+HANDOUT = {
+    "transition": "handout: State Transition Function (Written Section 1.2.2)",
+    "measurement": "handout: Measurement Function (Written Section 1.3.2)",
+    "initialization": "handout: Process Noise and Measurement Covariance Matrices; Initialize "
+    "the Filter",
+    "async": "handout: Asynchronous Inputs",
+    "scenarios": "handout: Tune and Test the Filter",
+}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What the parent knows of one sandboxed task: its status and result (see sandbox)."""
+
+    status: str
+    result: Any
+    detail: str = ""
+
+
+def blocked(check: CheckResult, outcome: Outcome) -> bool:
+    """Say why a task gave nothing to check, and return True when that is the case."""
+    if outcome.status == "ok" and isinstance(outcome.result, dict):
+        return False
+    check.say(explain_failure(outcome))
+    return True
+
+
+def unfinished(error: str) -> str | None:
+    """The TODO an error comes from, when it is the stencil's NotImplementedError."""
+    if "NotImplementedError" not in error:
+        return None
+    return error.split("NotImplementedError:", 1)[-1].strip()
+
+
+def explain_failure(outcome: Outcome) -> str:
+    detail = outcome.detail.strip()
+    todo = unfinished(detail)
+    if todo:
+        return f"Your code stops at an unfinished TODO: {todo}. Fill it in first."
+    messages = {
+        "timeout": "Your code did not finish within the time limit (an endless loop, or a "
+        "wait that never ends?).",
+        "cpu": "Your code used more CPU time than allowed (an endless loop?).",
+        "memory": "Your code used more memory than allowed.",
+        "crashed": "Your code crashed the Python process (killed by a signal).",
+        "exited": "Your code ended the process (sys.exit or os._exit) before it returned.",
+        "bad_result": "Your code's process returned no readable result.",
+        "error": "Your code raised an exception",
+    }
+    text = messages.get(outcome.status, f"The check could not run ({outcome.status}).")
+    return f"{text}: {detail}" if detail else text
+
+
+def _close(a: Iterable[float], b: Iterable[float], tol: float = TOL) -> bool:
+    a, b = np.asarray(list(a), dtype=float), np.asarray(list(b), dtype=float)
+    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= tol * (1.0 + np.abs(b))))
+
+
+# -- transition function ------------------------------------------------------------------
+TRANSITION_STATES = ([0.0, 0.0], [0.4, 0.0], [0.4, 0.5], [1.2, -0.8])
+TRANSITION_INPUTS = ([0.0], [2.0], [-1.5])
+TRANSITION_DTS = (0.0, 0.01, 0.035, 0.2, 1.0)
+
+
+def transition_cases() -> list[dict]:
+    return [
+        {"x": x, "dt": dt, "u": u}
+        for dt in TRANSITION_DTS
+        for x in TRANSITION_STATES
+        for u in TRANSITION_INPUTS
+    ]
+
+
+def handout_form(x: list[float], dt: float, u: list[float]) -> list[float]:
+    """The simplified kinematics some handouts use: u·dt on velocity, nothing on position."""
+    return [x[0] + x[1] * dt, x[1] + u[0] * dt]
+
+
+def _fit(cases: list[dict], outputs: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Least-squares coefficients of each output on [z, ż, u, 1], and the worst residual."""
+    a = np.array([[c["x"][0], c["x"][1], c["u"][0], 1.0] for c in cases])
+    y = np.array(outputs)
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    residual = float(np.max(np.abs(a @ coef - y))) if len(y) else 0.0
+    return coef.T, residual
+
+
+def _near(value: float, target: float) -> bool:
+    return abs(value - target) <= 1e-6 * (1.0 + abs(target))
+
+
+def diagnose_transition(dt: float, coef: np.ndarray, residual: float) -> list[str]:
+    """Name what differs from x' = [z + ż·dt + ½·u·dt², ż + u·dt] at one dt."""
+    (z_z, z_v, z_u, z_c), (v_z, v_v, v_u, v_c) = coef
+    says = []
+    if residual > 1e-6:
+        says.append("the output is not linear in x and u: look for squared or stray terms")
+    if not _near(z_z, 1.0):
+        says.append(f"the new position does not carry the old one over (z is scaled by {z_z:.3g})")
+    if not _near(z_v, dt):
+        if _near(z_v, 0.0):
+            says.append("the position ignores the velocity: it needs + ż·dt")
+        elif _near(z_v, -dt):
+            says.append("ż·dt enters the position with the wrong sign")
+        elif _near(z_v, 1.0):
+            says.append("the velocity is added to the position without multiplying by dt")
+        else:
+            says.append(f"the position gains {z_v:.4g}·ż instead of ż·dt = {dt:g}·ż")
+    if not (_near(z_u, 0.5 * dt * dt) or _near(z_u, 0.0)):
+        if _near(z_u, dt * dt):
+            says.append("the ½ of ½·u·dt² is missing")
+        elif _near(z_u, -0.5 * dt * dt):
+            says.append("½·u·dt² enters the position with the wrong sign")
+        elif _near(z_u, dt):
+            says.append("the position gets u·dt; the kinematics give ½·u·dt²")
+        else:
+            says.append(f"the position gains {z_u:.4g}·u instead of ½·u·dt²")
+    if not _near(v_z, 0.0):
+        says.append("the new velocity depends on the altitude z; it should not")
+    if not _near(v_v, 1.0):
+        if _near(v_v, 0.0):
+            says.append("the velocity is not carried over (ż' should start from ż)")
+        else:
+            says.append(f"the velocity is scaled by {v_v:.3g} instead of carried over")
+    if not _near(v_u, dt):
+        if _near(v_u, 0.0):
+            says.append("the velocity ignores the control input: it needs + u·dt")
+        elif _near(v_u, -dt):
+            says.append("the control input enters with the wrong sign (u is up-positive)")
+        elif _near(v_u, 1.0):
+            says.append("u is added to the velocity without multiplying by dt")
+        else:
+            says.append(f"the velocity gains {v_u:.4g}·u instead of u·dt = {dt:g}·u")
+    for name, c in (("position", z_c), ("velocity", v_c)):
+        if not _near(c, 0.0):
+            gravity = (
+                " (gravity? the IMU acceleration already has it removed)"
+                if any(_near(abs(c), g * k) for g in (9.81, 9.8) for k in (dt, 0.5 * dt * dt))
+                else ""
+            )
+            says.append(f"the {name} has a constant {c:+.4g} added{gravity}")
+    return says
+
+
+def check_transition(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
+    check = CheckResult("Transition function", max_score, hint=HANDOUT["transition"])
+    if blocked(check, outcome):
+        return check
+    cases = transition_cases()
+    results = outcome.result.get("outputs", [])
+    if len(results) != len(cases):
+        check.say("The transition check returned an unexpected number of results.")
+        return check
+    errors = [r["error"] for r in results if "error" in r]
+    if errors:
+        check.say(
+            f"state_transition_function raised on {len(errors)} of {len(cases)} inputs, "
+            f"e.g. {errors[0]}."
+        )
+        if any("index" in e.lower() for e in errors):
+            check.say(
+                "FilterPy passes x as a 1-D array of shape (2,) and u of shape (1,): "
+                "index them as x[0], x[1], u[0]."
+            )
+        return check
+    shapes = {tuple(r["ok"]["shape"]) for r in results}
+    values = [np.asarray(r["ok"]["values"], dtype=float) for r in results]
+    if any(v.size != 2 for v in values):
+        check.say(
+            f"state_transition_function must return 2 numbers [z, ż]; it returned "
+            f"arrays of shape {sorted(shapes)}."
+        )
+        return check
+    exact = all(
+        _close(v, ukf2d.transition(np.array(c["x"]), c["dt"], np.array(c["u"])))
+        for v, c in zip(values, cases, strict=True)
+    )
+    simple = all(
+        _close(v, handout_form(c["x"], c["dt"], c["u"])) for v, c in zip(values, cases, strict=True)
+    )
+    if exact or simple:
+        check.score = max_score
+        check.say(
+            "Correct: the exact constant-acceleration kinematics, "
+            "z' = z + ż·dt + ½·u·dt², ż' = ż + u·dt."
+            if exact
+            else "Correct, in the simplified form z' = z + ż·dt, ż' = ż + u·dt (the handout's "
+            "u·dt on velocity). The exact kinematics add ½·u·dt² to the position."
+        )
+        if shapes != {(2,)}:
+            check.score = max_score * 0.75
+            check.say(
+                f"But it returns shape {sorted(shapes)[0]}: FilterPy expects a 1-D array "
+                "of shape (2,), the shape of x (return e.g. F @ x + B @ u with B of "
+                "shape (2, 1))."
+            )
+        return check
+    zero_dt = [(c, v) for c, v in zip(cases, values, strict=True) if c["dt"] == 0.0]
+    if any(not _close(v, c["x"]) for c, v in zero_dt):
+        check.say("With dt = 0 the state must not change, but yours does.")
+    seen: list[str] = []
+    for dt in TRANSITION_DTS[1:]:
+        subset = [(c, v) for c, v in zip(cases, values, strict=True) if c["dt"] == dt]
+        coef, residual = _fit([c for c, _ in subset], [v for _, v in subset])
+        for text in diagnose_transition(dt, coef, residual):
+            if text not in seen:
+                seen.append(text)
+                check.say(f"At dt = {dt:g} s: {text}.")
+    if not seen:
+        check.say(
+            "The outputs differ from x' = F x + B u (F = [[1, dt], [0, 1]], "
+            "B = [½dt², dt]) in a way not linear per dt."
+        )
+    example = cases[len(cases) // 2 + 2]
+    got = values[len(cases) // 2 + 2]
+    want = ukf2d.transition(np.array(example["x"]), example["dt"], np.array(example["u"]))
+    check.say(
+        f"Example: x = {example['x']}, dt = {example['dt']}, u = {example['u']} gave "
+        f"{np.round(got, 6).tolist()}; expected {np.round(want, 6).tolist()}."
+    )
+    return check
+
+
+# -- measurement function ------------------------------------------------------------------
+MEASUREMENT_STATES = ([0.0, 0.0], [0.35, 0.0], [0.35, 0.8], [1.1, -0.6])
+
+
+def check_measurement(outcome: Outcome, max_score: float = 10.0) -> CheckResult:
+    check = CheckResult("Measurement function", max_score, hint=HANDOUT["measurement"])
+    if blocked(check, outcome):
+        return check
+    results = outcome.result.get("outputs", [])
+    errors = [r["error"] for r in results if "error" in r]
+    if errors and unfinished(errors[0]):
+        check.say(f"Not written yet: {unfinished(errors[0])}.")
+        return check
+    if errors or len(results) != len(MEASUREMENT_STATES):
+        check.say(f"measurement_function raised: {errors[0] if errors else 'no result'}.")
+        return check
+    shapes = {tuple(r["ok"]["shape"]) for r in results}
+    values = [np.asarray(r["ok"]["values"], dtype=float) for r in results]
+    states = [np.array(s) for s in MEASUREMENT_STATES]
+    if all(v.size == 1 for v in values):
+        flat = np.array([v[0] for v in values])
+        if np.allclose(flat, [s[0] for s in states], atol=TOL):
+            check.score = max_score
+            check.say("Correct: h(x) = H x with H = [1, 0], the range sees the altitude.")
+            if shapes != {(1,)}:
+                check.score = max_score * 0.5
+                shape = sorted(shapes)[0]
+                check.say(
+                    f"But it returns shape {shape}; return a 1-D array of shape (1,) "
+                    "like the measurement vector"
+                    + (
+                        ": a (1, 1) result makes FilterPy turn x into a (2, 2) array."
+                        if shape == (1, 1)
+                        else "."
+                    )
+                )
+            return check
+        if np.allclose(flat, [s[1] for s in states], atol=TOL):
+            check.say(
+                "It returns the velocity ż: H should pick the altitude, H = [1, 0], not [0, 1]."
+            )
+        else:
+            a = np.array([[s[0], s[1], 1.0] for s in states])
+            coef, *_ = np.linalg.lstsq(a, flat, rcond=None)
+            check.say(
+                f"It returns {coef[0]:.3g}·z + {coef[1]:.3g}·ż + {coef[2]:.3g}; the "
+                "range sensor measures the altitude: h(x) = [z]."
+            )
+        return check
+    if all(v.size == 2 for v in values):
+        check.say(
+            "It returns the whole state (2 values): the measurement is one range, "
+            "so h(x) = H x with H = [1, 0] is 1-D of shape (1,)."
+        )
+    else:
+        check.say(f"It returns shapes {sorted(shapes)}; expected (1,).")
+    return check
+
+
+# -- initialization ------------------------------------------------------------------------
+FIRST_RANGE = {"utime": 2_000_000, "range": 0.42}
+
+
+def _array(item: Any) -> np.ndarray | None:
+    if not isinstance(item, dict) or "values" not in item:
+        return None
+    return np.asarray(item["values"], dtype=float).reshape(item["shape"])
+
+
+def check_initialization(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
+    check = CheckResult("Initialization", max_score, hint=HANDOUT["initialization"])
+    if blocked(check, outcome):
+        return check
+    raw = outcome.result
+    before, after = raw["before"], raw["after"]
+    points = {"dims": 2, "Q": 3, "R": 4, "x": 4, "P": 4, "time": 3}
+    scale = max_score / sum(points.values())
+    got = 0.0
+    if before["dim_x"] == 2 and before["dim_z"] == 1:
+        got += points["dims"]
+    else:
+        check.say(
+            f"The UKF has dim_x = {before['dim_x']}, dim_z = {before['dim_z']}; "
+            "the state [z, ż] has 2 entries and the measurement [range] 1."
+        )
+    q = _array(before["Q"])
+    if q is None or q.shape != (2, 2):
+        check.say(f"Q must be a 2×2 matrix; it is {None if q is None else q.shape}.")
+    elif not np.allclose(q, q.T) or np.min(np.linalg.eigvalsh((q + q.T) / 2)) < -1e-12:
+        check.say("Q must be symmetric positive semi-definite.")
+    elif not np.any(q):
+        check.say(
+            "Q is all zeros: the filter then trusts its model completely and stops "
+            "listening to the sensor; keep the given process noise."
+        )
+    else:
+        got += points["Q"]
+    r_before = _array(before["R"])
+    r = _array(after["R"]) if _array(after["R"]) is not None else r_before
+    r_value = float(r.ravel()[0]) if r is not None and r.size == 1 else None
+    if r is None or r.shape != (1, 1):
+        check.say(
+            f"R must be a 1×1 matrix (the IR variance); it is {None if r is None else r.shape}."
+        )
+    elif not r_value > 0:
+        check.say(f"R = {r_value:g}: a variance must be positive.")
+    elif not PLAUSIBLE_R[0] <= r_value <= PLAUSIBLE_R[1]:
+        if PLAUSIBLE_R[0] <= r_value**2 <= PLAUSIBLE_R[1]:
+            check.say(
+                f"R = {r_value:.4g} looks like a standard deviation: R is the variance "
+                f"σ², here {r_value**2:.3g} m²."
+            )
+        else:
+            check.say(
+                f"R = {r_value:.4g} m² is not a plausible IR variance (expect "
+                f"{PLAUSIBLE_R[0]:g} to {PLAUSIBLE_R[1]:g} m²): use your sample variance."
+            )
+    else:
+        got += points["R"]
+    if raw.get("error"):
+        check.say(f"ir_data_callback raised on the first range reading: {raw['error']}.")
+    x = _array(after["x"])
+    first = FIRST_RANGE["range"]
+    if x is not None and x.size == 2 and _close(x.ravel(), [first, 0.0], 1e-9):
+        got += points["x"]
+    else:
+        shown = None if x is None else np.round(x.ravel(), 6).tolist()
+        check.say(
+            f"After the first range reading ({first} m) x should be [{first}, 0]; it is {shown}."
+        )
+    p = _array(after["P"])
+    if p is None or p.shape != (2, 2):
+        check.say("P must stay a 2×2 matrix.")
+    elif r_value is not None and abs(p[0, 0] - r_value) <= 1e-12 + 1e-9 * abs(r_value):
+        got += points["P"]
+    else:
+        check.say(
+            f"After the first range reading P[0, 0] should be the IR variance R = "
+            f"{r_value}; it is {p[0, 0]:.6g}."
+        )
+    calls = [c["call"] for c in after["calls"]]
+    stamp = after.get("last_time") or []
+    if (
+        calls.count("initialize_input_time") == 1
+        and stamp
+        and _close(stamp, [FIRST_RANGE["utime"] / 1e6], 1e-9)
+    ):
+        got += points["time"]
+    elif "initialize_input_time" not in calls:
+        check.say(
+            "initialize_input_time() is never called on the first range reading, so "
+            "the first prediction has no start time."
+        )
+    else:
+        check.say(
+            f"initialize_input_time() was called {calls.count('initialize_input_time')} "
+            "time(s) on the first range reading; once is right."
+        )
+    if "predict" in calls or "update" in calls:
+        check.say(
+            "The first range reading should only initialise the filter, without a "
+            "predict or update."
+        )
+        got = max(0.0, got - 1)
+    check.score = round(got * scale, 6)
+    if check.passed:
+        check.say(
+            "Correct: 2×2 state, 1×1 measurement, Q and R sensible, x = [range, 0], "
+            "P[0,0] = R and the clock started at the first reading."
+        )
+    return check
+
+
+# -- asynchronous inputs -------------------------------------------------------------------
+def _s(seconds: float) -> int:
+    return round(seconds * 1e6)
+
+
+ASYNC_STEPS: list[dict] = [
+    {"kind": "imu", "utime": _s(1.990), "value": 0.5, "why": "IMU before the first range"},
+    {"kind": "range", "utime": _s(2.000), "value": 0.40, "why": "first range: initialise"},
+    {"kind": "imu", "utime": _s(2.012), "value": 1.0, "why": "IMU: predict"},
+    {"kind": "imu", "utime": _s(2.050), "value": -0.4, "why": "IMU: predict"},
+    {"kind": "range", "utime": _s(2.061), "value": 0.43, "why": "range: predict, update"},
+    {"kind": "range", "utime": _s(2.079), "value": 0.44, "why": "range: predict, update"},
+    {"kind": "range", "utime": _s(2.070), "value": 0.44, "why": "out of order by 9 ms"},
+    {"kind": "imu", "utime": _s(2.090), "value": 0.3, "blocked": True, "why": "in_callback"},
+    {"kind": "range", "utime": _s(2.100), "value": 0.45, "blocked": True, "why": "in_callback"},
+    {"kind": "imu", "utime": _s(2.110), "value": 0.2, "why": "IMU: predict"},
+]
+
+
+def _predicts(step: dict) -> list[dict]:
+    return [c for c in step["calls"] if c["call"] == "predict"]
+
+
+def _updates(step: dict) -> list[dict]:
+    return [c for c in step["calls"] if c["call"] == "update"]
+
+
+def _dt(call: dict) -> float | None:
+    value = call.get("dt")
+    if isinstance(value, list):
+        value = value[0] if value else None
+    return float(value) if isinstance(value, int | float) else None
+
+
+def check_async(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
+    check = CheckResult("Asynchronous inputs", max_score, hint=HANDOUT["async"])
+    if blocked(check, outcome):
+        return check
+    steps = outcome.result["steps"]
+    if len(steps) != len(ASYNC_STEPS):
+        check.say("The asynchronous-input check returned an unexpected number of steps.")
+        return check
+    errors = [(i, s["error"]) for i, s in enumerate(steps) if s["error"]]
+    for i, error in errors[:2]:
+        check.say(f"On message {i + 1} ({ASYNC_STEPS[i]['why']}) a callback raised: {error}.")
+    points = {"imu": 5, "range": 5, "control": 2, "publish": 3, "order": 2, "blocking": 3}
+    got = 0.0
+    all_dts = [_dt(c) for s in steps for c in _predicts(s)]
+    if any(d is not None and (d > 1e6 or 0 < d < 1e-4) for d in all_dts):
+        check.say(
+            "dt looks like wall-clock time (time.time()), not the messages' header "
+            "times: use msg.header.utime (µs) so that replays give the same results."
+        )
+    # IMU callbacks after initialisation predict over the header-time step.
+    imu_ok = True
+    for i, expected_dt in ((2, 0.012), (3, 0.038)):
+        predicts = _predicts(steps[i])
+        if (
+            len(predicts) != 1
+            or _dt(predicts[0]) is None
+            or abs(_dt(predicts[0]) - expected_dt) > 1e-6
+        ):
+            imu_ok = False
+            shown = [_dt(p) for p in predicts]
+            check.say(
+                f"IMU message {i + 1}: expected one predict with dt = {expected_dt} s "
+                f"(from header times), got {len(predicts)} predict(s) with dt {shown}."
+            )
+        if _updates(steps[i]):
+            imu_ok = False
+            check.say(
+                f"IMU message {i + 1}: an IMU message has no range to update with; only predict."
+            )
+    if _predicts(steps[0]) or _updates(steps[0]):
+        imu_ok = False
+        check.say(
+            "An IMU message before the first range reading must not predict: the "
+            "filter has no state yet."
+        )
+    got += points["imu"] if imu_ok else 0
+    # Range callbacks predict to the reading's time, then update with it.
+    range_ok = True
+    for i, expected_dt, z in ((4, 0.011, 0.43), (5, 0.018, 0.44)):
+        calls = [c["call"] for c in steps[i]["calls"] if c["call"] in ("predict", "update")]
+        predicts, updates = _predicts(steps[i]), _updates(steps[i])
+        if calls != ["predict", "update"]:
+            range_ok = False
+            check.say(
+                f"Range message {i + 1}: expected predict then update, got {calls}"
+                + (
+                    " (an update without a predict fuses the reading with a stale prior)"
+                    if calls == ["update"]
+                    else ""
+                )
+                + "."
+            )
+            continue
+        if _dt(predicts[0]) is None or abs(_dt(predicts[0]) - expected_dt) > 1e-6:
+            range_ok = False
+            check.say(
+                f"Range message {i + 1}: predict dt should be {expected_dt} s (time since "
+                f"the last estimate), got {_dt(predicts[0])}."
+            )
+        if updates[0].get("z") != [z]:
+            range_ok = False
+            check.say(
+                f"Range message {i + 1}: update should get the range [{z}], got "
+                f"{updates[0].get('z')}."
+            )
+    got += points["range"] if range_ok else 0
+    # The range prediction holds the last control input (or none at all).
+    control = [p.get("u") for i in (4, 5) for p in _predicts(steps[i])]
+    if control and all(u in ([-0.4], [0.0]) for u in control):
+        got += points["control"]
+    elif control:
+        check.say(
+            f"Predictions on range messages should hold the last IMU control input "
+            f"([-0.4]) (or use none); they used {control}."
+        )
+    # Every handled callback publishes once.
+    expected_publish = {1: 1, 2: 1, 3: 1, 4: 1, 5: 1, 9: 1}
+    wrong = [i + 1 for i, n in expected_publish.items() if steps[i]["published"] != n]
+    if not wrong:
+        got += points["publish"]
+    else:
+        check.say(
+            f"Each handled callback should call publish_current_state() once; messages "
+            f"{wrong} published {[steps[i - 1]['published'] for i in wrong]} time(s)."
+        )
+    # No prediction backwards in time.
+    late = _predicts(steps[6])
+    if all((_dt(p) or 0.0) >= 0.0 for p in late) and all((d or 0.0) >= 0.0 for d in all_dts):
+        later = _predicts(steps[9])
+        if later and _dt(later[0]) is not None and abs(_dt(later[0]) - 0.031) > 1e-6:
+            check.say(
+                f"After a message 9 ms out of order, the next IMU predict used dt = "
+                f"{_dt(later[0]):.4f} s instead of 0.031 s: the filter's clock moved "
+                "back in time."
+            )
+        else:
+            got += points["order"]
+    else:
+        check.say(
+            "A message older than the current estimate led to a predict with negative "
+            "dt: clamp dt to 0 (or skip the prediction) when time goes backwards."
+        )
+    # in_callback blocks a second callback.
+    if all(not steps[i]["calls"] and not steps[i]["published"] for i in (7, 8)):
+        got += points["blocking"]
+    else:
+        check.say(
+            "A callback that starts while in_callback is set must return at once, "
+            "without predicting, updating or publishing."
+        )
+    check.score = round(got * max_score / sum(points.values()), 6)
+    if check.passed:
+        check.say(
+            "Correct: predictions on both callbacks with dt from header times, updates "
+            "with the range, one publication per message, out-of-order and concurrent "
+            "messages handled."
+        )
+    return check
+
+
+# -- the whole filter on scenarios -----------------------------------------------------------
+@dataclass(frozen=True)
+class Scenario:
+    """A canned flight: simulated deterministically, or a recorded log (``log``)."""
+
+    name: str
+    profile: str
+    seed: int
+    duration: float
+
+
+@dataclass
+class ScenarioRun:
+    """One scenario's student estimates next to ground truth and the reference filters."""
+
+    scenario: Scenario
+    truth: Any  # TruthTrack
+    student: Any  # analytics.Track
+    reference: dict[str, float | None]  # RMSE of ukf2d, ema and raw IR on the same flight
+    error: str = ""
+    log: tuple[str, ...] = ()
+    publish_utimes: tuple[int, ...] = ()
+
+    def errors_and_sigmas(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times s, errors m, σ m) of the estimates that have truth."""
+        t, err, sig = [], [], []
+        for utime, z, var in zip(self.student.utime, self.student.z, self.student.var, strict=True):
+            true_z = self.truth.at(utime)
+            if true_z is not None and math.isfinite(z) and math.isfinite(var) and var > 0:
+                t.append(utime / 1e6)
+                err.append(z - true_z)
+                sig.append(math.sqrt(var))
+        return np.array(t), np.array(err), np.array(sig)
+
+
+SCENARIOS = (
+    Scenario("hover", "hover", 21, 20.0),
+    Scenario("up-down", "up-down", 22, 20.0),
+    Scenario("step", "step", 23, 21.0),
+    Scenario("ir-dropout", "ir-dropout", 24, 20.0),
+)
+COVERAGE_BAND = (0.55, 0.80)
+NEES_BAND = (0.5, 2.0)
+STEP_SETTLE_S = 1.5
+STEP_TOLERANCE_M = 0.03
+DROPOUT_END_ERROR_M = 0.10
+DROPOUT_RECOVERY_S = 0.5
+DROPOUT_RECOVERED_M = 0.03
+
+
+def _rmse(err: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(err**2))) if err.size else math.inf
+
+
+def _finite(run: ScenarioRun) -> bool:
+    values = [*run.student.z, *run.student.var]
+    return (
+        bool(values)
+        and all(math.isfinite(v) for v in values)
+        and all(v > 0 for v in run.student.var)
+    )
+
+
+def check_scenarios(
+    runs: list[ScenarioRun], loop_hz: float = 30.0, max_score: float = 30.0
+) -> CheckResult:
+    """The whole filter: accuracy, honest σ, NEES, against the EMA, steps and dropouts."""
+    check = CheckResult("Whole filter on scenarios", max_score, hint=HANDOUT["scenarios"])
+    points = {
+        "finite": 5,
+        "accuracy": 6,
+        "coverage": 6,
+        "nees": 3,
+        "ema": 3,
+        "step": 4,
+        "dropout": 3,
+    }
+    got = 0.0
+    by_name = {run.scenario.name: run for run in runs}
+    broken = [r for r in runs if r.error or not r.student.z or not _finite(r)]
+    for run in broken:
+        if run.error:
+            check.say(f"{run.scenario.name}: {run.error}")
+        elif not run.student.z:
+            check.say(
+                f"{run.scenario.name}: the filter published no estimate "
+                "(is publish_current_state() called in the callbacks?)."
+            )
+        else:
+            check.say(
+                f"{run.scenario.name}: the filter published NaN, inf or a non-positive "
+                "variance; check P stays positive definite (is Q or R zero?)."
+            )
+        for line in run.log[:2]:
+            check.say(f"    {line}")
+    if not broken:
+        got += points["finite"]
+    # Accuracy on the steady profiles, against the reference filter on the same flights.
+    steady = [by_name[n] for n in ("hover", "up-down") if n in by_name and by_name[n] not in broken]
+    accurate = 0
+    for run in steady:
+        _, err, _ = run.errors_and_sigmas()
+        rmse, ref = _rmse(err), run.reference.get("ukf2d") or math.inf
+        bound = max(1.5 * ref, ref + 0.003)
+        if rmse <= bound:
+            accurate += 1
+        else:
+            check.say(
+                f"{run.scenario.name}: RMSE {rmse * 1e3:.1f} mm against ground truth; the "
+                f"reference filter gets {ref * 1e3:.1f} mm on the same flight (allowed "
+                f"{bound * 1e3:.1f} mm)."
+            )
+    got += points["accuracy"] * accurate / 2
+    # Honest sigma: coverage and NEES pooled over the steady profiles.
+    if steady:
+        err = np.concatenate([r.errors_and_sigmas()[1] for r in steady])
+        sig = np.concatenate([r.errors_and_sigmas()[2] for r in steady])
+        coverage = float(np.mean(np.abs(err) <= sig)) if err.size else 0.0
+        nees = float(np.mean((err / sig) ** 2)) if err.size else math.inf
+        if COVERAGE_BAND[0] <= coverage <= COVERAGE_BAND[1]:
+            got += points["coverage"]
+            check.say(f"{coverage * 100:.1f} % of errors inside ±1σ (target about 68 %).")
+        elif coverage < COVERAGE_BAND[0]:
+            check.say(
+                f"Only {coverage * 100:.1f} % of errors are inside ±1σ (target about 68 %):"
+                " the filter is overconfident. Raise Q (accel_var), or check that R is "
+                "the IR variance and not smaller."
+            )
+        else:
+            check.say(
+                f"{coverage * 100:.1f} % of errors are inside ±1σ (target about 68 %): "
+                "σ overstates the error. Lower Q, or check that R is not too large."
+            )
+        if NEES_BAND[0] <= nees <= NEES_BAND[1]:
+            got += points["nees"]
+        else:
+            check.say(
+                f"Mean normalised error squared (NEES) is {nees:.2f}; a consistent "
+                f"filter gives about 1 (allowed {NEES_BAND[0]} to {NEES_BAND[1]})."
+            )
+    # Better than the EMA where there is motion.
+    run = by_name.get("up-down")
+    if run and run not in broken:
+        rmse, ema = _rmse(run.errors_and_sigmas()[1]), run.reference.get("ema") or 0.0
+        if rmse < ema:
+            got += points["ema"]
+        else:
+            check.say(
+                f"up-down: RMSE {rmse * 1e3:.1f} mm, no better than the EMA's "
+                f"{ema * 1e3:.1f} mm: a tuned UKF should follow motion with less lag."
+            )
+    # Convergence after each step of the step profile.
+    run = by_name.get("step")
+    if run and run not in broken:
+        t, err, _ = run.errors_and_sigmas()  # t is scenario time: scenarios start at 0
+        late = []
+        for onset in np.arange(5.0, run.scenario.duration - 1e-9, 5.0):
+            window = (t >= onset + STEP_SETTLE_S) & (t < onset + 5.0)
+            if window.any() and np.max(np.abs(err[window])) > STEP_TOLERANCE_M:
+                late.append(onset)
+        if late:
+            check.say(
+                f"step: {STEP_SETTLE_S:g} s after the steps at t = "
+                f"{', '.join(f'{s:g}' for s in late)} s the error is still over "
+                f"{STEP_TOLERANCE_M * 100:g} cm: the filter converges too slowly "
+                "(Q too small?) or not at all."
+            )
+        else:
+            got += points["step"]
+    # Through an IR dropout: σ grows, the estimate coasts, and recovers when readings return.
+    run = by_name.get("ir-dropout")
+    if run and run not in broken:
+        got += points["dropout"] * _dropouts_ok(run, check)
+    check.score = round(got * max_score / sum(points.values()), 6)
+    _publish_mode(runs, loop_hz, check)
+    return check
+
+
+def _dropouts_ok(run: ScenarioRun, check: CheckResult) -> float:
+    from pidrone.services.simulator import SimConfig
+
+    windows = SimConfig(profile="ir-dropout", duration=run.scenario.duration).dropout_windows()
+    t, err, sig = run.errors_and_sigmas()  # scenario time: scenarios start at 0
+    good = 0
+    for start, end in windows:
+        inside = (t >= start) & (t < end)
+        after = (t >= end + DROPOUT_RECOVERY_S) & (t < end + DROPOUT_RECOVERY_S + 1.0)
+        if not inside.any() or not after.any():
+            continue
+        grew = sig[inside][-1] > 1.5 * sig[inside][0]
+        coasted = abs(err[inside][-1]) < DROPOUT_END_ERROR_M
+        recovered = np.max(np.abs(err[after])) < DROPOUT_RECOVERED_M
+        if grew and coasted and recovered:
+            good += 1
+            continue
+        if not grew:
+            check.say(
+                f"ir-dropout {start:g}–{end:g} s: σ did not grow without range readings; "
+                "predictions should add Q (uncertainty grows with time)."
+            )
+        if not coasted:
+            check.say(
+                f"ir-dropout {start:g}–{end:g} s: the estimate drifted "
+                f"{abs(err[inside][-1]) * 100:.1f} cm while coasting on the IMU."
+            )
+        if not recovered:
+            check.say(
+                f"ir-dropout: {DROPOUT_RECOVERY_S:g} s after readings came back at "
+                f"{end:g} s the error is still over {DROPOUT_RECOVERED_M * 100:g} cm."
+            )
+    return good / max(1, len([w for w in windows if w[1] + 1.5 < run.scenario.duration]))
+
+
+def _publish_mode(runs: list[ScenarioRun], loop_hz: float, check: CheckResult) -> None:
+    """Say whether the filter runs on callbacks or in a loop, and check a loop's rate."""
+    run = next((r for r in runs if r.scenario.name == "hover" and r.publish_utimes), None)
+    if run is None or len(run.publish_utimes) < 10:
+        return
+    gaps = np.diff(np.asarray(run.publish_utimes, dtype=float)) / 1e6
+    period = 1.0 / loop_hz
+    on_ticks = float(np.mean(np.abs(gaps - period) < 0.1 * period))
+    if on_ticks > 0.8:
+        rate = 1.0 / float(np.median(gaps))
+        check.say(
+            f"The filter runs in its own loop and publishes at {rate:.1f} Hz "
+            f"(loop_hz = {loop_hz:g})."
+        )
+        if abs(rate - loop_hz) > 0.05 * loop_hz:
+            check.say(
+                "That is not loop_hz: use rate = self.node.rate(self.loop_hz) and "
+                "rate.sleep() once per loop."
+            )
+    else:
+        rate = (len(gaps)) / max(1e-9, float(np.sum(gaps)))
+        check.say(
+            f"The filter runs on its callbacks and publishes {rate:.0f} estimates a "
+            "second, one per sensor message."
+        )

@@ -1,0 +1,229 @@
+"""Grade one submission: run the student's code in the sandbox, score it in this process.
+
+The pure checks (transition, measurement, initialization, asynchronous inputs) go to one
+sandboxed run, and the scenario replays to another; when a combined run fails as a whole (a
+hang, a crash, a memory bomb), each part runs again alone so that only the affected checks lose
+points. Scenarios, ground truth and the reference filters live here, in the parent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pidrone.grader import checks
+from pidrone.grader.checks import Outcome, Scenario, ScenarioRun
+from pidrone.grader.results import CheckResult, Figure, Grade
+from pidrone.grader.sandbox import SandboxLimits, run_task
+from pidrone.interfaces import Keys
+from pidrone.interfaces.eventlog import Event
+from pidrone.services import simulator
+from pidrone.services.analytics import RunCollector, Track
+from pidrone.services.report import plot_run
+from pidrone.services.scenario import replay_events, simulated_events
+
+STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
+STUDENT_ESTIMATOR = "ukf2d_student"
+LOOP_HZ = 30.0
+DRONE = "grader"  # the harness's node listens on these keys
+REFERENCE_ARGS = argparse.Namespace(
+    ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False, alpha=0.2
+)
+PURE_TASKS: dict[str, dict[str, Any]] = {
+    "transition": {"cases": checks.transition_cases()},
+    "measurement": {"states": [{"x": x} for x in checks.MEASUREMENT_STATES]},
+    "initialization": dict(checks.FIRST_RANGE),
+    "async": {"steps": checks.ASYNC_STEPS},
+}
+PURE_LIMITS = SandboxLimits(wall_s=20.0, cpu_s=15.0)
+SCENARIO_LIMITS = SandboxLimits(wall_s=30.0, cpu_s=25.0)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A scenario ready to grade against: what the student sees, and what only we know."""
+
+    scenario: Scenario
+    sensor_events: list[list]  # [utime, key, payload hex]: no truth in it
+    collector: RunCollector  # truth, raw IR and the reference filters on the same flight
+
+
+@functools.cache
+def prepare(scenario: Scenario) -> Prepared:
+    events: list[Event] = simulated_events(
+        simulator.SimConfig(scenario.profile, scenario.duration, seed=scenario.seed), DRONE
+    )
+    keys = Keys(DRONE)
+    sensors = [[u, k, p.hex()] for u, k, p in events if k in (keys.range, keys.imu)]
+    _, collector = replay_events(events, ["ukf2d", "ema"], REFERENCE_ARGS)
+    return Prepared(scenario, sensors, collector)
+
+
+def _outcome(status: str, result: Any, detail: str) -> Outcome:
+    return Outcome(status=status, result=result, detail=detail)
+
+
+def run_parts(
+    submission: Path,
+    parts: dict[str, tuple[str, dict]],
+    limits: SandboxLimits,
+) -> dict[str, Outcome]:
+    """Run several harness tasks in one sandboxed process; if that process fails as a whole,
+    run each part in its own, so one bad part costs only its own checks."""
+    names = list(parts)
+    together = run_task(
+        submission,
+        "batch",
+        {"tasks": [parts[n] for n in names]},
+        SandboxLimits(
+            **{
+                **limits.__dict__,
+                "wall_s": limits.wall_s * len(names),
+                "cpu_s": limits.cpu_s * len(names),
+            }
+        ),
+    )
+    if (
+        together.status == "ok"
+        and isinstance(together.result, list)
+        and len(together.result) == len(names)
+    ):
+        return {
+            n: _outcome(r.get("status", "bad_result"), r.get("result"), r.get("detail", ""))
+            for n, r in zip(names, together.result, strict=True)
+        }
+    alone = {}
+    for name in names:
+        task, params = parts[name]
+        outcome = run_task(submission, task, params, limits)
+        alone[name] = _outcome(outcome.status, outcome.result, outcome.detail)
+    return alone
+
+
+def _student_track(result: dict) -> tuple[Track, tuple[int, ...]]:
+    track = Track()
+    publish_times = []
+    for published, utime, z, _z_dot, var in result.get("states", []):
+        track.utime.append(int(utime))
+        track.z.append(float(z))
+        track.var.append(float(var))
+        publish_times.append(int(published))
+    return track, tuple(publish_times)
+
+
+def scenario_runs(submission: Path, scenarios: tuple[Scenario, ...]) -> list[ScenarioRun]:
+    prepared = [prepare(s) for s in scenarios]
+    parts = {
+        p.scenario.name: ("replay", {"events": p.sensor_events, "loop_hz": LOOP_HZ})
+        for p in prepared
+    }
+    outcomes = run_parts(submission, parts, SCENARIO_LIMITS)
+    runs = []
+    for p in prepared:
+        outcome = outcomes[p.scenario.name]
+        reference = {name: row["rmse"] for name, row in p.collector.summary()["estimators"].items()}
+        if outcome.status != "ok" or not isinstance(outcome.result, dict):
+            runs.append(
+                ScenarioRun(
+                    p.scenario,
+                    p.collector.truth,
+                    Track(),
+                    reference,
+                    error=checks.explain_failure(outcome),
+                )
+            )
+            continue
+        track, publish_times = _student_track(outcome.result)
+        error = outcome.result.get("error", "")
+        runs.append(
+            ScenarioRun(
+                p.scenario,
+                p.collector.truth,
+                track,
+                reference,
+                error=checks.explain_failure(Outcome("error", None, error)) if error else "",
+                log=tuple(outcome.result.get("log", [])),
+                publish_utimes=publish_times,
+            )
+        )
+    return runs
+
+
+def scenario_figure(prepared: Prepared, run: ScenarioRun) -> Figure:
+    """Height Readings and UKF Analysis for the student's filter on one scenario."""
+    collector = RunCollector()
+    collector.truth = prepared.collector.truth
+    collector.ir_raw = prepared.collector.ir_raw
+    collector.estimators["ema"] = prepared.collector.estimators["ema"]
+    collector.estimators[STUDENT_ESTIMATOR] = run.student
+    with tempfile.TemporaryDirectory() as scratch:
+        path = plot_run(
+            collector,
+            Path(scratch) / "plot.png",
+            primary=STUDENT_ESTIMATOR,
+            title=f"Your filter on the {run.scenario.name} scenario",
+        )
+        png = path.read_bytes()
+    return Figure(
+        f"scenario-{run.scenario.name}.png",
+        png,
+        f"{run.scenario.name}: your estimate with its ±1σ band against ground "
+        "truth (top), and its error against ±1σ (bottom).",
+    )
+
+
+def grade_submission(
+    submission: Path, scenarios: tuple[Scenario, ...] = checks.SCENARIOS, figures: bool = True
+) -> Grade:
+    """Every check of one submission; never raises for anything the submission does."""
+    started = time.monotonic()
+    grade = Grade(submission=str(submission))
+    try:
+        if not (submission / STUDENT_FILE).is_file():
+            grade.notes.append(f"{STUDENT_FILE} not found in the submission: nothing to grade.")
+            grade.checks = _all_zero(f"{STUDENT_FILE} is missing from your repository.")
+            return grade
+        pure = run_parts(submission, {n: (n, p) for n, p in PURE_TASKS.items()}, PURE_LIMITS)
+        grade.checks += [
+            checks.check_transition(pure["transition"]),
+            checks.check_measurement(pure["measurement"]),
+            checks.check_initialization(pure["initialization"]),
+            checks.check_async(pure["async"]),
+        ]
+        runs = scenario_runs(submission, scenarios)
+        whole = checks.check_scenarios(runs, LOOP_HZ)
+        if figures:
+            for run in runs:
+                if run.student.z and (run.scenario.name == "up-down" or not whole.passed):
+                    whole.figures.append(scenario_figure(prepare(run.scenario), run))
+        grade.checks.append(whole)
+    except Exception as exc:  # the grader's own failure must still give an answer
+        grade.notes.append(
+            f"The grader failed ({type(exc).__name__}: {exc}); the checks it "
+            "did not reach score 0. Please tell the course staff."
+        )
+        names = {c.name for c in grade.checks}
+        grade.checks += [
+            c for c in _all_zero("Not graded: the grader failed.") if c.name not in names
+        ]
+    finally:
+        grade.execution_time = time.monotonic() - started
+    return grade
+
+
+CHECK_MAX = (
+    ("Transition function", 20.0),
+    ("Measurement function", 10.0),
+    ("Initialization", 20.0),
+    ("Asynchronous inputs", 20.0),
+    ("Whole filter on scenarios", 30.0),
+)
+
+
+def _all_zero(reason: str) -> list[CheckResult]:
+    return [CheckResult(name, max_score, feedback=[reason]) for name, max_score in CHECK_MAX]

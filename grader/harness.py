@@ -1,0 +1,282 @@
+"""What the grader does inside the sandbox: exercise a student's class, return raw numbers.
+
+Every function here runs in the sandboxed child with the student's module already imported. It
+calls the student's code on inputs the parent chose and returns plain JSON data (lists of
+floats, strings describing errors). Nothing here knows the right answers: ground truth, the
+reference filter and all scoring stay in the parent, so whatever the student's code does to
+this process cannot raise its score.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from pidrone.interfaces import ReplayNode, codec, imu_t, range_t, state_t
+from pidrone.interfaces.keys import Keys
+
+CLASS_NAME = "UKFStateEstimator2D"
+DRONE = "grader"
+KEYS = Keys(DRONE)
+MAX_ERRORS = 5
+
+
+def describe(exc: BaseException) -> str:
+    """``Type: message (at the student's file:line)``: the child's own description."""
+    from pidrone.grader.child import describe as child_describe  # late: child imports us
+
+    return child_describe(exc)
+
+
+def as_list(value: Any) -> Any:
+    """A student's return value as JSON data, keeping its shape visible."""
+    array = np.asarray(value, dtype=float)
+    return {"shape": list(array.shape), "values": array.ravel().tolist()}
+
+
+class ErrorLog(logging.Handler):
+    """Keeps the first few distinct errors the Node logs about the student's callbacks."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if len(self.messages) < MAX_ERRORS and text not in self.messages:
+            self.messages.append(text)
+
+
+def build(module: ModuleType, node: ReplayNode, loop_hz: float = 30.0) -> Any:
+    return getattr(module, CLASS_NAME)(
+        node, loop_hz=loop_hz, ir_throttled=False, imu_throttled=False
+    )
+
+
+def range_msg(utime: int, z: float, seq: int = 0) -> range_t:
+    msg = range_t()
+    msg.header.utime, msg.header.seq, msg.header.frame_id = utime, seq, "range_sensor"
+    msg.range, msg.min_range, msg.max_range = z, 0.0, 3.0
+    return msg
+
+
+def imu_msg(utime: int, accel_z: float, seq: int = 0) -> imu_t:
+    msg = imu_t()
+    msg.header.utime, msg.header.seq, msg.header.frame_id = utime, seq, "body_z_up"
+    msg.orientation = [1.0, 0.0, 0.0, 0.0]
+    msg.linear_acceleration = [0.0, 0.0, accel_z]
+    return msg
+
+
+def _each(items: list[dict], call: Callable[[dict], Any]) -> list[dict]:
+    """Run ``call`` on every item; an exception in one item does not lose the others."""
+    results = []
+    for item in items:
+        try:
+            results.append({"ok": as_list(call(item))})
+        except Exception as exc:
+            results.append({"error": describe(exc)})
+    return results
+
+
+def _method_owner(module: ModuleType, method: str, probe: Callable[[Any], Any]) -> Any:
+    """An instance to call a pure method on. A bare one (``__init__`` not run) first, so that
+    an unfinished TODO elsewhere in the constructor does not hide a correct function; a built
+    one when the method needs attributes that ``__init__`` sets."""
+    cls = getattr(module, CLASS_NAME)
+    bare = cls.__new__(cls)
+    try:
+        probe(bare)
+    except AttributeError:
+        return build(module, ReplayNode([], drone=DRONE))
+    except Exception:  # the method's own error: report it per case, on the bare instance
+        return bare
+    return bare
+
+
+def transition_outputs(module: ModuleType, params: dict) -> dict:
+    """``state_transition_function(x, dt, u)`` on each case, x and u as 1-D arrays."""
+
+    def call(owner: Any, c: dict) -> Any:
+        return owner.state_transition_function(
+            np.array(c["x"], dtype=float), float(c["dt"]), np.array(c["u"], dtype=float)
+        )
+
+    cases = params["cases"]
+    owner = _method_owner(module, "state_transition_function", lambda o: call(o, cases[0]))
+    return {"outputs": _each(cases, lambda c: call(owner, c))}
+
+
+def measurement_outputs(module: ModuleType, params: dict) -> dict:
+    """``measurement_function(x)`` on each state, x as a 1-D array."""
+
+    def call(owner: Any, c: dict) -> Any:
+        return owner.measurement_function(np.array(c["x"], dtype=float))
+
+    states = params["states"]
+    owner = _method_owner(module, "measurement_function", lambda o: call(o, states[0]))
+    return {"outputs": _each(states, lambda c: call(owner, c))}
+
+
+def _matrix(value: Any) -> Any:
+    try:
+        return as_list(value)
+    except (TypeError, ValueError) as exc:
+        return {"error": f"not a numeric matrix: {exc}"}
+
+
+class CallRecorder:
+    """Wraps the student's ``ukf.predict``/``ukf.update`` and ``initialize_input_time`` to
+    record how they are called, with the filter's shapes after each call."""
+
+    def __init__(self, estimator: Any) -> None:
+        self.calls: list[dict] = []
+        ukf = estimator.ukf
+        self._wrap(
+            ukf,
+            "predict",
+            lambda kw, a: {"dt": kw.get("dt", a[0] if a else None), "u": _plain(kw.get("u"))},
+        )
+        self._wrap(ukf, "update", lambda kw, a: {"z": _plain(a[0] if a else kw.get("z"))})
+        self._wrap(estimator, "initialize_input_time", lambda kw, a: {})
+        self._ukf = ukf
+
+    def _wrap(self, owner: Any, name: str, describe_args: Callable[[dict, tuple], dict]) -> None:
+        original = getattr(owner, name)
+
+        def recorded(*args: Any, **kwargs: Any) -> Any:
+            entry = {"call": name, **describe_args(kwargs, args)}
+            self.calls.append(entry)
+            result = original(*args, **kwargs)
+            entry["x_shape"] = list(np.shape(self._ukf.x))
+            return result
+
+        setattr(owner, name, recorded)
+
+
+def _plain(value: Any) -> Any:
+    if value is None:
+        return None
+    try:
+        return np.asarray(value, dtype=float).ravel().tolist()
+    except (TypeError, ValueError):
+        return repr(value)[:80]
+
+
+def initialization(module: ModuleType, params: dict) -> dict:
+    """The filter's matrices after construction and after its first range reading."""
+    node = ReplayNode([], drone=DRONE)
+    estimator = build(module, node)
+    ukf = estimator.ukf
+    before = {
+        "dim_x": getattr(ukf, "_dim_x", None),
+        "dim_z": getattr(ukf, "_dim_z", None),
+        "Q": _matrix(ukf.Q),
+        "R": _matrix(ukf.R),
+    }
+    recorder = CallRecorder(estimator)
+    first = range_msg(params["utime"], params["range"])
+    errors = ""
+    try:
+        estimator.ir_data_callback(first)
+    except Exception as exc:
+        errors = describe(exc)
+    after = {
+        "x": _matrix(estimator.ukf.x),
+        "P": _matrix(estimator.ukf.P),
+        "R": _matrix(estimator.ukf.R),
+        "calls": recorder.calls,
+        "last_time": _plain(getattr(estimator, "last_time", None)),
+        "ready_to_filter": bool(getattr(estimator, "ready_to_filter", False)),
+    }
+    return {"before": before, "after": after, "error": errors, "published": len(node.outputs)}
+
+
+def async_trace(module: ModuleType, params: dict) -> dict:
+    """Deliver a scripted sequence of range and IMU messages straight to the callbacks and
+    record every predict/update call and every publication. Steps with ``"blocked": true`` are
+    delivered while ``in_callback`` is set, as if another callback were running."""
+    node = ReplayNode([], drone=DRONE)
+    estimator = build(module, node)
+    recorder = CallRecorder(estimator)
+    steps = []
+    for seq, step in enumerate(params["steps"]):
+        start_calls, start_published = len(recorder.calls), len(node.outputs)
+        if step["kind"] == "range":
+            msg, callback = range_msg(step["utime"], step["value"], seq), estimator.ir_data_callback
+        else:
+            msg, callback = imu_msg(step["utime"], step["value"], seq), estimator.imu_data_callback
+        error = ""
+        if step.get("blocked"):
+            estimator.in_callback = True
+        try:
+            callback(msg)
+        except Exception as exc:
+            error = describe(exc)
+        finally:
+            if step.get("blocked"):
+                estimator.in_callback = False
+        steps.append(
+            {
+                "calls": recorder.calls[start_calls:],
+                "published": len(node.outputs) - start_published,
+                "error": error,
+            }
+        )
+    return {"steps": steps}
+
+
+def replay(module: ModuleType, params: dict) -> dict:
+    """Run the unmodified class and its ``start_loop()`` over sensor events in virtual time.
+
+    ``params["events"]``: ``[utime, key, payload_hex]`` (sensor messages only: the truth stays
+    with the parent). Returns every state the student published, the shapes seen, and errors.
+    """
+    events = [(u, k, bytes.fromhex(p)) for u, k, p in params["events"]]
+    node = ReplayNode(events, drone=DRONE)
+    errors = ErrorLog()
+    logging.getLogger("pidrone").addHandler(errors)
+    node.fatal_exceptions = (NotImplementedError,)
+    outcome = ""
+    try:
+        estimator = build(module, node, params.get("loop_hz", 30.0))
+        estimator.start_loop()
+        node.spin()
+    except Exception as exc:
+        outcome = describe(exc)
+    if node.fatal_error is not None:
+        outcome = describe(node.fatal_error)
+    states = []
+    bad = 0
+    for out in node.outputs:
+        if "/state/" not in out.key:
+            continue
+        try:
+            msg = codec.decode(out.payload, state_t, out.key)
+        except codec.DecodeError:
+            bad += 1
+            continue
+        mean = list(msg.mean) + [math.nan] * (2 - msg.n)
+        cov = msg.covariance[0][0] if msg.n >= 1 else math.nan
+        states.append([out.utime, msg.header.utime, mean[0], mean[1], cov])
+    return {
+        "states": states,
+        "undecodable": bad,
+        "error": outcome,
+        "log": errors.messages,
+        "callback_failures": sum(node.stats.failed.values()),
+    }
+
+
+TASKS: dict[str, Callable[[ModuleType, dict], dict]] = {
+    "transition": transition_outputs,
+    "measurement": measurement_outputs,
+    "initialization": initialization,
+    "async": async_trace,
+    "replay": replay,
+}

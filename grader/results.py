@@ -1,0 +1,52 @@
+"""What a grading run produces: one ``CheckResult`` per named check, collected in a ``Grade``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class Figure:
+    """A plot that explains a check's result: PNG bytes and what it shows."""
+
+    name: str
+    png: bytes
+    caption: str
+
+
+@dataclass
+class CheckResult:
+    """One named check: its score, and feedback that names the cause of every lost point."""
+
+    name: str
+    max_score: float
+    score: float = 0.0
+    feedback: list[str] = field(default_factory=list)
+    hint: str = ""  # the handout section to reread when the check fails
+    figures: list[Figure] = field(default_factory=list)
+    visibility: str = "visible"
+
+    @property
+    def passed(self) -> bool:
+        return self.score >= self.max_score - 1e-9
+
+    def say(self, text: str) -> None:
+        self.feedback.append(text)
+
+
+@dataclass
+class Grade:
+    """Every check of one submission."""
+
+    submission: str
+    checks: list[CheckResult] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    execution_time: float = 0.0
+
+    @property
+    def score(self) -> float:
+        return round(sum(c.score for c in self.checks), 6)
+
+    @property
+    def max_score(self) -> float:
+        return round(sum(c.max_score for c in self.checks), 6)

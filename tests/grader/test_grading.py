@@ -1,0 +1,111 @@
+"""The grader end to end, through the sandbox: the mutation corpus, the reference solution,
+the bare stencil, determinism, and the output formats."""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from pidrone.grader.grade import grade_submission
+from pidrone.grader.report import gradescope_results, write_reports
+from pidrone.grader.results import Grade
+from pidrone.services import classroom
+
+from .corpus import CORRECT, WRONG, Variant
+
+ALL = [*WRONG, *CORRECT]
+
+
+@pytest.fixture(scope="module")
+def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
+    """Every variant graded once, two at a time (the machine has two cores)."""
+    root = tmp_path_factory.mktemp("corpus")
+    folders = {v.name: v.write(root) for v in ALL}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        grades = pool.map(lambda name: grade_submission(folders[name], figures=False), folders)
+        return dict(zip(folders, grades, strict=True))
+
+
+def failed_checks(grade: Grade) -> set[str]:
+    return {c.name for c in grade.checks if not c.passed}
+
+
+def test_the_corpus_is_big_enough() -> None:
+    assert len(WRONG) >= 25 and len(CORRECT) >= 8
+    assert len({v.name for v in ALL}) == len(ALL)
+
+
+@pytest.mark.parametrize("variant", WRONG, ids=lambda v: v.name)
+def test_each_wrong_variant_fails_its_check(variant: Variant, graded: dict[str, Grade]) -> None:
+    grade = graded[variant.name]
+    failed = failed_checks(grade)
+    assert variant.must_fail <= failed, f"{variant.name} passed {variant.must_fail}"
+    if variant.local:
+        assert failed == variant.must_fail, f"{variant.name} also failed {failed}"
+    named = next(c for c in grade.checks if c.name in variant.must_fail)
+    assert named.feedback and named.score < named.max_score
+    assert grade.score < grade.max_score
+
+
+@pytest.mark.parametrize("variant", CORRECT, ids=lambda v: v.name)
+def test_each_correct_variant_scores_full_marks(variant: Variant, graded: dict[str, Grade]) -> None:
+    grade = graded[variant.name]
+    assert grade.score == grade.max_score == 100, [
+        (c.name, c.score, c.feedback) for c in grade.checks if not c.passed
+    ]
+
+
+def test_feedback_names_the_cause(graded: dict[str, Grade]) -> None:
+    def feedback(name: str, check: str) -> str:
+        return " ".join(next(c for c in graded[name].checks if c.name == check).feedback)
+
+    assert "wrong sign" in feedback("sign-of-u", "Transition function")
+    assert "½" in feedback("missing-half", "Transition function")
+    assert "velocity ż" in feedback("h-measures-velocity", "Measurement function")
+    assert "standard deviation" in feedback("r-is-std", "Initialization")
+    assert "initialize_input_time" in feedback("forgot-initialize-input-time", "Initialization")
+    assert "wall-clock" in feedback("wall-clock-dt", "Asynchronous inputs")
+    assert "in_callback" in feedback("ignores-in-callback", "Asynchronous inputs")
+    assert "overconfident" in feedback("q-far-too-small", "Whole filter on scenarios")
+    assert "simplified form" in feedback("handout-form", "Transition function")
+
+
+def test_reference_solution_full_marks_and_deterministic(tmp_path: Path) -> None:
+    repo = classroom.write_solution(tmp_path / "solution")
+    first = gradescope_results(grade_submission(repo, figures=False))
+    second = gradescope_results(grade_submission(repo, figures=False))
+    assert first["score"] == 100
+    first.pop("execution_time"), second.pop("execution_time")
+    assert json.dumps(first, sort_keys=True) == json.dumps(second, sort_keys=True)
+
+
+def test_bare_stencil_scores_zero_politely(tmp_path: Path) -> None:
+    repo = classroom.write_template(tmp_path / "stencil", init_git=False)
+    grade = grade_submission(repo, figures=False)
+    assert grade.score == 0
+    text = " ".join(line for c in grade.checks for line in c.feedback)
+    assert "TODO" in text and "Traceback" not in text
+
+
+def test_gradescope_format_and_reports(tmp_path: Path) -> None:
+    repo = classroom.write_solution(tmp_path / "solution")
+    grade = grade_submission(repo)
+    results = gradescope_results(grade)
+    assert set(results) >= {"score", "execution_time", "output", "tests"}
+    for test in results["tests"]:
+        assert set(test) >= {"name", "score", "max_score", "status", "output", "visibility"}
+        assert test["status"] in ("passed", "failed")
+    written = write_reports(grade, tmp_path / "report")
+    html = (tmp_path / "report" / "report.html").read_text()
+    assert "data:image/png;base64," in html and "100.0 of 100" in html
+    assert any(p.suffix == ".png" for p in written)
+    assert "![" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_a_missing_file_is_graded_not_crashed(tmp_path: Path) -> None:
+    grade = grade_submission(tmp_path)
+    assert grade.score == 0 and len(grade.checks) == 5
+    assert "missing" in grade.checks[0].feedback[0]
