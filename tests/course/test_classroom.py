@@ -84,3 +84,19 @@ def test_solution_repo_is_complete(tmp_path: Path) -> None:
     )
     assert (out / "ir_sample_variance_calculation.py").is_file()
     assert (out / "ir_histogram.png").is_file()
+
+
+def test_the_classroom_workflow_runs_commands_that_exist() -> None:
+    from pidrone.services import cli
+
+    workflow = (ROOT / "stencil" / ".github" / "workflows" / "classroom.yml").read_text()
+    commands = [
+        line.strip().split("run:")[-1].strip()
+        for line in workflow.splitlines()
+        if line.strip().startswith(("pidrone ", "run: pidrone "))
+    ]
+    assert any(c.startswith("pidrone grade .") for c in commands), commands
+    parser = cli.build_parser()
+    for command in commands:
+        args = parser.parse_args(command.split()[1:])
+        assert args.func is not None

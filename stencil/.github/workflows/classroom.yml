@@ -1,4 +1,4 @@
-# Public checks on every push: the same canned scenarios the grader replays, with the feedback
+# Public checks on every push: the grader's checks, run on this repository, with the feedback
 # report attached to the run. Set COURSE_TOOLS to the course repository (Settings > Variables).
 name: public checks
 on:
@@ -15,18 +15,19 @@ jobs:
       - uses: actions/setup-python@v5
         with:
           python-version: "3.11"
-      - name: Install the course tools
-        run: python -m pip install "pidrone-ukf @ git+${{ vars.COURSE_TOOLS }}"
-      - name: Replay a canned flight through the filter
+      - name: Install the course tools and the sandbox
         run: |
-          pidrone simulate --profile up-down --duration 20 --seed 1 --out up-down.lcmlog
-          pidrone replay up-down.lcmlog \
-            --student state_estimators/student_state_estimator_ukf_2d.py \
-            --summary summary.json --plot replay.png
+          sudo apt-get update && sudo apt-get install -y bubblewrap
+          python -m pip install "pidrone-ukf @ git+${{ vars.COURSE_TOOLS }}"
+      - name: Grade
+        run: pidrone grade . --results results.json --report-dir feedback
+      - name: Show the score
+        if: always()
+        run: python -c "import json; r = json.load(open('results.json')); print(r['score'], '/ 100'); [print(t['name'], t['score'], '/', t['max_score']) for t in r['tests']]"
       - uses: actions/upload-artifact@v4
         if: always()
         with:
-          name: public-checks
+          name: feedback
           path: |
-            summary.json
-            replay.png
+            results.json
+            feedback/
