@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 
 DESCRIPTION = """\
 The PiDrone 2D UKF on Eclipse Zenoh: services for a simulated or real drone, the reference
@@ -59,138 +60,157 @@ def _service_runner(name: str, build: Callable) -> Callable[[argparse.Namespace]
     return lambda args: run_service(name, build, args)
 
 
-def build_parser() -> argparse.ArgumentParser:
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: its options, what runs it, and whether it joins Zenoh."""
+
+    name: str
+    help: str
+    doc: str
+    epilog: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    func: Callable[[argparse.Namespace], int]
+    on_zenoh: bool = True  # gets --drone, -v and the transport flags
+
+
+def commands() -> list[Command]:
+    from pidrone.grader import cli as grader_cli
     from pidrone.services import (
         classroom,
         demo,
         echo,
         launcher,
         recorder,
-        runner,
         scenario,
         watch,
     )
+
+    return [
+        Command(
+            "demo",
+            "run simulator + ukf2d + ema + analytics over Zenoh, then summarise",
+            demo.__doc__ or "",
+            "",
+            demo.add_arguments,
+            demo.demo_main,
+        ),
+        Command(
+            "simulate",
+            "write a simulated scenario (sensors + truth) to an LCM log",
+            scenario.__doc__ or "",
+            "example: pidrone simulate --profile ir-dropout --duration 60 --seed 1 --out d.lcmlog",
+            scenario.add_simulate_arguments,
+            scenario.simulate_main,
+            on_zenoh=False,
+        ),
+        Command(
+            "replay",
+            "run estimators over a log in virtual time and summarise",
+            scenario.__doc__ or "",
+            "example: pidrone replay d.lcmlog --estimators ukf2d ema --summary d.json",
+            scenario.add_replay_arguments,
+            scenario.replay_main,
+            on_zenoh=False,
+        ),
+        Command(
+            "up",
+            "start a set of services, as the handout's state_estimator.py",
+            launcher.__doc__ or "",
+            "",
+            launcher.add_arguments,
+            launcher.up_main,
+        ),
+        Command(
+            "record",
+            "record keys to an LCM log until Ctrl-C",
+            recorder.__doc__ or "",
+            "example: pidrone record 'pidrone/**' --out flight.lcmlog --duration 60",
+            recorder.add_record_arguments,
+            _service_runner("recorder", recorder.build_recorder),
+        ),
+        Command(
+            "play",
+            "publish a recorded or simulated log on its keys",
+            recorder.__doc__ or "",
+            "example: pidrone play flight.lcmlog --speed 0",
+            recorder.add_play_arguments,
+            _service_runner("player", recorder.build_player),
+        ),
+        Command(
+            "echo",
+            "print the messages on a key expression",
+            echo.__doc__ or "",
+            "example: pidrone echo pidrone/$(hostname)/sensor/range --field range > ir_data.txt",
+            echo.add_arguments,
+            _service_runner("echo", echo.build),
+        ),
+        Command(
+            "watch",
+            "live terminal view of a drone's estimators against truth",
+            watch.__doc__ or "",
+            "example: pidrone watch --plot run.png",
+            watch.add_arguments,
+            watch.watch_main,
+        ),
+        Command(
+            "grade",
+            "grade a student's filter: scores, feedback report, Gradescope results",
+            grader_cli.__doc__ or "",
+            "example: pidrone grade ../student-repo --results results.json --report-dir feedback",
+            grader_cli.add_arguments,
+            grader_cli.grade_main,
+            on_zenoh=False,
+        ),
+        Command(
+            "classroom",
+            "make the student template repo and the reference repo",
+            classroom.__doc__ or "",
+            "example: pidrone classroom template ../ukf2d-template",
+            classroom.add_arguments,
+            classroom.classroom_main,
+            on_zenoh=False,
+        ),
+    ]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from pidrone.services import runner
 
     parser = argparse.ArgumentParser(
         prog="pidrone", description=DESCRIPTION, epilog=EXAMPLES, formatter_class=_formatter
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-
-    p = _add(
-        sub,
-        "demo",
-        "run simulator + ukf2d + ema + analytics over Zenoh, then summarise",
-        demo.__doc__ or "",
-    )
-    demo.add_arguments(p)
-    runner.add_common_arguments(p)
-    p.set_defaults(func=demo.demo_main)
-
-    p = _add(
-        sub,
-        "simulate",
-        "write a simulated scenario (sensors + truth) to an LCM log",
-        scenario.__doc__ or "",
-        "example: pidrone simulate --profile ir-dropout --duration 60 --seed 1 --out d.lcmlog",
-    )
-    scenario.add_simulate_arguments(p)
-    p.set_defaults(func=scenario.simulate_main, verbose=False)
-
-    p = _add(
-        sub,
-        "replay",
-        "run estimators over a log in virtual time and summarise",
-        scenario.__doc__ or "",
-        "example: pidrone replay d.lcmlog --estimators ukf2d ema --summary d.json",
-    )
-    scenario.add_replay_arguments(p)
-    p.set_defaults(func=scenario.replay_main, verbose=False)
-
+    for command in commands():
+        _register(sub, command, runner.add_common_arguments)
     p = _add(sub, "run", "run one service alone", runner.__doc__ or "")
     services = p.add_subparsers(dest="service", metavar="SERVICE", required=True)
     for name, (_, help_text) in runner.SERVICES.items():
         module = runner.service_module(name)
-        sp = _add(services, name, help_text, module.__doc__ or "")
-        module.add_arguments(sp)
-        runner.add_common_arguments(sp)
-        sp.set_defaults(func=_service_runner(name, module.build))
-
-    p = _add(
-        sub,
-        "up",
-        "start a set of services, as the handout's state_estimator.py",
-        launcher.__doc__ or "",
-    )
-    launcher.add_arguments(p)
-    runner.add_common_arguments(p)
-    p.set_defaults(func=launcher.up_main)
-
-    p = _add(
-        sub,
-        "record",
-        "record keys to an LCM log until Ctrl-C",
-        recorder.__doc__ or "",
-        "example: pidrone record 'pidrone/**' --out flight.lcmlog --duration 60",
-    )
-    recorder.add_record_arguments(p)
-    runner.add_common_arguments(p)
-    p.set_defaults(func=_service_runner("recorder", recorder.build_recorder))
-
-    p = _add(
-        sub,
-        "play",
-        "publish a recorded or simulated log on its keys",
-        recorder.__doc__ or "",
-        "example: pidrone play flight.lcmlog --speed 0   # as fast as possible",
-    )
-    recorder.add_play_arguments(p)
-    runner.add_common_arguments(p)
-    p.set_defaults(func=_service_runner("player", recorder.build_player))
-
-    p = _add(
-        sub,
-        "echo",
-        "print the messages on a key expression",
-        echo.__doc__ or "",
-        "example: pidrone echo pidrone/$(hostname)/sensor/range --field range > ir_data.txt",
-    )
-    echo.add_arguments(p)
-    runner.add_common_arguments(p)
-    p.set_defaults(func=_service_runner("echo", echo.build))
-
-    p = _add(
-        sub,
-        "watch",
-        "live terminal view of a drone's estimators against truth",
-        watch.__doc__ or "",
-        "example: pidrone watch --plot run.png",
-    )
-    watch.add_arguments(p)
-    runner.add_common_arguments(p)
-    p.set_defaults(func=watch.watch_main)
-
-    from pidrone.grader import cli as grader_cli
-
-    p = _add(
-        sub,
-        "grade",
-        "grade a student's filter: scores, feedback report, Gradescope results",
-        grader_cli.__doc__ or "",
-        "example: pidrone grade ../student-repo --results results.json --report-dir feedback",
-    )
-    grader_cli.add_arguments(p)
-    p.set_defaults(func=grader_cli.grade_main)
-
-    p = _add(
-        sub,
-        "classroom",
-        "make the student template repo and the reference repo",
-        classroom.__doc__ or "",
-        "example: pidrone classroom template ../ukf2d-template",
-    )
-    classroom.add_arguments(p)
-    p.set_defaults(func=classroom.classroom_main)
+        _register(
+            services,
+            Command(
+                name,
+                help_text,
+                module.__doc__ or "",
+                "",
+                module.add_arguments,
+                _service_runner(name, module.build),
+            ),
+            runner.add_common_arguments,
+        )
     return parser
+
+
+def _register(
+    sub: argparse._SubParsersAction,
+    command: Command,
+    add_common: Callable[[argparse.ArgumentParser], None],
+) -> None:
+    p = _add(sub, command.name, command.help, command.doc, command.epilog)
+    command.add_arguments(p)
+    if command.on_zenoh:
+        add_common(p)
+    p.set_defaults(func=command.func)
 
 
 def main(argv: list[str] | None = None) -> int:

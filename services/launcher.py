@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import IO
 
 from pidrone.interfaces.transport import options_from_args
-from pidrone.services.student import DEFAULT_STUDENT_FILE, EXIT_UNFINISHED
+from pidrone.services.student import DEFAULT_STUDENT_FILE, EXIT_UNFINISHED, add_loop_rate_argument
+from pidrone.services.ukf2d import add_throttle_arguments
 
 log = logging.getLogger("pidrone.launcher")
 
@@ -219,28 +220,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="M2",
         help="IR variance: the simulator's noise and the reference UKF's R",
     )
-    parser.add_argument(
-        "--ir-throttled",
-        "--ir_throttled",
-        action="store_true",
-        help="throttle the range stream into the primary estimator",
-    )
-    parser.add_argument(
-        "--imu-throttled",
-        "--imu_throttled",
-        action="store_true",
-        help="throttle the IMU stream into the primary estimator",
-    )
-    parser.add_argument(
-        "--hz",
-        "-hz",
-        "--loop-hz",
-        "--loop_hz",
-        dest="hz",
-        type=float,
-        default=30.0,
-        help="loop rate of the student's filter (default 30)",
-    )
+    add_loop_rate_argument(parser)
+    add_throttle_arguments(parser)
     parser.add_argument("--profile", default="up-down", help="simulator motion profile")
     parser.add_argument("--seed", type=int, default=0, help="simulator seed")
 

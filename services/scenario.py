@@ -144,16 +144,7 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="also run a student's UKFStateEstimator2D from PATH (its start_loop drives the clock)",
     )
-    parser.add_argument(
-        "--hz",
-        "-hz",
-        "--loop-hz",
-        "--loop_hz",
-        dest="hz",
-        type=float,
-        default=30.0,
-        help="the student filter's loop rate (default 30)",
-    )
     parser.add_argument("-v", "--verbose", action="store_true", help="show every log line")
+    student.add_loop_rate_argument(parser)
     ukf2d.add_arguments(parser)
     ema.add_arguments(parser)

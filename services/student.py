@@ -20,7 +20,7 @@ from pathlib import Path
 from types import ModuleType
 
 from pidrone.interfaces import Node
-from pidrone.services.ukf2d import apply_throttles
+from pidrone.services.ukf2d import add_throttle_arguments, apply_throttles
 
 DEFAULT_STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
 CLASS_NAME = "UKFStateEstimator2D"
@@ -75,6 +75,8 @@ class StudentService:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_loop_rate_argument(parser)
+    add_throttle_arguments(parser)
     parser.add_argument(
         "--student",
         type=Path,
@@ -82,6 +84,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help=f"the student's estimator file (default {DEFAULT_STUDENT_FILE})",
     )
+
+
+def add_loop_rate_argument(parser: argparse.ArgumentParser) -> None:
+    """The handout's -hz flag (also --hz, --loop-hz, --loop_hz): the student's loop rate."""
     parser.add_argument(
         "--hz",
         "-hz",
@@ -90,19 +96,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         dest="hz",
         type=float,
         default=30.0,
+        metavar="HZ",
         help="loop rate of the student's filter (default 30)",
-    )
-    parser.add_argument(
-        "--ir-throttled",
-        "--ir_throttled",
-        action="store_true",
-        help="throttle the range readings into the filter",
-    )
-    parser.add_argument(
-        "--imu-throttled",
-        "--imu_throttled",
-        action="store_true",
-        help="throttle the IMU readings into the filter",
     )
 
 

@@ -129,6 +129,7 @@ class Ukf2d(AltitudeEstimator):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_throttle_arguments(parser)
     parser.add_argument(
         "--ir-var",
         "--ir_var",
@@ -144,6 +145,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="Q",
         help=f"process noise q, (m/s²)² (default {DEFAULT_ACCEL_VAR})",
     )
+
+
+def add_throttle_arguments(parser: argparse.ArgumentParser) -> None:
+    """The handout's --ir_throttled / --imu_throttled (dashed spellings too)."""
     parser.add_argument(
         "--ir-throttled",
         "--ir_throttled",
