@@ -6,6 +6,7 @@ import os
 import signal
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
@@ -82,3 +83,43 @@ def test_launcher_restarts_a_killed_service_and_stops_all(
         (pid, cmdline(pid)) for pid in pids if exists(pid)
     ]
     assert not group_alive(launcher.pid), "processes left in the launcher's group"
+
+
+def test_a_student_bug_is_shown_with_its_line_and_the_rest_keeps_running(
+    procs: Processes, open_bus: Callable[[], Bus], keys: Keys, drone: str, tmp_path: Path
+) -> None:
+    """``pidrone up --student FILE`` with a callback that raises: the error is logged with the
+    student's file and line, the student's filter keeps handling the other callback, and the
+    simulator and EMA go on publishing."""
+    from pidrone.services.classroom import REPO_ROOT
+
+    source = (REPO_ROOT / "solutions" / STUDENT).read_text()
+    buggy = source.replace(
+        "            self.last_control_input = np.array([data.linear_acceleration[2]])\n",
+        "            raise ZeroDivisionError('student bug')\n",
+    )
+    assert buggy != source
+    student = tmp_path / "student.py"
+    student.write_text(buggy)
+    launcher = procs.cli(
+        "up",
+        "--student",
+        str(student),
+        "--others",
+        "simulator",
+        "--drone",
+        drone,
+        name="up-student",
+    )
+    bus = open_bus()
+    states = bus.collect(keys.state())
+    states.wait_for(keys.state("ema"), count=20, timeout=20.0)
+    states.wait_for(keys.state("ukf2d_student"), count=20, timeout=20.0)
+    launcher.wait_for_stderr("ZeroDivisionError: student bug", timeout=10.0)
+    assert "student.py:" in launcher.stderr()
+    assert launcher.alive()
+    os.kill(launcher.pid, signal.SIGINT)
+    assert launcher.wait_exit(10.0) == 0
+
+
+STUDENT = Path("state_estimators/student_state_estimator_ukf_2d.py")
