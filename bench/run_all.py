@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import benchlib
+import grade_speed
 import imu_rate
 import latency
 import replay_speed
@@ -149,6 +150,7 @@ def main() -> int:
         attempt("latency", lambda: latency.run(samples=args.samples)),
         attempt("imu_rate", lambda: imu_rate.run(seconds=args.seconds)),
         attempt("replay_speed", lambda: replay_speed.run(repeats=args.repeats)),
+        attempt("grade_speed", grade_speed.run),
     ]
     total_s = time.perf_counter() - t0
     write_results(args.out, outcomes, started, total_s, host)

@@ -1,7 +1,8 @@
 """``pidrone grade``: grade one submission, a whole classroom, or bundle the autograder.
 
     pidrone grade SUBMISSION_DIR [--results results.json] [--report-dir DIR]
-    pidrone grade batch REPOS_DIR | --roster roster.csv --out DIR [--jobs N] [--deadline T]
+    pidrone grade batch REPOS_DIR|--roster roster.csv [--deadline ISO8601] [--jobs N] [--resume]
+                        --out DIR
     pidrone grade gradescope-bundle OUT.zip
 
 A submission is laid out like the stencil (``state_estimators/student_state_estimator_ukf_2d.py``).

@@ -9,9 +9,12 @@ points. Scenarios, ground truth and the reference filters live here, in the pare
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import tempfile
+import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,8 +43,20 @@ PURE_TASKS: dict[str, dict[str, Any]] = {
     "initialization": dict(checks.FIRST_RANGE),
     "async": {"steps": checks.ASYNC_STEPS},
 }
-PURE_LIMITS = SandboxLimits(wall_s=20.0, cpu_s=15.0)
-SCENARIO_LIMITS = SandboxLimits(wall_s=30.0, cpu_s=25.0)
+# Generous for honest code (the reference needs well under 1 s of CPU a part), short for a hang:
+# a submission that hangs costs at most the combined run plus one limit per part.
+PURE_LIMITS = SandboxLimits(wall_s=6.0, cpu_s=5.0)
+SCENARIO_LIMITS = SandboxLimits(wall_s=8.0, cpu_s=6.0)
+COMBINED_WALL_CAP_S = 20.0
+PURE_COMBINED_CAP_S = 10.0
+# Importing the file and finding the class: a file that cannot even do that (a fork bomb or
+# sys.exit at import, a syntax error) scores 0 at once instead of timing out part after part.
+PROBE_LIMITS = SandboxLimits(wall_s=5.0, cpu_s=5.0)
+STUCK = ("timeout", "cpu")
+GRADER_FAILED = "The grader failed"  # how a note about the grader's own failure begins
+# pyplot keeps global state (the current figure, the figure manager): submissions graded on
+# several threads draw their figures one at a time.
+_PLOT_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -72,21 +87,27 @@ def run_parts(
     submission: Path,
     parts: dict[str, tuple[str, dict]],
     limits: SandboxLimits,
+    hide: Iterable[Path] = (),
+    combined_cap_s: float = COMBINED_WALL_CAP_S,
+    rerun_stuck: bool = True,
 ) -> dict[str, Outcome]:
     """Run several harness tasks in one sandboxed process; if that process fails as a whole,
-    run each part in its own, so one bad part costs only its own checks."""
+    run each part in its own, so one bad part costs only its own checks. ``hide`` goes to
+    every sandbox run (e.g. the folder of everybody's submissions). With ``rerun_stuck`` off,
+    a combined run that ran out of time is not retried part by part (for parts that feed one
+    check, where it would only multiply the wait)."""
     names = list(parts)
+    hide = tuple(hide)
     together = run_task(
         submission,
         "batch",
         {"tasks": [parts[n] for n in names]},
-        SandboxLimits(
-            **{
-                **limits.__dict__,
-                "wall_s": limits.wall_s * len(names),
-                "cpu_s": limits.cpu_s * len(names),
-            }
+        dataclasses.replace(
+            limits,
+            wall_s=min(limits.wall_s * len(names), combined_cap_s),
+            cpu_s=min(limits.cpu_s * len(names), combined_cap_s),
         ),
+        hide=hide,
     )
     if (
         together.status == "ok"
@@ -97,10 +118,13 @@ def run_parts(
             n: _outcome(r.get("status", "bad_result"), r.get("result"), r.get("detail", ""))
             for n, r in zip(names, together.result, strict=True)
         }
+    if not rerun_stuck and together.status in STUCK:
+        stuck = _outcome(together.status, None, together.detail)
+        return dict.fromkeys(names, stuck)
     alone = {}
     for name in names:
         task, params = parts[name]
-        outcome = run_task(submission, task, params, limits)
+        outcome = run_task(submission, task, params, limits, hide=hide)
         alone[name] = _outcome(outcome.status, outcome.result, outcome.detail)
     return alone
 
@@ -116,13 +140,18 @@ def _student_track(result: dict) -> tuple[Track, tuple[int, ...]]:
     return track, tuple(publish_times)
 
 
-def scenario_runs(submission: Path, scenarios: tuple[Scenario, ...]) -> list[ScenarioRun]:
+def scenario_runs(
+    submission: Path,
+    scenarios: tuple[Scenario, ...],
+    hide: Iterable[Path] = (),
+    limits: SandboxLimits = SCENARIO_LIMITS,
+) -> list[ScenarioRun]:
     prepared = [prepare(s) for s in scenarios]
     parts = {
         p.scenario.name: ("replay", {"events": p.sensor_events, "loop_hz": LOOP_HZ})
         for p in prepared
     }
-    outcomes = run_parts(submission, parts, SCENARIO_LIMITS)
+    outcomes = run_parts(submission, parts, limits, hide, rerun_stuck=False)
     runs = []
     for p in prepared:
         outcome = outcomes[p.scenario.name]
@@ -161,7 +190,7 @@ def scenario_figure(prepared: Prepared, run: ScenarioRun) -> Figure:
     collector.ir_raw = prepared.collector.ir_raw
     collector.estimators["ema"] = prepared.collector.estimators["ema"]
     collector.estimators[STUDENT_ESTIMATOR] = run.student
-    with tempfile.TemporaryDirectory() as scratch:
+    with tempfile.TemporaryDirectory() as scratch, _PLOT_LOCK:
         path = plot_run(
             collector,
             Path(scratch) / "plot.png",
@@ -178,24 +207,47 @@ def scenario_figure(prepared: Prepared, run: ScenarioRun) -> Figure:
 
 
 def grade_submission(
-    submission: Path, scenarios: tuple[Scenario, ...] = checks.SCENARIOS, figures: bool = True
+    submission: Path,
+    scenarios: tuple[Scenario, ...] = checks.SCENARIOS,
+    figures: bool = True,
+    *,
+    hide: Iterable[Path] = (),
+    pure_limits: SandboxLimits = PURE_LIMITS,
+    scenario_limits: SandboxLimits = SCENARIO_LIMITS,
 ) -> Grade:
-    """Every check of one submission; never raises for anything the submission does."""
+    """Every check of one submission; never raises for anything the submission does.
+
+    ``hide`` is covered in every sandbox run (bubblewrap mode), so that a batch keeps one
+    student's code away from the others' repositories. The limits are per part; a test can
+    shorten them so that a submission that hangs costs seconds.
+    """
     started = time.monotonic()
+    hide = tuple(hide)
     grade = Grade(submission=str(submission))
     try:
         if not (submission / STUDENT_FILE).is_file():
             grade.notes.append(f"{STUDENT_FILE} not found in the submission: nothing to grade.")
             grade.checks = _all_zero(f"{STUDENT_FILE} is missing from your repository.")
             return grade
-        pure = run_parts(submission, {n: (n, p) for n, p in PURE_TASKS.items()}, PURE_LIMITS)
+        probe = run_task(submission, "probe", {}, PROBE_LIMITS, hide=hide)
+        if probe.status != "ok":
+            reason = checks.explain_failure(_outcome(probe.status, None, probe.detail))
+            grade.checks = _all_zero(f"Your file could not be loaded: {reason}")
+            return grade
+        pure = run_parts(
+            submission,
+            {n: (n, p) for n, p in PURE_TASKS.items()},
+            pure_limits,
+            hide,
+            combined_cap_s=PURE_COMBINED_CAP_S,
+        )
         grade.checks += [
             checks.check_transition(pure["transition"]),
             checks.check_measurement(pure["measurement"]),
             checks.check_initialization(pure["initialization"]),
             checks.check_async(pure["async"]),
         ]
-        runs = scenario_runs(submission, scenarios)
+        runs = scenario_runs(submission, scenarios, hide, scenario_limits)
         whole = checks.check_scenarios(runs, LOOP_HZ)
         if figures:
             for run in runs:
@@ -204,7 +256,7 @@ def grade_submission(
         grade.checks.append(whole)
     except Exception as exc:  # the grader's own failure must still give an answer
         grade.notes.append(
-            f"The grader failed ({type(exc).__name__}: {exc}); the checks it "
+            f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it "
             "did not reach score 0. Please tell the course staff."
         )
         names = {c.name for c in grade.checks}

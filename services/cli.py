@@ -74,6 +74,8 @@ class Command:
 
 
 def commands() -> list[Command]:
+    from pidrone.grader import batch as grader_batch
+    from pidrone.grader import bundle as grader_bundle
     from pidrone.grader import cli as grader_cli
     from pidrone.services import (
         classroom,
@@ -156,9 +158,32 @@ def commands() -> list[Command]:
             "grade",
             "grade a student's filter: scores, feedback report, Gradescope results",
             grader_cli.__doc__ or "",
-            "example: pidrone grade ../student-repo --results results.json --report-dir feedback",
+            "example: pidrone grade ../student-repo --results results.json --report-dir feedback\n"
+            "see also: pidrone grade batch --help, pidrone grade gradescope-bundle --help",
             grader_cli.add_arguments,
             grader_cli.grade_main,
+            on_zenoh=False,
+        ),
+        Command(
+            "grade batch",
+            "grade a whole classroom: gradebook.csv, a report per student, summary.html",
+            grader_batch.__doc__ or "",
+            "examples:\n"
+            "  pidrone grade batch ~/classroom/ukf2d-submissions --out grades --jobs 2\n"
+            "  pidrone grade batch --roster classroom_roster.csv --deadline "
+            "2026-03-01T23:59-05:00 --out grades\n"
+            "  pidrone grade batch --roster classroom_roster.csv --out grades --resume",
+            grader_batch.add_arguments,
+            grader_batch.batch_main,
+            on_zenoh=False,
+        ),
+        Command(
+            "grade gradescope-bundle",
+            "write the Gradescope autograder zip (setup.sh, run_autograder, the wheel)",
+            grader_bundle.__doc__ or "",
+            "example: pidrone grade gradescope-bundle autograder.zip",
+            grader_bundle.add_arguments,
+            grader_bundle.bundle_main,
             on_zenoh=False,
         ),
         Command(
@@ -213,8 +238,20 @@ def _register(
     p.set_defaults(func=command.func)
 
 
+def _join_compound(argv: list[str], names: set[str]) -> list[str]:
+    """``grade batch ...`` as the one word ``"grade batch"``: a command whose name is two
+    words (``pidrone grade batch``) shares its first word with a command that takes a
+    positional argument (``pidrone grade SUBMISSION_DIR``), which argparse cannot tell apart
+    by itself. A submission folder named like such a word is given as ``./batch``."""
+    if len(argv) >= 2 and f"{argv[0]} {argv[1]}" in names:
+        return [f"{argv[0]} {argv[1]}", *argv[2:]]
+    return argv
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    compound = {c.name for c in commands() if " " in c.name}
+    args = build_parser().parse_args(_join_compound(argv, compound))
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -83,7 +83,7 @@ def plot_run(collector: RunCollector, path: Path, primary: str = "ukf2d", title:
     if main and main.utime:
         t = _seconds(main, t0)
         z = np.asarray(main.z)
-        sigma = np.sqrt(np.asarray(main.var))
+        sigma = np.sqrt(np.clip(np.asarray(main.var), 0.0, None))  # a wrong filter: var < 0
         top.plot(t, z, color="tab:blue", lw=1, label=primary)
         top.fill_between(
             t, z - sigma, z + sigma, color="tab:blue", alpha=0.25, lw=0, label=f"{primary} ±1σ"

@@ -1,0 +1,223 @@
+"""Grading speed: one submission, and a classroom of 40 graded 2 at a time.
+
+One submission is the reference solution graded as ``pidrone grade`` grades it
+(``grade_submission`` with figures): two sandboxed child processes (the pure checks, then the
+four scenario replays), the checks and one figure. It is timed twice, best of ``--repeats``:
+*cold*, with the grader's scenario cache cleared (the simulated flights and the reference
+filters on them are made first, as in every ``pidrone grade`` process), and *warm*, with it
+filled (every grade of a batch after the first). **Baseline:** the bare replay of the same four
+scenarios through the reference estimator, ``replay_events(events, ["ukf2d"], ...)`` on flights
+simulated beforehand, in this process and in this run: the filter's own work, so the ratio is
+what the sandbox (process start, imports, the copy of the submission), the checks and the
+report add to it.
+
+The batch is the mutation corpus (``tests/grader/corpus.py``: the wrong and the correct
+variants, 40 in all) as git repositories, graded by ``run_batch`` on 2 jobs: clones, grades,
+reports, gradebook and summary. **Baseline:** 40 warm grades of the reference divided by the
+2 jobs, the batch if it scaled perfectly and cost nothing besides grading. Wrong variants cost
+more than the reference (a part that fails in the combined run is run again alone), so the
+ratio includes that.
+
+Times are wall clock: what a person waits for, and most of a grade is spent in child
+processes. Targets: one submission <= 10 s, 40 submissions <= 3 min.
+
+    .venv/bin/python bench/grade_speed.py [--repeats 3] [--batch 40] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TypeVar
+
+import benchlib
+from benchlib import Figure
+
+from pidrone.grader import batch, checks, grade
+from pidrone.interfaces.eventlog import Event
+from pidrone.services import classroom, simulator
+from pidrone.services.scenario import replay_events, simulated_events
+
+ONE_TARGET_S = 10.0
+BATCH_TARGET_S = 180.0
+T = TypeVar("T")
+
+
+@dataclass
+class Result:
+    bare_s: float  # the four scenarios replayed through ukf2d, best of the repeats
+    cold_s: float  # one grade with the scenario cache cleared, best of the repeats
+    warm_s: float  # one grade with it filled, best of the repeats
+    score: float
+    batch_size: int
+    jobs: int
+    batch_s: float
+    graded: int
+    full_marks: int
+
+    @property
+    def ideal_batch_s(self) -> float:
+        return self.batch_size * self.warm_s / self.jobs
+
+    @property
+    def figures(self) -> list[Figure]:
+        def met(value: float, target: float) -> str:
+            return f"target <= {target:g} s {'met' if value <= target else 'NOT met'}"
+
+        return [
+            Figure(
+                "grade the reference, cold",
+                self.cold_s,
+                self.bare_s,
+                "s",
+                "bare replay of the 4 scenarios",
+                met(self.cold_s, ONE_TARGET_S),
+            ),
+            Figure(
+                "grade the reference, warm",
+                self.warm_s,
+                self.bare_s,
+                "s",
+                "bare replay of the 4 scenarios",
+                met(self.warm_s, ONE_TARGET_S),
+            ),
+            Figure(
+                f"batch of {self.batch_size} on {self.jobs} jobs",
+                self.batch_s,
+                self.ideal_batch_s,
+                "s",
+                f"{self.batch_size} warm grades / {self.jobs}",
+                f"{self.batch_s / self.batch_size:.2f} s a submission; "
+                f"{met(self.batch_s, BATCH_TARGET_S)}",
+            ),
+        ]
+
+    def lines(self) -> list[str]:
+        rows = [
+            (f"bare replay of {len(checks.SCENARIOS)} scenarios (ukf2d)", f"{self.bare_s:.3f} s"),
+            ("grade the reference, cold (cache cleared)", f"{self.cold_s:.2f} s"),
+            ("grade the reference, warm (cache filled)", f"{self.warm_s:.2f} s"),
+            (f"batch of {self.batch_size} on {self.jobs} jobs", f"{self.batch_s:.1f} s"),
+        ]
+        out = [
+            f"## grade_speed: the reference (score {self.score:g}), then {self.batch_size} "
+            f"corpus variants on {self.jobs} jobs ({self.graded} graded, "
+            f"{self.full_marks} at full marks)",
+            *[f"  {label:<44}{value}" for label, value in rows],
+        ]
+        out += [f"  {f.line()}" for f in self.figures]
+        return out
+
+
+def timed(fn: Callable[[], T]) -> tuple[float, T]:
+    """(wall seconds, result) of one call."""
+    t0 = time.perf_counter()
+    result = fn()
+    return time.perf_counter() - t0, result
+
+
+def bare_replay(flights: list[list[Event]]) -> None:
+    for events in flights:
+        replay_events(events, ["ukf2d"], grade.REFERENCE_ARGS)
+
+
+def corpus_repos(root: Path, count: int) -> Path:
+    """``count`` corpus variants (repeated if the corpus is smaller), one git repo each."""
+    sys.path.insert(0, str(benchlib.ROOT))
+    from tests.grader.corpus import CORRECT, WRONG
+
+    variants = [*WRONG, *CORRECT]
+    repos = root / "repos"
+    repos.mkdir()
+    env = {
+        **os.environ,
+        "GIT_CONFIG_GLOBAL": os.devnull,
+        "GIT_CONFIG_NOSYSTEM": "1",
+        "GIT_AUTHOR_NAME": "bench",
+        "GIT_AUTHOR_EMAIL": "bench@example.invalid",
+        "GIT_COMMITTER_NAME": "bench",
+        "GIT_COMMITTER_EMAIL": "bench@example.invalid",
+    }
+    for i in range(count):
+        variant = variants[i % len(variants)]
+        written = variant.write(root / "staging" / str(i))
+        repo = repos / f"{i:02d}-{variant.name}"
+        written.rename(repo)
+        for cmd in (
+            ["git", "init", "--quiet", "--initial-branch=main"],
+            ["git", "add", "--all"],
+            ["git", "commit", "--quiet", "-m", variant.name],
+        ):
+            subprocess.run(cmd, cwd=repo, env=env, capture_output=True, timeout=30, check=True)
+    return repos
+
+
+def run(repeats: int = 3, batch_size: int = 40, jobs: int = 2) -> Result:
+    """Time the bare replay and the cold and warm grade interleaved (best of ``repeats``),
+    then one batch. The reference filter's warnings on the IR dropout flight are kept off
+    the output."""
+    logger = logging.getLogger("pidrone")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        return _run(repeats, batch_size, jobs)
+    finally:
+        logger.setLevel(level)
+
+
+def _run(repeats: int, batch_size: int, jobs: int) -> Result:
+    flights = [
+        simulated_events(simulator.SimConfig(s.profile, s.duration, seed=s.seed), grade.DRONE)
+        for s in checks.SCENARIOS
+    ]
+    with tempfile.TemporaryDirectory(prefix="pidrone-grade-speed-") as scratch:
+        root = Path(scratch)
+        reference = classroom.write_solution(root / "reference")
+        bare, cold, warm = [], [], []
+        score = 0.0
+        for _ in range(repeats):
+            bare.append(timed(lambda: bare_replay(flights))[0])
+            grade.prepare.cache_clear()
+            wall, graded = timed(lambda: grade.grade_submission(reference))
+            cold.append(wall)
+            score = graded.score
+            warm.append(timed(lambda: grade.grade_submission(reference))[0])
+        repos = corpus_repos(root, batch_size)
+        entries = batch.entries_from_repos_dir(repos)
+        config = batch.BatchConfig(out=root / "out", jobs=jobs, hide=batch.local_folders(entries))
+        batch_s, rows = timed(lambda: batch.run_batch(entries, config, progress=False))
+    return Result(
+        bare_s=min(bare),
+        cold_s=min(cold),
+        warm_s=min(warm),
+        score=score,
+        batch_size=batch_size,
+        jobs=jobs,
+        batch_s=batch_s,
+        graded=sum(1 for r in rows if r.status == "graded"),
+        full_marks=sum(1 for r in rows if r.score is not None and r.score == r.max_score),
+    )
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="best of this many single grades")
+    parser.add_argument("--batch", type=int, default=40, help="submissions in the batch")
+    parser.add_argument("--jobs", type=int, default=2, help="batch jobs")
+    args = parser.parse_args()
+    print("\n".join(run(args.repeats, args.batch, args.jobs).lines()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
