@@ -110,57 +110,82 @@ def _near(value: float, target: float) -> bool:
     return abs(value - target) <= 1e-6 * (1.0 + abs(target))
 
 
+def _explain(
+    value: float, expected: tuple[float, ...], known: tuple[tuple[float, str], ...], otherwise: str
+) -> str | None:
+    """None when ``value`` is one of the ``expected`` coefficients; else the message of the
+    first known mistake it matches, or ``otherwise``."""
+    if any(_near(value, e) for e in expected):
+        return None
+    return next((text for target, text in known if _near(value, target)), otherwise)
+
+
 def diagnose_transition(dt: float, coef: np.ndarray, residual: float) -> list[str]:
     """Name what differs from x' = [z + ż·dt + ½·u·dt², ż + u·dt] at one dt."""
     (z_z, z_v, z_u, z_c), (v_z, v_v, v_u, v_c) = coef
-    says = []
-    if residual > 1e-6:
-        says.append("the output is not linear in x and u: look for squared or stray terms")
-    if not _near(z_z, 1.0):
-        says.append(f"the new position does not carry the old one over (z is scaled by {z_z:.3g})")
-    if not _near(z_v, dt):
-        if _near(z_v, 0.0):
-            says.append("the position ignores the velocity: it needs + ż·dt")
-        elif _near(z_v, -dt):
-            says.append("ż·dt enters the position with the wrong sign")
-        elif _near(z_v, 1.0):
-            says.append("the velocity is added to the position without multiplying by dt")
-        else:
-            says.append(f"the position gains {z_v:.4g}·ż instead of ż·dt = {dt:g}·ż")
-    if not (_near(z_u, 0.5 * dt * dt) or _near(z_u, 0.0)):
-        if _near(z_u, dt * dt):
-            says.append("the ½ of ½·u·dt² is missing")
-        elif _near(z_u, -0.5 * dt * dt):
-            says.append("½·u·dt² enters the position with the wrong sign")
-        elif _near(z_u, dt):
-            says.append("the position gets u·dt; the kinematics give ½·u·dt²")
-        else:
-            says.append(f"the position gains {z_u:.4g}·u instead of ½·u·dt²")
-    if not _near(v_z, 0.0):
-        says.append("the new velocity depends on the altitude z; it should not")
-    if not _near(v_v, 1.0):
-        if _near(v_v, 0.0):
-            says.append("the velocity is not carried over (ż' should start from ż)")
-        else:
-            says.append(f"the velocity is scaled by {v_v:.3g} instead of carried over")
-    if not _near(v_u, dt):
-        if _near(v_u, 0.0):
-            says.append("the velocity ignores the control input: it needs + u·dt")
-        elif _near(v_u, -dt):
-            says.append("the control input enters with the wrong sign (u is up-positive)")
-        elif _near(v_u, 1.0):
-            says.append("u is added to the velocity without multiplying by dt")
-        else:
-            says.append(f"the velocity gains {v_u:.4g}·u instead of u·dt = {dt:g}·u")
+    half = 0.5 * dt * dt
+    says = [
+        _explain(
+            residual,
+            (0.0,),
+            (),
+            "the output is not linear in x and u: look for squared or stray terms",
+        )
+        if residual > 1e-6
+        else None,
+        _explain(
+            z_z,
+            (1.0,),
+            (),
+            f"the new position does not carry the old one over (z is scaled by {z_z:.3g})",
+        ),
+        _explain(
+            z_v,
+            (dt,),
+            (
+                (0.0, "the position ignores the velocity: it needs + ż·dt"),
+                (-dt, "ż·dt enters the position with the wrong sign"),
+                (1.0, "the velocity is added to the position without multiplying by dt"),
+            ),
+            f"the position gains {z_v:.4g}·ż instead of ż·dt = {dt:g}·ż",
+        ),
+        _explain(
+            z_u,
+            (half, 0.0),
+            (
+                (dt * dt, "the ½ of ½·u·dt² is missing"),
+                (-half, "½·u·dt² enters the position with the wrong sign"),
+                (dt, "the position gets u·dt; the kinematics give ½·u·dt²"),
+            ),
+            f"the position gains {z_u:.4g}·u instead of ½·u·dt²",
+        ),
+        _explain(v_z, (0.0,), (), "the new velocity depends on the altitude z; it should not"),
+        _explain(
+            v_v,
+            (1.0,),
+            ((0.0, "the velocity is not carried over (ż' should start from ż)"),),
+            f"the velocity is scaled by {v_v:.3g} instead of carried over",
+        ),
+        _explain(
+            v_u,
+            (dt,),
+            (
+                (0.0, "the velocity ignores the control input: it needs + u·dt"),
+                (-dt, "the control input enters with the wrong sign (u is up-positive)"),
+                (1.0, "u is added to the velocity without multiplying by dt"),
+            ),
+            f"the velocity gains {v_u:.4g}·u instead of u·dt = {dt:g}·u",
+        ),
+    ]
     for name, c in (("position", z_c), ("velocity", v_c)):
         if not _near(c, 0.0):
             gravity = (
                 " (gravity? the IMU acceleration already has it removed)"
-                if any(_near(abs(c), g * k) for g in (9.81, 9.8) for k in (dt, 0.5 * dt * dt))
+                if any(_near(abs(c), g * k) for g in (9.81, 9.8) for k in (dt, half))
                 else ""
             )
             says.append(f"the {name} has a constant {c:+.4g} added{gravity}")
-    return says
+    return [text for text in says if text]
 
 
 def check_transition(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
