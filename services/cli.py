@@ -83,6 +83,7 @@ def commands() -> list[Command]:
         echo,
         launcher,
         recorder,
+        router,
         scenario,
         watch,
     )
@@ -185,6 +186,14 @@ def commands() -> list[Command]:
             grader_bundle.add_arguments,
             grader_bundle.bundle_main,
             on_zenoh=False,
+        ),
+        Command(
+            "router",
+            "a Zenoh router for a classroom of drones (clients join with --connect)",
+            router.__doc__ or "",
+            "example: pidrone router --listen tcp/0.0.0.0:7447",
+            router.add_arguments,
+            router.router_main,
         ),
         Command(
             "classroom",

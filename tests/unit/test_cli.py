@@ -29,7 +29,14 @@ def pidrone(*argv: str, cwd: Path | None = None) -> subprocess.CompletedProcess[
     "argv",
     [[], ["demo"], ["simulate"], ["replay"], ["up"], ["record"], ["play"], ["echo"], ["run"]]
     + [["run", name] for name in SERVICES]
-    + [["watch"], ["classroom"]],
+    + [
+        ["watch"],
+        ["classroom"],
+        ["router"],
+        ["grade"],
+        ["grade", "batch"],
+        ["grade", "gradescope-bundle"],
+    ],
 )
 def test_every_command_has_help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exit_info:
