@@ -23,6 +23,7 @@ import zenoh
 DEFAULT_RENDEZVOUS = "tcp/127.0.0.1:7447"
 RENDEZVOUS_ENV = "PIDRONE_RENDEZVOUS"
 MODES = ("peer", "client", "router")
+CLIENT_CONNECT_TIMEOUT_MS = 15_000
 
 
 @dataclass
@@ -133,6 +134,12 @@ def build_config(opts: TransportOptions, listen_on_rendezvous: bool = True) -> z
         _set(conf, "mode", mode)
     if opts.connect:
         _set(conf, "connect/endpoints", opts.connect)
+        if mode == "client" and opts.config is None:
+            # A drone may boot before the classroom router: keep trying for a while (zenoh's
+            # client default gives up at once), then fail with a clear line so that the
+            # launcher or the init system starts it again.
+            _set(conf, "connect/timeout_ms", {"client": CLIENT_CONNECT_TIMEOUT_MS})
+            _set(conf, "connect/exit_on_failure", {"client": False})
     if opts.listen:
         _set(conf, "listen/endpoints", opts.listen)
     if opts.is_default_loopback:

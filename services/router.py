@@ -2,7 +2,8 @@
 
 zenoh-python opens a session in ``"mode": "router"`` with the same Rust core as ``zenohd``
 (which has no package here), so a base station needs no separate binary. Drones, dashboards
-and graders join it with ``--connect tcp/ROUTER_HOST:7447`` (client mode).
+and graders join it with ``--connect tcp/ROUTER_HOST:7447`` (client mode); one that starts
+before the router waits up to 15 s for it, then exits with a clear line to be started again.
 
     pidrone router                                  # listens on tcp/0.0.0.0:7447
     pidrone router --listen tcp/192.168.1.10:7447   # one interface only
