@@ -80,6 +80,7 @@ def commands() -> list[Command]:
     from pidrone.services import (
         classroom,
         demo,
+        doctor,
         echo,
         launcher,
         recorder,
@@ -186,6 +187,14 @@ def commands() -> list[Command]:
             grader_bundle.add_arguments,
             grader_bundle.bundle_main,
             on_zenoh=False,
+        ),
+        Command(
+            "doctor",
+            "which services are alive and which keys carry data, at what rate",
+            doctor.__doc__ or "",
+            "example: pidrone doctor --seconds 5 --connect tcp/192.168.1.10:7447",
+            doctor.add_arguments,
+            doctor.doctor_main,
         ),
         Command(
             "router",

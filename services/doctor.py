@@ -1,0 +1,103 @@
+"""``pidrone doctor``: which pidrone services are alive, and which keys carry data at what rate.
+
+Run it when a sensor seems silent: it lists the liveliness tokens of every drone it can reach
+(``pidrone/*/alive/*``), listens to ``pidrone/**`` for ``--seconds``, and prints each key's
+message rate and the time since its last message. A drone with live services but no range or
+IMU data is named, with what to check next.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections import defaultdict
+
+from rich.console import Console
+from rich.table import Table
+
+from pidrone.interfaces.keys import ANY, ROOT, Keys, parse
+from pidrone.interfaces.transport import options_from_args
+
+SENSOR_KINDS = ("sensor/range", "sensor/imu")
+
+
+class Traffic:
+    """Message counts and arrival times per key."""
+
+    def __init__(self) -> None:
+        self.count: dict[str, int] = defaultdict(int)
+        self.first: dict[str, float] = {}
+        self.last: dict[str, float] = {}
+        self.lock = threading.Lock()
+
+    def add(self, key: str, payload: bytes) -> None:
+        now = time.monotonic()
+        with self.lock:
+            self.count[key] += 1
+            self.first.setdefault(key, now)
+            self.last[key] = now
+
+    def rate(self, key: str) -> float:
+        span = self.last[key] - self.first[key]
+        return (self.count[key] - 1) / span if self.count[key] > 1 and span > 0 else 0.0
+
+
+def report(alive: list[str], traffic: Traffic, seconds: float) -> tuple[Table, list[str]]:
+    """The table of keys, and advice for drones whose sensors are silent."""
+    table = Table(title=f"pidrone keys heard in {seconds:g} s", title_justify="left")
+    for column in ("key", "messages", "Hz", "last (s ago)"):
+        table.add_column(column, justify="left" if column == "key" else "right")
+    now = time.monotonic()
+    for key in sorted(traffic.count):
+        table.add_row(
+            key,
+            str(traffic.count[key]),
+            f"{traffic.rate(key):.1f}",
+            f"{now - traffic.last[key]:.1f}",
+        )
+    advice = []
+    drones = sorted({p.drone for p in map(parse, alive) if p is not None})
+    for drone in drones:
+        keys = Keys(drone)
+        for kind, key in (("range", keys.range), ("IMU", keys.imu)):
+            if key not in traffic.count:
+                advice.append(
+                    f"{drone}: services are alive but no {kind} data on {key}: is its "
+                    "driver (or the simulator) running? `pidrone echo " + key + "`"
+                )
+    return table, advice
+
+
+def doctor_main(args: argparse.Namespace) -> int:
+    from pidrone.interfaces.zenoh_node import ZenohNode
+    from pidrone.services.runner import setup_logging
+
+    setup_logging(args.verbose)
+    # Keys are long: when piped (a log, a test), do not fold them at 80 columns.
+    console = Console() if sys.stdout.isatty() else Console(width=200)
+    traffic = Traffic()
+    with ZenohNode("doctor", drone=args.drone, transport=options_from_args(args)) as node:
+        node.subscribe_raw(f"{ROOT}/**", traffic.add)
+        node.wait(args.seconds)
+        alive = [k for k in node.alive_services(ANY) if not k.endswith("/alive/doctor")]
+    services = Table(title="services alive", title_justify="left")
+    services.add_column("drone")
+    services.add_column("service")
+    for key in alive:
+        parsed = parse(key)
+        if parsed is not None:
+            services.add_row(parsed.drone, parsed.name)
+    console.print(services if alive else "[yellow]no pidrone service answered[/]")
+    table, advice = report(alive, traffic, args.seconds)
+    console.print(table if traffic.count else "[yellow]no messages on pidrone/**[/]")
+    for line in advice:
+        console.print(f"[yellow]{line}[/]", soft_wrap=True)
+    return 0 if alive or traffic.count else 1
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--seconds", type=float, default=3.0, metavar="S", help="how long to listen (default 3)"
+    )
