@@ -33,6 +33,7 @@ def pidrone(*argv: str, cwd: Path | None = None) -> subprocess.CompletedProcess[
         ["watch"],
         ["classroom"],
         ["router"],
+        ["doctor"],
         ["grade"],
         ["grade", "batch"],
         ["grade", "gradescope-bundle"],
