@@ -5,6 +5,7 @@ a score and feedback that names the cause. Expected values come from the referen
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -627,7 +628,8 @@ class ScenarioRun:
     log: tuple[str, ...] = ()
     publish_utimes: tuple[int, ...] = ()
 
-    def errors_and_sigmas(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    @functools.cached_property
+    def residuals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(times s, errors m, σ m) of the estimates that have truth."""
         t, err, sig = [], [], []
         for utime, z, var in zip(self.student.utime, self.student.z, self.student.var, strict=True):
@@ -705,7 +707,7 @@ def check_scenarios(
     steady = [by_name[n] for n in ("hover", "up-down") if n in by_name and by_name[n] not in broken]
     accurate = 0
     for run in steady:
-        _, err, _ = run.errors_and_sigmas()
+        _, err, _ = run.residuals
         rmse, ref = _rmse(err), run.reference.get("ukf2d") or math.inf
         bound = max(1.5 * ref, ref + 0.003)
         if rmse <= bound:
@@ -719,8 +721,8 @@ def check_scenarios(
     got += points["accuracy"] * accurate / 2
     # Honest sigma: coverage and NEES pooled over the steady profiles.
     if steady:
-        err = np.concatenate([r.errors_and_sigmas()[1] for r in steady])
-        sig = np.concatenate([r.errors_and_sigmas()[2] for r in steady])
+        err = np.concatenate([r.residuals[1] for r in steady])
+        sig = np.concatenate([r.residuals[2] for r in steady])
         coverage = float(np.mean(np.abs(err) <= sig)) if err.size else 0.0
         nees = float(np.mean((err / sig) ** 2)) if err.size else math.inf
         if COVERAGE_BAND[0] <= coverage <= COVERAGE_BAND[1]:
@@ -747,7 +749,7 @@ def check_scenarios(
     # Better than the EMA where there is motion.
     run = by_name.get("up-down")
     if run and run not in broken:
-        rmse, ema = _rmse(run.errors_and_sigmas()[1]), run.reference.get("ema") or 0.0
+        rmse, ema = _rmse(run.residuals[1]), run.reference.get("ema") or 0.0
         if rmse < ema:
             got += points["ema"]
         else:
@@ -758,7 +760,7 @@ def check_scenarios(
     # Convergence after each step of the step profile.
     run = by_name.get("step")
     if run and run not in broken:
-        t, err, _ = run.errors_and_sigmas()  # t is scenario time: scenarios start at 0
+        t, err, _ = run.residuals  # t is scenario time: scenarios start at 0
         late = []
         for onset in np.arange(5.0, run.scenario.duration - 1e-9, 5.0):
             window = (t >= onset + STEP_SETTLE_S) & (t < onset + 5.0)
@@ -786,7 +788,7 @@ def _dropouts_ok(run: ScenarioRun, check: CheckResult) -> float:
     from pidrone.services.simulator import SimConfig
 
     windows = SimConfig(profile="ir-dropout", duration=run.scenario.duration).dropout_windows()
-    t, err, sig = run.errors_and_sigmas()  # scenario time: scenarios start at 0
+    t, err, sig = run.residuals  # scenario time: scenarios start at 0
     good = 0
     for start, end in windows:
         inside = (t >= start) & (t < end)

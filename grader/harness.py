@@ -84,7 +84,7 @@ def _each(items: list[dict], call: Callable[[dict], Any]) -> list[dict]:
     return results
 
 
-def _method_owner(module: ModuleType, method: str, probe: Callable[[Any], Any]) -> Any:
+def _method_owner(module: ModuleType, probe: Callable[[Any], Any]) -> Any:
     """An instance to call a pure method on. A bare one (``__init__`` not run) first, so that
     an unfinished TODO elsewhere in the constructor does not hide a correct function; a built
     one when the method needs attributes that ``__init__`` sets."""
@@ -108,7 +108,7 @@ def transition_outputs(module: ModuleType, params: dict) -> dict:
         )
 
     cases = params["cases"]
-    owner = _method_owner(module, "state_transition_function", lambda o: call(o, cases[0]))
+    owner = _method_owner(module, lambda o: call(o, cases[0]))
     return {"outputs": _each(cases, lambda c: call(owner, c))}
 
 
@@ -119,7 +119,7 @@ def measurement_outputs(module: ModuleType, params: dict) -> dict:
         return owner.measurement_function(np.array(c["x"], dtype=float))
 
     states = params["states"]
-    owner = _method_owner(module, "measurement_function", lambda o: call(o, states[0]))
+    owner = _method_owner(module, lambda o: call(o, states[0]))
     return {"outputs": _each(states, lambda c: call(owner, c))}
 
 
