@@ -14,11 +14,12 @@ The zip holds three things:
 ``run_autograder``
     Run for every submission (Gradescope copies it to ``/autograder/run_autograder``). It
     grades ``/autograder/submission`` with ``pidrone grade`` into
-    ``/autograder/results/results.json``; when the file holding the answers is one folder
-    down (a zip uploaded with its top folder) that folder is graded. If grading cannot run at
-    all, it still writes a results.json that says so, so the student sees a message instead of
-    a bare failure. The root ``/autograder`` can be moved with ``AUTOGRADER_ROOT``; the
-    ``pidrone`` used is ``$AUTOGRADER_ROOT/venv/bin/pidrone``, else the one on ``PATH``.
+    ``/autograder/results/results.json``; the grader finds the student's file in a
+    repository, a zip uploaded with its top folder, or the file uploaded alone. If grading
+    cannot run at all, it still writes a results.json that says so, so the student sees a
+    message instead of a bare failure. The root ``/autograder`` can be moved with
+    ``AUTOGRADER_ROOT``; the ``pidrone`` used is ``$AUTOGRADER_ROOT/venv/bin/pidrone``, else
+    the one on ``PATH``.
 ``wheels/pidrone_ukf-*.whl``
     This project, built with ``pip wheel . --no-deps`` from a copy of the checkout (so the
     build leaves nothing in the tree). The wheel holds the packages only: ``solutions/`` is
@@ -88,9 +89,11 @@ find_python() {
     return 1
 }
 
-apt-get update
-apt-get install -y --no-install-recommends bubblewrap ca-certificates
 PYTHON="$(find_python || true)"
+if [ -z "$PYTHON" ] || ! command -v bwrap >/dev/null 2>&1; then
+    apt-get update
+    apt-get install -y --no-install-recommends bubblewrap ca-certificates
+fi
 if [ -z "$PYTHON" ]; then
     if ! apt-get install -y --no-install-recommends python3.11 python3.11-venv; then
         apt-get install -y --no-install-recommends software-properties-common gpg-agent
@@ -123,17 +126,9 @@ set -u
 ROOT="${AUTOGRADER_ROOT:-/autograder}"
 RESULTS="$ROOT/results/results.json"
 SUBMISSION="$ROOT/submission"
-STUDENT_FILE="state_estimators/student_state_estimator_ukf_2d.py"
 mkdir -p "$ROOT/results"
 rm -f "$RESULTS"
-
-if [ ! -f "$SUBMISSION/$STUDENT_FILE" ]; then
-    # A zip uploaded with its top folder: grade the one folder that holds the file.
-    found="$(find "$SUBMISSION" -mindepth 3 -maxdepth 3 -path "*/$STUDENT_FILE" -print -quit)"
-    if [ -n "$found" ]; then
-        SUBMISSION="$(dirname "$(dirname "$found")")"
-    fi
-fi
+# The grader finds the file itself: a repository, a zip with its top folder, or the file alone.
 
 if [ -x "$ROOT/venv/bin/pidrone" ]; then
     PIDRONE="$ROOT/venv/bin/pidrone"

@@ -10,25 +10,20 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pidrone.grader import rubric
 from pidrone.grader.results import CheckResult
 from pidrone.services import ukf2d
+
+if TYPE_CHECKING:
+    from pidrone.grader.asynchronous import MeasurementNoise
 
 TOL = 1e-7
 # A plausible IR/ToF range variance: σ between 1 mm and about 6 cm.
 PLAUSIBLE_R = (1e-6, 4e-3)
-
-HANDOUT = {
-    "transition": "handout: State Transition Function (Written Section 1.2.2)",
-    "measurement": "handout: Measurement Function (Written Section 1.3.2)",
-    "initialization": "handout: Process Noise and Measurement Covariance Matrices; Initialize "
-    "the Filter",
-    "async": "handout: Asynchronous Inputs",
-    "scenarios": "handout: Tune and Test the Filter",
-}
 
 
 @dataclass(frozen=True)
@@ -55,11 +50,34 @@ def unfinished(error: str) -> str | None:
     return error.split("NotImplementedError:", 1)[-1].strip()
 
 
+# Errors that code brought over from the original ROS course (Python 2, rospy, the course's
+# own FilterPy) raises here, and what to change.
+PORTING_HINTS = (
+    (
+        "unexpected keyword argument 'compute_log_likelihood'",
+        "compute_log_likelihood is an argument of the course's older FilterPy; FilterPy 1.4.5 "
+        "does not take it: remove it",
+    ),
+    ("No module named 'rospy'", "the pidrone Node API replaces rospy: see the stencil"),
+    ("No module named 'tf'", "tf is ROS's; for the 2D filter no quaternion maths is needed"),
+    ("Missing parentheses in call to 'print'", "this is Python 3: print(...) is a function"),
+    ("msg.header.stamp", "header times are msg.header.utime, in microseconds"),
+)
+
+
+def porting_hint(detail: str) -> str:
+    """What to change, when an error is one that code ported from the ROS course raises."""
+    return next((hint for pattern, hint in PORTING_HINTS if pattern in detail), "")
+
+
 def explain_failure(outcome: Outcome) -> str:
     detail = outcome.detail.strip()
     todo = unfinished(detail)
     if todo:
         return f"Your code stops at an unfinished TODO: {todo}. Fill it in first."
+    hint = porting_hint(detail)
+    if hint:
+        detail = f"{detail.rstrip('.')}. {hint[0].upper()}{hint[1:]}."
     messages = {
         "timeout": "Your code did not finish within the time limit (an endless loop, or a "
         "wait that never ends?).",
@@ -194,8 +212,8 @@ def diagnose_transition(dt: float, coef: np.ndarray, residual: float) -> list[st
     return [text for text in says if text]
 
 
-def check_transition(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
-    check = CheckResult("Transition function", max_score, hint=HANDOUT["transition"])
+def check_transition(outcome: Outcome, max_score: float = rubric.TRANSITION.points) -> CheckResult:
+    check = CheckResult(rubric.TRANSITION.name, max_score, hint=rubric.TRANSITION.hint)
     if blocked(check, outcome):
         return check
     cases = transition_cases()
@@ -277,17 +295,35 @@ def check_transition(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
 MEASUREMENT_STATES = ([0.0, 0.0], [0.35, 0.0], [0.35, 0.8], [1.1, -0.6])
 
 
-def check_measurement(outcome: Outcome, max_score: float = 10.0) -> CheckResult:
-    check = CheckResult("Measurement function", max_score, hint=HANDOUT["measurement"])
-    if blocked(check, outcome):
+def _returned_none(results: list[dict]) -> bool:
+    return any(isinstance(r.get("ok"), dict) and r["ok"].get("none") for r in results)
+
+
+def check_measurement(
+    outcome: Outcome,
+    max_score: float = rubric.MEASUREMENT.points,
+    used_hx: list[dict] | None = None,
+) -> CheckResult:
+    """h(x) on canned states. ``used_hx`` are the outputs of a function the filter passed to
+    ``update(hx=...)`` instead of its ``measurement_function``: what it really measures with,
+    so that is what is graded."""
+    check = CheckResult(rubric.MEASUREMENT.name, max_score, hint=rubric.MEASUREMENT.hint)
+    if used_hx is None and blocked(check, outcome):
         return check
-    results = outcome.result.get("outputs", [])
+    results = used_hx if used_hx is not None else outcome.result.get("outputs", [])
+    name = "measurement_function"
+    if used_hx is not None:
+        name = "the hx your update() passes"
+        check.say(f"Your filter passes hx=... to update(): graded {name}.")
     errors = [r["error"] for r in results if "error" in r]
     if errors and unfinished(errors[0]):
         check.say(f"Not written yet: {unfinished(errors[0])}.")
         return check
     if errors or len(results) != len(MEASUREMENT_STATES):
-        check.say(f"measurement_function raised: {errors[0] if errors else 'no result'}.")
+        check.say(f"{name} raised: {errors[0] if errors else 'no result'}.")
+        return check
+    if _returned_none(results):
+        check.say(f"{name} returns None (no return statement?): return H @ x.")
         return check
     shapes = {tuple(r["ok"]["shape"]) for r in results}
     values = [np.asarray(r["ok"]["values"], dtype=float) for r in results]
@@ -299,7 +335,7 @@ def check_measurement(outcome: Outcome, max_score: float = 10.0) -> CheckResult:
             check.say("Correct: h(x) = H x with H = [1, 0], the range sees the altitude.")
             if shapes != {(1,)}:
                 check.score = max_score * 0.5
-                shape = sorted(shapes)[0]
+                shape = sorted(shapes - {(1,)})[0]
                 check.say(
                     f"But it returns shape {shape}; return a 1-D array of shape (1,) "
                     "like the measurement vector"
@@ -314,6 +350,8 @@ def check_measurement(outcome: Outcome, max_score: float = 10.0) -> CheckResult:
             check.say(
                 "It returns the velocity ż: H should pick the altitude, H = [1, 0], not [0, 1]."
             )
+        elif not np.all(np.isfinite(flat)):
+            check.say(f"{name} returns NaN or inf; it should return [z].")
         else:
             a = np.array([[s[0], s[1], 1.0] for s in states])
             coef, *_ = np.linalg.lstsq(a, flat, rcond=None)
@@ -342,8 +380,31 @@ def _array(item: Any) -> np.ndarray | None:
     return np.asarray(item["values"], dtype=float).reshape(item["shape"])
 
 
-def check_initialization(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
-    check = CheckResult("Initialization", max_score, hint=HANDOUT["initialization"])
+def _size_one(item: Any) -> float | None:
+    """The value of a 1-element matrix, whatever its shape: a scalar, (1,) or (1, 1)."""
+    array = _array(item)
+    if array is None or array.size != 1:
+        return None
+    value = float(array.ravel()[0])
+    return value if math.isfinite(value) else None
+
+
+def check_initialization(
+    outcome: Outcome,
+    max_score: float = rubric.INITIALIZATION.points,
+    noise: MeasurementNoise | None = None,
+    clock_started: bool = False,
+    predicted_q: dict | None = None,
+) -> CheckResult:
+    """The filter's set-up and its first range reading.
+
+    ``noise`` is the R the filter's updates used (passed to ``update(R=...)`` or held in
+    ``self.ukf.R``), from the traces; ``clock_started`` whether its first prediction ran from
+    the first reading's time; ``predicted_q`` the Q its first prediction added (for a filter
+    that sets Q before each prediction). All judge behaviour, whatever the attributes are
+    called.
+    """
+    check = CheckResult(rubric.INITIALIZATION.name, max_score, hint=rubric.INITIALIZATION.hint)
     if blocked(check, outcome):
         return check
     raw = outcome.result
@@ -359,6 +420,9 @@ def check_initialization(outcome: Outcome, max_score: float = 20.0) -> CheckResu
             "the state [z, ż] has 2 entries and the measurement [range] 1."
         )
     q = _array(before["Q"])
+    used = _array(predicted_q)
+    if (q is None or not np.any(q)) and used is not None:
+        q = used  # set before each prediction: judged on what the predictions add
     if q is None or q.shape != (2, 2):
         check.say(f"Q must be a 2×2 matrix; it is {None if q is None else q.shape}.")
     elif not np.allclose(q, q.T) or np.min(np.linalg.eigvalsh((q + q.T) / 2)) < -1e-12:
@@ -370,13 +434,24 @@ def check_initialization(outcome: Outcome, max_score: float = 20.0) -> CheckResu
         )
     else:
         got += points["Q"]
-    r_before = _array(before["R"])
-    r = _array(after["R"]) if _array(after["R"]) is not None else r_before
-    r_value = float(r.ravel()[0]) if r is not None and r.size == 1 else None
-    if r is None or r.shape != (1, 1):
-        check.say(
-            f"R must be a 1×1 matrix (the IR variance); it is {None if r is None else r.shape}."
-        )
+    held = _size_one(after["R"]) if _array(after["R"]) is not None else _size_one(before["R"])
+    if held is None:
+        held = _size_one(before["R"])
+    r_value = held
+    if noise is not None and noise.passed and noise.value is not None:
+        # The filter fuses with the R it passes to update(): that is its measurement noise.
+        r_value = noise.value
+        if held is None or abs(held - noise.value) > 1e-12 * (1 + abs(noise.value)):
+            check.say(
+                f"Your updates pass R = {noise.value:.3g} to update() and use it, but "
+                "self.ukf.R is not set to it as the handout asks (Process noise and "
+                "measurement noise): set self.ukf.R in initialize_ukf_matrices()."
+            )
+            got -= 1
+    shown_r = _array(after["R"]) if _array(after["R"]) is not None else _array(before["R"])
+    if r_value is None:
+        shape = None if shown_r is None else shown_r.shape
+        check.say(f"R must hold one number (the IR variance); it is {shape}.")
     elif not r_value > 0:
         check.say(f"R = {r_value:g}: a variance must be positive.")
     elif not PLAUSIBLE_R[0] <= r_value <= PLAUSIBLE_R[1]:
@@ -411,201 +486,36 @@ def check_initialization(outcome: Outcome, max_score: float = 20.0) -> CheckResu
     else:
         check.say(
             f"After the first range reading P[0, 0] should be the IR variance R = "
-            f"{r_value}; it is {p[0, 0]:.6g}."
+            f"{r_value:.4g}; it is {p[0, 0]:.6g}."
+            if r_value is not None
+            else f"After the first range reading P[0, 0] should be the IR variance; it is "
+            f"{p[0, 0]:.6g}."
         )
     calls = [c["call"] for c in after["calls"]]
-    stamp = after.get("last_time") or []
-    if (
-        calls.count("initialize_input_time") == 1
-        and stamp
-        and _close(stamp, [FIRST_RANGE["utime"] / 1e6], 1e-9)
-    ):
+    starts = calls.count("initialize_input_time")
+    if starts == 1 or (starts == 0 and clock_started):
         got += points["time"]
-    elif "initialize_input_time" not in calls:
+    elif starts == 0:
         check.say(
-            "initialize_input_time() is never called on the first range reading, so "
-            "the first prediction has no start time."
+            "The filter's clock is not started on the first range reading (call "
+            "initialize_input_time() there), so the first prediction has no start time."
         )
     else:
         check.say(
-            f"initialize_input_time() was called {calls.count('initialize_input_time')} "
-            "time(s) on the first range reading; once is right."
+            f"initialize_input_time() was called {starts} times on the first range reading; "
+            "call it once."
         )
     if "predict" in calls or "update" in calls:
         check.say(
             "The first range reading should only initialise the filter, without a "
             "predict or update."
         )
-        got = max(0.0, got - 1)
-    check.score = round(got * scale, 6)
+        got -= 1
+    check.score = round(max(0.0, got) * scale, 6)
     if check.passed:
         check.say(
             "Correct: 2×2 state, 1×1 measurement, Q and R sensible, x = [range, 0], "
             "P[0,0] = R and the clock started at the first reading."
-        )
-    return check
-
-
-# -- asynchronous inputs -------------------------------------------------------------------
-def _s(seconds: float) -> int:
-    return round(seconds * 1e6)
-
-
-ASYNC_STEPS: list[dict] = [
-    {"kind": "imu", "utime": _s(1.990), "value": 0.5, "why": "IMU before the first range"},
-    {"kind": "range", "utime": _s(2.000), "value": 0.40, "why": "first range: initialise"},
-    {"kind": "imu", "utime": _s(2.012), "value": 1.0, "why": "IMU: predict"},
-    {"kind": "imu", "utime": _s(2.050), "value": -0.4, "why": "IMU: predict"},
-    {"kind": "range", "utime": _s(2.061), "value": 0.43, "why": "range: predict, update"},
-    {"kind": "range", "utime": _s(2.079), "value": 0.44, "why": "range: predict, update"},
-    {"kind": "range", "utime": _s(2.070), "value": 0.44, "why": "out of order by 9 ms"},
-    {"kind": "imu", "utime": _s(2.090), "value": 0.3, "blocked": True, "why": "in_callback"},
-    {"kind": "range", "utime": _s(2.100), "value": 0.45, "blocked": True, "why": "in_callback"},
-    {"kind": "imu", "utime": _s(2.110), "value": 0.2, "why": "IMU: predict"},
-]
-
-
-def _predicts(step: dict) -> list[dict]:
-    return [c for c in step["calls"] if c["call"] == "predict"]
-
-
-def _updates(step: dict) -> list[dict]:
-    return [c for c in step["calls"] if c["call"] == "update"]
-
-
-def _dt(call: dict) -> float | None:
-    value = call.get("dt")
-    if isinstance(value, list):
-        value = value[0] if value else None
-    return float(value) if isinstance(value, int | float) else None
-
-
-def check_async(outcome: Outcome, max_score: float = 20.0) -> CheckResult:
-    check = CheckResult("Asynchronous inputs", max_score, hint=HANDOUT["async"])
-    if blocked(check, outcome):
-        return check
-    steps = outcome.result["steps"]
-    if len(steps) != len(ASYNC_STEPS):
-        check.say("The asynchronous-input check returned an unexpected number of steps.")
-        return check
-    errors = [(i, s["error"]) for i, s in enumerate(steps) if s["error"]]
-    for i, error in errors[:2]:
-        check.say(f"On message {i + 1} ({ASYNC_STEPS[i]['why']}) a callback raised: {error}.")
-    points = {"imu": 5, "range": 5, "control": 2, "publish": 3, "order": 2, "blocking": 3}
-    got = 0.0
-    all_dts = [_dt(c) for s in steps for c in _predicts(s)]
-    if any(d is not None and (d > 1e6 or 0 < d < 1e-4) for d in all_dts):
-        check.say(
-            "dt looks like wall-clock time (time.time()), not the messages' header "
-            "times: use msg.header.utime (µs) so that replays give the same results."
-        )
-    # IMU callbacks after initialisation predict over the header-time step.
-    imu_ok = True
-    for i, expected_dt in ((2, 0.012), (3, 0.038)):
-        predicts = _predicts(steps[i])
-        if (
-            len(predicts) != 1
-            or _dt(predicts[0]) is None
-            or abs(_dt(predicts[0]) - expected_dt) > 1e-6
-        ):
-            imu_ok = False
-            shown = [_dt(p) for p in predicts]
-            check.say(
-                f"IMU message {i + 1}: expected one predict with dt = {expected_dt} s "
-                f"(from header times), got {len(predicts)} predict(s) with dt {shown}."
-            )
-        if _updates(steps[i]):
-            imu_ok = False
-            check.say(
-                f"IMU message {i + 1}: an IMU message has no range to update with; only predict."
-            )
-    if _predicts(steps[0]) or _updates(steps[0]):
-        imu_ok = False
-        check.say(
-            "An IMU message before the first range reading must not predict: the "
-            "filter has no state yet."
-        )
-    got += points["imu"] if imu_ok else 0
-    # Range callbacks predict to the reading's time, then update with it.
-    range_ok = True
-    for i, expected_dt, z in ((4, 0.011, 0.43), (5, 0.018, 0.44)):
-        calls = [c["call"] for c in steps[i]["calls"] if c["call"] in ("predict", "update")]
-        predicts, updates = _predicts(steps[i]), _updates(steps[i])
-        if calls != ["predict", "update"]:
-            range_ok = False
-            check.say(
-                f"Range message {i + 1}: expected predict then update, got {calls}"
-                + (
-                    " (an update without a predict fuses the reading with a stale prior)"
-                    if calls == ["update"]
-                    else ""
-                )
-                + "."
-            )
-            continue
-        if _dt(predicts[0]) is None or abs(_dt(predicts[0]) - expected_dt) > 1e-6:
-            range_ok = False
-            check.say(
-                f"Range message {i + 1}: predict dt should be {expected_dt} s (time since "
-                f"the last estimate), got {_dt(predicts[0])}."
-            )
-        if updates[0].get("z") != [z]:
-            range_ok = False
-            check.say(
-                f"Range message {i + 1}: update should get the range [{z}], got "
-                f"{updates[0].get('z')}."
-            )
-    got += points["range"] if range_ok else 0
-    # The range prediction holds the last control input (or none at all).
-    control = [p.get("u") for i in (4, 5) for p in _predicts(steps[i])]
-    if control and all(u in ([-0.4], [0.0]) for u in control):
-        got += points["control"]
-    elif control:
-        check.say(
-            f"Predictions on range messages should hold the last IMU control input "
-            f"([-0.4]) (or use none); they used {control}."
-        )
-    # Every handled callback publishes once.
-    expected_publish = {1: 1, 2: 1, 3: 1, 4: 1, 5: 1, 9: 1}
-    wrong = [i + 1 for i, n in expected_publish.items() if steps[i]["published"] != n]
-    if not wrong:
-        got += points["publish"]
-    else:
-        check.say(
-            f"Each handled callback should call publish_current_state() once; messages "
-            f"{wrong} published {[steps[i - 1]['published'] for i in wrong]} time(s)."
-        )
-    # No prediction backwards in time.
-    late = _predicts(steps[6])
-    if all((_dt(p) or 0.0) >= 0.0 for p in late) and all((d or 0.0) >= 0.0 for d in all_dts):
-        later = _predicts(steps[9])
-        if later and _dt(later[0]) is not None and abs(_dt(later[0]) - 0.031) > 1e-6:
-            check.say(
-                f"After a message 9 ms out of order, the next IMU predict used dt = "
-                f"{_dt(later[0]):.4f} s instead of 0.031 s: the filter's clock moved "
-                "back in time."
-            )
-        else:
-            got += points["order"]
-    else:
-        check.say(
-            "A message older than the current estimate led to a predict with negative "
-            "dt: clamp dt to 0 (or skip the prediction) when time goes backwards."
-        )
-    # in_callback blocks a second callback.
-    if all(not steps[i]["calls"] and not steps[i]["published"] for i in (7, 8)):
-        got += points["blocking"]
-    else:
-        check.say(
-            "A callback that starts while in_callback is set must return at once, "
-            "without predicting, updating or publishing."
-        )
-    check.score = round(got * max_score / sum(points.values()), 6)
-    if check.passed:
-        check.say(
-            "Correct: predictions on both callbacks with dt from header times, updates "
-            "with the range, one publication per message, out-of-order and concurrent "
-            "messages handled."
         )
     return check
 
@@ -682,11 +592,48 @@ def _finite(run: ScenarioRun) -> bool:
     )
 
 
+def _ir_variance(runs: Iterable[ScenarioRun]) -> float | None:
+    """The variance of the raw range readings about the truth, pooled over ``runs``."""
+    squares = [r.reference["ir_raw"] ** 2 for r in runs if r.reference.get("ir_raw")]
+    return float(np.mean(squares)) if squares else None
+
+
+def _noise_against_flights(noise: MeasurementNoise | None, runs: list[ScenarioRun]) -> str:
+    """A sentence comparing the filter's R with the readings' variance, when they are far
+    apart (a factor of 3 or more); else empty."""
+    measured = _ir_variance(runs)
+    if noise is None or noise.value is None or noise.value <= 0 or not measured:
+        return ""
+    ratio = noise.value / measured
+    if 1 / 3 < ratio < 3:
+        return ""
+    how = f"{1 / ratio:.0f}x smaller" if ratio < 1 else f"{ratio:.0f}x larger"
+    return (
+        f"R = {noise.value:.2g} is {how} than the IR variance of these flights, "
+        f"{measured:.1e}: use the variance of your own sensor's readings."
+    )
+
+
 def check_scenarios(
-    runs: list[ScenarioRun], loop_hz: float = 30.0, max_score: float = 30.0
+    runs: list[ScenarioRun],
+    loop_hz: float = 30.0,
+    max_score: float = rubric.SCENARIOS.points,
+    noise: MeasurementNoise | None = None,
+    form: str = "callbacks",
 ) -> CheckResult:
-    """The whole filter: accuracy, honest σ, NEES, against the EMA, steps and dropouts."""
-    check = CheckResult("Whole filter on scenarios", max_score, hint=HANDOUT["scenarios"])
+    """The whole filter: accuracy, honest σ, NEES, against the EMA, steps and dropouts.
+
+    ``form`` is the filter's structure (see :mod:`pidrone.grader.asynchronous`); a loop-form
+    filter's scenarios ran its loop at ``loop_hz``, fast enough to see every reading, so that
+    it is compared with references that fuse every reading. ``noise`` is the R its updates
+    used, named when the σ it reports is dishonest.
+    """
+    check = CheckResult(rubric.SCENARIOS.name, max_score, hint=rubric.SCENARIOS.hint)
+    if form == "loop":
+        check.say(
+            f"Your filter runs in start_loop(): the scenarios ran its loop at {loop_hz:g} Hz, "
+            "so that it sees every range reading, as the reference filters do."
+        )
     points = {
         "finite": 5,
         "accuracy": 6,
@@ -738,19 +685,20 @@ def check_scenarios(
         sig = np.concatenate([r.residuals[2] for r in steady])
         coverage = float(np.mean(np.abs(err) <= sig)) if err.size else 0.0
         nees = float(np.mean((err / sig) ** 2)) if err.size else math.inf
+        cause = _noise_against_flights(noise, steady)
         if COVERAGE_BAND[0] <= coverage <= COVERAGE_BAND[1]:
             got += points["coverage"]
             check.say(f"{coverage * 100:.1f} % of errors inside ±1σ (target about 68 %).")
         elif coverage < COVERAGE_BAND[0]:
             check.say(
                 f"Only {coverage * 100:.1f} % of errors are inside ±1σ (target about 68 %):"
-                " the filter is overconfident. Raise Q (accel_var), or check that R is "
-                "the IR variance and not smaller."
+                " the filter is overconfident. "
+                + (cause or "Raise Q (accel_var), or check that R is the IR variance.")
             )
         else:
             check.say(
                 f"{coverage * 100:.1f} % of errors are inside ±1σ (target about 68 %): "
-                "σ overstates the error. Lower Q, or check that R is not too large."
+                "σ overstates the error. " + (cause or "Lower Q, or check that R is not too large.")
             )
         if NEES_BAND[0] <= nees <= NEES_BAND[1]:
             got += points["nees"]
@@ -791,16 +739,17 @@ def check_scenarios(
     # Through an IR dropout: σ grows, the estimate coasts, and recovers when readings return.
     run = by_name.get("ir-dropout")
     if run and run not in broken:
-        got += points["dropout"] * _dropouts_ok(run, check)
+        got += points["dropout"] * _dropouts_ok(run, check, form)
     check.score = round(got * max_score / sum(points.values()), 6)
-    _publish_mode(runs, loop_hz, check)
+    if form != "loop":
+        _publish_rate(runs, check)
     return check
 
 
 def check_flights(runs: list[ScenarioRun]) -> CheckResult:
     """Recorded flights, reported and not scored: their reference is the flight controller's
     estimate, not ground truth, so no bound on the error is fair to hold a student to."""
-    check = CheckResult("Real flights (not scored)", 0.0, hint=HANDOUT["scenarios"])
+    check = CheckResult(rubric.FLIGHTS.name, 0.0, hint=rubric.FLIGHTS.hint)
     for run in runs:
         name = run.scenario.name
         if run.error or not run.student.z or not _finite(run):
@@ -823,20 +772,61 @@ def _mm(rmse: float | None) -> str:
     return "–" if rmse is None or not math.isfinite(rmse) else f"{rmse * 1e3:.1f} mm"
 
 
-def _dropouts_ok(run: ScenarioRun, check: CheckResult) -> float:
+def _growth_across(t: np.ndarray, sig: np.ndarray, start: float, end: float) -> str:
+    """ ", σ hardly grew across the gap (...)" when the first estimate after a gap is barely
+    less certain than the last one before it: a Q that does not grow with dt."""
+    before, after = sig[t < start], sig[t >= end]
+    if not before.size or not after.size or after[0] > 1.5 * before[-1]:
+        return ""
+    return (
+        f": σ hardly grew across the {end - start:g} s gap ({before[-1] * 1e3:.1f} to "
+        f"{after[0] * 1e3:.1f} mm), so the filter trusted its stale estimate; Q should grow "
+        "with dt"
+    )
+
+
+def _dropouts_ok(run: ScenarioRun, check: CheckResult, form: str = "callbacks") -> float:
+    """The share of the dropouts the filter came through: σ grew while it coasted on the IMU,
+    it drifted little, and it recovered once readings returned. A loop-form filter that, as
+    the handout's loop does, predicts only before updates does not coast at all: it is judged
+    on its recovery, and told what a drone flying on it would see."""
     from pidrone.services.simulator import SimConfig
 
     windows = SimConfig(profile="ir-dropout", duration=run.scenario.duration).dropout_windows()
     t, err, sig = run.residuals  # scenario time: scenarios start at 0
+    judged = [w for w in windows if w[1] + 1.5 < run.scenario.duration]
     good = 0
-    for start, end in windows:
+    still: list[str] = []
+    for start, end in judged:
         inside = (t >= start) & (t < end)
         after = (t >= end + DROPOUT_RECOVERY_S) & (t < end + DROPOUT_RECOVERY_S + 1.0)
-        if not inside.any() or not after.any():
+        if not after.any():
+            check.say(
+                f"ir-dropout: no estimate was published in the second after readings came "
+                f"back at {end:g} s."
+            )
+            continue
+        recovered = np.max(np.abs(err[after])) < DROPOUT_RECOVERED_M
+        if not inside.any():
+            frozen = form == "loop"
+            if frozen:
+                still.append(f"{start:g}–{end:g} s")
+            else:
+                check.say(
+                    f"ir-dropout {start:g}–{end:g} s: the filter published nothing without "
+                    "range readings; the IMU callback should keep predicting."
+                )
+            if not recovered:
+                check.say(
+                    f"ir-dropout: {DROPOUT_RECOVERY_S:g} s after readings came back at "
+                    f"{end:g} s the error is still over {DROPOUT_RECOVERED_M * 100:g} cm"
+                    + _growth_across(t, sig, start, end)
+                    + "."
+                )
+            good += 1 if frozen and recovered else 0
             continue
         grew = sig[inside][-1] > 1.5 * sig[inside][0]
         coasted = abs(err[inside][-1]) < DROPOUT_END_ERROR_M
-        recovered = np.max(np.abs(err[after])) < DROPOUT_RECOVERED_M
         if grew and coasted and recovered:
             good += 1
             continue
@@ -855,31 +845,23 @@ def _dropouts_ok(run: ScenarioRun, check: CheckResult) -> float:
                 f"ir-dropout: {DROPOUT_RECOVERY_S:g} s after readings came back at "
                 f"{end:g} s the error is still over {DROPOUT_RECOVERED_M * 100:g} cm."
             )
-    return good / max(1, len([w for w in windows if w[1] + 1.5 < run.scenario.duration]))
+    if still:
+        check.say(
+            f"ir-dropout {', '.join(still)}: your loop predicts only before updates, so "
+            "without readings the estimate stood still (a drone flying on it sees a frozen "
+            "altitude); judged on the recovery only."
+        )
+    return good / max(1, len(judged))
 
 
-def _publish_mode(runs: list[ScenarioRun], loop_hz: float, check: CheckResult) -> None:
-    """Say whether the filter runs on callbacks or in a loop, and check a loop's rate."""
+def _publish_rate(runs: list[ScenarioRun], check: CheckResult) -> None:
+    """Say how often a callback-form filter published on the hover scenario."""
     run = next((r for r in runs if r.scenario.name == "hover" and r.publish_utimes), None)
     if run is None or len(run.publish_utimes) < 10:
         return
     gaps = np.diff(np.asarray(run.publish_utimes, dtype=float)) / 1e6
-    period = 1.0 / loop_hz
-    on_ticks = float(np.mean(np.abs(gaps - period) < 0.1 * period))
-    if on_ticks > 0.8:
-        rate = 1.0 / float(np.median(gaps))
-        check.say(
-            f"The filter runs in its own loop and publishes at {rate:.1f} Hz "
-            f"(loop_hz = {loop_hz:g})."
-        )
-        if abs(rate - loop_hz) > 0.05 * loop_hz:
-            check.say(
-                "That is not loop_hz: use rate = self.node.rate(self.loop_hz) and "
-                "rate.sleep() once per loop."
-            )
-    else:
-        rate = (len(gaps)) / max(1e-9, float(np.sum(gaps)))
-        check.say(
-            f"The filter runs on its callbacks and publishes {rate:.0f} estimates a "
-            "second, one per sensor message."
-        )
+    rate = len(gaps) / max(1e-9, float(np.sum(gaps)))
+    check.say(
+        f"The filter runs on its callbacks and publishes {rate:.0f} estimates a second, one "
+        "per sensor message."
+    )

@@ -21,10 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader import checks
+from pidrone.grader import asynchronous, checks, rubric, schemas
 from pidrone.grader.checks import Outcome, Scenario, ScenarioRun
 from pidrone.grader.results import CheckResult, Figure, Grade
 from pidrone.grader.sandbox import SandboxLimits, run_task
+from pidrone.grader.submission import STUDENT_FILE, located
 from pidrone.interfaces import Keys
 from pidrone.interfaces.eventlog import Event, EventLogError, read_events
 from pidrone.interfaces.keys import parse
@@ -33,18 +34,28 @@ from pidrone.services.analytics import RunCollector, Track
 from pidrone.services.report import plot_run
 from pidrone.services.scenario import replay_events, simulated_events
 
-STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
 STUDENT_ESTIMATOR = "ukf2d_student"
 LOOP_HZ = 30.0
 DRONE = "grader"  # the harness's node listens on these keys
 REFERENCE_ARGS = argparse.Namespace(
     ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False, alpha=0.2
 )
+# A loop-form filter's scenarios run its loop this fast, so that it sees every range reading
+# (about 57 Hz; the shortest gap in the scenarios is 14.9 ms, a tick is 10 ms), as the
+# reference filters it is compared with do.
+SEE_EVERY_READING_HZ = 100.0
+_HX_STATES = [list(x) for x in checks.MEASUREMENT_STATES]
 PURE_TASKS: dict[str, dict[str, Any]] = {
     "transition": {"cases": checks.transition_cases()},
     "measurement": {"states": [{"x": x} for x in checks.MEASUREMENT_STATES]},
     "initialization": dict(checks.FIRST_RANGE),
-    "async": {"steps": checks.ASYNC_STEPS},
+    "async": {"steps": asynchronous.ASYNC_STEPS, "hx_states": _HX_STATES},
+    "loop": {
+        "steps": asynchronous.LOOP_STEPS,
+        "loop_hz": asynchronous.LOOP_TRACE_HZ,
+        "end_utime": asynchronous.LOOP_END_UTIME,
+        "hx_states": _HX_STATES,
+    },
 }
 # Generous for honest code (the reference needs well under 1 s of CPU a part), short for a hang:
 # a submission that hangs costs at most the combined run plus one limit per part.
@@ -116,7 +127,14 @@ def flight_limits(path: Path) -> SandboxLimits:
     )
 
 
-def _outcome(status: str, result: Any, detail: str) -> Outcome:
+def _outcome(task: str, status: str, result: Any, detail: str) -> Outcome:
+    """An outcome whose result has been checked against its task's schema: a malformed one is
+    the submission's doing (it runs in the process that answers), graded as ``bad_result``."""
+    if status == "ok":
+        wrong = schemas.problem(task, result)
+        if wrong is not None:
+            detail = f"the result of the {task} check has the wrong shape ({wrong})"
+            return Outcome(status="bad_result", result=None, detail=detail)
     return Outcome(status=status, result=result, detail=detail)
 
 
@@ -152,18 +170,25 @@ def run_parts(
         and isinstance(together.result, list)
         and len(together.result) == len(names)
     ):
-        return {
-            n: _outcome(r.get("status", "bad_result"), r.get("result"), r.get("detail", ""))
-            for n, r in zip(names, together.result, strict=True)
-        }
+        outcomes = {}
+        for name, answer in zip(names, together.result, strict=True):
+            if not isinstance(answer, dict):
+                answer = {"status": "bad_result", "detail": "a part's answer is not an object"}
+            detail = answer.get("detail", "")
+            outcomes[name] = _outcome(
+                parts[name][0],
+                str(answer.get("status", "bad_result")),
+                answer.get("result"),
+                detail if isinstance(detail, str) else repr(detail)[:200],
+            )
+        return outcomes
     if not together.loaded or (not rerun_stuck and together.status in STUCK):
-        failed = _outcome(together.status, None, together.detail)
-        return dict.fromkeys(names, failed)
+        return {n: Outcome(together.status, None, together.detail) for n in names}
     alone = {}
     for name in names:
         task, params = parts[name]
         outcome = run_task(submission, task, params, limits, hide=hide)
-        alone[name] = _outcome(outcome.status, outcome.result, outcome.detail)
+        alone[name] = _outcome(task, outcome.status, outcome.result, outcome.detail)
     return alone
 
 
@@ -183,10 +208,11 @@ def scenario_runs(
     scenarios: tuple[Scenario, ...],
     hide: Iterable[Path] = (),
     limits: SandboxLimits = SCENARIO_LIMITS,
+    loop_hz: float = LOOP_HZ,
 ) -> list[ScenarioRun]:
     prepared = [prepare(s) for s in scenarios]
     parts = {
-        p.scenario.name: ("replay", {"events": p.sensor_events, "loop_hz": LOOP_HZ})
+        p.scenario.name: ("replay", {"events": p.sensor_events, "loop_hz": loop_hz})
         for p in prepared
     }
     outcomes = run_parts(submission, parts, limits, hide, rerun_stuck=False)
@@ -264,13 +290,41 @@ def grade_submission(
     shorten them so that a submission that hangs costs seconds.
     """
     started = time.monotonic()
-    hide = tuple(hide)
     grade = Grade(submission=str(submission))
-    try:
-        if not (submission / STUDENT_FILE).is_file():
+    with located(submission) as where:
+        if not where.found:
             grade.notes.append(f"{STUDENT_FILE} not found in the submission: nothing to grade.")
             grade.checks = _all_zero(f"{STUDENT_FILE} is missing from your repository.")
+            grade.execution_time = time.monotonic() - started
             return grade
+        if where.how != "repository":
+            grade.notes.append(f"Graded {where.source} ({where.how} hand-in).")
+        _grade_into(
+            grade,
+            where.folder,
+            scenarios,
+            figures,
+            tuple(hide),
+            pure_limits,
+            scenario_limits,
+            flights,
+        )
+    grade.execution_time = time.monotonic() - started
+    return grade
+
+
+def _grade_into(
+    grade: Grade,
+    submission: Path,
+    scenarios: tuple[Scenario, ...],
+    figures: bool,
+    hide: tuple[Path, ...],
+    pure_limits: SandboxLimits,
+    scenario_limits: SandboxLimits,
+    flights: tuple[Path, ...],
+) -> None:
+    """The checks of :func:`grade_submission` on a folder laid out as a repository."""
+    try:
         pure = run_parts(
             submission,
             {**PROBE_PART, **{n: (n, p) for n, p in PURE_TASKS.items()}},
@@ -281,15 +335,25 @@ def grade_submission(
         if pure["probe"].status != "ok":
             reason = checks.explain_failure(pure["probe"])
             grade.checks = _all_zero(f"Your file could not be loaded: {reason}")
-            return grade
+            return
+        traces = (pure["async"], pure["loop"])
+        form = asynchronous.filter_form(*traces)
         grade.checks += [
             checks.check_transition(pure["transition"]),
-            checks.check_measurement(pure["measurement"]),
-            checks.check_initialization(pure["initialization"]),
-            checks.check_async(pure["async"]),
+            checks.check_measurement(pure["measurement"], used_hx=asynchronous.hx_outputs(*traces)),
+            checks.check_initialization(
+                pure["initialization"],
+                noise=asynchronous.measurement_noise(*traces),
+                clock_started=asynchronous.first_prediction_timed(*traces),
+                predicted_q=asynchronous.first_prediction_q(*traces),
+            ),
+            asynchronous.check_async(*traces),
         ]
-        runs = scenario_runs(submission, scenarios, hide, scenario_limits)
-        whole = checks.check_scenarios(runs, LOOP_HZ)
+        loop_hz = SEE_EVERY_READING_HZ if form == asynchronous.LOOP else LOOP_HZ
+        runs = scenario_runs(submission, scenarios, hide, scenario_limits, loop_hz)
+        whole = checks.check_scenarios(
+            runs, loop_hz, noise=asynchronous.measurement_noise(*traces), form=form
+        )
         if figures:
             for run in runs:
                 if run.student.z and (run.scenario.name == "up-down" or not whole.passed):
@@ -306,9 +370,6 @@ def grade_submission(
         grade.checks += [
             c for c in _all_zero("Not graded: the grader failed.") if c.name not in names
         ]
-    finally:
-        grade.execution_time = time.monotonic() - started
-    return grade
 
 
 def flight_check(
@@ -328,13 +389,7 @@ def flight_check(
     return check
 
 
-CHECK_MAX = (
-    ("Transition function", 20.0),
-    ("Measurement function", 10.0),
-    ("Initialization", 20.0),
-    ("Asynchronous inputs", 20.0),
-    ("Whole filter on scenarios", 30.0),
-)
+CHECK_MAX = tuple((item.name, item.points) for item in rubric.RUBRIC)
 
 
 def _all_zero(reason: str) -> list[CheckResult]:

@@ -34,7 +34,10 @@ def describe(exc: BaseException) -> str:
 
 
 def as_list(value: Any) -> Any:
-    """A student's return value as JSON data, keeping its shape visible."""
+    """A student's return value as JSON data, keeping its shape visible (``{"none": true}``
+    for None: a function without a ``return`` must not read as an array of NaN)."""
+    if value is None:
+        return {"none": True}
     array = np.asarray(value, dtype=float)
     return {"shape": list(array.shape), "values": array.ravel().tolist()}
 
@@ -130,27 +133,80 @@ def _matrix(value: Any) -> Any:
         return {"error": f"not a numeric matrix: {exc}"}
 
 
+class TracingReplayNode(ReplayNode):
+    """A replay node that knows, at any moment, which loop tick it is in and whether it is
+    delivering a message to a callback (so a call can be placed in a callback or in the
+    student's loop), and which inputs it has delivered so far."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.tick = 0
+        self.delivering = False
+        self.published: list[dict] = []
+
+    def _advance_to(self, target_us: float) -> None:
+        self.tick += 1
+        self.delivering = True
+        try:
+            super()._advance_to(target_us)
+        finally:
+            self.delivering = False
+
+    def _put(self, key: str, payload: bytes) -> None:
+        super()._put(key, payload)
+        self.published.append({"tick": self.tick, "in_callback": self.delivering})
+
+
 class CallRecorder:
     """Wraps the student's ``ukf.predict``/``ukf.update`` and ``initialize_input_time`` to
-    record how they are called, with the filter's shapes after each call."""
+    record how they are called: the arguments (dt, u; z and any R or hx passed to update), the
+    R the filter held, where the call was made (tick, in a callback or the loop) and the state
+    shape after it."""
 
-    def __init__(self, estimator: Any) -> None:
+    def __init__(self, estimator: Any, node: ReplayNode, states: list[list[float]]) -> None:
         self.calls: list[dict] = []
+        self.hx_outputs: list[dict] | None = None
+        self._node = node
+        self._states = states
+        self._measurement = getattr(type(estimator), "measurement_function", None)
         ukf = estimator.ukf
         self._wrap(
             ukf,
             "predict",
-            lambda kw, a: {"dt": kw.get("dt", a[0] if a else None), "u": _plain(kw.get("u"))},
+            lambda kw, a: {
+                "dt": _plain(kw.get("dt", a[0] if a else None)),
+                "u": _plain(kw.get("u")),
+                "Q": _matrix(getattr(ukf, "Q", None)),  # the noise this prediction adds
+            },
         )
-        self._wrap(ukf, "update", lambda kw, a: {"z": _plain(a[0] if a else kw.get("z"))})
+        self._wrap(ukf, "update", self._describe_update)
         self._wrap(estimator, "initialize_input_time", lambda kw, a: {})
         self._ukf = ukf
 
+    def _describe_update(self, kwargs: dict, args: tuple) -> dict:
+        entry = {
+            "z": _plain(args[0] if args else kwargs.get("z")),
+            "R": _plain(kwargs["R"]) if kwargs.get("R") is not None else None,
+            "R_held": _plain(getattr(self._ukf, "R", None)),
+            "hx_passed": kwargs.get("hx") is not None,
+        }
+        hx = kwargs.get("hx")
+        theirs = hx is not None and getattr(hx, "__func__", None) is not self._measurement
+        if theirs and self.hx_outputs is None:
+            # the filter measures with a function of its own: that is the one to grade
+            self.hx_outputs = _each(
+                [{"x": x} for x in self._states], lambda c: hx(np.array(c["x"], dtype=float))
+            )
+        return entry
+
     def _wrap(self, owner: Any, name: str, describe_args: Callable[[dict, tuple], dict]) -> None:
         original = getattr(owner, name)
+        node = self._node
 
         def recorded(*args: Any, **kwargs: Any) -> Any:
             entry = {"call": name, **describe_args(kwargs, args)}
+            entry["tick"] = getattr(node, "tick", 0)
+            entry["in_callback"] = bool(getattr(node, "delivering", True))
             self.calls.append(entry)
             result = original(*args, **kwargs)
             entry["x_shape"] = list(np.shape(self._ukf.x))
@@ -179,7 +235,7 @@ def initialization(module: ModuleType, params: dict) -> dict:
         "Q": _matrix(ukf.Q),
         "R": _matrix(ukf.R),
     }
-    recorder = CallRecorder(estimator)
+    recorder = CallRecorder(estimator, node, [])
     first = range_msg(params["utime"], params["range"])
     errors = ""
     try:
@@ -191,7 +247,6 @@ def initialization(module: ModuleType, params: dict) -> dict:
         "P": _matrix(estimator.ukf.P),
         "R": _matrix(estimator.ukf.R),
         "calls": recorder.calls,
-        "last_time": _plain(getattr(estimator, "last_time", None)),
         "ready_to_filter": bool(getattr(estimator, "ready_to_filter", False)),
     }
     return {"before": before, "after": after, "error": errors, "published": len(node.outputs)}
@@ -203,7 +258,7 @@ def async_trace(module: ModuleType, params: dict) -> dict:
     delivered while ``in_callback`` is set, as if another callback were running."""
     node = ReplayNode([], drone=DRONE)
     estimator = build(module, node)
-    recorder = CallRecorder(estimator)
+    recorder = CallRecorder(estimator, node, params.get("hx_states", []))
     steps = []
     for seq, step in enumerate(params["steps"]):
         start_calls, start_published = len(recorder.calls), len(node.outputs)
@@ -228,7 +283,45 @@ def async_trace(module: ModuleType, params: dict) -> dict:
                 "error": error,
             }
         )
-    return {"steps": steps}
+    return {"steps": steps, "hx_outputs": recorder.hx_outputs}
+
+
+def loop_trace(module: ModuleType, params: dict) -> dict:
+    """Run the unmodified class and its ``start_loop()`` at ``loop_hz`` in virtual time over
+    scripted range and IMU messages, recording every predict/update call (with its tick, and
+    whether it ran in a callback or in the loop) and every publication.
+
+    ``params["steps"]``: ``{"kind": "range"|"imu", "utime": delivery time µs, "value": ...,
+    "stamp": header time µs (default: the delivery time)}``. A message delivered later than
+    its header time stands for one that arrived out of order.
+    """
+    events = []
+    for seq, step in enumerate(params["steps"]):
+        stamp = int(step.get("stamp", step["utime"]))
+        if step["kind"] == "range":
+            key, msg = KEYS.range, range_msg(stamp, step["value"], seq)
+        else:
+            key, msg = KEYS.imu, imu_msg(stamp, step["value"], seq)
+        events.append((int(step["utime"]), key, msg.encode()))
+    node = TracingReplayNode(events, drone=DRONE, end_utime=int(params["end_utime"]))
+    node.fatal_exceptions = (NotImplementedError,)
+    error = ""
+    recorder: CallRecorder | None = None
+    try:
+        estimator = build(module, node, float(params["loop_hz"]))
+        recorder = CallRecorder(estimator, node, params.get("hx_states", []))
+        estimator.start_loop()
+    except Exception as exc:
+        error = describe(exc)
+    if node.fatal_error is not None:
+        error = describe(node.fatal_error)
+    return {
+        "calls": recorder.calls if recorder else [],
+        "published": node.published,
+        "ticks": node.tick,
+        "error": error,
+        "hx_outputs": recorder.hx_outputs if recorder else None,
+    }
 
 
 def replay(module: ModuleType, params: dict) -> dict:
@@ -278,5 +371,6 @@ TASKS: dict[str, Callable[[ModuleType, dict], dict]] = {
     "measurement": measurement_outputs,
     "initialization": initialization,
     "async": async_trace,
+    "loop": loop_trace,
     "replay": replay,
 }

@@ -330,26 +330,38 @@ def _sandbox_uid(needed: list[Path], hidden: list[Path]) -> int | None:
     return 1_000_000_000 + secrets.randbelow(1_000_000_000)
 
 
+def _deepest(folders: Iterable[Path]) -> Path | None:
+    return max(folders, key=lambda folder: len(folder.parts), default=None)
+
+
 def _bwrap_mounts(needed: list[Path], hidden: list[Path], scratch: Path) -> list[str]:
     """Mount options, shallowest path first (a cover before what is bound back inside it).
 
+    A needed path is visible when no cover lies over it, or when a path bound back lies
+    between it and the deepest cover over it; otherwise it is bound back itself. (In a wheel
+    install the grader's folder, a cover, sits inside the virtualenv, a needed path that is
+    visible as it is: the child's own files inside that cover must still be bound back.)
     bwrap would create the folders leading to a bind inside a cover with mode 0700, which a
     run with its own uid could not cross; they are made 0755 first.
     """
     ops: list[tuple[int, int, tuple[str, ...]]] = []
     for path in hidden:
         ops.append((len(path.parts), 0, ("--size", str(_TMPFS_BYTES), "--tmpfs", str(path))))
-    binds = [(path, "--ro-bind") for path in needed] + [(scratch, "--bind")]
-    for path, how in binds:
-        if how == "--ro-bind" and any(p != path and _within(path, p) for p in needed):
-            continue  # already bound with a folder around it
-        covers = [cover for cover in hidden if _within(path, cover)]
-        if not covers and how == "--ro-bind":
-            continue  # visible through the read-only root as it is
-        for folder in path.parents:
-            if folder not in hidden and any(_within(folder, cover) for cover in covers):
-                ops.append((len(folder.parts), 1, ("--perms", "0755", "--dir", str(folder))))
+    bound: list[Path] = []
+    binds = [(path, "--ro-bind") for path in sorted(needed, key=lambda p: len(p.parts))]
+    for path, how in [*binds, (scratch, "--bind")]:
+        cover = _deepest(c for c in hidden if _within(path, c))
+        if how == "--ro-bind":
+            if cover is None:
+                continue  # visible through the read-only root as it is
+            if any(_within(path, b) and _within(b, cover) for b in bound):
+                continue  # bound back already with a folder around it
+        if cover is not None:
+            for folder in path.parents:
+                if folder != cover and _within(folder, cover):
+                    ops.append((len(folder.parts), 1, ("--perms", "0755", "--dir", str(folder))))
         ops.append((len(path.parts), 2, (how, str(path), str(path))))
+        bound.append(path)
     mounts = ["--ro-bind", "/", "/", "--dev", "/dev", "--proc", "/proc"]
     for _, _, args in sorted(set(ops)):
         mounts += args

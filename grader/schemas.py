@@ -1,0 +1,130 @@
+"""The shape of what each sandboxed task returns, checked before any check reads it.
+
+The child runs the student's code in its own process, so whatever it sends back is untrusted:
+a submission can patch the harness, print over the answer or return nonsense. A result that
+does not match its task's schema is the submission's doing and is graded as such
+(``bad_result``, with the path of the first mismatch), never as the grader's failure.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jsonschema
+
+INT = {"type": "integer"}
+NUMBER = {"type": "number"}
+TEXT = {"type": "string"}
+FLAG = {"type": "boolean"}
+NUMBERS = {"type": "array", "items": NUMBER}
+# An argument as the recorder saw it: numbers, None, or the repr of something else.
+ARGUMENT = {"anyOf": [{"type": "null"}, NUMBERS, TEXT]}
+ARRAY = {
+    "type": "object",
+    "anyOf": [
+        {
+            "properties": {"shape": {"type": "array", "items": INT}, "values": NUMBERS},
+            "required": ["shape", "values"],
+        },
+        {"properties": {"none": {"const": True}}, "required": ["none"]},
+        {"properties": {"error": TEXT}, "required": ["error"]},
+    ],
+}
+OUTPUTS = {
+    "type": "array",
+    "items": {
+        "type": "object",
+        "anyOf": [
+            {"properties": {"ok": ARRAY}, "required": ["ok"]},
+            {"properties": {"error": TEXT}, "required": ["error"]},
+        ],
+    },
+}
+CALL = {
+    "type": "object",
+    "properties": {
+        "call": {"enum": ["predict", "update", "initialize_input_time"]},
+        "dt": ARGUMENT,
+        "u": ARGUMENT,
+        "z": ARGUMENT,
+        "R": ARGUMENT,
+        "R_held": ARGUMENT,
+        "Q": ARRAY,
+        "hx_passed": FLAG,
+        "tick": INT,
+        "in_callback": FLAG,
+        "x_shape": {"type": "array", "items": INT},
+    },
+    "required": ["call"],
+}
+CALLS = {"type": "array", "items": CALL}
+HX_OUTPUTS = {"anyOf": [{"type": "null"}, OUTPUTS]}
+
+
+def _object(**properties: Any) -> dict[str, Any]:
+    return {"type": "object", "properties": properties, "required": list(properties)}
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "probe": _object(names={"type": "object", "additionalProperties": FLAG}),
+    "transition": _object(outputs=OUTPUTS),
+    "measurement": _object(outputs=OUTPUTS),
+    "initialization": _object(
+        before=_object(
+            dim_x={"type": ["integer", "null"]},
+            dim_z={"type": ["integer", "null"]},
+            Q=ARRAY,
+            R=ARRAY,
+        ),
+        after=_object(x=ARRAY, P=ARRAY, R=ARRAY, calls=CALLS, ready_to_filter=FLAG),
+        error=TEXT,
+        published=INT,
+    ),
+    "async": _object(
+        steps={
+            "type": "array",
+            "items": _object(calls=CALLS, published=INT, error=TEXT),
+        },
+        hx_outputs=HX_OUTPUTS,
+    ),
+    "loop": _object(
+        calls=CALLS,
+        published={"type": "array", "items": _object(tick=INT, in_callback=FLAG)},
+        ticks=INT,
+        error=TEXT,
+        hx_outputs=HX_OUTPUTS,
+    ),
+    "replay": _object(
+        states={
+            "type": "array",
+            "items": {
+                "type": "array",
+                "prefixItems": [INT, INT, NUMBER, NUMBER, NUMBER],
+                "items": False,
+                "minItems": 5,
+            },
+        },
+        undecodable=INT,
+        error=TEXT,
+        log={"type": "array", "items": TEXT},
+        callback_failures=INT,
+    ),
+}
+
+
+@functools.cache
+def _validator(task: str) -> jsonschema.protocols.Validator:
+    return jsonschema.Draft202012Validator(SCHEMAS[task])
+
+
+def problem(task: str, result: Any) -> str | None:
+    """None when ``result`` has the shape of ``task``'s answer; else where and how it does not
+    (one line). Tasks without a schema are not checked."""
+    if task not in SCHEMAS:
+        return None
+    error = jsonschema.exceptions.best_match(_validator(task).iter_errors(result))
+    if error is None:
+        return None
+    where = "/".join(str(p) for p in error.absolute_path) or "the top level"
+    return f"at {where}: {error.message[:200]}"
