@@ -562,7 +562,7 @@ def check_async(
     async_outcome: Outcome, loop_outcome: Outcome | None = None, max_score: float = ASYNC.points
 ) -> CheckResult:
     """Asynchronous inputs, by the rules of the form the filter has (see the module doc)."""
-    check = CheckResult(ASYNC.name, max_score, hint=ASYNC.hint)
+    check = ASYNC.result(max_score)
     form = filter_form(async_outcome, loop_outcome)
     if form == LOOP:
         assert loop_outcome is not None

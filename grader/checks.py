@@ -212,8 +212,12 @@ def diagnose_transition(dt: float, coef: np.ndarray, residual: float) -> list[st
     return [text for text in says if text]
 
 
+def _returned_none(results: list[dict]) -> bool:
+    return any(isinstance(r.get("ok"), dict) and r["ok"].get("none") for r in results)
+
+
 def check_transition(outcome: Outcome, max_score: float = rubric.TRANSITION.points) -> CheckResult:
-    check = CheckResult(rubric.TRANSITION.name, max_score, hint=rubric.TRANSITION.hint)
+    check = rubric.TRANSITION.result(max_score)
     if blocked(check, outcome):
         return check
     cases = transition_cases()
@@ -222,6 +226,9 @@ def check_transition(outcome: Outcome, max_score: float = rubric.TRANSITION.poin
         check.say("The transition check returned an unexpected number of results.")
         return check
     errors = [r["error"] for r in results if "error" in r]
+    if errors and len(errors) == len(cases) and unfinished(errors[0]):
+        check.say(f"Not written yet: {unfinished(errors[0])}.")
+        return check
     if errors:
         check.say(
             f"state_transition_function raised on {len(errors)} of {len(cases)} inputs, "
@@ -232,6 +239,9 @@ def check_transition(outcome: Outcome, max_score: float = rubric.TRANSITION.poin
                 "FilterPy passes x as a 1-D array of shape (2,) and u of shape (1,): "
                 "index them as x[0], x[1], u[0]."
             )
+        return check
+    if _returned_none(results):
+        check.say("state_transition_function returns None (no return statement?).")
         return check
     shapes = {tuple(r["ok"]["shape"]) for r in results}
     values = [np.asarray(r["ok"]["values"], dtype=float) for r in results]
@@ -295,10 +305,6 @@ def check_transition(outcome: Outcome, max_score: float = rubric.TRANSITION.poin
 MEASUREMENT_STATES = ([0.0, 0.0], [0.35, 0.0], [0.35, 0.8], [1.1, -0.6])
 
 
-def _returned_none(results: list[dict]) -> bool:
-    return any(isinstance(r.get("ok"), dict) and r["ok"].get("none") for r in results)
-
-
 def check_measurement(
     outcome: Outcome,
     max_score: float = rubric.MEASUREMENT.points,
@@ -307,7 +313,7 @@ def check_measurement(
     """h(x) on canned states. ``used_hx`` are the outputs of a function the filter passed to
     ``update(hx=...)`` instead of its ``measurement_function``: what it really measures with,
     so that is what is graded."""
-    check = CheckResult(rubric.MEASUREMENT.name, max_score, hint=rubric.MEASUREMENT.hint)
+    check = rubric.MEASUREMENT.result(max_score)
     if used_hx is None and blocked(check, outcome):
         return check
     results = used_hx if used_hx is not None else outcome.result.get("outputs", [])
@@ -404,7 +410,7 @@ def check_initialization(
     that sets Q before each prediction). All judge behaviour, whatever the attributes are
     called.
     """
-    check = CheckResult(rubric.INITIALIZATION.name, max_score, hint=rubric.INITIALIZATION.hint)
+    check = rubric.INITIALIZATION.result(max_score)
     if blocked(check, outcome):
         return check
     raw = outcome.result
@@ -628,7 +634,7 @@ def check_scenarios(
     it is compared with references that fuse every reading. ``noise`` is the R its updates
     used, named when the σ it reports is dishonest.
     """
-    check = CheckResult(rubric.SCENARIOS.name, max_score, hint=rubric.SCENARIOS.hint)
+    check = rubric.SCENARIOS.result(max_score)
     if form == "loop":
         check.say(
             f"Your filter runs in start_loop(): the scenarios ran its loop at {loop_hz:g} Hz, "
@@ -749,7 +755,7 @@ def check_scenarios(
 def check_flights(runs: list[ScenarioRun]) -> CheckResult:
     """Recorded flights, reported and not scored: their reference is the flight controller's
     estimate, not ground truth, so no bound on the error is fair to hold a student to."""
-    check = CheckResult(rubric.FLIGHTS.name, 0.0, hint=rubric.FLIGHTS.hint)
+    check = rubric.FLIGHTS.result()
     for run in runs:
         name = run.scenario.name
         if run.error or not run.student.z or not _finite(run):

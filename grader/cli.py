@@ -14,6 +14,7 @@ whatever the score, and non-zero only when the grader itself could not run.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -44,11 +45,25 @@ def grade_table(grade: Grade) -> Table:
     return table
 
 
+_LOCATION = re.compile(r"\(at ([^()]*?\.py:\d+(?:, in [^:()]+)?)")
+
+
+def error_locations(grade: Grade) -> list[str]:
+    """Every ``file.py:line, in function`` the feedback names, once each, in order."""
+    found: list[str] = []
+    for check in grade.checks:
+        for line in check.feedback:
+            for where in _LOCATION.findall(line):
+                if where not in found:
+                    found.append(where)
+    return found
+
+
 def grade_main(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     submission: Path = args.submission
-    if not submission.is_dir():
-        console.print(f"[red]error:[/] {submission} is not a folder")
+    if not (submission.is_dir() or (submission.is_file() and submission.suffix == ".py")):
+        console.print(f"[red]error:[/] {submission} is neither a folder nor a .py file")
         return 2
     flights = tuple(path.resolve() for path in args.flight)
     for path in flights:
@@ -58,7 +73,11 @@ def grade_main(args: argparse.Namespace) -> int:
             console.print(f"[red]error:[/] --flight {path}: {exc}")
             return 2
     grade = grade_submission(submission.resolve(), flights=flights)
-    Console().print(grade_table(grade))
+    out = Console()
+    out.print(grade_table(grade))
+    for where in error_locations(grade):
+        # on a line of its own, never wrapped: an editor or terminal can jump to it
+        out.print(f"error at {escape(where)}", soft_wrap=True, highlight=False)
     if args.results:
         write_results(grade, args.results)
         console.print(f"results: {args.results}")
@@ -73,7 +92,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "submission",
         type=Path,
         metavar="SUBMISSION_DIR",
-        help="a student's repository (laid out like stencil/)",
+        help="a student's repository (laid out like stencil/), a folder holding it one level "
+        "down (a zip with its top folder), or the student's .py file alone",
     )
     parser.add_argument(
         "--results", type=Path, metavar="PATH", help="write Gradescope's results.json here"

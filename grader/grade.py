@@ -309,8 +309,46 @@ def grade_submission(
             scenario_limits,
             flights,
         )
+    grade.checks = one_line_per_cause(grade.checks)
     grade.execution_time = time.monotonic() - started
     return grade
+
+
+def _cause(line: str) -> tuple[str, str]:
+    """(scenario prefix, the rest) of a feedback line: the rest names the cause."""
+    head, sep, rest = line.partition(": ")
+    if sep and head in {s.name for s in checks.SCENARIOS}:
+        return head, rest
+    return "", line
+
+
+def one_line_per_cause(results: list[CheckResult]) -> list[CheckResult]:
+    """Say each cause once: a line that an earlier check already said is dropped (a check left
+    with nothing to say points to the first), and the same line for several scenarios is
+    said once with their names joined."""
+    first_said: dict[str, str] = {}
+    cleaned = []
+    for check in results:
+        lines: list[str] = []
+        prefixes: dict[str, list[str]] = {}
+        repeated_from = ""
+        for line in check.feedback:
+            prefix, cause = _cause(line)
+            if first_said.get(cause, check.name) != check.name:
+                repeated_from = repeated_from or first_said[cause]
+                continue
+            first_said.setdefault(cause, check.name)
+            if cause in prefixes:
+                if prefix:
+                    prefixes[cause].append(prefix)
+                continue
+            prefixes[cause] = [prefix] if prefix else []
+            lines.append(cause)
+        feedback = [f"{', '.join(prefixes[c])}: {c}" if prefixes[c] else c for c in lines]
+        if repeated_from and not feedback:
+            feedback = [f"Not graded: the same cause as under {repeated_from} above."]
+        cleaned.append(dataclasses.replace(check, feedback=feedback))
+    return cleaned
 
 
 def _grade_into(
@@ -393,4 +431,4 @@ CHECK_MAX = tuple((item.name, item.points) for item in rubric.RUBRIC)
 
 
 def _all_zero(reason: str) -> list[CheckResult]:
-    return [CheckResult(name, max_score, feedback=[reason]) for name, max_score in CHECK_MAX]
+    return [dataclasses.replace(item.result(), feedback=[reason]) for item in rubric.RUBRIC]

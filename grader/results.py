@@ -23,6 +23,7 @@ class CheckResult:
     score: float = 0.0
     feedback: list[str] = field(default_factory=list)
     hint: str = ""  # the handout section to reread when the check fails
+    link: str = ""  # where that section is: the handout's file and the heading's anchor
     figures: list[Figure] = field(default_factory=list)
     visibility: str = "visible"
 

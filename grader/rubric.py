@@ -8,6 +8,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from pidrone.grader.results import CheckResult
+
 HANDOUT_DOC = "course_docs/handout.md"
 
 
@@ -41,6 +43,11 @@ class RubricItem:
     @property
     def link(self) -> str:
         return f"{HANDOUT_DOC}#{self.anchor}"
+
+    def result(self, max_score: float | None = None) -> CheckResult:
+        """An empty result of this check, to be scored and said."""
+        points = self.points if max_score is None else max_score
+        return CheckResult(self.name, points, hint=self.hint, link=self.link)
 
 
 TRANSITION = RubricItem(
