@@ -22,10 +22,12 @@ examples:
   pidrone simulate --profile step --duration 60 --seed 3 --out step.lcmlog
   pidrone replay step.lcmlog --summary step.json --plot step.png
   pidrone up --student --primary ukf2d --others simulator --ir_var 0.0005
+  pidrone up --launch course_docs/launch/sim.toml   # services and options from a file
   pidrone run ukf2d --ir-var 0.0005             # one service alone
   pidrone run ir_driver --backend sim           # the range sensor, no hardware
   pidrone sim-fc --udp 127.0.0.1:14550 &        # a simulated flight controller, then:
   pidrone run imu_bridge --mavlink udpin:127.0.0.1:14550
+  pidrone run fc_feed --mavlink /dev/ttyACM0 --estimator ukf2d_student  # altitude to the FC
   pidrone echo 'pidrone/*/state/ukf2d'
   pidrone watch --plot run.png                  # live view beside `pidrone up`
   pidrone dashboard                             # both views in a browser (or: up --dashboard)

@@ -34,6 +34,10 @@ SERVICES: dict[str, tuple[str, str]] = {
         "pidrone.services.imu_bridge",
         "the flight controller's IMU over MAVLink, as imu_t",
     ),
+    "fc_feed": (
+        "pidrone.services.fc_feed",
+        "one estimator's altitude to the flight controller, as MAVLink ODOMETRY",
+    ),
 }
 
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"

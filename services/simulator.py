@@ -43,6 +43,7 @@ class SimConfig:
     min_range: float = 0.0
     max_range: float = 3.0
     dropouts: tuple[tuple[float, float], ...] = field(default=())
+    imu: bool = True  # False: no IMU at all (the handout's "stop the IMU service")
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -170,6 +171,8 @@ def generate(
     for t, sensor in streams:
         if config.duration is not None and t > config.duration:
             return
+        if sensor == "imu" and not config.imu:
+            continue  # its own noise stream: the range readings stay those of the same seed
         if sensor == "range" and any(a <= t < b for a, b in dropouts):
             ir_noise.normal()  # keep the noise stream aligned with the sample clock
             continue
@@ -276,6 +279,13 @@ def add_arguments(parser: argparse.ArgumentParser, duration_default: float | Non
         help=f"mean IMU rate (default {SimConfig.imu_hz:g}; a flight controller streams up to "
         "1000)",
     )
+    parser.add_argument(
+        "--no-imu",
+        dest="imu",
+        action="store_false",
+        help="publish no IMU (the handout's 'stop the IMU service': the UKF without a control "
+        "input); the range readings stay the same for a seed",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -287,6 +297,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         imu_std=args.imu_std,
         ir_hz=args.ir_hz,
         imu_hz=args.imu_hz,
+        imu=args.imu,
     )
 
 

@@ -101,6 +101,15 @@ def add_loop_rate_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """The file must be there before anything starts (its code runs only in ``build``)."""
+    if not args.student.is_file():
+        raise FileNotFoundError(
+            f"student file not found: {args.student.resolve()} (run from your repository, or "
+            "give its path: --student PATH)"
+        )
+
+
 def build(node: Node, args: argparse.Namespace) -> StudentService:
     apply_throttles(node, args.ir_throttled, args.imu_throttled)
     node.fatal_exceptions = (NotImplementedError,)

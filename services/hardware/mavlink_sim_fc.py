@@ -7,6 +7,12 @@ COMMAND_ACK and the message is then streamed (HIGHRES_IMU, SCALED_IMU, RAW_IMU, 
 constant tilt, a vertical acceleration, an optional shake, an accelerometer bias and noise, so a
 test knows what the bridge must publish.
 
+It also takes what a companion computer sends it: every ODOMETRY (``pidrone run fc_feed``) is
+kept, with the FC's boot time and this machine's time at its arrival (``odometry``,
+``on_odometry``; ``--record-odometry FILE.jsonl`` writes one JSON object a line). ``autopilot``
+says which autopilot its HEARTBEAT claims to be ("ardupilot" or "px4"), and SYSTEM_TIME
+(``time_boot_ms``) streams on request like the IMU messages.
+
 Faults on demand: ``stop_heartbeats()``, ``go_silent()`` (link loss, both ways), ``reboot()``
 (time restarts from 0 and the requested streams are forgotten, as on a real FC),
 ``inject_bad_samples("nan" | "saturated")``, ``send_corrupt_bytes()``, ``send_foreign_frames()``
@@ -17,6 +23,8 @@ For manual use, beside the bridge::
 
     python -m pidrone.services.hardware.mavlink_sim_fc --udp 127.0.0.1:14550 --pitch 10
     pidrone run imu_bridge --mavlink udpin:127.0.0.1:14550
+    pidrone sim-fc --udp 127.0.0.1:14551 --record-odometry odometry.jsonl
+    pidrone run fc_feed --mavlink udpin:127.0.0.1:14551 --estimator ukf2d
 
 A ``.tlog`` (what QGroundControl and MAVProxy record) is a sequence of records, each an 8-byte
 big-endian receive time in µs since the Unix epoch followed by one MAVLink frame;
@@ -28,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import select
 import signal
@@ -49,13 +58,15 @@ from pymavlink.dialects.v20 import matrixpilot, test
 from pidrone.services.hardware.mavlink_imu import (
     DEFAULT_RAW_SCALE,
     GRAVITY,
+    IMU_TYPES,
     INT16_MAX,
     INT16_MIN,
     RawImuScale,
     rotation_ned_frd,
 )
 
-STREAMABLE = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "ATTITUDE")
+STREAMABLE = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "ATTITUDE", "SYSTEM_TIME")
+AUTOPILOTS = {"ardupilot": apm.MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": apm.MAV_AUTOPILOT_PX4}
 DEFAULT_STREAM_HZ = 10.0  # what an interval of 0 ("the default rate") means here
 HIGHRES_FIELDS_UPDATED = 0b111111  # accelerometer and gyro, x/y/z
 
@@ -101,17 +112,25 @@ class FcModel:
     """Builds the messages a simulated FC sends at a given boot time (µs)."""
 
     def __init__(
-        self, motion: Motion, seed: int = 0, raw_scale: RawImuScale = DEFAULT_RAW_SCALE
+        self,
+        motion: Motion,
+        seed: int = 0,
+        raw_scale: RawImuScale = DEFAULT_RAW_SCALE,
+        autopilot: str = "ardupilot",
     ) -> None:
+        if autopilot not in AUTOPILOTS:
+            choices = ", ".join(AUTOPILOTS)
+            raise ValueError(f"unknown autopilot {autopilot!r}; choose from {choices}")
         self.motion = motion
         self.rng = np.random.default_rng(seed)
         self.raw_scale = raw_scale
+        self.autopilot = AUTOPILOTS[autopilot]
         self.mav = apm.MAVLink(None)  # an encoder only: *_encode() builds message objects
 
     def heartbeat(self) -> Any:
         return self.mav.heartbeat_encode(
             apm.MAV_TYPE_QUADROTOR,
-            apm.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            self.autopilot,
             apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             0,
             apm.MAV_STATE_STANDBY,
@@ -121,6 +140,8 @@ class FcModel:
         """``name`` at ``boot_us``; ``fault`` "nan" or "saturated" spoils an IMU sample."""
         boot_ms = (boot_us // 1000) & 0xFFFFFFFF
         motion = self.motion
+        if name == "SYSTEM_TIME":
+            return self.mav.system_time_encode(0, boot_ms)  # 0: no GPS, no Unix time
         if name == "ATTITUDE":
             return self.mav.attitude_encode(
                 boot_ms, motion.roll, motion.pitch, motion.yaw, *motion.gyro_frd
@@ -172,6 +193,30 @@ def foreign_frames() -> list[bytes]:
 
 
 @dataclass(frozen=True)
+class OdometryRecord:
+    """One ODOMETRY the simulated FC received: when (its boot time and this machine's Unix
+    time, µs), from whom, and the message's fields by name."""
+
+    boot_us: int
+    unix_us: int
+    source: tuple[int, int]
+    fields: dict[str, Any]
+
+    def to_json(self) -> str:
+        """One line of JSON; NaN (MAVLink's "unknown") becomes null."""
+
+        def clean(value: Any) -> Any:
+            if isinstance(value, float) and not math.isfinite(value):
+                return None
+            if isinstance(value, list | tuple):
+                return [clean(v) for v in value]
+            return value
+
+        record = {"boot_us": self.boot_us, "unix_us": self.unix_us, "source": self.source}
+        return json.dumps(record | {k: clean(v) for k, v in self.fields.items()})
+
+
+@dataclass(frozen=True)
 class IntervalRequest:
     """One SET_MESSAGE_INTERVAL the simulated FC received."""
 
@@ -215,13 +260,16 @@ class SimFlightController:
         heartbeat_hz: float = 1.0,
         heartbeats: bool = True,
         on_request: Callable[[IntervalRequest], None] | None = None,
+        autopilot: str = "ardupilot",
+        on_odometry: Callable[[OdometryRecord], None] | None = None,
     ) -> None:
         self.target = target
-        self.model = FcModel(motion or Motion(), seed)
+        self.model = FcModel(motion or Motion(), seed, autopilot=autopilot)
         self.mavlink1 = mavlink1
         self.refuse = frozenset(refuse)
         self.heartbeat_period = 1.0 / heartbeat_hz
         self.on_request = on_request
+        self.on_odometry = on_odometry
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -234,6 +282,7 @@ class SimFlightController:
         self._thread: threading.Thread | None = None
         self._streams = _Streams()
         self._requests: list[IntervalRequest] = []
+        self._odometry: list[OdometryRecord] = []
         self._faults: list[str] = []
         self.sent: Counter[str] = Counter()
         self.heartbeats = heartbeats
@@ -276,6 +325,12 @@ class SimFlightController:
     def requests(self) -> list[IntervalRequest]:
         with self._lock:
             return list(self._requests)
+
+    @property
+    def odometry(self) -> list[OdometryRecord]:
+        """Every ODOMETRY received so far, oldest first."""
+        with self._lock:
+            return list(self._odometry)
 
     @property
     def streaming(self) -> dict[str, float]:
@@ -374,7 +429,7 @@ class SimFlightController:
                 # Behind by more than a period (a stall): re-anchor instead of bursting.
                 due = streams.due[name] + period
                 streams.due[name] = due if due > now else now + period
-                fault = self._faults.pop(0) if self._faults and name != "ATTITUDE" else None
+                fault = self._faults.pop(0) if self._faults and name in IMU_TYPES else None
                 self._send(self.model.message(name, self.boot_us(now), fault))
 
     def _receive(self, now: float) -> None:
@@ -388,6 +443,21 @@ class SimFlightController:
             for msg in self._parser.parse_buffer(data) or []:
                 if msg.get_type() == "COMMAND_LONG":
                     self._command(msg, now)
+                elif msg.get_type() == "ODOMETRY":
+                    self._odometry_received(msg)
+
+    def _odometry_received(self, msg: Any) -> None:
+        fields = {name: getattr(msg, name) for name in msg.get_fieldnames()}
+        record = OdometryRecord(
+            self.boot_us(),
+            time.time_ns() // 1000,
+            (msg.get_srcSystem(), msg.get_srcComponent()),
+            fields,
+        )
+        with self._lock:
+            self._odometry.append(record)
+        if self.on_odometry is not None:
+            self.on_odometry(record)
 
     def _command(self, msg: Any, now: float) -> None:
         if msg.target_system not in (0, self.system_id):
@@ -515,6 +585,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="a message it refuses to stream (repeatable), to see the bridge fall back",
     )
     parser.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--autopilot",
+        choices=sorted(AUTOPILOTS),
+        default="ardupilot",
+        help="which autopilot its HEARTBEAT claims to be (default ardupilot)",
+    )
+    parser.add_argument(
+        "--record-odometry",
+        type=Path,
+        metavar="FILE.jsonl",
+        help="write every ODOMETRY it receives (fc_feed's) to FILE, one JSON object a line",
+    )
 
 
 def motion_from_args(args: argparse.Namespace) -> Motion:
@@ -550,9 +632,37 @@ def sim_fc_main(args: argparse.Namespace) -> int:
         hz = f"{1e6 / request.interval_us:g} Hz" if request.interval_us > 0 else "default/off"
         print(f"asked for {request.message} at {hz} by {request.source}", flush=True)
 
-    fc = SimFlightController(
-        (host, int(port)), motion, mavlink1=args.mavlink1, refuse=args.refuse, on_request=show
-    )
+    with contextlib.ExitStack() as stack:
+        record = None
+        if args.record_odometry is not None:
+            try:
+                record = _jsonl_writer(stack.enter_context(open(args.record_odometry, "w")))
+            except OSError as exc:
+                print(f"cannot write {args.record_odometry}: {exc.strerror}", file=sys.stderr)
+                return 2
+        fc = SimFlightController(
+            (host, int(port)),
+            motion,
+            mavlink1=args.mavlink1,
+            refuse=args.refuse,
+            on_request=show,
+            autopilot=args.autopilot,
+            on_odometry=record,
+        )
+        return _serve_until_stopped(fc, host, port, args.seconds)
+
+
+def _jsonl_writer(out: Any) -> Callable[[OdometryRecord], None]:
+    def write(odometry: OdometryRecord) -> None:
+        out.write(odometry.to_json() + "\n")
+        out.flush()  # a reader (tail -f, a test) sees each line as it comes
+
+    return write
+
+
+def _serve_until_stopped(
+    fc: SimFlightController, host: str, port: str, seconds: float | None
+) -> int:
     stop = threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -562,11 +672,13 @@ def sim_fc_main(args: argparse.Namespace) -> int:
     print(f"simulated flight controller at {fc.address} sending to {host}:{port}; Ctrl-C stops")
     try:
         with fc:
-            stop.wait(args.seconds)
+            stop.wait(seconds)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     print(f"sent {sum(fc.sent.values())} messages: {dict(fc.sent)}")
+    if fc.odometry:
+        print(f"received {len(fc.odometry)} ODOMETRY")
     return 0
 
 

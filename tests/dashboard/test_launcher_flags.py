@@ -54,3 +54,25 @@ def test_a_taken_dashboard_port_stops_up_before_it_starts_anything() -> None:
     assert result.returncode == 2, result.stderr
     assert f"port {port} is in use" in result.stderr and "--dashboard-port" in result.stderr
     assert "started" not in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_headless_pi_serves_the_dashboard_on_every_address() -> None:
+    """``up --dashboard --host 0.0.0.0``: the dashboard listens on every address, and the
+    launcher checks that port and announces the page on it."""
+    args = cli.build_parser().parse_args(
+        ["up", "--others", "simulator", "--dashboard", "--host", "0.0.0.0", "--no-browser"]
+    )
+    plan = launcher.plan_services(args)
+    dashboard = plan[-1]
+    assert dashboard.name == "dashboard"
+    assert dashboard.argv == ["--host", "0.0.0.0", "--no-browser"]
+    assert dashboard.args.host == "0.0.0.0" and dashboard.args.port == 8765
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+    args = cli.build_parser().parse_args(
+        ["up", "--dashboard", "--host", "0.0.0.0", "--dashboard-port", str(port), "--no-browser"]
+    )
+    announcer = launcher.check_dashboard(launcher.plan_services(args), open_page=False)
+    assert announcer is not None and (announcer.host, announcer.port) == ("0.0.0.0", port)
+    assert announcer.url == f"http://127.0.0.1:{port}/"  # what this machine opens

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import struct
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -110,3 +112,55 @@ def test_runs_from_the_command_line(capsys):
     assert signal.getsignal(signal.SIGINT) is handler  # left as it found it
     assert "HEARTBEAT" in capsys.readouterr().out
     assert main(["--bias", "1,2"]) == 2
+
+
+def test_records_the_odometry_it_receives_and_streams_system_time(tmp_path: Path):
+    """``pidrone sim-fc --autopilot px4 --record-odometry FILE``: a PX4 heartbeat, SYSTEM_TIME
+    on request, and each ODOMETRY a companion sends as one JSON line (NaN as null)."""
+    port, out = free_udp_port(), tmp_path / "odometry.jsonl"
+    argv = ["--udp", f"127.0.0.1:{port}", "--autopilot", "px4", "--seconds", "2"]
+    ground = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    fc = threading.Thread(target=main, args=([*argv, "--record-odometry", str(out)],))
+    fc.start()
+    try:
+        heartbeat = ground.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+        assert heartbeat is not None and heartbeat.autopilot == common.MAV_AUTOPILOT_PX4
+        msg_id = common.MAVLINK_MSG_ID_SYSTEM_TIME
+        ground.mav.command_long_send(1, 1, 511, 0, msg_id, 100_000, 0, 0, 0, 0, 0)
+        first = ground.recv_match(type="SYSTEM_TIME", blocking=True, timeout=5)
+        second = ground.recv_match(type="SYSTEM_TIME", blocking=True, timeout=5)
+        assert first is not None and second is not None
+        assert 50 <= second.time_boot_ms - first.time_boot_ms <= 250  # 10 Hz, in ms since boot
+        pose = [math.nan] + [0.0] * 20  # MAVLink's "covariance unknown"
+        velocity = [0.0] * 11 + [0.04] + [0.0] * 9
+        for z in (-0.5, -0.6):
+            ground.mav.odometry_send(
+                123_456,
+                common.MAV_FRAME_LOCAL_NED,
+                common.MAV_FRAME_BODY_FRD,
+                0,
+                0,
+                z,
+                [1, 0, 0, 0],
+                0,
+                0,
+                0.2,
+                0,
+                0,
+                0,
+                pose,
+                velocity,
+                3,
+                common.MAV_ESTIMATOR_TYPE_VISION,
+            )
+    finally:
+        fc.join(10)
+        ground.close()
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [line["z"] for line in lines] == pytest.approx([-0.5, -0.6])
+    first_line = lines[0]
+    assert first_line["pose_covariance"][0] is None and first_line["pose_covariance"][1] == 0
+    assert first_line["velocity_covariance"][11] == pytest.approx(0.04)
+    assert (first_line["time_usec"], first_line["reset_counter"]) == (123_456, 3)
+    assert first_line["frame_id"] == common.MAV_FRAME_LOCAL_NED
+    assert 0 < first_line["boot_us"] < 2_500_000 and first_line["source"] == [255, 0]

@@ -138,6 +138,8 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     assert "could not be loaded" in grade.checks[0].feedback[0]
     # one combined run: one second for each of its parts
     parts = 1 + len(grade_module.PURE_TASKS)
-    assert grade.checks[0].feedback[0].endswith(
-        f"never ends?): wall-clock limit of {parts} s reached."
+    assert (
+        grade.checks[0]
+        .feedback[0]
+        .endswith(f"never ends?): wall-clock limit of {parts} s reached.")
     )

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import logging
 import os
+import re
+import shlex
 import signal
 import time
 from collections.abc import Callable
@@ -11,6 +14,8 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys, state_t
+from pidrone.services import cli, launcher
+from pidrone.services.classroom import REPO_ROOT
 
 from .support import Bus, Processes, children_of, cmdline, exists, wait_until
 
@@ -123,3 +128,257 @@ def test_a_student_bug_is_shown_with_its_line_and_the_rest_keeps_running(
 
 
 STUDENT = Path("state_estimators/student_state_estimator_ukf_2d.py")
+
+
+# -- composing a plan ------------------------------------------------------------------------
+def up_args(*argv: str):
+    return cli.build_parser().parse_args(["up", *argv])
+
+
+def planned(*argv: str) -> dict[str, list[str]]:
+    return {s.name: s.argv for s in launcher.plan_services(up_args(*argv))}
+
+
+def test_the_student_runs_beside_the_reference_and_nothing_starts_twice() -> None:
+    """``--others ukf2d`` beside ``--student`` starts the reference (state/ukf2d) next to the
+    student's filter (state/ukf2d_student); names given twice start one process."""
+    both = planned("--student", "--others", "simulator", "ukf2d", "student", "ema", "ukf2d")
+    assert list(both) == ["student", "simulator", "ukf2d", "ema", "analytics"]
+    assert both["student"] == ["--student", str(launcher.DEFAULT_STUDENT_FILE)]
+    assert list(planned("--others", "ukf2d", "ema")) == ["ukf2d", "ema"]  # ukf2d is the primary
+    assert list(planned("--others", "student")) == ["ukf2d", "student", "ema"]
+
+
+def test_the_handout_flags_and_a_launch_file_make_the_same_plan(tmp_path: Path) -> None:
+    flags = up_args(
+        *("--student", "mine.py", "--primary", "ukf2d", "--others", "simulator", "ukf2d"),
+        *("--ir_var", "0.001", "--ir_throttled", "-hz", "20", "--profile", "step"),
+    )
+    launch = tmp_path / "same.toml"
+    launch.write_text(
+        "[student]\npath = 'mine.py'\nir_throttled = true\nhz = 20.0\n"
+        "[simulator]\nir_var = 0.001\nprofile = 'step'\n"
+        "[ema]\n[ukf2d]\nir_var = 0.001\nir-throttled = true\n[analytics]\n"
+    )
+    from_flags = launcher.plan_from_args(flags)
+    from_file = launcher.plan_from_args(up_args("--launch", str(launch)))
+    assert from_file.services == {name: from_flags.services[name] for name in from_file.services}
+    assert set(from_file.services) == set(from_flags.services)
+    argv = {s.name: s.argv for s in launcher.processes_from_plan(from_flags)}
+    assert argv["student"] == ["--student", "mine.py", "--ir-throttled", "--hz", "20.0"]
+    assert argv["simulator"] == ["--ir-var", "0.001", "--profile", "step"]
+    assert argv["ukf2d"] == ["--ir-var", "0.001", "--ir-throttled"]
+
+
+def test_options_on_top_of_a_file_and_without_the_imu(tmp_path: Path) -> None:
+    launch = tmp_path / "drone.toml"
+    launch.write_text(
+        '[imu_bridge]\n[simulator]\nprofile = "hover"\n[ema]\n'
+        '[fc_feed]\nmavlink = "/dev/ttyACM0"\nestimator = "ukf2d"\n'
+    )
+    plan = planned(
+        *("--launch", str(launch), "--set", "fc_feed.rate=20", "--set", "ema.alpha=0.3"),
+        *("--without", "imu", "--dashboard", "--host", "0.0.0.0"),
+    )
+    assert list(plan) == ["simulator", "ema", "fc_feed", "dashboard"]  # no imu_bridge
+    assert plan["simulator"] == ["--profile", "hover", "--no-imu"]  # nor a simulated IMU
+    assert plan["fc_feed"][-2:] == ["--rate", "20"]
+    assert plan["ema"] == ["--alpha", "0.3"]
+    assert plan["dashboard"] == ["--host", "0.0.0.0", "--no-browser"]
+
+
+def test_the_fc_serial_port_comes_from_the_environment_as_in_docker(monkeypatch) -> None:
+    monkeypatch.setenv("PIDRONE_FC_SERIAL", "/dev/ttyS0")
+    monkeypatch.setenv("PIDRONE_FC_BAUD", "921600")
+    assert planned("--others", "imu_bridge")["imu_bridge"] == [
+        "--mavlink",
+        "serial:/dev/ttyS0:921600",
+    ]
+    given = planned("--others", "imu_bridge", "--set", "imu_bridge.mavlink=udpin:0.0.0.0:14550")
+    assert given["imu_bridge"] == ["--mavlink", "udpin:0.0.0.0:14550"]
+
+
+BAD_PLANS = {
+    "unknown service": ("[simulater]\n", [], "unknown service [simulater]; choose from analytics,"),
+    "unknown option": ("[ukf2d]\nir_vr = 1\n", [], "unknown option 'ir_vr' for ukf2d; choose from"),
+    "bad profile": (
+        '[simulator]\nprofile = "hovr"\n',
+        [],
+        "invalid choice: 'hovr' (choose from 'hover', 'up-down',",
+    ),
+    "a value of the wrong type": ("[ukf2d]\nir_var = 'small'\n", [], "invalid float value"),
+    "missing student file": ("[student]\n", [], "student file not found: "),
+    "unreadable serial port": (
+        '[imu_bridge]\nmavlink = "serial:ttyAMA0"\n',
+        [],
+        "cannot read serial port and baud from 'serial:ttyAMA0'",
+    ),
+    "two readers of one port": (
+        '[imu_bridge]\nmavlink = "/dev/ttyAMA0"\n'
+        '[fc_feed]\nmavlink = "serial:/dev/ttyAMA0:921600"\nestimator = "ukf2d"\n',
+        [],
+        "imu_bridge and fc_feed both open /dev/ttyAMA0",
+    ),
+    "a required option": ('[fc_feed]\nmavlink = "/dev/ttyACM0"\n', [], "required: --estimator"),
+    "--set of a service not started": (
+        "[ema]\n",
+        ["--set", "ukf2d.ir_var=1"],
+        "ukf2d is not started",
+    ),
+    "not TOML": ("[ukf2d\n", [], "is not valid TOML"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_PLANS))
+def test_a_bad_plan_stops_up_before_anything_starts(
+    case: str, tmp_path: Path, monkeypatch, caplog
+) -> None:
+    """Exit code 2, one line naming the value (and the choices), and no process started."""
+    text, extra, expected = BAD_PLANS[case]
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "up.toml").write_text(text)
+
+    def no_process(*_args, **_kwargs):
+        raise AssertionError("a process was started")
+
+    monkeypatch.setattr(launcher.subprocess, "Popen", no_process)
+    caplog.set_level(logging.INFO, logger="pidrone")
+    assert cli.main(["up", "--launch", "up.toml", *extra]) == 2
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and "\n" not in errors[0], errors
+    assert expected in errors[0]
+    assert not any(re.match(r"started \w+ \(pid", r.getMessage()) for r in caplog.records)
+
+
+def test_a_bad_profile_on_the_command_line_is_refused_by_argparse(capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["up", "--others", "simulator", "--profile", "hovr"])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 'hovr' (choose from 'hover'" in capsys.readouterr().err
+
+
+def test_a_service_exiting_with_code_2_is_not_restarted_and_stops_the_set() -> None:
+    """A configuration error does not go away by itself: no restart, and the set stops."""
+    bad = launcher.ServiceProcess("bad", ["--no-such-flag"], module="json.tool")  # argparse: 2
+    good = launcher.ServiceProcess("good", ["0", "--bind", "127.0.0.1"], module="http.server")
+    run = launcher.Launcher([bad, good], [])
+    run.start()
+    try:
+        assert wait_until(lambda: (run.poll(), run.failure)[1] != "", 10.0), run.events
+        for _ in range(10):  # a restart would come 0.5 s later
+            run.poll()
+            time.sleep(0.1)
+        assert bad.restarts == 0 and bad.done
+        assert "bad exited with code 2, a configuration error" in run.failure
+        assert "stopping all services" in run.failure
+    finally:
+        run.stop()
+    assert good.proc is not None and good.proc.poll() is not None
+
+
+# -- every command line of the drone and dashboard guides parses ------------------------------
+GUIDES = [REPO_ROOT / "course_docs" / name for name in ("drone.md", "dashboard.md")]
+LAUNCH_FILES = sorted((REPO_ROOT / "course_docs" / "launch").glob("*.toml"))
+SHELL_STOPS = {"|", ">", ">>", "&", "&&", ";", "2>&1"}
+PLACEHOLDERS = {"$(hostname)": "pi7", "IR_VARIANCE_ESTIMATE": "0.0005"}
+
+
+def code_lines(text: str) -> list[str]:
+    """The lines of fenced and indented code blocks, continuation lines joined."""
+    lines, fenced = [], False
+    for line in text.splitlines():
+        if line.strip().startswith("```"):
+            fenced = not fenced
+        elif fenced or line.startswith("    "):
+            lines.append(line.strip())
+    return re.sub(r"\\\n\s*", " ", "\n".join(lines)).splitlines()
+
+
+def commands_in(text: str) -> list[list[str]]:
+    """Each ``pidrone ...`` command of ``text``'s code, as words, cut at the shell's operators."""
+    commands = []
+    for line in code_lines(text):
+        for old, new in PLACEHOLDERS.items():
+            line = line.replace(old, new)
+        words = shlex.split(line, comments=True)
+        while "pidrone" in words:
+            words = words[words.index("pidrone") :]
+            end = next((i for i, w in enumerate(words) if w in SHELL_STOPS), len(words))
+            commands.append(words[1:end])
+            words = words[end:]
+    return commands
+
+
+def readme_commands() -> list[list[str]]:
+    """The README's command spans that are real commands (no placeholders: [..], |, CAPS)."""
+    spans = re.findall(r"`(pidrone [^`]+)`", (REPO_ROOT / "README.md").read_text())
+    concrete = [s for s in spans if not re.search(r"[\[|]|\b[A-Z]{2,}\b", s)]
+    markers = (
+        "--launch",
+        "--without",
+        "fc_feed",
+        "--record-odometry",
+    )  # the rows on up and fc_feed
+    return [shlex.split(s)[1:] for s in concrete if any(m in s for m in markers)]
+
+
+def launch_file_commands(path: Path) -> list[list[str]]:
+    """The commands a launch file's comments give: ``#   pidrone ...`` lines."""
+    lines = [line.lstrip("#").strip() for line in path.read_text().splitlines()]
+    return [shlex.split(line)[1:] for line in lines if line.startswith("pidrone ")]
+
+
+def doc_commands() -> list[tuple[str, list[str]]]:
+    found = [(guide.name, argv) for guide in GUIDES for argv in commands_in(guide.read_text())]
+    found += [(path.name, argv) for path in LAUNCH_FILES for argv in launch_file_commands(path)]
+    return found + [("README.md", argv) for argv in readme_commands()]
+
+
+def local_paths(argv: list[str]) -> list[str]:
+    """Paths into this repository as the guides spell them on a drone (~/pidrone-ukf)."""
+    out = []
+    for word in argv:
+        word = word.replace("~/pidrone-ukf/", f"{REPO_ROOT}/")
+        if word.startswith("course_docs/"):
+            word = str(REPO_ROOT / word)
+        out.append(word)
+    return out
+
+
+def test_every_command_of_the_guides_and_launch_files_parses(monkeypatch) -> None:
+    """Each ``pidrone`` command in drone.md, dashboard.md, the launch files' comments and the
+    README's new rows parses with the CLI's parser; each ``pidrone up`` also builds its plan
+    and passes every check that runs before anything starts (from a student's repository)."""
+    commands = doc_commands()
+    assert len(commands) > 30, commands
+    assert {"drone.md", "dashboard.md", "README.md", "sim.toml", "drone.toml"} <= {
+        name for name, _ in commands
+    }
+    monkeypatch.chdir(REPO_ROOT / "solutions")  # the student file is where the guides say
+    for variable in ("PIDRONE_FC_SERIAL", "PIDRONE_FC_BAUD"):
+        monkeypatch.delenv(variable, raising=False)
+    names = {c.name for c in cli.commands()}
+    parser = cli.build_parser()
+    for source, argv in commands:
+        argv = local_paths(argv)
+        try:
+            args = parser.parse_args(cli._join_compound(argv, {n for n in names if " " in n}))
+        except SystemExit as exc:
+            if exc.code == 0 and "--help" in argv:
+                continue
+            pytest.fail(f"{source}: pidrone {shlex.join(argv)} does not parse")
+        if argv[0] == "up":
+            services = launcher.plan_services(args)
+            launcher.preflight(services)
+            assert len({s.name for s in services}) == len(services)
+    drone_plans = [argv for name, argv in commands if name == "drone.toml" and argv[0] == "up"]
+    assert drone_plans, "drone.toml says how to start it"
+    services = launcher.plan_services(parser.parse_args(local_paths(drone_plans[0])))
+    assert [s.name for s in services] == [
+        "ir_driver",
+        "imu_bridge",
+        "ukf2d",
+        "ema",
+        "student",
+        "fc_feed",
+    ]
