@@ -82,6 +82,7 @@ LOADED = b'{"loaded": true}\n'
 # Bound before any student code runs, so patching os or json cannot break the answer.
 _write, _exit, _dumps, _getpid = os.write, os._exit, json.dumps, os.getpid
 _scratch: Path | None = None
+_result_fd: int | None = None
 
 
 def task(name: str) -> Callable[[TaskFunction], TaskFunction]:
@@ -232,24 +233,38 @@ def start_loop(module: ModuleType, params: dict[str, Any]) -> dict[str, Any]:
 
 
 @task("batch")
-def batch(module: ModuleType, params: dict[str, Any]) -> list[dict[str, Any]]:
+def batch(module: ModuleType, params: dict[str, Any]) -> dict[str, Any]:
     """Run several tasks in this one process: ``params["tasks"]`` is ``[[name, params], ...]``.
 
     Saves a process start (and numpy's import) per task. Each part is guarded on its own, with
-    the statuses a whole run would have (``ok``, ``error``, ``memory``, ``exited``), so the
-    grader can score every part; if the process dies as a whole, it runs the parts alone.
+    the statuses a whole run would have (``ok``, ``error``, ``memory``, ``exited``), and its
+    answer is sent as a line of its own the moment it is done (``{"part": i, ...}``), so that
+    when a later part hangs or kills the process, the grader keeps what the earlier ones gave
+    and knows which part it was; the envelope then only counts them (``{"streamed": n}``).
     """
-    results: list[dict[str, Any]] = []
-    for name, part in params["tasks"]:
+    for index, (name, part) in enumerate(params["tasks"]):
         try:
-            results.append({"status": "ok", "result": TASKS[name](module, part)})
+            entry: dict[str, Any] = {"status": "ok", "result": TASKS[name](module, part)}
         except MemoryError:
-            results.append({"status": "memory", "detail": "MemoryError"})
+            entry = {"status": "memory", "detail": "MemoryError"}
         except SystemExit as exc:
-            results.append({"status": "exited", "detail": f"SystemExit({exc.code!r})"})
+            entry = {"status": "exited", "detail": f"SystemExit({exc.code!r})"}
         except Exception as exc:
-            results.append({"status": "error", "detail": describe(exc)})
-    return results
+            entry = {"status": "error", "detail": describe(exc)}
+        _stream_part(index, entry)
+    return {"streamed": len(params["tasks"])}
+
+
+def _stream_part(index: int, entry: dict[str, Any]) -> None:
+    """One part's answer as a line on the result pipe (a result that is not JSON becomes a
+    ``bad_result`` of that part alone)."""
+    try:
+        data = _dumps({"part": index, **entry})
+    except (TypeError, ValueError, RecursionError, OverflowError) as exc:
+        detail = f"the part's result is not JSON-serialisable: {type(exc).__name__}: {exc}"
+        data = _dumps({"part": index, "status": "bad_result", "detail": detail[:500]})
+    if _result_fd is not None:
+        _write_all(_result_fd, data.encode() + b"\n")
 
 
 def _register_harness_tasks() -> None:
@@ -413,12 +428,12 @@ def main(argv: list[str] | None = None) -> NoReturn:
     student code runs (so the grader knows a missing line means our failure, not theirs),
     ``LOADED`` once the file is imported, then the envelope.
     """
-    global _scratch
+    global _scratch, _result_fd
     config = json.loads((sys.argv if argv is None else argv)[-1])
     if os.getpid() == 1:
         _serve_as_init()
     pid = _getpid()
-    result_fd = int(config["result_fd"])
+    result_fd = _result_fd = int(config["result_fd"])
     ballast: bytearray | None = bytearray(4 << 20)  # freed to report a MemoryError
     envelope: dict[str, Any] = {"status": "ok", "result": None, "detail": ""}
     try:

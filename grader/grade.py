@@ -1,11 +1,12 @@
 """Grade one submission: run the student's code in the sandbox, score it in this process.
 
-The probe (the file imports and defines the class) and the pure checks (transition,
-measurement, initialization, asynchronous inputs) go to one sandboxed run, and the scenario
-replays to another; when a combined run fails as a whole (a hang, a crash, a memory bomb) after
-the file was imported, each part runs again alone so that only the affected checks lose points.
-A file that cannot even be imported scores 0 at once. Scenarios, ground truth and the
-reference filters live here, in the parent.
+Every part of a grade (the probe that the file imports and defines the class, the pure
+checks, the two traces of the filter's scheduling and the scenario replays) goes to one
+sandboxed run, so numpy and FilterPy are imported once a grade. Each part has its own wall
+clock and is reported the moment it is done: when one hangs, crashes or exhausts memory, it
+alone takes the failure, the earlier ones keep their answers and the later ones run again in a
+process of their own (see :func:`run_parts`). A file that cannot even be imported scores 0 at
+once. Scenarios, ground truth and the reference filters live here, in the parent.
 """
 
 from __future__ import annotations
@@ -61,11 +62,8 @@ PURE_TASKS: dict[str, dict[str, Any]] = {
 # a submission that hangs costs at most the combined run plus one limit per part.
 PURE_LIMITS = SandboxLimits(wall_s=6.0, cpu_s=5.0)
 SCENARIO_LIMITS = SandboxLimits(wall_s=8.0, cpu_s=6.0)
-COMBINED_WALL_CAP_S = 20.0
-PURE_COMBINED_CAP_S = 10.0
-# Importing the file and finding the class, the first part of the pure run: a file that cannot
-# even do that (a fork bomb or sys.exit at import, a syntax error) scores 0 at once.
-PROBE_PART = {"probe": ("probe", {})}
+# The whole of one combined run (each part also has its own wall clock, see run_parts).
+COMBINED_WALL_CAP_S = 30.0
 STUCK = ("timeout", "cpu")
 GRADER_FAILED = "The grader failed"  # how a note about the grader's own failure begins
 # pyplot keeps global state (the current figure, the figure manager): submissions graded on
@@ -138,58 +136,82 @@ def _outcome(task: str, status: str, result: Any, detail: str) -> Outcome:
     return Outcome(status=status, result=result, detail=detail)
 
 
+@dataclass(frozen=True)
+class Part:
+    """One harness task of a grade, with the limits of its own run (see :func:`run_parts`).
+    ``rerun``: whether the parts after it still run when it hangs (for a scenario replay, a
+    filter that hangs on one flight hangs on the next: they are not tried)."""
+
+    task: str
+    params: dict[str, Any]
+    limits: SandboxLimits
+    rerun: bool = True
+
+
 def run_parts(
-    submission: Path,
-    parts: dict[str, tuple[str, dict]],
-    limits: SandboxLimits,
-    hide: Iterable[Path] = (),
-    combined_cap_s: float = COMBINED_WALL_CAP_S,
-    rerun_stuck: bool = True,
+    submission: Path, parts: dict[str, Part], hide: Iterable[Path] = ()
 ) -> dict[str, Outcome]:
-    """Run several harness tasks in one sandboxed process; if that process fails as a whole
-    after importing the file, run each part in its own, so one bad part costs only its own
-    checks (a file that failed to import fails every part the same way). ``hide`` goes to
-    every sandbox run (e.g. the folder of everybody's submissions). With ``rerun_stuck`` off,
-    a combined run that ran out of time is not retried part by part (for parts that feed one
-    check, where it would only multiply the wait)."""
+    """Run several harness tasks in one sandboxed process, each on its own wall clock.
+
+    The child reports each part the moment it is done, so when part k hangs, crashes or runs
+    out of memory, the parts before it keep their answers, part k gets the failure (it is the
+    one that caused it) and the parts after it run again in a process of their own. A file that
+    fails before it is imported fails every part the same way.
+    """
     names = list(parts)
     hide = tuple(hide)
+    walls = tuple(parts[n].limits.wall_s for n in names)
+    cpus = sum(parts[n].limits.cpu_s for n in names)
+    first = parts[names[0]].limits
     together = run_task(
         submission,
         "batch",
-        {"tasks": [parts[n] for n in names]},
+        {"tasks": [(parts[n].task, parts[n].params) for n in names]},
         dataclasses.replace(
-            limits,
-            wall_s=min(limits.wall_s * len(names), combined_cap_s),
-            cpu_s=min(limits.cpu_s * len(names), combined_cap_s),
+            first,
+            wall_s=min(sum(walls), COMBINED_WALL_CAP_S),
+            cpu_s=min(cpus, COMBINED_WALL_CAP_S),
+            result_bytes=max(parts[n].limits.result_bytes for n in names),
+            part_wall_s=walls,
         ),
         hide=hide,
     )
-    if (
-        together.status == "ok"
-        and isinstance(together.result, list)
-        and len(together.result) == len(names)
-    ):
-        outcomes = {}
-        for name, answer in zip(names, together.result, strict=True):
-            if not isinstance(answer, dict):
-                answer = {"status": "bad_result", "detail": "a part's answer is not an object"}
-            detail = answer.get("detail", "")
-            outcomes[name] = _outcome(
-                parts[name][0],
-                str(answer.get("status", "bad_result")),
-                answer.get("result"),
-                detail if isinstance(detail, str) else repr(detail)[:200],
-            )
+    answers = together.result if together.status == "ok" else together.parts
+    if not isinstance(answers, list | tuple):
+        answers = ()
+    outcomes: dict[str, Outcome] = {}
+    for name, answer in zip(names, answers, strict=False):
+        if not isinstance(answer, dict):
+            answer = {"status": "bad_result", "detail": "a part's answer is not an object"}
+        detail = answer.get("detail", "")
+        outcomes[name] = _outcome(
+            parts[name].task,
+            str(answer.get("status", "bad_result")),
+            answer.get("result"),
+            detail if isinstance(detail, str) else repr(detail)[:200],
+        )
+    if len(outcomes) == len(names):
         return outcomes
-    if not together.loaded or (not rerun_stuck and together.status in STUCK):
-        return {n: Outcome(together.status, None, together.detail) for n in names}
-    alone = {}
-    for name in names:
-        task, params = parts[name]
-        outcome = run_task(submission, task, params, limits, hide=hide)
-        alone[name] = _outcome(task, outcome.status, outcome.result, outcome.detail)
-    return alone
+    failed = Outcome(together.status, None, together.detail)
+    if not together.loaded:
+        return {**outcomes, **dict.fromkeys(names[len(outcomes) :], failed)}
+    guilty = names[len(outcomes)]
+    outcomes[guilty] = (
+        failed
+        if together.status != "ok"
+        else _outcome(
+            parts[guilty].task, "bad_result", None, "the run ended without this part's answer"
+        )
+    )
+    rest = names[len(outcomes) :]
+    if together.status in STUCK and not parts[guilty].rerun:
+        # the same hang waits in every later part of its kind: not tried again
+        skipped = [n for n in rest if not parts[n].rerun]
+        outcomes |= dict.fromkeys(skipped, failed)
+        rest = [n for n in rest if n not in skipped]
+    if rest:
+        outcomes |= run_parts(submission, {n: parts[n] for n in rest}, hide)
+    return {n: outcomes[n] for n in names}
 
 
 def _student_track(result: dict) -> tuple[Track, tuple[int, ...]]:
@@ -203,19 +225,20 @@ def _student_track(result: dict) -> tuple[Track, tuple[int, ...]]:
     return track, tuple(publish_times)
 
 
-def scenario_runs(
-    submission: Path,
-    scenarios: tuple[Scenario, ...],
-    hide: Iterable[Path] = (),
-    limits: SandboxLimits = SCENARIO_LIMITS,
-    loop_hz: float = LOOP_HZ,
-) -> list[ScenarioRun]:
-    prepared = [prepare(s) for s in scenarios]
-    parts = {
-        p.scenario.name: ("replay", {"events": p.sensor_events, "loop_hz": loop_hz})
+def scenario_parts(
+    prepared: list[Prepared], limits: SandboxLimits = SCENARIO_LIMITS, loop_hz: float = LOOP_HZ
+) -> dict[str, Part]:
+    """One replay part per scenario, named after it."""
+    return {
+        p.scenario.name: Part(
+            "replay", {"events": p.sensor_events, "loop_hz": loop_hz}, limits, rerun=False
+        )
         for p in prepared
     }
-    outcomes = run_parts(submission, parts, limits, hide, rerun_stuck=False)
+
+
+def runs_from(prepared: list[Prepared], outcomes: dict[str, Outcome]) -> list[ScenarioRun]:
+    """The student's estimates of each scenario next to its truth and reference filters."""
     runs = []
     for p in prepared:
         outcome = outcomes[p.scenario.name]
@@ -245,6 +268,20 @@ def scenario_runs(
             )
         )
     return runs
+
+
+def scenario_runs(
+    submission: Path,
+    scenarios: tuple[Scenario, ...],
+    hide: Iterable[Path] = (),
+    limits: SandboxLimits = SCENARIO_LIMITS,
+    loop_hz: float = LOOP_HZ,
+) -> list[ScenarioRun]:
+    """Replay ``scenarios`` through the submission in a sandboxed run of their own."""
+    prepared = [prepare(s) for s in scenarios]
+    return runs_from(
+        prepared, run_parts(submission, scenario_parts(prepared, limits, loop_hz), hide)
+    )
 
 
 def scenario_figure(prepared: Prepared, run: ScenarioRun) -> Figure:
@@ -363,34 +400,38 @@ def _grade_into(
 ) -> None:
     """The checks of :func:`grade_submission` on a folder laid out as a repository."""
     try:
-        pure = run_parts(
-            submission,
-            {**PROBE_PART, **{n: (n, p) for n, p in PURE_TASKS.items()}},
-            pure_limits,
-            hide,
-            combined_cap_s=PURE_COMBINED_CAP_S,
-        )
-        if pure["probe"].status != "ok":
-            reason = checks.explain_failure(pure["probe"])
+        prepared = [prepare(sc) for sc in scenarios]
+        parts = {
+            "probe": Part("probe", {}, pure_limits),
+            **{name: Part(name, params, pure_limits) for name, params in PURE_TASKS.items()},
+            # every filter's loop runs fast enough to see every reading (a callback-form
+            # filter's loop only sleeps): a loop form is compared with references that fuse
+            # every reading
+            **scenario_parts(prepared, scenario_limits, SEE_EVERY_READING_HZ),
+        }
+        answers = run_parts(submission, parts, hide)
+        if answers["probe"].status != "ok":
+            reason = checks.explain_failure(answers["probe"])
             grade.checks = _all_zero(f"Your file could not be loaded: {reason}")
             return
-        traces = (pure["async"], pure["loop"])
+        traces = (answers["async"], answers["loop"])
         form = asynchronous.filter_form(*traces)
         grade.checks += [
-            checks.check_transition(pure["transition"]),
-            checks.check_measurement(pure["measurement"], used_hx=asynchronous.hx_outputs(*traces)),
+            checks.check_transition(answers["transition"]),
+            checks.check_measurement(
+                answers["measurement"], used_hx=asynchronous.hx_outputs(*traces)
+            ),
             checks.check_initialization(
-                pure["initialization"],
+                answers["initialization"],
                 noise=asynchronous.measurement_noise(*traces),
                 clock_started=asynchronous.first_prediction_timed(*traces),
                 predicted_q=asynchronous.first_prediction_q(*traces),
             ),
             asynchronous.check_async(*traces),
         ]
-        loop_hz = SEE_EVERY_READING_HZ if form == asynchronous.LOOP else LOOP_HZ
-        runs = scenario_runs(submission, scenarios, hide, scenario_limits, loop_hz)
+        runs = runs_from(prepared, answers)
         whole = checks.check_scenarios(
-            runs, loop_hz, noise=asynchronous.measurement_noise(*traces), form=form
+            runs, SEE_EVERY_READING_HZ, noise=asynchronous.measurement_noise(*traces), form=form
         )
         if figures:
             for run in runs:

@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import secrets
 import selectors
@@ -125,6 +126,9 @@ class SandboxLimits:
     file_mb: int = 64
     open_files: int = 256
     submission_bytes: int = 50_000_000
+    # For a run of several parts (the ``batch`` task): the wall clock of each part, which
+    # restarts when the child reports the one before done; ``wall_s`` bounds the whole.
+    part_wall_s: tuple[float, ...] = ()
 
 
 @dataclass
@@ -148,6 +152,9 @@ class SandboxOutcome:
     isolation: str = ""
     loaded: bool = False
     submission_s: float | None = None  # None when the child never got as far as confined
+    # The answers of the parts the child reported done, in order (a batch's, whatever became
+    # of the run: after a hang or a crash they are what the earlier parts gave).
+    parts: tuple[dict[str, Any], ...] = ()
 
 
 class SandboxError(RuntimeError):
@@ -620,6 +627,7 @@ class _Run:
     killed: str | None
     head: bytes | None  # the child's confinement line, None if it never came
     loaded: bool  # the child said the submission's file was imported
+    limit_s: float  # the wall-clock limit that was in force at the end
     answer: bytes
     answer_too_large: bool
     stdout: _Tail
@@ -667,6 +675,22 @@ def _supervise(
         sel.register(pidfd, selectors.EVENT_READ, "exit")
 
     deadline = started + limits.startup_s  # until the submission starts, then wall_s
+    total_deadline = math.inf
+    limit_s = limits.wall_s
+    parts_done, scanned = 0, 0
+
+    def part_deadline(now: float) -> float:
+        """The deadline once ``parts_done`` parts have reported: the next part's own wall
+        clock, within the whole run's."""
+        nonlocal limit_s
+        if parts_done < len(limits.part_wall_s):
+            own = now + limits.part_wall_s[parts_done]
+            if own < total_deadline:
+                limit_s = limits.part_wall_s[parts_done]
+                return own
+        limit_s = limits.wall_s
+        return total_deadline
+
     killed: str | None = None
     killed_at = 0.0
     exited_at: float | None = None
@@ -742,10 +766,18 @@ def _supervise(
                         head = bytes(answer[:cut])
                         del answer[: cut + 1]
                         head_at = time.monotonic()
-                        deadline = head_at + limits.wall_s
+                        total_deadline = head_at + limits.wall_s
+                        deadline = part_deadline(head_at)
                     if head is not None and not loaded and answer.startswith(loaded_line):
                         loaded = True
                         del answer[: len(loaded_line)]
+                        deadline = part_deadline(time.monotonic())  # the import is not part 0's
+                    if loaded and limits.part_wall_s:
+                        done = answer.count(b"\n", scanned)
+                        scanned = len(answer)
+                        if done:
+                            parts_done += done
+                            deadline = part_deadline(time.monotonic())
                     if len(answer) > limits.result_bytes or (
                         head is None and len(answer) > 1 << 16
                     ):
@@ -772,6 +804,7 @@ def _supervise(
         killed=killed,
         head=head,
         loaded=loaded,
+        limit_s=limit_s,
         answer=bytes(answer),
         answer_too_large=too_large,
         stdout=stdout,
@@ -815,16 +848,36 @@ def _confinement(run: _Run) -> dict[str, Any] | None:
     return head["confined"]
 
 
+def _split_answer(answer: bytes) -> tuple[tuple[dict[str, Any], ...], bytes, bool]:
+    """The part lines a batch reported, in order (a contiguous run from part 0; anything
+    else ends them), what follows the last newline (the envelope, if the child got that far),
+    and whether every line before it was such a part: anything else on the pipe is forged."""
+    *lines, final = answer.split(b"\n")
+    parts: list[dict[str, Any]] = []
+    for line in lines:
+        try:
+            entry = json.loads(line)
+        except (ValueError, RecursionError):
+            break
+        if not (isinstance(entry, dict) and entry.get("part") == len(parts)):
+            break
+        parts.append(entry)
+    return tuple(parts), final, len(parts) == len(lines)
+
+
 def _judge(run: _Run, limits: SandboxLimits, mode: str) -> tuple[str, Any, str]:
     """(status, result, detail) of a run, from the most direct evidence first: the child's
     answer, then our own kills, then how the process ended."""
     envelope: dict[str, Any] | None = None
     problem = ""
+    parts, final, clean = _split_answer(run.answer)
     if run.answer_too_large:
         problem = f"the result is larger than {limits.result_bytes} bytes"
-    elif run.answer:
+    elif not clean:
+        problem = "the result pipe carried lines that are no part's answer"
+    elif final:
         try:
-            envelope = json.loads(run.answer)
+            envelope = json.loads(final)
         except (ValueError, RecursionError) as exc:
             problem = f"the result is not valid JSON: {str(exc)[:200]}"
         if envelope is not None and not (
@@ -834,11 +887,15 @@ def _judge(run: _Run, limits: SandboxLimits, mode: str) -> tuple[str, Any, str]:
     if envelope is not None:
         status = envelope["status"]
         result = envelope.get("result") if status == "ok" else None
+        if status == "ok" and isinstance(result, dict) and "streamed" in result:
+            if len(parts) != result["streamed"]:
+                return "bad_result", None, "the parts reported do not match their count"
+            result = list(parts)
         return status, result, str(envelope.get("detail", ""))[:4000]
     if run.killed == "timeout":
         if run.cpu_s >= limits.cpu_s:
             return "cpu", None, f"CPU limit of {limits.cpu_s:g} s reached"
-        return "timeout", None, f"wall-clock limit of {limits.wall_s:g} s reached"
+        return "timeout", None, f"wall-clock limit of {run.limit_s:g} s reached"
     if run.killed == "procs":
         return "crashed", None, f"killed by the sandbox: more than {limits.max_procs} processes"
     if problem:
@@ -985,6 +1042,7 @@ def run_task(
             submission_s=None if run.submission_s is None else round(run.submission_s, 3),
             isolation=_describe_isolation(mode, confinement),
             loaded=run.loaded,
+            parts=() if run.answer_too_large else _split_answer(run.answer)[0],
         )
     finally:
         _remove_tree(scratch)

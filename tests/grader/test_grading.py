@@ -136,10 +136,5 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     assert grade.score == 0 and len(grade.checks) == 5
     assert calls == ["batch"], "a file that never finishes importing is not run part by part"
     assert "could not be loaded" in grade.checks[0].feedback[0]
-    # one combined run: one second for each of its parts
-    parts = 1 + len(grade_module.PURE_TASKS)
-    assert (
-        grade.checks[0]
-        .feedback[0]
-        .endswith(f"never ends?): wall-clock limit of {parts} s reached.")
-    )
+    # the import has the first part's own wall clock, not the whole run's
+    assert grade.checks[0].feedback[0].endswith("never ends?): wall-clock limit of 1 s reached.")
