@@ -36,37 +36,18 @@ and refuses to grade, with a message in results.json, if neither is safe there.
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
-import subprocess
 import sys
 import tempfile
 import zipfile
 from pathlib import Path
 
 from pidrone.services.classroom import REPO_ROOT
+from pidrone.services.wheel import WheelError, build_wheel
 
-WHEEL_TIMEOUT_S = 600.0
 EXECUTABLE = 0o755
 REGULAR = 0o644
 # A fixed time stamp: the same checkout gives the same members (the wheel's own bytes aside).
 _ZIP_TIME = (2020, 1, 1, 0, 0, 0)
-# Not copied for the wheel build: history, environments, caches, outputs of earlier builds.
-_BUILD_IGNORE = (
-    ".git",
-    ".venv",
-    "venv",
-    "__pycache__",
-    "*.pyc",
-    "*.egg-info",
-    "build",
-    "dist",
-    "out",
-    ".pytest_cache",
-    ".ruff_cache",
-    ".mypy_cache",
-    "*.lcmlog",
-)
 
 SETUP_SH = r"""#!/usr/bin/env bash
 # Gradescope runs this once, as root, when it builds the autograder image. It installs
@@ -155,45 +136,6 @@ exit 0
 """
 
 
-class BundleError(RuntimeError):
-    """The bundle could not be made (no checkout to build from, the wheel build failed)."""
-
-
-def build_wheel(root: Path, wheel_dir: Path, timeout: float = WHEEL_TIMEOUT_S) -> Path:
-    """Build this project's wheel with ``pip wheel . --no-deps`` from a scratch copy of
-    ``root``; return its path."""
-    if not (root / "pyproject.toml").is_file():
-        raise BundleError(
-            f"no pyproject.toml under {root}: run this from a checkout of the course repo"
-        )
-    with tempfile.TemporaryDirectory(prefix="pidrone-wheel-") as scratch:
-        source = Path(scratch) / "src"
-        shutil.copytree(root, source, ignore=shutil.ignore_patterns(*_BUILD_IGNORE))
-        wheel_dir.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "-w", str(wheel_dir)]
-        env = {**os.environ, "PIP_DISABLE_PIP_VERSION_CHECK": "1", "PIP_NO_INPUT": "1"}
-        try:
-            done = subprocess.run(
-                cmd,
-                cwd=source,
-                env=env,
-                stdin=subprocess.DEVNULL,
-                capture_output=True,
-                text=True,
-                timeout=timeout,
-                check=False,
-            )
-        except subprocess.TimeoutExpired as exc:
-            raise BundleError(f"pip wheel took longer than {timeout:g} s") from exc
-        if done.returncode != 0:
-            tail = "\n".join((done.stdout + done.stderr).strip().splitlines()[-15:])
-            raise BundleError(f"pip wheel failed (exit {done.returncode}):\n{tail}")
-    wheels = sorted(wheel_dir.glob("pidrone_ukf-*.whl"))
-    if len(wheels) != 1:
-        raise BundleError(f"expected one pidrone_ukf wheel in {wheel_dir}, found {len(wheels)}")
-    return wheels[0]
-
-
 def _add(archive: zipfile.ZipFile, name: str, data: bytes, mode: int) -> None:
     info = zipfile.ZipInfo(name, date_time=_ZIP_TIME)
     info.create_system = 3  # Unix, so that unzip applies the mode below
@@ -202,11 +144,12 @@ def _add(archive: zipfile.ZipFile, name: str, data: bytes, mode: int) -> None:
     archive.writestr(info, data)
 
 
-def build_bundle(out_zip: Path, root: Path = REPO_ROOT) -> list[str]:
-    """Write the autograder zip; return its member names. The zip is written beside its
-    final name and moved there at the end, so a failed build never leaves half a zip."""
+def build_bundle(out_zip: Path, root: Path = REPO_ROOT, wheel: Path | None = None) -> list[str]:
+    """Write the autograder zip (with ``wheel``, else one built from ``root``); return its
+    member names. The zip is written beside its final name and moved there at the end, so a
+    failed build never leaves half a zip."""
     with tempfile.TemporaryDirectory(prefix="pidrone-bundle-") as scratch:
-        wheel = build_wheel(root, Path(scratch) / "wheels")
+        wheel = wheel or build_wheel(root, Path(scratch) / "wheels")
         out_zip.parent.mkdir(parents=True, exist_ok=True)
         partial = out_zip.with_name(out_zip.name + ".partial")
         with zipfile.ZipFile(partial, "w") as archive:
@@ -225,7 +168,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def bundle_main(args: argparse.Namespace) -> int:
     try:
         names = build_bundle(args.out_zip)
-    except (BundleError, OSError) as exc:
+    except (WheelError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {args.out_zip}: {', '.join(names)}")

@@ -17,7 +17,17 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys
+from pidrone.services.wheel import build_wheel
 from tests.integration.support import Bus, Processes, free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def course_wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """This checkout's wheel, built once a test process (what the template and the
+    Gradescope bundle carry)."""
+    return build_wheel(ROOT, tmp_path_factory.mktemp("wheel"))
 
 
 @pytest.fixture

@@ -1,0 +1,88 @@
+"""This project's wheel: what the Gradescope bundle and the student template install, so that
+students and TAs grade with the same, version-pinned code and nobody needs read access to the
+course repository.
+
+The wheel holds the packages only (interfaces, services, grader): never ``solutions/``. It is
+built with ``pip wheel . --no-deps`` from a scratch copy of the checkout, so the build leaves
+nothing behind in the tree.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+WHEEL_TIMEOUT_S = 600.0
+WHEEL_GLOB = "pidrone_ukf-*.whl"
+# Not copied for the wheel build: history, environments, caches, outputs of earlier builds.
+_BUILD_IGNORE = (
+    ".git",
+    ".venv",
+    "venv",
+    "__pycache__",
+    "*.pyc",
+    "*.egg-info",
+    "build",
+    "dist",
+    "out",
+    ".pytest_cache",
+    ".ruff_cache",
+    ".mypy_cache",
+    "*.lcmlog",
+)
+
+
+class WheelError(RuntimeError):
+    """The wheel could not be built (no checkout to build from, or pip failed)."""
+
+
+def build_wheel(root: Path, wheel_dir: Path, timeout: float = WHEEL_TIMEOUT_S) -> Path:
+    """Build this project's wheel from a scratch copy of ``root`` into ``wheel_dir``; return
+    its path."""
+    if not (root / "pyproject.toml").is_file():
+        raise WheelError(
+            f"no pyproject.toml under {root}: run this from a checkout of the course repo"
+        )
+    with tempfile.TemporaryDirectory(prefix="pidrone-wheel-") as scratch:
+        source = Path(scratch) / "src"
+        shutil.copytree(root, source, ignore=shutil.ignore_patterns(*_BUILD_IGNORE))
+        wheel_dir.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "-w", str(wheel_dir)]
+        env = {**os.environ, "PIP_DISABLE_PIP_VERSION_CHECK": "1", "PIP_NO_INPUT": "1"}
+        try:
+            done = subprocess.run(
+                cmd,
+                cwd=source,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+                check=False,
+            )
+        except subprocess.TimeoutExpired as exc:
+            raise WheelError(f"pip wheel took longer than {timeout:g} s") from exc
+        if done.returncode != 0:
+            tail = "\n".join((done.stdout + done.stderr).strip().splitlines()[-15:])
+            raise WheelError(f"pip wheel failed (exit {done.returncode}):\n{tail}")
+    wheels = sorted(wheel_dir.glob(WHEEL_GLOB))
+    if len(wheels) != 1:
+        raise WheelError(f"expected one pidrone_ukf wheel in {wheel_dir}, found {len(wheels)}")
+    return wheels[0]
+
+
+def wheel_texts(wheel: Path) -> dict[str, str]:
+    """The text members of a wheel, by their name inside it (binary members are skipped)."""
+    texts = {}
+    with zipfile.ZipFile(wheel) as archive:
+        for name in archive.namelist():
+            try:
+                texts[name] = archive.read(name).decode()
+            except UnicodeDecodeError:
+                continue
+    return texts
