@@ -163,14 +163,21 @@ class SandboxError(RuntimeError):
 
 
 # -- choosing the isolation ---------------------------------------------------------------
-def _works(cmd: list[str]) -> bool:
+def _run_probe(cmd: list[str]) -> tuple[bool, str]:
+    """Whether ``cmd`` succeeds, and what it printed on stderr when it did not."""
     try:
         done = subprocess.run(
             cmd, stdin=subprocess.DEVNULL, capture_output=True, timeout=10, check=False
         )
-    except (OSError, subprocess.SubprocessError):
-        return False
-    return done.returncode == 0
+    except (OSError, subprocess.SubprocessError) as exc:
+        return False, str(exc)
+    return done.returncode == 0, "" if done.returncode == 0 else done.stderr.decode(
+        errors="replace"
+    )
+
+
+def _works(cmd: list[str]) -> bool:
+    return _run_probe(cmd)[0]
 
 
 @cache
@@ -179,7 +186,12 @@ def _bwrap_prefix() -> tuple[str, ...] | None:
     bwrap = shutil.which("bwrap")
     if bwrap is None:
         return None
-    prefix = (
+    prefix = _bwrap_options(bwrap)
+    return prefix if _bwrap_probe(prefix)[0] else None
+
+
+def _bwrap_options(bwrap: str) -> tuple[str, ...]:
+    return (
         bwrap,
         "--die-with-parent",
         "--new-session",
@@ -189,9 +201,36 @@ def _bwrap_prefix() -> tuple[str, ...] | None:
         "--unshare-uts",
         "--unshare-cgroup-try",
     )
+
+
+@cache
+def _bwrap_probe(prefix: tuple[str, ...]) -> tuple[bool, str]:
     probe = [*prefix, "--ro-bind", "/", "/", "--dev", "/dev", "--proc", "/proc"]
     probe += ["--size", str(_TMPFS_BYTES), "--tmpfs", "/tmp", "true"]
-    return prefix if _works(probe) else None
+    return _run_probe(probe)
+
+
+# Ubuntu 24.04 (and so GitHub's ubuntu-latest runners) restricts unprivileged user namespaces
+# with AppArmor; bubblewrap then fails with "setting up uid map: Permission denied".
+USERNS_SYSCTL = "kernel.apparmor_restrict_unprivileged_userns"
+_USERNS_REFUSED = ("uid map", "Permission denied", "Operation not permitted", "No permissions")
+
+
+def bwrap_trouble() -> str:
+    """Why bubblewrap, though installed, cannot run here, with what to do; '' when it runs
+    or is not installed at all."""
+    bwrap = shutil.which("bwrap")
+    if bwrap is None or _bwrap_prefix() is not None:
+        return ""
+    _, stderr = _bwrap_probe(_bwrap_options(bwrap))
+    said = next((line.strip() for line in stderr.splitlines() if line.strip()), "no message")
+    if any(words in stderr for words in _USERNS_REFUSED):
+        return (
+            f"bubblewrap is installed but may not create user namespaces here ({said}); on "
+            f"Ubuntu 24.04 AppArmor restricts them: run `sudo sysctl -w {USERNS_SYSCTL}=0` "
+            "(the template's workflow does), or grade as root"
+        )
+    return f"bubblewrap is installed but does not run here ({said})"
 
 
 @cache
@@ -243,16 +282,20 @@ def choose_isolation(requested: str | None = None) -> str:
     """
     wanted = (requested or os.environ.get(ISOLATION_ENV) or "auto").strip().lower()
     available = available_isolation()
+    trouble = bwrap_trouble()
     if wanted == "auto":
         if not available:
             raise SandboxError(
-                "no safe isolation here: install bubblewrap, or use a kernel with Landlock"
+                f"no safe isolation here: {trouble}"
+                if trouble
+                else "no safe isolation here: install bubblewrap, or use a kernel with Landlock"
             )
         return available[0]
     if wanted not in ISOLATION_MODES:
         raise SandboxError(f"unknown isolation {wanted!r}: use auto or one of {ISOLATION_MODES}")
     if wanted not in available:
-        raise SandboxError(f"isolation {wanted!r} is not available here (have: {available})")
+        why = f"; {trouble}" if trouble and wanted == "bwrap" else ""
+        raise SandboxError(f"isolation {wanted!r} is not available here (have: {available}){why}")
     return wanted
 
 

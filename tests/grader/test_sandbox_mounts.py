@@ -1,4 +1,5 @@
-"""bubblewrap's mount plan: what is covered stays covered, what the child needs is bound back.
+"""The sandbox's set-up, without starting one: bubblewrap's mount plan (what is covered stays
+covered, what the child needs is bound back), and a machine where bubblewrap may not run.
 
 No sandbox starts here: the plan is replayed on a model of a mount tree (a list of layers,
 applied in order, later layers over earlier ones) and each path is asked what it shows. The
@@ -9,9 +10,16 @@ virtualenv, which is visible as it is), and a virtualenv inside a covered home.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
+import pytest
+
+from pidrone.grader import sandbox
 from pidrone.grader.sandbox import _bwrap_mounts
+
+ROOT = Path(__file__).resolve().parents[2]
 
 SCRATCH = Path("/tmp/pidrone-sandbox-x")
 
@@ -101,3 +109,49 @@ def test_covers_come_before_the_binds_inside_them() -> None:
     layers = _layers(_bwrap_mounts([grader / "child.py"], [grader], SCRATCH))
     order = [where for _, where in layers]
     assert order.index(grader) < order.index(grader / "child.py")
+
+
+# -- a machine whose bubblewrap may not create user namespaces ---------------------------------
+@pytest.fixture
+def userns_restricted(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """bwrap as it fails on Ubuntu 24.04 with AppArmor's restriction (this kernel has no such
+    setting, so the failing call is stood in for), and no fallback that is safe."""
+    fake = tmp_path / "bin" / "bwrap"
+    fake.parent.mkdir()
+    fake.write_text("#!/bin/sh\necho 'bwrap: setting up uid map: Permission denied' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{fake.parent}:{os.environ['PATH']}")
+    monkeypatch.setattr(sandbox, "_unshare_prefix", lambda: None)
+    monkeypatch.setattr(sandbox, "_fallback_is_safe", lambda mode: False)
+    for cached in (sandbox._bwrap_prefix, sandbox._bwrap_probe):
+        cached.cache_clear()
+    yield
+    for cached in (sandbox._bwrap_prefix, sandbox._bwrap_probe):
+        cached.cache_clear()
+
+
+def test_a_refused_user_namespace_is_named_with_its_fix(userns_restricted: None) -> None:
+    assert sandbox.available_isolation() == []
+    with pytest.raises(sandbox.SandboxError) as raised:
+        sandbox.choose_isolation("auto")
+    message = str(raised.value)
+    assert "setting up uid map: Permission denied" in message
+    assert f"sudo sysctl -w {sandbox.USERNS_SYSCTL}=0" in message
+    with pytest.raises(sandbox.SandboxError, match="sysctl"):
+        sandbox.choose_isolation("bwrap")
+
+
+def test_the_grade_says_the_fix_instead_of_a_bare_failure(userns_restricted: None) -> None:
+    from pidrone.grader.grade import grade_submission
+
+    repo = ROOT / "solutions"
+    grade = grade_submission(repo, figures=False)
+    assert grade.score == 0
+    assert any(sandbox.USERNS_SYSCTL in note for note in grade.notes), grade.notes
+
+
+def test_the_template_workflow_lifts_the_restriction() -> None:
+    workflow = (ROOT / "stencil/.github/workflows/classroom.yml").read_text()
+    assert f"sudo sysctl -w {sandbox.USERNS_SYSCTL}=0" in workflow
+    assert workflow.index(sandbox.USERNS_SYSCTL) < workflow.index("pidrone grade")
+    assert "cache: pip" in workflow
