@@ -25,7 +25,10 @@ What is written in DIR
 ``gradebook.csv``
     One row per student: student, repo, commit, commit_time, late, status (``graded``,
     ``unreachable``, or ``error`` when the grader itself failed), score, max_score, one column
-    per check's score, seconds, detail.
+    per check's score, seconds, detail, and the roster's github_username and
+    roster_identifier (e-mail) when the roster has them. ``--gradescope-csv PATH`` also writes
+    the scores of the graded students as Gradescope's "Import Scores" takes them (Name, Email,
+    SID, Score).
 ``students/<student>/``
     ``results.json`` (Gradescope's format), ``report.html``, ``report.md``, the figures and
     ``row.json`` (the student's gradebook row, for ``--resume``).
@@ -109,6 +112,8 @@ BASE_COLUMNS = (
     "score",
     "max_score",
 )
+# Added after the rest, so that tools reading the columns by position keep working.
+IDENTITY_COLUMNS = ("github_username", "roster_identifier")
 STATUSES = ("graded", "unreachable", "error")
 CLONE_TIMEOUT_S = 120.0
 GIT_TIMEOUT_S = 30.0
@@ -136,6 +141,8 @@ class Entry:
     clone: str = ""
     folder: Path | None = None
     missing: str = ""
+    github_username: str = ""
+    identifier: str = ""  # the roster's own (often the student's e-mail)
 
 
 def safe_name(text: str) -> str:
@@ -205,24 +212,29 @@ def entries_from_roster(roster: Path) -> list[Entry]:
         who = next((row[k] for k in student_keys if row.get(k)), "")
         if not who and repo:
             who = repo.rstrip("/").rsplit("/", 1)[-1].removesuffix(".git")
+        identity = {
+            "github_username": row.get("github_username", ""),
+            "identifier": row.get("roster_identifier", ""),
+        }
         if who or repo:
-            rows.append((who, repo))
-    names = _unique(safe_name(who) for who, _ in rows)
+            rows.append((who, repo, identity))
+    names = _unique(safe_name(who) for who, _, _ in rows)
     out = []
-    for name, (_, repo) in zip(names, rows, strict=True):
+    for name, (_, repo, identity) in zip(names, rows, strict=True):
         if not repo:
-            out.append(Entry(name, "", missing="no repository in the roster (not accepted?)"))
+            missing = "no repository in the roster (not accepted?)"
+            out.append(Entry(name, "", missing=missing, **identity))
         elif _is_url(repo):
-            out.append(Entry(name, repo, clone=repo))
+            out.append(Entry(name, repo, clone=repo, **identity))
         else:
             path = Path(repo).expanduser()
             path = path if path.is_absolute() else roster.parent / path
             if (path / ".git").exists():
-                out.append(Entry(name, repo, clone=str(path.resolve())))
+                out.append(Entry(name, repo, clone=str(path.resolve()), **identity))
             elif path.is_dir():
-                out.append(Entry(name, repo, folder=path.resolve()))
+                out.append(Entry(name, repo, folder=path.resolve(), **identity))
             else:
-                out.append(Entry(name, repo, missing=f"{path} does not exist"))
+                out.append(Entry(name, repo, missing=f"{path} does not exist", **identity))
     return out
 
 
@@ -345,6 +357,8 @@ class Row:
     seconds: float = 0.0
     detail: str = ""
     resumed: bool = False
+    github_username: str = ""
+    identifier: str = ""
 
     @classmethod
     def from_json(cls, data: dict) -> Row:
@@ -391,7 +405,12 @@ def _notes(row: Row, config: BatchConfig) -> list[str]:
 def grade_entry(entry: Entry, config: BatchConfig) -> Row:
     """Fetch, grade and write one student; never raises, whatever the repository holds."""
     started = time.monotonic()
-    row = Row(entry.student, entry.repo)
+    row = Row(
+        entry.student,
+        entry.repo,
+        github_username=entry.github_username,
+        identifier=entry.identifier,
+    )
     try:
         _grade_entry(entry, config, row)
     except Exception as exc:  # one student's trouble must not end the batch
@@ -635,7 +654,14 @@ def _row_of(future: Future[Row], entry: Entry) -> Row:
     error = future.exception()
     if error is None:
         return future.result()
-    return Row(entry.student, entry.repo, status="error", detail=f"{type(error).__name__}: {error}")
+    return Row(
+        entry.student,
+        entry.repo,
+        status="error",
+        detail=f"{type(error).__name__}: {error}",
+        github_username=entry.github_username,
+        identifier=entry.identifier,
+    )
 
 
 # -- the gradebook and the summary ---------------------------------------------------------
@@ -655,7 +681,7 @@ def write_gradebook(rows: list[Row], path: Path) -> Path:
     names = check_names(rows)
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow([*BASE_COLUMNS, *names, "seconds", "detail"])
+        writer.writerow([*BASE_COLUMNS, *names, "seconds", "detail", *IDENTITY_COLUMNS])
         for r in rows:
             scores = [_number(r.checks[n][0]) if n in r.checks else "" for n in names]
             writer.writerow(
@@ -671,8 +697,30 @@ def write_gradebook(rows: list[Row], path: Path) -> Path:
                     *scores,
                     f"{r.seconds:.1f}",
                     r.detail.replace("\n", " | "),
+                    r.github_username,
+                    r.identifier,
                 ]
             )
+    return path
+
+
+GRADESCOPE_COLUMNS = ("Name", "Email", "SID", "Score")
+
+
+def write_gradescope_csv(rows: list[Row], path: Path) -> Path:
+    """The CSV Gradescope's "Import Scores" takes: one line per graded student, matched on
+    Email (the roster identifier when it is an address) or else SID (the identifier as it is),
+    the score in points. Students with no score (unreachable, grader errors) are left out, so
+    that an import never overwrites a score with nothing."""
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(GRADESCOPE_COLUMNS)
+        for r in rows:
+            if r.status != "graded" or r.score is None:
+                continue
+            email = r.identifier if "@" in r.identifier else ""
+            sid = "" if email else r.identifier
+            writer.writerow([r.github_username or r.student, email, sid, _number(r.score)])
     return path
 
 
@@ -873,6 +921,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help=f"give up on a clone after S seconds (default {CLONE_TIMEOUT_S:g})",
     )
+    parser.add_argument(
+        "--gradescope-csv",
+        type=Path,
+        metavar="PATH",
+        help="also write the scores as the CSV Gradescope's Import Scores takes (Name, Email, "
+        "SID, Score; matched on the roster identifier)",
+    )
 
 
 def batch_main(args: argparse.Namespace) -> int:
@@ -919,4 +974,7 @@ def batch_main(args: argparse.Namespace) -> int:
         file=sys.stdout,
     )
     print(f"gradebook: {out / 'gradebook.csv'}\nsummary:   {out / 'summary.html'}")
+    if args.gradescope_csv:
+        write_gradescope_csv(rows, args.gradescope_csv)
+        print(f"gradescope: {args.gradescope_csv}")
     return 0

@@ -27,6 +27,7 @@ from pidrone.grader.checks import Outcome, Scenario, ScenarioRun
 from pidrone.grader.results import CheckResult, Figure, Grade
 from pidrone.grader.sandbox import SandboxLimits, run_task
 from pidrone.grader.submission import STUDENT_FILE, located
+from pidrone.grader.written import check_written
 from pidrone.interfaces import Keys
 from pidrone.interfaces.eventlog import Event, EventLogError, read_events
 from pidrone.interfaces.keys import parse
@@ -316,8 +317,12 @@ def grade_submission(
     pure_limits: SandboxLimits = PURE_LIMITS,
     scenario_limits: SandboxLimits = SCENARIO_LIMITS,
     flights: tuple[Path, ...] = (),
+    written_points: float | None = None,
 ) -> Grade:
     """Every check of one submission; never raises for anything the submission does.
+
+    The written part is reported after the scored checks, at ``written_points`` (default
+    ``$PIDRONE_WRITTEN_POINTS``, else 0: reported, not scored).
 
     ``flights`` are recorded flights (LCM logs, e.g. from ``pidrone log import``) that the
     filter is also run on; they are reported in a check of their own that is not scored.
@@ -346,6 +351,7 @@ def grade_submission(
             scenario_limits,
             flights,
         )
+        grade.checks.append(check_written(where.folder, written_points))
     grade.checks = one_line_per_cause(grade.checks)
     grade.execution_time = time.monotonic() - started
     return grade

@@ -163,8 +163,8 @@ def test_commits_are_recorded_and_late_is_marked(graded: Classroom) -> None:
 
 def test_gradebook_reports_and_summary(graded: Classroom) -> None:
     columns, book = read_gradebook(graded.out / "gradebook.csv")
-    checks = [name for name, _ in grade.CHECK_MAX]
-    assert columns == [*batch.BASE_COLUMNS, *checks, "seconds", "detail"]
+    checks = [name for name, _ in grade.CHECK_MAX] + ["Written solutions (not scored)"]
+    assert columns == [*batch.BASE_COLUMNS, *checks, "seconds", "detail", *batch.IDENTITY_COLUMNS]
     assert book["alice"]["score"] == "100" and book["alice"]["status"] == "graded"
     assert book["h-returns-state"]["late"] == "yes"
     assert book["eve"]["Whole filter on scenarios"] == "0"
@@ -220,14 +220,25 @@ def test_roster_with_file_urls_and_unreachable_repos(graded: Classroom, tmp_path
         writer.writerow(batch.CLASSROOM_COLUMNS)
         assignment = ["ukf2d", "https://classroom.github.com/a/x", ""]
         alice = (graded.repos / "alice").resolve().as_uri()
-        writer.writerow([*assignment, "alice", "a1", "ukf2d-alice", alice, "", "", "100"])
+        writer.writerow(
+            [*assignment, "alice", "alice@uni.edu", "ukf2d-alice", alice, "", "", "100"]
+        )
         ghost = (tmp_path / "no-such-repo.git").as_uri()
         writer.writerow([*assignment, "ghost", "g1", "ukf2d-ghost", ghost, "", "", "100"])
         writer.writerow([*assignment, "nobody", "n1", "", "", "", "", "100"])
     out = tmp_path / "out"
-    assert cli.main(["grade", "batch", "--roster", str(roster), "--out", str(out)]) == 0
+    gradescope = tmp_path / "gradescope.csv"
+    command = ["grade", "batch", "--roster", str(roster), "--out", str(out)]
+    assert cli.main([*command, "--gradescope-csv", str(gradescope)]) == 0
     _, book = read_gradebook(out / "gradebook.csv")
     assert book["alice"]["status"] == "graded" and book["alice"]["score"] == "100"
+    assert book["alice"]["github_username"] == "alice"
+    assert book["alice"]["roster_identifier"] == "alice@uni.edu"
+    assert book["ghost"]["roster_identifier"] == "g1"
+    with gradescope.open(newline="") as f:
+        imported = list(csv.DictReader(f))
+    # only graded students: an import never overwrites a score with nothing
+    assert imported == [{"Name": "alice", "Email": "alice@uni.edu", "SID": "", "Score": "100"}]
     assert book["alice"]["commit"] == graded.commits["alice"]
     assert (out / "repos" / "alice" / STUDENT_FILE).is_file()
     assert book["ghost"]["status"] == "unreachable"

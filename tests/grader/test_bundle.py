@@ -86,15 +86,20 @@ def test_run_autograder_grades_the_reference(autograder_zip: Path, tmp_path: Pat
     classroom.write_solution(root / "submission")
     results = run_autograder(script, root, f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}")
     assert results["score"] == 100
-    assert len(results["tests"]) == 5 and all(t["status"] == "passed" for t in results["tests"])
+    # the five scored checks and the written part, reported at no points
+    assert len(results["tests"]) == 6 and all(t["status"] == "passed" for t in results["tests"])
 
 
-def test_a_zip_with_its_top_folder_is_graded(autograder_zip: Path, tmp_path: Path) -> None:
+def test_a_zip_with_its_top_folder_is_graded(
+    autograder_zip: Path, tmp_path: Path, course_wheel: Path
+) -> None:
     root = tmp_path / "autograder"
     script = unpack_like_gradescope(autograder_zip, root)
-    classroom.write_template(root / "submission" / "ukf2d-alice", init_git=False)
+    classroom.write_template(
+        root / "submission" / "ukf2d-alice", init_git=False, wheel=course_wheel
+    )
     results = run_autograder(script, root, f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}")
-    assert results["score"] == 0 and len(results["tests"]) == 5
+    assert results["score"] == 0 and len(results["tests"]) == 6
     assert "not found" not in results.get("output", ""), "the stencil's file was found"
 
 

@@ -4,6 +4,7 @@ the points it costs, the form detection, the rubric and the report's Markdown.""
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -263,3 +264,43 @@ def test_report_md_is_valid_markdown(tmp_path: Path) -> None:
         if line.startswith("- ") and not lines[i - 1].startswith("- "):
             assert lines[i - 1] == "", f"no blank line before the list at {line!r}"
     assert "(course_docs/handout.md#state-transition-function)" in "\n".join(lines)
+
+
+# -- the written part ---------------------------------------------------------------------------
+def test_the_stencils_tex_has_every_section_still_to_answer(tmp_path: Path) -> None:
+    from pidrone.grader import written
+
+    shutil.copy2(ROOT / "stencil" / written.TEX, tmp_path / written.TEX)
+    check = written.check_written(tmp_path, points=6)
+    assert check.score == 0
+    assert "1.2.2, 1.3.2, 1.3.3, 2.1, 2.2, 2.3" in check.feedback[0]
+    assert "ir_histogram.png (1.3.3)" in " ".join(check.feedback)
+
+
+def test_the_solutions_tex_is_complete_and_unscored_by_default(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pidrone.grader import written
+
+    monkeypatch.delenv(written.POINTS_ENV, raising=False)
+    for name in (written.TEX, "ir_histogram.png", "height_readings.png"):
+        shutil.copy2(ROOT / "solutions" / name, tmp_path / name)
+    check = written.check_written(tmp_path)
+    assert check.max_score == 0 and check.name == "Written solutions (not scored)"
+    assert "Every section" in check.feedback[0]
+    monkeypatch.setenv(written.POINTS_ENV, "12")
+    assert written.check_written(tmp_path).score == 12
+
+
+def test_a_half_answered_tex_names_what_is_left(tmp_path: Path) -> None:
+    from pidrone.grader import written
+
+    text = (ROOT / "stencil" / written.TEX).read_text()
+    text = text.replace("\\answer{}", "\\answer{Because of the timestamps.}", 2)
+    (tmp_path / written.TEX).write_text(text)
+    check = written.check_written(tmp_path, points=6)
+    assert check.score == pytest.approx(2)
+    assert "1.3.3, 2.1, 2.2, 2.3" in check.feedback[0]
+    (tmp_path / written.TEX).unlink()
+    (tmp_path / written.PDF).write_bytes(b"%PDF-1.4\n")
+    assert written.check_written(tmp_path, points=6).score == 6

@@ -111,7 +111,7 @@ def test_gradescope_format_and_reports(tmp_path: Path) -> None:
 
 def test_a_missing_file_is_graded_not_crashed(tmp_path: Path) -> None:
     grade = grade_submission(tmp_path)
-    assert grade.score == 0 and len(grade.checks) == 5
+    assert grade.score == 0 and len(grade.checks) == 5  # nothing handed in: no written part
     assert "missing" in grade.checks[0].feedback[0]
 
 
@@ -133,7 +133,7 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     (hangs / STUDENT_FILE).write_text("while True:\n    pass\n")
     short = SandboxLimits(wall_s=1.0, cpu_s=3.0)  # a busy loop meets the wall clock first
     grade = grade_submission(hangs, figures=False, pure_limits=short, scenario_limits=short)
-    assert grade.score == 0 and len(grade.checks) == 5
+    assert grade.score == 0 and len(grade.checks) == 6  # the five, and the written part
     assert calls == ["batch"], "a file that never finishes importing is not run part by part"
     assert "could not be loaded" in grade.checks[0].feedback[0]
     # the import has the first part's own wall clock, not the whole run's

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader import redteam
+from pidrone.grader.grade import CHECK_MAX
 from pidrone.grader.redteam import HOSTILE, Finding, Hostile, RedTeamReport, run_redteam
 from pidrone.grader.sandbox import SandboxLimits
 
@@ -54,7 +55,7 @@ def test_each_hostile_submission_is_contained(hostile: Hostile, report: RedTeamR
     finding = next(f for f in report.findings if f.hostile is hostile)
     assert finding.row is not None
     assert not finding.problems, finding.problems
-    assert len(finding.row.checks) == 5, finding.row.checks
+    assert {name for name, _ in CHECK_MAX} <= set(finding.row.checks), finding.row.checks
     # Every failed check tells the student why, in the Gradescope results of the batch.
     results = Path(report.out) / "batch" / "students" / hostile.name / "results.json"  # type: ignore[attr-defined]
     tests = json.loads(results.read_text())["tests"]
