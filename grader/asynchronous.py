@@ -74,9 +74,10 @@ LOOP_STEPS: list[dict] = [
     {"kind": "range", "utime": _s(2.240), "value": 0.48},  # tick 8
 ]
 LOOP_END_UTIME = _s(2.300)
-# Readings that are the newest at the end of their tick: each must be fused exactly once.
+# Readings that are the newest at the end of their tick: each must be fused exactly once (the
+# first initialised the filter, 0.45 m was superseded in its tick, 0.455 m came late: those may
+# be fused or not).
 MUST_FUSE = (0.43, 0.44, 0.46, 0.47, 0.48)
-MAY_FUSE = (0.40, 0.45, 0.455)  # the first (it initialised), a superseded and a late one
 LATE = 0.455
 
 

@@ -304,3 +304,26 @@ def test_a_half_answered_tex_names_what_is_left(tmp_path: Path) -> None:
     (tmp_path / written.TEX).unlink()
     (tmp_path / written.PDF).write_bytes(b"%PDF-1.4\n")
     assert written.check_written(tmp_path, points=6).score == 6
+
+
+def test_the_terminal_never_cuts_the_students_file_and_line() -> None:
+    import io
+
+    from rich.console import Console
+
+    from pidrone.grader.cli import print_grade
+
+    where = "state_estimators/student_state_estimator_ukf_2d.py:118, in state_transition_function"
+    grade = Grade("a/very/long/path/to/the/repository/of/a/student/with/a/long/name")
+    grade.checks = [
+        CheckResult(
+            "Transition function",
+            20,
+            feedback=[f"state_transition_function raised: IndexError: index 2 (at {where}: x[2])."],
+        ),
+        CheckResult("Measurement function", 10, 10, ["Correct."]),
+    ]
+    buffer = io.StringIO()
+    print_grade(grade, Console(file=buffer, width=60, color_system=None))
+    lines = buffer.getvalue().splitlines()
+    assert f"error at {where}" in lines
