@@ -3,6 +3,7 @@
 #   export PIDRONE_DRONE=pi7 PIDRONE_I2C_GID=$(getent group i2c | cut -d: -f3)
 #   docker compose -f docker/drone.yml up -d                      # sensors and estimators
 #   docker compose -f docker/drone.yml --profile classroom up -d  # ... and join the classroom
+#   docker compose -f docker/drone.yml --profile classroom-tls up -d  # ... a secured one
 #   PIDRONE_STUDENT_DIR=~/ukf2d docker compose -f docker/drone.yml --profile student up -d
 #
 # Every service is a Zenoh peer on the host's loopback (network_mode: host), meeting at the
@@ -18,6 +19,8 @@
 #   PIDRONE_FC_BAUD      its baud rate (115200)
 #   PIDRONE_IR_VAR       the range sensor's variance in m², measured as the handout says (0.0005)
 #   PIDRONE_ROUTER       the classroom router's host (pidrone-router.local)
+#   PIDRONE_CLASSROOM_CONFIG  for `classroom-tls`: this drone's drone-NAME.json5 from
+#                        `pidrone classroom credentials --tls` (course_docs/classroom_network.md)
 #   PIDRONE_STUDENT_DIR  the student's repository, for the `student` profile (../stencil)
 #   PIDRONE_TAG          the image tag (0.1.0)
 
@@ -98,6 +101,18 @@ services:
       - tcp/${PIDRONE_ROUTER:-pidrone-router.local}:7447
     volumes:
       - ./drone-uplink.json5:/etc/pidrone/drone-uplink.json5:ro
+
+  # The same link to a secured classroom: the drone's TLS config names the router, the loopback
+  # rendezvous and the drone's certificate, which the router knows it by. (Passwords cannot do
+  # this: a Zenoh session that logs in with one cannot link to the drone's own services.) The
+  # file is mode 0600 and the container's user is uid 10001: `sudo chown 10001:10001` it.
+  # Unset, PIDRONE_CLASSROOM_CONFIG falls back to the open uplink's config.
+  uplink-tls:
+    <<: *drone-service
+    profiles: [classroom-tls]
+    command: [pidrone, router, --config, /etc/pidrone/classroom/drone.json5]
+    volumes:
+      - ${PIDRONE_CLASSROOM_CONFIG:-./drone-uplink.json5}:/etc/pidrone/classroom/drone.json5:ro
 
 volumes:
   pidrone-config:

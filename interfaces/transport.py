@@ -15,6 +15,7 @@ import argparse
 import json
 import logging
 import os
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -153,10 +154,68 @@ def build_config(opts: TransportOptions, listen_on_rendezvous: bool = True) -> z
     return conf
 
 
+class RouterRefused(ConnectionError):
+    """The router answers on its port but ended the Zenoh handshake: it refused this client's
+    credentials, or it asks for credentials and the client has none."""
+
+
+def _answers(endpoint: str, timeout: float = 1.0) -> bool:
+    """Whether something accepts TCP connections at a ``tcp/`` or ``tls/`` endpoint."""
+    protocol, _, address = endpoint.partition("/")
+    host, _, port = address.split("#", 1)[0].split("?", 1)[0].rpartition(":")
+    if protocol not in ("tcp", "tls") or not port.isdigit():
+        return False
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def _refusal(conf: zenoh.Config, error: zenoh.ZError) -> RouterRefused | None:
+    """What a client that could not connect should say, when the reason is the router's no.
+
+    Zenoh's error is the same "Unable to connect to any of [...]" for a wrong password, an
+    unknown user, a client without credentials and a router that is down; only its own log
+    (off here) tells them apart. The router's port accepting a plain TCP connection does: then
+    the router is up, and what it refused was this client."""
+    if "Unable to connect" not in str(error) or json.loads(conf.get_json("mode")) != "client":
+        return None
+    endpoints = json.loads(conf.get_json("connect/endpoints"))
+    if isinstance(endpoints, dict):  # per mode
+        endpoints = endpoints.get("client") or []
+    router = next((e for e in endpoints if _answers(str(e))), None)
+    if router is None:
+        return None
+    user = json.loads(conf.get_json("transport/auth/usrpwd/user"))
+    tls = "transport/link/tls/connect_certificate"
+    if user:
+        who = f"user {user}"
+    elif json.loads(conf.get_json(tls)) or json.loads(conf.get_json(tls + "_base64")):
+        who = "the client certificate of this config"
+    else:
+        return RouterRefused(
+            f"the router at {router} refused a client without credentials: join it with the "
+            "--config file `pidrone classroom credentials` wrote for you"
+        )
+    return RouterRefused(
+        f"the router at {router} refused these credentials ({who}): check that they come "
+        "from the classroom folder the router's config was made in"
+    )
+
+
 def open_session(opts: TransportOptions, log: logging.Logger) -> zenoh.Session:
-    """Open a Zenoh session for ``opts``; in default mode, become or join the rendezvous."""
+    """Open a Zenoh session for ``opts``; in default mode, become or join the rendezvous.
+    A client the router refuses raises ``RouterRefused``, whose message says so in one line."""
     if not opts.is_default_loopback:
-        session = zenoh.open(build_config(opts))
+        conf = build_config(opts)
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            refusal = _refusal(conf, exc)
+            if refusal is None:
+                raise
+            raise refusal from None
         log.debug("zenoh session %s opened (%s)", session.info.zid(), opts)
         return session
     try:

@@ -17,6 +17,8 @@ nothing fenced ever reaches a template.
     pidrone classroom stencil [--check]     regenerate stencil/ from solutions/
     pidrone classroom template OUT_DIR      the GitHub Classroom template repo (git-initialised)
     pidrone classroom solution OUT_DIR      the complete reference repo (stencil + answers)
+    pidrone classroom credentials --drones NAME... --out DIR
+                                            a classroom router only its drones and viewers join
 """
 
 from __future__ import annotations
@@ -27,6 +29,9 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+from pidrone.services import credentials
+from pidrone.services.wheel import WheelError, build_wheel, wheel_texts
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 _BEGIN = re.compile(r"^\s*(#|%) BEGIN SOLUTION\s*$")
@@ -101,6 +106,42 @@ def write_stencil(root: Path = REPO_ROOT) -> list[Path]:
     return written
 
 
+# An answer line shorter than this (a bracket, "\\]", "return x") says nothing on its own.
+ANSWER_MIN_CHARS = 12
+# The reference estimators ship, as the original course's did: they share the model's lines
+# (its F and H) with the answers, and are tools of the course, not a student's answers.
+REFERENCE_FILES = ("pidrone/services/ukf2d.py", "pidrone/services/linear_kf.py")
+
+
+def answer_lines(root: Path = REPO_ROOT) -> set[str]:
+    """Every line fenced as an answer in ``solutions/`` that the question itself (its stencil
+    version) does not contain, stripped."""
+    answers: set[str] = set()
+    for source in _answer_files(root):
+        text = source.read_text()
+        question = {line.strip() for line in strip_solutions(text, str(source)).splitlines()}
+        inside = False
+        for line in text.splitlines():
+            if _BEGIN.match(line):
+                inside = True
+            elif _END.match(line):
+                inside = False
+            elif inside and len(line.strip()) >= ANSWER_MIN_CHARS:
+                answers.add(line.strip())
+        answers -= question
+    return answers
+
+
+def answers_in(texts: dict[str, str], answers: set[str]) -> list[str]:
+    """``name:line: text`` for every answer line found in ``texts`` (name -> file text)."""
+    found = []
+    for name, text in sorted(texts.items()):
+        for number, line in enumerate(text.splitlines(), 1):
+            if line.strip() in answers:
+                found.append(f"{name}:{number}: {line.strip()}")
+    return found
+
+
 def _require_checkout(root: Path) -> None:
     if not (root / "stencil").is_dir() or not (root / "solutions").is_dir():
         raise FileNotFoundError(
@@ -137,8 +178,30 @@ def _git_init(out_dir: Path, message: str) -> bool:
     return True
 
 
-def write_template(out_dir: Path, root: Path = REPO_ROOT, init_git: bool = True) -> Path:
-    """The student template repo: exactly stencil/, checked to be current, git-initialised."""
+GITIGNORE = """\
+# What running the filter and the tools leaves behind: recordings, plots, raw readings.
+*.lcmlog
+*.png
+# the two figures ukf2d_written_solutions.tex includes are handed in
+!ir_histogram.png
+!height_readings.png
+ir_data.txt
+out/
+feedback/
+results.json
+__pycache__/
+"""
+TOOLS_DIR = "tools"
+
+
+def write_template(
+    out_dir: Path, root: Path = REPO_ROOT, init_git: bool = True, wheel: Path | None = None
+) -> Path:
+    """The student template repo: stencil/, checked to be current, with the course tools'
+    wheel in ``tools/`` (built from ``root``, or the given ``wheel``), so that the template
+    installs and grades itself with no access to the course repository. Refuses, and leaves
+    nothing behind, when an answer line from ``solutions/`` is in any of its files or in the
+    wheel outside the reference estimators."""
     _require_checkout(root)
     stale = stale_stencil_files(root)
     if stale:
@@ -146,17 +209,42 @@ def write_template(out_dir: Path, root: Path = REPO_ROOT, init_git: bool = True)
             f"stencil/ is stale for {', '.join(map(str, stale))}: run `pidrone classroom stencil`"
         )
     _fresh_dir(out_dir)
-    shutil.copytree(
-        root / "stencil",
-        out_dir,
-        dirs_exist_ok=True,
-        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
-    )
-    for path in out_dir.rglob("*"):
-        if path.is_file() and path.suffix in TEXT_SUFFIXES:
-            text = path.read_text()
+    try:
+        shutil.copytree(
+            root / "stencil",
+            out_dir,
+            dirs_exist_ok=True,
+            ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
+        )
+        (out_dir / ".gitignore").write_text(GITIGNORE)
+        tools = out_dir / TOOLS_DIR
+        if wheel is None:
+            wheel = build_wheel(root, tools)
+        else:
+            tools.mkdir()
+            wheel = Path(shutil.copy2(wheel, tools))
+        texts = {
+            str(path.relative_to(out_dir)): path.read_text()
+            for path in out_dir.rglob("*")
+            if path.is_file() and path.suffix in TEXT_SUFFIXES
+        }
+        for name, text in texts.items():
             if any(word in text for word in MARKER_WORDS):
-                raise RuntimeError(f"solution markers found in {path}: refusing to export")
+                raise RuntimeError(f"solution markers found in {name}: refusing to export")
+        texts |= {
+            f"{wheel.name}/{name}": text
+            for name, text in wheel_texts(wheel).items()
+            if name not in REFERENCE_FILES
+        }
+        leaks = answers_in(texts, answer_lines(root))
+        if leaks:
+            raise RuntimeError(
+                f"answers found in the template ({len(leaks)} lines, e.g. {leaks[0]}): "
+                "refusing to export"
+            )
+    except BaseException:
+        shutil.rmtree(out_dir, ignore_errors=True)
+        raise
     if init_git:
         _git_init(out_dir, "UKF 2D project template")
     return out_dir
@@ -174,19 +262,44 @@ def write_solution(out_dir: Path, root: Path = REPO_ROOT) -> Path:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
-    p = sub.add_parser("template", help="write the student template repo (git-initialised)")
+    p = sub.add_parser(
+        "template",
+        help="write the student template repo (git-initialised), with the course tools' wheel",
+        description="Write the GitHub Classroom template: the stencil, a .gitignore, and this "
+        "project's wheel in tools/, which its README and workflow install (no access to the "
+        "course repository needed). Refuses if any answer line would reach it.",
+        epilog="example:\n  pidrone classroom template ../ukf2d-template\n"
+        "  cd ../ukf2d-template && git remote add origin git@github.com:COURSE/ukf2d-template",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
     p.add_argument("--no-git", action="store_true", help="do not git-initialise it")
+    p.add_argument(
+        "--wheel",
+        type=Path,
+        metavar="WHEEL",
+        help="put this pidrone_ukf wheel in tools/ instead of building one from the checkout",
+    )
     p = sub.add_parser("solution", help="write the complete reference repo")
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
     p = sub.add_parser("stencil", help="regenerate stencil/ from solutions/")
     p.add_argument("--check", action="store_true", help="only report stale files; exit 1 if any")
+    p = sub.add_parser(
+        "credentials",
+        help="router config, passwords and a client config per drone and viewer",
+        description=credentials.__doc__,
+        epilog=credentials.EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    credentials.add_arguments(p)
 
 
 def classroom_main(args: argparse.Namespace) -> int:
+    if args.action == "credentials":
+        return credentials.credentials_main(args)
     try:
         if args.action == "template":
-            out = write_template(args.out_dir, init_git=not args.no_git)
+            out = write_template(args.out_dir, init_git=not args.no_git, wheel=args.wheel)
             print(f"student template written to {out}")
             print("push it to GitHub and mark it as a template repository for the assignment")
         elif args.action == "solution":
@@ -199,7 +312,7 @@ def classroom_main(args: argparse.Namespace) -> int:
         else:
             for path in write_stencil():
                 print(f"wrote {path.relative_to(REPO_ROOT)}")
-    except (FileExistsError, FileNotFoundError, RuntimeError, MarkerError) as exc:
+    except (FileExistsError, FileNotFoundError, RuntimeError, MarkerError, WheelError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

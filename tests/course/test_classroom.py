@@ -2,27 +2,16 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
 from pidrone.services import classroom
+from pidrone.services.wheel import wheel_texts
 
 ROOT = classroom.REPO_ROOT
-
-
-def fenced_lines(text: str) -> list[str]:
-    """Non-trivial lines inside BEGIN/END SOLUTION fences."""
-    lines, inside = [], False
-    for line in text.splitlines():
-        if "BEGIN SOLUTION" in line:
-            inside = True
-        elif "END SOLUTION" in line:
-            inside = False
-        elif inside and len(line.strip()) > 12:
-            lines.append(line.strip())
-    return lines
 
 
 def test_committed_stencil_is_what_the_solutions_generate() -> None:
@@ -42,31 +31,64 @@ def test_strip_solutions() -> None:
         classroom.strip_solutions("# BEGIN SOLUTION\n# BEGIN SOLUTION\n")
 
 
-def test_template_leaks_nothing_from_solutions(tmp_path: Path) -> None:
-    out = classroom.write_template(tmp_path / "template")
+def test_template_leaks_nothing_from_solutions(tmp_path: Path, course_wheel: Path) -> None:
+    out = classroom.write_template(tmp_path / "template", wheel=course_wheel)
     exported = {p.relative_to(out) for p in out.rglob("*") if p.is_file() and ".git" not in p.parts}
     stencil = {
         p.relative_to(ROOT / "stencil")
         for p in (ROOT / "stencil").rglob("*")
         if p.is_file() and "__pycache__" not in p.parts
     }
-    assert exported == stencil, "the template is the stencil, nothing more"
-    secrets = []  # answer lines that the question itself does not contain
-    for source in (ROOT / "solutions").rglob("*"):
-        if source.suffix in (".py", ".tex"):
-            question = classroom.strip_solutions(source.read_text())
-            secrets += [s for s in fenced_lines(source.read_text()) if s not in question]
+    extra = {Path(".gitignore"), Path("tools") / course_wheel.name}
+    assert exported == stencil | extra, "the template is the stencil and the course tools"
+    secrets = classroom.answer_lines()
     assert len(secrets) > 10
     solution_only = {p.name for p in (ROOT / "solutions").iterdir() if p.suffix == ".png"}
+    texts = {}
     for path in exported:
         assert path.name not in solution_only
         if path.suffix in classroom.TEXT_SUFFIXES:
-            text = (out / path).read_text()
-            assert not any(word in text for word in classroom.MARKER_WORDS), path
-            leaked = [line for line in secrets if line in text]
-            assert not leaked, f"{path} holds answer lines: {leaked[:3]}"
+            texts[str(path)] = (out / path).read_text()
+            assert not any(word in texts[str(path)] for word in classroom.MARKER_WORDS), path
+    texts |= {
+        name: text
+        for name, text in wheel_texts(out / "tools" / course_wheel.name).items()
+        if name not in classroom.REFERENCE_FILES
+    }
+    assert any(name.startswith("pidrone/grader/") for name in texts), "the wheel was read"
+    assert classroom.answers_in(texts, secrets) == []
     log = subprocess.run(["git", "log", "--oneline"], cwd=out, capture_output=True, text=True)
     assert log.returncode == 0 and len(log.stdout.splitlines()) == 1
+
+
+def test_the_leak_check_finds_an_answer_and_refuses(tmp_path: Path, course_wheel: Path) -> None:
+    answer = sorted(classroom.answer_lines())[0]
+    texts = {"README.md": f"intro\n    {answer}\n"}
+    assert classroom.answers_in(texts, classroom.answer_lines()) == [f"README.md:2: {answer}"]
+    # a stencil that grew an answer line is refused, and nothing is left behind
+    root = tmp_path / "course"
+    for part in ("stencil", "solutions", "pyproject.toml"):
+        source = ROOT / part
+        if source.is_dir():
+            shutil.copytree(source, root / part)
+        else:
+            shutil.copy2(source, root / part)
+    readme = root / "stencil" / "README.md"
+    readme.write_text(readme.read_text() + f"\n    {answer}\n")
+    out = tmp_path / "template"
+    with pytest.raises(RuntimeError, match="answers found in the template"):
+        classroom.write_template(out, root=root, init_git=False, wheel=course_wheel)
+    assert not out.exists()
+
+
+def test_the_template_ignores_what_the_tools_leave_behind() -> None:
+    ignored = classroom.GITIGNORE.splitlines()
+    for pattern in ("*.lcmlog", "ir_data.txt", "out/", "*.png", "!ir_histogram.png"):
+        assert pattern in ignored
+    readme = (ROOT / "stencil" / "README.md").read_text()
+    for words in ("pidrone dashboard", "--save ir_histogram.png", "kill %1", "tools/pidrone_ukf"):
+        assert words in readme, words
+    assert "git+" not in readme and "COURSE_TOOLS" not in readme
 
 
 def test_template_refuses_a_non_empty_folder(tmp_path: Path) -> None:

@@ -1,5 +1,6 @@
 # Public checks on every push: the grader's checks, run on this repository, with the feedback
-# report attached to the run. Set COURSE_TOOLS to the course repository (Settings > Variables).
+# report attached to the run (Actions > the run > Artifacts > feedback). The course tools come
+# from the wheel in tools/, so nothing else needs to be set up.
 name: public checks
 on:
   push:
@@ -15,10 +16,19 @@ jobs:
       - uses: actions/setup-python@v5
         with:
           python-version: "3.11"
+          cache: pip
+          cache-dependency-path: tools/*.whl
       - name: Install the course tools and the sandbox
         run: |
           sudo apt-get update && sudo apt-get install -y bubblewrap
-          python -m pip install "pidrone-ukf @ git+${{ vars.COURSE_TOOLS }}"
+          python -m pip install tools/pidrone_ukf-*.whl
+      - name: Let the sandbox create user namespaces
+        # Ubuntu 24.04 runners restrict unprivileged user namespaces with AppArmor, and
+        # bubblewrap, the grader's sandbox, needs them; kernels without the setting skip it.
+        run: |
+          if sysctl -n kernel.apparmor_restrict_unprivileged_userns >/dev/null 2>&1; then
+            sudo sysctl -w kernel.apparmor_restrict_unprivileged_userns=0
+          fi
       - name: Grade
         run: pidrone grade . --results results.json --report-dir feedback
       - name: Show the score
