@@ -23,6 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import yaml
 
 from pidrone.grader import bundle
 from pidrone.grader.submission import STUDENT_FILE
@@ -115,3 +116,79 @@ def test_bundle_grades_every_hand_in_shape(autograder: Path, shape: str) -> None
     stencil = _run_autograder(autograder)
     assert stencil["score"] == 0.0
     assert "not found in the submission" not in json.dumps(stencil)
+
+
+# -- the student template's own workflow, from the wheel it carries --------------------------
+@pytest.fixture(scope="module")
+def template_venv(tmp_path_factory: pytest.TempPathFactory, course_wheel: Path) -> Iterator[Path]:
+    """A template made as a TA makes it, and a fresh virtualenv for its workflow's steps."""
+    from pidrone.services import classroom
+
+    root = Path("/var/lib/pidrone-tests") / f"template-{uuid.uuid4().hex[:8]}"
+    try:
+        template = classroom.write_template(root / "ukf2d-template", wheel=course_wheel)
+        subprocess.run(
+            [str(Path(sys.base_prefix) / "bin" / "python3"), "-m", "venv", str(root / "venv")],
+            check=True,
+            timeout=120,
+        )
+        yield template
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def _workflow_steps(template: Path) -> list[str]:
+    """The workflow's shell steps that a job runs as the runner's user (the apt-get and sysctl
+    lines need root on the runner and are the machine's, not the template's)."""
+    workflow = yaml.safe_load((template / ".github/workflows/classroom.yml").read_text())
+    commands = []
+    for step in workflow["jobs"]["check"]["steps"]:
+        for line in step.get("run", "").splitlines():
+            line = line.strip()
+            if line and not line.startswith(("sudo ", "if ", "fi", "then")):
+                commands.append(line)
+    return commands
+
+
+def test_the_template_installs_and_grades_itself_from_its_own_files(template_venv: Path) -> None:
+    venv_bin = template_venv.parent / "venv" / "bin"
+    env = {
+        "PATH": f"{venv_bin}:/usr/bin:/bin",
+        "HOME": "/root",
+        "PIP_DISABLE_PIP_VERSION_CHECK": "1",
+    }
+    steps = _workflow_steps(template_venv)
+    assert steps[0] == "python -m pip install tools/pidrone_ukf-*.whl", steps
+    for command in steps:
+        done = subprocess.run(
+            command,
+            shell=True,
+            cwd=template_venv,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=SETUP_TIMEOUT_S,
+        )
+        assert done.returncode == 0, (command, (done.stdout + done.stderr)[-2000:])
+    installed = subprocess.run(
+        [str(venv_bin / "python"), "-c", "import pidrone.grader as g; print(g.__file__)"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "site-packages" in installed, "graded with the wheel, not this checkout"
+    results = json.loads((template_venv / "results.json").read_text())
+    assert results["score"] == 0  # the bare stencil
+    assert (template_venv / "feedback" / "report.html").is_file()
+    # the same tools grade a correct filter 100
+    shutil.copy2(SOLUTION / STUDENT_FILE, template_venv / STUDENT_FILE)
+    done = subprocess.run(
+        ["pidrone", "grade", ".", "--results", "solution.json"],
+        cwd=template_venv,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads((template_venv / "solution.json").read_text())["score"] == 100
