@@ -187,7 +187,7 @@ def test_gradebook_reports_and_summary(graded: Classroom) -> None:
 
 
 def test_every_sandbox_run_hides_everybodys_repositories(graded: Classroom) -> None:
-    assert len(graded.hides) >= 10
+    assert len(graded.hides) >= 6  # a sandboxed run (at least) for each of the six students
     for hide in graded.hides:
         assert graded.repos.resolve() in hide and graded.out.resolve() in hide
 
