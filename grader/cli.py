@@ -26,6 +26,7 @@ from pidrone.grader.grade import grade_submission, logged_events
 from pidrone.grader.report import write_reports, write_results
 from pidrone.grader.results import Grade
 from pidrone.interfaces.eventlog import EventLogError
+from pidrone.services.cli import Command
 
 
 def grade_table(grade: Grade) -> Table:
@@ -59,6 +60,14 @@ def error_locations(grade: Grade) -> list[str]:
     return found
 
 
+def print_grade(grade: Grade, out: Console) -> None:
+    """The table of checks, then each error's file and line on a line of its own, never
+    wrapped or cut, so that an editor or a terminal can jump to it."""
+    out.print(grade_table(grade))
+    for where in error_locations(grade):
+        out.print(f"error at {escape(where)}", soft_wrap=True, highlight=False)
+
+
 def grade_main(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     submission: Path = args.submission
@@ -72,12 +81,10 @@ def grade_main(args: argparse.Namespace) -> int:
         except (EventLogError, OSError) as exc:
             console.print(f"[red]error:[/] --flight {path}: {exc}")
             return 2
-    grade = grade_submission(submission.resolve(), flights=flights)
-    out = Console()
-    out.print(grade_table(grade))
-    for where in error_locations(grade):
-        # on a line of its own, never wrapped: an editor or terminal can jump to it
-        out.print(f"error at {escape(where)}", soft_wrap=True, highlight=False)
+    grade = grade_submission(
+        submission.resolve(), flights=flights, written_points=args.written_points
+    )
+    print_grade(grade, Console())
     if args.results:
         write_results(grade, args.results)
         console.print(f"results: {args.results}")
@@ -113,6 +120,70 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="write report.html, report.md and their plots here",
     )
+    parser.add_argument(
+        "--written-points",
+        type=float,
+        default=None,
+        metavar="P",
+        help="points for handing in the written part (ukf2d_written_solutions.tex or .pdf, "
+        "every section answered); default $PIDRONE_WRITTEN_POINTS, else 0: reported, not "
+        "scored",
+    )
+
+
+def register() -> list[Command]:
+    """The grader's ``pidrone`` commands, for the entry-point group ``pidrone.commands`` (one
+    entry point per name in pyproject.toml): each module is imported only when its command
+    runs, and the CLI of the drone's services never imports the grader."""
+    grade_epilog = (
+        "example: pidrone grade ../student-repo --results results.json --report-dir feedback\n"
+        "see also: pidrone grade batch --help, pidrone grade gradescope-bundle --help"
+    )
+    batch_epilog = (
+        "examples:\n"
+        "  pidrone grade batch ~/classroom/ukf2d-submissions --out grades --jobs 2\n"
+        "  pidrone grade batch --roster classroom_roster.csv --deadline "
+        "2026-03-01T23:59-05:00 --out grades\n"
+        "  pidrone grade batch --roster classroom_roster.csv --out grades --resume"
+    )
+    return [
+        Command(
+            "grade",
+            "grade a student's filter: scores, feedback report, Gradescope results",
+            "pidrone.grader.cli",
+            "add_arguments",
+            "grade_main",
+            grade_epilog,
+            on_zenoh=False,
+        ),
+        Command(
+            "grade batch",
+            "grade a whole classroom: gradebook.csv, a report per student, summary.html",
+            "pidrone.grader.batch",
+            "add_arguments",
+            "batch_main",
+            batch_epilog,
+            on_zenoh=False,
+        ),
+        Command(
+            "grade gradescope-bundle",
+            "write the Gradescope autograder zip (setup.sh, run_autograder, the wheel)",
+            "pidrone.grader.bundle",
+            "add_arguments",
+            "bundle_main",
+            "example: pidrone grade gradescope-bundle autograder.zip",
+            on_zenoh=False,
+        ),
+        Command(
+            "grade redteam",
+            "grade the hostile corpus as a batch: does the sandbox hold on this machine?",
+            "pidrone.grader.redteam",
+            "add_arguments",
+            "redteam_main",
+            "example: pidrone grade redteam --out /tmp/redteam --jobs 2 --report redteam.md",
+            on_zenoh=False,
+        ),
+    ]
 
 
 if __name__ == "__main__":  # pragma: no cover

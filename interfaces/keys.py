@@ -84,6 +84,26 @@ class Keys:
         return f"{self.prefix}/**"
 
 
+def absolute_key(key: str, drone: str) -> str:
+    """A key expression as typed on a command line, made absolute.
+
+    One that begins with ``pidrone/`` is kept; any other is relative to ``drone``:
+    ``sensor/range`` is ``pidrone/<drone>/sensor/range`` and ``**`` every key of that drone.
+    Raises ``ValueError``, in one line, for what Zenoh refuses (``a//b``, ``/a``, ``a**``).
+    """
+    import zenoh  # only the commands that take a key from the user need it
+
+    key = key.strip()
+    full = key if key == ROOT or key.startswith(f"{ROOT}/") else f"{Keys(drone).prefix}/{key}"
+    try:
+        zenoh.KeyExpr(full)
+    except zenoh.ZError as exc:
+        # zenoh's message ends with the Rust source location: keep what it says, not where
+        reason = str(exc).split("`: ", 1)[-1].split(" at /", 1)[0].rstrip(".")
+        raise ValueError(f"not a key expression: {key!r} ({reason})") from None
+    return full
+
+
 @dataclass(frozen=True)
 class ParsedKey:
     drone: str

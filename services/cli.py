@@ -1,11 +1,31 @@
-"""The ``pidrone`` command: every tool of the project as a subcommand."""
+"""The ``pidrone`` command: every tool of the project as a subcommand.
+
+Each command is a row of ``COMMANDS``: its name, its help line, and the module and functions
+that implement it. A module is imported only when its command runs or shows its own --help, so
+``pidrone --help`` imports none of them (nor filterpy, matplotlib, ...). Other packages add
+commands through the entry-point group ``pidrone.commands`` (the grader adds ``pidrone grade
+...``): one entry point per command name, whose object returns that package's ``Command`` rows.
+``pidrone --help`` reads only their names; an entry point is loaded when its command is asked
+for, so nothing here imports the packages that add them.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple, NoReturn
+
+if TYPE_CHECKING:
+    from importlib.metadata import EntryPoint
+
+ENTRY_POINT_GROUP = "pidrone.commands"
+DISTRIBUTION = "pidrone-ukf"
+RUN = "run"
+RUN_HELP = "run one service alone"
+# argparse suggests a close command name by itself from Python 3.14 on; before, difflib does.
+ARGPARSE_SUGGESTS = sys.version_info >= (3, 14)
 
 DESCRIPTION = """\
 The PiDrone 2D UKF on Eclipse Zenoh: services for a simulated or real drone, the reference
@@ -28,20 +48,257 @@ examples:
   pidrone sim-fc --udp 127.0.0.1:14550 &        # a simulated flight controller, then:
   pidrone run imu_bridge --mavlink udpin:127.0.0.1:14550
   pidrone run fc_feed --mavlink /dev/ttyACM0 --estimator ukf2d_student  # altitude to the FC
-  pidrone echo 'pidrone/*/state/ukf2d'
+  pidrone echo 'pidrone/*/state/ukf2d'          # every drone's reference estimate
   pidrone watch --plot run.png                  # live view beside `pidrone up`
   pidrone dashboard                             # both views in a browser (or: up --dashboard)
-  pidrone echo pidrone/$(hostname)/sensor/range --field range > ir_data.txt
+  pidrone echo sensor/range --field range > ir_data.txt   # this drone's range sensor
+  pidrone topic list                            # keys on the bus: types, rates, who is alive
+  pidrone hz sensor/imu                         # the IMU's rate every second, like rostopic hz
   pidrone record 'pidrone/**' --out flight.lcmlog
+  pidrone log info flight.lcmlog                # keys, counts, rates, types, like rosbag info
   pidrone play flight.lcmlog --speed 2
+  pidrone play flight.lcmlog --drone pi7 --loop # a recorded flight, as pi7's, over and over
   pidrone classroom template ../ukf2d-template  # the GitHub Classroom template repo
 
 Run `pidrone COMMAND --help` for each command's options.
 """
 
 
+class Command(NamedTuple):
+    """One subcommand: its name as typed, its help line, and where it is implemented.
+
+    ``module`` is imported only when the command runs or shows its own --help. ``add_arguments``
+    and ``run`` name functions of it: ``add_arguments(parser)``, and ``run(args) -> int``, or,
+    for a ``service``, ``run(node, args)`` building what the runner runs on a Zenoh node of
+    that name until Ctrl-C.
+    """
+
+    name: str
+    help: str
+    module: str
+    add_arguments: str
+    run: str
+    epilog: str = ""
+    on_zenoh: bool = True  # gets --drone, -v and the transport flags
+    service: str = ""
+    defaults: tuple[tuple[str, Any], ...] = ()  # set after the common flags
+
+
+COMMANDS: tuple[Command, ...] = (
+    Command(
+        "demo",
+        "run simulator + ukf2d + ema + analytics over Zenoh, then summarise",
+        "pidrone.services.demo",
+        "add_arguments",
+        "demo_main",
+    ),
+    Command(
+        "simulate",
+        "write a simulated scenario (sensors + truth) to an LCM log",
+        "pidrone.services.scenario",
+        "add_simulate_arguments",
+        "simulate_main",
+        "example: pidrone simulate --profile ir-dropout --duration 60 --seed 1 --out d.lcmlog",
+        on_zenoh=False,
+    ),
+    Command(
+        "replay",
+        "run estimators over a log in virtual time and summarise",
+        "pidrone.services.scenario",
+        "add_replay_arguments",
+        "replay_main",
+        "example: pidrone replay d.lcmlog --estimators ukf2d ema --summary d.json",
+        on_zenoh=False,
+    ),
+    Command(
+        "up",
+        "start a set of services, as the handout's state_estimator.py",
+        "pidrone.services.launcher",
+        "add_arguments",
+        "up_main",
+    ),
+    Command(
+        "record",
+        "record keys to an LCM log until Ctrl-C",
+        "pidrone.services.recorder",
+        "add_record_arguments",
+        "build_recorder",
+        "examples:\n"
+        "  pidrone record 'pidrone/**' --out flight.lcmlog --duration 60\n"
+        "  pidrone record 'sensor/*' --out sensors.lcmlog     # this drone's sensors",
+        service="recorder",
+    ),
+    Command(
+        "play",
+        "publish a recorded or simulated log on its keys, or on another drone's",
+        "pidrone.services.recorder",
+        "add_play_arguments",
+        "build_player",
+        "examples:\n"
+        "  pidrone play flight.lcmlog --speed 0            # its own keys, as fast as possible\n"
+        "  pidrone play flight.lcmlog --drone pi7 --loop   # as drone pi7's, over and over\n"
+        "  pidrone play flight.lcmlog --keys sensor/range sensor/imu "
+        "--remap pidrone/flight=pidrone/pi7\n\n"
+        "--drone D publishes every pidrone/<drone>/... key of the log as pidrone/D/... (after\n"
+        "--remap); without it the keys are the log's own. A log that holds several drones is\n"
+        "refused with --drone: choose one with --keys. A loop repeats the header times, so an\n"
+        "estimator starts over at each pass, as it does when a sensor clock jumps back.",
+        service="player",
+        defaults=(("drone", None),),  # None unless given: a given --drone renames the keys
+    ),
+    Command(
+        "echo",
+        "print the messages on a key expression",
+        "pidrone.services.echo",
+        "add_arguments",
+        "build",
+        "examples:\n"
+        "  pidrone echo sensor/range --field range > ir_data.txt   # this drone's range\n"
+        "  pidrone echo 'pidrone/*/state/ukf2d' -n 3               # every drone's estimate\n"
+        "  pidrone echo sensor/imu --drone pi7 --field linear_acceleration.2",
+        service="echo",
+    ),
+    Command(
+        "hz",
+        "the rate of a key every second, and the min/max/std of its gaps, like rostopic hz",
+        "pidrone.services.topics",
+        "add_hz_arguments",
+        "build_hz",
+        "examples:\n"
+        "  pidrone hz sensor/range                  # this drone's range sensor, until Ctrl-C\n"
+        "  pidrone hz 'pidrone/*/sensor/*' --seconds 5\n"
+        "  pidrone hz sensor/imu --drone pi7 --count 3",
+        service="hz",
+    ),
+    Command(
+        "topic list",
+        "the keys on the bus with their types and rates, and the services alive",
+        "pidrone.services.topics",
+        "add_list_arguments",
+        "list_main",
+        "examples:\n"
+        "  pidrone topic list                       # every drone, a 2 s listen\n"
+        "  pidrone topic list --seconds 5 --json > topics.json\n"
+        "  pidrone topic list 'sensor/*' --drone pi7",
+    ),
+    Command(
+        "watch",
+        "live terminal view of a drone's estimators against truth",
+        "pidrone.services.watch",
+        "add_arguments",
+        "watch_main",
+        "example: pidrone watch --plot run.png",
+    ),
+    Command(
+        "dashboard",
+        "the web dashboard: Height Readings and UKF Analysis, live in a browser",
+        "pidrone.services.dashboard",
+        "add_arguments",
+        "dashboard_main",
+    ),
+    Command(
+        "doctor",
+        "which services are alive and which keys carry data, at what rate",
+        "pidrone.services.doctor",
+        "add_arguments",
+        "doctor_main",
+        "example: pidrone doctor --seconds 5 --connect tcp/192.168.1.10:7447",
+    ),
+    Command(
+        "router",
+        "a Zenoh router for a classroom of drones (clients join with --connect)",
+        "pidrone.services.router",
+        "add_arguments",
+        "router_main",
+        "example: pidrone router --listen tcp/0.0.0.0:7447",
+    ),
+    Command(
+        "log import",
+        "turn a flight log (.tlog, DataFlash .bin) into a scenario to replay and grade",
+        "pidrone.services.log_import",
+        "add_arguments",
+        "import_main",
+        "example: pidrone log import flight.tlog --out flight.lcmlog && "
+        "pidrone replay flight.lcmlog",
+        on_zenoh=False,
+    ),
+    Command(
+        "log info",
+        "what an LCM log holds: duration, keys, counts, rates, types, like rosbag info",
+        "pidrone.services.log_info",
+        "add_arguments",
+        "info_main",
+        "examples:\n"
+        "  pidrone log info flight.lcmlog\n"
+        "  pidrone log info out/demo/run.lcmlog --json",
+        on_zenoh=False,
+    ),
+    Command(
+        "calibrate imu",
+        "accelerometer zero of the flight controller's IMU (level, still), for imu_bridge",
+        "pidrone.services.calibrate",
+        "add_arguments",
+        "calibrate_main",
+        "example: pidrone calibrate imu --mavlink serial:/dev/ttyAMA0:115200",
+        on_zenoh=False,
+    ),
+    Command(
+        "sim-fc",
+        "a simulated MAVLink flight controller on UDP, for imu_bridge without hardware",
+        "pidrone.services.hardware.mavlink_sim_fc",
+        "add_arguments",
+        "sim_fc_main",
+        "example: pidrone sim-fc --udp 127.0.0.1:14550 --pitch 10",
+        on_zenoh=False,
+    ),
+    Command(
+        "classroom",
+        "make the student template repo and the reference repo",
+        "pidrone.services.classroom",
+        "add_arguments",
+        "classroom_main",
+        "example: pidrone classroom template ../ukf2d-template",
+        on_zenoh=False,
+    ),
+)
+
+
 def _formatter(prog: str) -> argparse.HelpFormatter:
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+
+
+def _suggesting() -> dict[str, bool]:
+    return {"suggest_on_error": True} if ARGPARSE_SUGGESTS else {}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with one-line errors that say where the help is."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see: {self.prog} --help)\n")
+
+
+class _Version(argparse.Action):
+    """``--version``: the installed distribution's version, looked up only when asked for."""
+
+    def __init__(self, option_strings: list[str], dest: str, **_: Any) -> None:
+        super().__init__(
+            option_strings,
+            argparse.SUPPRESS,
+            nargs=0,
+            default=argparse.SUPPRESS,
+            help="print the version and exit",
+        )
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> NoReturn:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            text = f"{DISTRIBUTION} {version(DISTRIBUTION)}"
+        except PackageNotFoundError:
+            text = f"{DISTRIBUTION}: not installed (pip install -e . in the repository)"
+        print(text)  # on stdout, as argparse's own version action prints
+        parser.exit()
 
 
 def _add(
@@ -57,6 +314,7 @@ def _add(
         description=description or help_text,
         epilog=epilog,
         formatter_class=_formatter,
+        **_suggesting(),
     )
 
 
@@ -66,250 +324,107 @@ def _service_runner(name: str, build: Callable) -> Callable[[argparse.Namespace]
     return lambda args: run_service(name, build, args)
 
 
-@dataclass(frozen=True)
-class Command:
-    """One subcommand: its options, what runs it, and whether it joins Zenoh."""
+def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.ArgumentParser:
+    """The command's parser, with its module imported and its options added."""
+    module = importlib.import_module(command.module)
+    p = _add(sub, command.name, command.help, module.__doc__ or "", command.epilog)
+    getattr(module, command.add_arguments)(p)
+    if command.on_zenoh:
+        from pidrone.services.runner import add_common_arguments
 
-    name: str
-    help: str
-    doc: str
-    epilog: str
-    add_arguments: Callable[[argparse.ArgumentParser], None]
-    func: Callable[[argparse.Namespace], int]
-    on_zenoh: bool = True  # gets --drone, -v and the transport flags
+        add_common_arguments(p)
+    run = getattr(module, command.run)
+    p.set_defaults(
+        func=_service_runner(command.service, run) if command.service else run,
+        **dict(command.defaults),
+    )
+    return p
+
+
+def _register_run(
+    sub: argparse._SubParsersAction, only: str | None
+) -> dict[str, argparse.ArgumentParser]:
+    """``pidrone run SERVICE`` from the runner's registry; with ``only``, the other services
+    are names and help lines (their modules are not imported)."""
+    from pidrone.services import runner
+
+    p = _add(sub, RUN, RUN_HELP, runner.__doc__ or "")
+    services = p.add_subparsers(dest="service", metavar="SERVICE", required=True)
+    parsers = {RUN: p}
+    for name, (module, help_text) in runner.SERVICES.items():
+        if only is None or name == only:
+            command = Command(name, help_text, module, "add_arguments", "build", service=name)
+            parsers[f"{RUN} {name}"] = _register(services, command)
+        else:
+            _add(services, name, help_text)
+    return parsers
+
+
+def _entry_points() -> dict[str, EntryPoint]:
+    """The commands other packages add, by name (ours win a clash); imports none of them."""
+    from importlib.metadata import entry_points
+
+    ours = {c.name for c in COMMANDS} | {RUN}
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name not in ours}
+
+
+def _load(entry_point: EntryPoint) -> Command:
+    """The command an entry point names: its object returns its package's commands. One that
+    cannot load (an image without the grader's code) ends in one line, exit code 2."""
+    try:
+        found = {command.name: command for command in entry_point.load()()}
+    except ImportError as exc:
+        found, why = {}, f"cannot import {entry_point.value}: {exc}"
+    else:
+        why = f"{entry_point.value} returns no command of that name"
+    if entry_point.name not in found:
+        print(f"pidrone {entry_point.name}: not available here ({why})", file=sys.stderr)
+        raise SystemExit(2)
+    return found[entry_point.name]
 
 
 def commands() -> list[Command]:
-    from pidrone.grader import batch as grader_batch
-    from pidrone.grader import bundle as grader_bundle
-    from pidrone.grader import cli as grader_cli
-    from pidrone.grader import redteam as grader_redteam
-    from pidrone.services import (
-        calibrate,
-        classroom,
-        dashboard,
-        demo,
-        doctor,
-        echo,
-        launcher,
-        log_import,
-        recorder,
-        router,
-        scenario,
-        watch,
-    )
-    from pidrone.services.hardware import mavlink_sim_fc
+    """Every command, those other packages add included (their modules are imported)."""
+    return [*COMMANDS, *map(_load, _entry_points().values())]
 
-    return [
-        Command(
-            "demo",
-            "run simulator + ukf2d + ema + analytics over Zenoh, then summarise",
-            demo.__doc__ or "",
-            "",
-            demo.add_arguments,
-            demo.demo_main,
-        ),
-        Command(
-            "simulate",
-            "write a simulated scenario (sensors + truth) to an LCM log",
-            scenario.__doc__ or "",
-            "example: pidrone simulate --profile ir-dropout --duration 60 --seed 1 --out d.lcmlog",
-            scenario.add_simulate_arguments,
-            scenario.simulate_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "replay",
-            "run estimators over a log in virtual time and summarise",
-            scenario.__doc__ or "",
-            "example: pidrone replay d.lcmlog --estimators ukf2d ema --summary d.json",
-            scenario.add_replay_arguments,
-            scenario.replay_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "up",
-            "start a set of services, as the handout's state_estimator.py",
-            launcher.__doc__ or "",
-            "",
-            launcher.add_arguments,
-            launcher.up_main,
-        ),
-        Command(
-            "record",
-            "record keys to an LCM log until Ctrl-C",
-            recorder.__doc__ or "",
-            "example: pidrone record 'pidrone/**' --out flight.lcmlog --duration 60",
-            recorder.add_record_arguments,
-            _service_runner("recorder", recorder.build_recorder),
-        ),
-        Command(
-            "play",
-            "publish a recorded or simulated log on its keys",
-            recorder.__doc__ or "",
-            "example: pidrone play flight.lcmlog --speed 0",
-            recorder.add_play_arguments,
-            _service_runner("player", recorder.build_player),
-        ),
-        Command(
-            "echo",
-            "print the messages on a key expression",
-            echo.__doc__ or "",
-            "example: pidrone echo pidrone/$(hostname)/sensor/range --field range > ir_data.txt",
-            echo.add_arguments,
-            _service_runner("echo", echo.build),
-        ),
-        Command(
-            "watch",
-            "live terminal view of a drone's estimators against truth",
-            watch.__doc__ or "",
-            "example: pidrone watch --plot run.png",
-            watch.add_arguments,
-            watch.watch_main,
-        ),
-        Command(
-            "dashboard",
-            "the web dashboard: Height Readings and UKF Analysis, live in a browser",
-            dashboard.__doc__ or "",
-            "",
-            dashboard.add_arguments,
-            dashboard.dashboard_main,
-        ),
-        Command(
-            "grade",
-            "grade a student's filter: scores, feedback report, Gradescope results",
-            grader_cli.__doc__ or "",
-            "example: pidrone grade ../student-repo --results results.json --report-dir feedback\n"
-            "see also: pidrone grade batch --help, pidrone grade gradescope-bundle --help",
-            grader_cli.add_arguments,
-            grader_cli.grade_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "grade batch",
-            "grade a whole classroom: gradebook.csv, a report per student, summary.html",
-            grader_batch.__doc__ or "",
-            "examples:\n"
-            "  pidrone grade batch ~/classroom/ukf2d-submissions --out grades --jobs 2\n"
-            "  pidrone grade batch --roster classroom_roster.csv --deadline "
-            "2026-03-01T23:59-05:00 --out grades\n"
-            "  pidrone grade batch --roster classroom_roster.csv --out grades --resume",
-            grader_batch.add_arguments,
-            grader_batch.batch_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "grade gradescope-bundle",
-            "write the Gradescope autograder zip (setup.sh, run_autograder, the wheel)",
-            grader_bundle.__doc__ or "",
-            "example: pidrone grade gradescope-bundle autograder.zip",
-            grader_bundle.add_arguments,
-            grader_bundle.bundle_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "grade redteam",
-            "grade the hostile corpus as a batch: does the sandbox hold on this machine?",
-            grader_redteam.__doc__ or "",
-            "example: pidrone grade redteam --out /tmp/redteam --jobs 2 --report redteam.md",
-            grader_redteam.add_arguments,
-            grader_redteam.redteam_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "doctor",
-            "which services are alive and which keys carry data, at what rate",
-            doctor.__doc__ or "",
-            "example: pidrone doctor --seconds 5 --connect tcp/192.168.1.10:7447",
-            doctor.add_arguments,
-            doctor.doctor_main,
-        ),
-        Command(
-            "router",
-            "a Zenoh router for a classroom of drones (clients join with --connect)",
-            router.__doc__ or "",
-            "example: pidrone router --listen tcp/0.0.0.0:7447",
-            router.add_arguments,
-            router.router_main,
-        ),
-        Command(
-            "log import",
-            "turn a flight log (.tlog, DataFlash .bin) into a scenario to replay and grade",
-            log_import.__doc__ or "",
-            "example: pidrone log import flight.tlog --out flight.lcmlog && "
-            "pidrone replay flight.lcmlog",
-            log_import.add_arguments,
-            log_import.import_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "calibrate imu",
-            "accelerometer zero of the flight controller's IMU (level, still), for imu_bridge",
-            calibrate.__doc__ or "",
-            "example: pidrone calibrate imu --mavlink serial:/dev/ttyAMA0:115200",
-            calibrate.add_arguments,
-            calibrate.calibrate_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "sim-fc",
-            "a simulated MAVLink flight controller on UDP, for imu_bridge without hardware",
-            mavlink_sim_fc.__doc__ or "",
-            "example: pidrone sim-fc --udp 127.0.0.1:14550 --pitch 10",
-            mavlink_sim_fc.add_arguments,
-            mavlink_sim_fc.sim_fc_main,
-            on_zenoh=False,
-        ),
-        Command(
-            "classroom",
-            "make the student template repo and the reference repo",
-            classroom.__doc__ or "",
-            "example: pidrone classroom template ../ukf2d-template",
-            classroom.add_arguments,
-            classroom.classroom_main,
-            on_zenoh=False,
-        ),
-    ]
+
+def _build(
+    word: str | None, service: str | None, plugins: dict[str, EntryPoint]
+) -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    """The ``pidrone`` parser and each fully built command's parser by name: every command
+    when ``word`` is None, else ``word`` alone (under ``run``, ``service`` alone), the others
+    being names and help lines."""
+    parser = _Parser(
+        prog="pidrone",
+        description=DESCRIPTION,
+        epilog=EXAMPLES,
+        formatter_class=_formatter,
+        **_suggesting(),
+    )
+    parser.add_argument("--version", action=_Version)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    built: dict[str, argparse.ArgumentParser] = {}
+    for command in COMMANDS:
+        if word is None or command.name == word:
+            built[command.name] = _register(sub, command)
+        else:
+            _add(sub, command.name, command.help)
+    if word is None or word == RUN:
+        built.update(_register_run(sub, service))
+    else:
+        _add(sub, RUN, RUN_HELP)
+    for name, entry_point in plugins.items():
+        if word is None or name == word:
+            built[name] = _register(sub, _load(entry_point))
+        else:
+            _add(sub, name, f"from {entry_point.module}: see pidrone {name} --help")
+    return parser, built
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from pidrone.services import runner
-
-    parser = argparse.ArgumentParser(
-        prog="pidrone", description=DESCRIPTION, epilog=EXAMPLES, formatter_class=_formatter
-    )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in commands():
-        _register(sub, command, runner.add_common_arguments)
-    p = _add(sub, "run", "run one service alone", runner.__doc__ or "")
-    services = p.add_subparsers(dest="service", metavar="SERVICE", required=True)
-    for name, (_, help_text) in runner.SERVICES.items():
-        module = runner.service_module(name)
-        _register(
-            services,
-            Command(
-                name,
-                help_text,
-                module.__doc__ or "",
-                "",
-                module.add_arguments,
-                _service_runner(name, module.build),
-            ),
-            runner.add_common_arguments,
-        )
-    return parser
-
-
-def _register(
-    sub: argparse._SubParsersAction,
-    command: Command,
-    add_common: Callable[[argparse.ArgumentParser], None],
-) -> None:
-    p = _add(sub, command.name, command.help, command.doc, command.epilog)
-    command.add_arguments(p)
-    if command.on_zenoh:
-        add_common(p)
-    p.set_defaults(func=command.func)
+    """The parser of every command, each module imported: for tools that check many command
+    lines at once (the docs' and the compose files' tests). ``main`` builds only what it runs."""
+    return _build(None, None, _entry_points())[0]
 
 
 def _join_compound(argv: list[str], names: set[str]) -> list[str]:
@@ -322,21 +437,77 @@ def _join_compound(argv: list[str], names: set[str]) -> list[str]:
     return argv
 
 
+def _close(word: str, candidates: list[str], n: int) -> list[str]:
+    import difflib  # only a mistyped command line needs it
+
+    return difflib.get_close_matches(word, candidates, n=n)
+
+
+def _did_you_mean(word: str, candidates: list[str], prefix: str = "") -> str:
+    matches = _close(word, candidates, 2)
+    return f"; did you mean {' or '.join(repr(prefix + m) for m in matches)}?" if matches else ""
+
+
+def _unknown_word(argv: list[str], names: list[str]) -> int | None:
+    """Exit code 2 and one line for a first word that names no command; None when argparse
+    will say so itself, with its own suggestion."""
+    word = argv[0]
+    family = sorted(n for n in names if n.startswith(word + " "))
+    if family:  # `pidrone log`: say which commands begin with that word
+        second = [n.split(" ", 1)[1] for n in family]
+        hint = _did_you_mean(argv[1], second, f"pidrone {word} ") if len(argv) > 1 else ""
+        listed = ", ".join(f"pidrone {c}" for c in family)
+        print(f"pidrone {word}: give one of: {listed} (each has --help){hint}", file=sys.stderr)
+        return 2
+    if ARGPARSE_SUGGESTS:
+        return None
+    hint = _did_you_mean(word, names)
+    print(f"pidrone: error: no command {word!r}{hint} (see: pidrone --help)", file=sys.stderr)
+    return 2
+
+
+def _unknown_service(name: str) -> int | None:
+    from pidrone.services.runner import SERVICES
+
+    if name in SERVICES or ARGPARSE_SUGGESTS:
+        return None
+    hint = _did_you_mean(name, list(SERVICES))
+    print(
+        f"pidrone run: error: no service {name!r}{hint} (choose from {', '.join(SERVICES)})",
+        file=sys.stderr,
+    )
+    return 2
+
+
+def _flag_hint(extras: list[str], parser: argparse.ArgumentParser) -> str:
+    # argparse has no public list of a parser's options, nor suggests flags in any version
+    flags = [s for action in parser._actions for s in action.option_strings]
+    unknown = [e.split("=", 1)[0] for e in extras if e.startswith("-") and e != "-"]
+    matches = dict.fromkeys(m for u in unknown for m in _close(u, flags, 1))
+    return f"; did you mean {' or '.join(matches)}?" if matches else ""
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    names = {c.name for c in commands()}
-    compound = {name for name in names if " " in name}
-    argv = _join_compound(argv, compound)
-    # `pidrone log` or `pidrone calibrate` alone: say which commands begin with that word.
-    if argv and argv[0] not in names and any(n.startswith(argv[0] + " ") for n in compound):
-        choices = sorted(n for n in compound if n.startswith(argv[0] + " "))
-        print(
-            f"pidrone {argv[0]}: give one of: {', '.join(f'pidrone {c}' for c in choices)} "
-            f"(each has --help)",
-            file=sys.stderr,
-        )
-        return 2
-    args = build_parser().parse_args(argv)
+    ours = [c.name for c in COMMANDS] + [RUN]
+    first = argv[0] if argv else ""
+    # Other packages' command names are read only when the first word is none of ours.
+    plugins = {} if any(first == name.split()[0] for name in ours) else _entry_points()
+    names = [*ours, *plugins]
+    argv = _join_compound(argv, {name for name in names if " " in name})
+    word = argv[0] if argv else ""
+    if word and not word.startswith("-") and word not in names:
+        code = _unknown_word(argv, names)
+        if code is not None:
+            return code
+    service = argv[1] if word == RUN and len(argv) > 1 and not argv[1].startswith("-") else ""
+    if service and (code := _unknown_service(service)) is not None:
+        return code
+    parser, built = _build(word, service, plugins)
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        leaf = built.get(f"{RUN} {args.service}" if args.command == RUN else args.command, parser)
+        leaf.error(f"unrecognized arguments: {' '.join(extras)}{_flag_hint(extras, leaf)}")
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -3,6 +3,10 @@
 Types are recognised by their LCM fingerprint, so any pidrone key works. ``--field F`` prints one
 value per line (``--field range`` is what ``ir_sample_variance_calculation.py`` reads from
 ``ir_data.txt``); nested and array fields take dots and indices (``linear_acceleration.2``).
+
+A key that does not begin with ``pidrone/`` is the drone's own: ``sensor/range`` is
+``pidrone/<drone>/sensor/range`` (``--drone``, default ``$PIDRONE_DRONE`` or the host name).
+When nothing has arrived after 3 s, echo says so once, with the drones it can see alive.
 """
 
 from __future__ import annotations
@@ -13,6 +17,9 @@ import threading
 from typing import Any, TextIO
 
 from pidrone.interfaces import Node, codec
+from pidrone.interfaces.keys import ANY, absolute_key, parse
+
+SILENCE_S = 3.0
 
 
 def to_plain(msg: Any) -> Any:
@@ -64,11 +71,19 @@ class Echo:
         self.field = field
         self.count = count
         self.out = out
+        self.key_expr = key_expr
         self.printed = 0
+        self.received = 0
         self._lock = threading.Lock()
         node.subscribe_raw(key_expr, self._on_message)
 
+    def run(self) -> None:
+        if not self.node.wait(SILENCE_S) and self.received == 0:
+            self.node.log.warning("%s", silence_notice(self.node, self.key_expr, SILENCE_S))
+        self.node.spin()
+
     def _on_message(self, key: str, payload: bytes) -> None:
+        self.received += 1
         msg_type = codec.identify(payload)
         if msg_type is None:
             self.node.warn.warning(f"unknown:{key}", f"{key}: {len(payload)} bytes of unknown type")
@@ -97,13 +112,37 @@ class Echo:
                 self.node.shutdown()
 
 
+def alive_by_drone(alive: list[str]) -> dict[str, list[str]]:
+    """Liveliness keys ``pidrone/<drone>/alive/<service>`` as drone -> sorted services."""
+    services: dict[str, list[str]] = {}
+    for parsed in filter(None, map(parse, alive)):
+        services.setdefault(parsed.drone, []).append(parsed.name)
+    return {drone: sorted(names) for drone, names in sorted(services.items())}
+
+
+def silence_notice(node: Node, key_expr: str, seconds: float) -> str:
+    """One line for a key that stays silent: which drones are alive, and how to pick one."""
+    alive_services = getattr(node, "alive_services", None)  # only a live bus has liveliness
+    own = node.keys.alive(node.name)
+    tokens = alive_services(ANY) if alive_services else []
+    services = alive_by_drone([token for token in tokens if token != own])
+    line = f"nothing has arrived on {key_expr} in {seconds:g} s; "
+    if not services:
+        return line + "no pidrone service is alive (no liveliness token on pidrone/*/alive/*)"
+    seen = "; ".join(f"{drone} ({', '.join(names)})" for drone, names in services.items())
+    hint = "" if node.drone in services else f"; pick one with --drone {next(iter(services))}"
+    return line + f"drones alive: {seen}{hint}"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "key", metavar="KEYEXPR", help="e.g. pidrone/<drone>/sensor/range or pidrone/**"
+        "key",
+        metavar="KEYEXPR",
+        help="sensor/range (this drone's), pidrone/<drone>/sensor/range, or pidrone/**",
     )
     parser.add_argument("--field", metavar="F", help="print only this field, one value a line")
     parser.add_argument("-n", "--count", type=int, metavar="N", help="exit after N messages")
 
 
 def build(node: Node, args: argparse.Namespace) -> Echo:
-    return Echo(node, args.key, field=args.field, count=args.count)
+    return Echo(node, absolute_key(args.key, node.drone), field=args.field, count=args.count)

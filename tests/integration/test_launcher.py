@@ -277,10 +277,13 @@ def test_a_service_exiting_with_code_2_is_not_restarted_and_stops_the_set() -> N
 
 
 # -- every command line of the drone and dashboard guides parses ------------------------------
-GUIDES = [REPO_ROOT / "course_docs" / name for name in ("drone.md", "dashboard.md")]
+GUIDES = [
+    REPO_ROOT / "course_docs" / name
+    for name in ("drone.md", "dashboard.md", "handout.md", "imu_bridge.md")
+]
 LAUNCH_FILES = sorted((REPO_ROOT / "course_docs" / "launch").glob("*.toml"))
 SHELL_STOPS = {"|", ">", ">>", "&", "&&", ";", "2>&1"}
-PLACEHOLDERS = {"$(hostname)": "pi7", "IR_VARIANCE_ESTIMATE": "0.0005"}
+PLACEHOLDERS = {"IR_VARIANCE_ESTIMATE": "0.0005"}
 
 
 def code_lines(text: str) -> list[str]:
@@ -318,7 +321,12 @@ def readme_commands() -> list[list[str]]:
         "--without",
         "fc_feed",
         "--record-odometry",
-    )  # the rows on up and fc_feed
+        "play flight.lcmlog",
+        "echo sensor/",
+        "topic list",
+        "hz ",
+        "log info",
+    )  # the rows on up and fc_feed, and on the bus and log commands
     return [shlex.split(s)[1:] for s in concrete if any(m in s for m in markers)]
 
 
@@ -346,9 +354,10 @@ def local_paths(argv: list[str]) -> list[str]:
 
 
 def test_every_command_of_the_guides_and_launch_files_parses(monkeypatch) -> None:
-    """Each ``pidrone`` command in drone.md, dashboard.md, the launch files' comments and the
-    README's new rows parses with the CLI's parser; each ``pidrone up`` also builds its plan
-    and passes every check that runs before anything starts (from a student's repository)."""
+    """Each ``pidrone`` command in drone.md, dashboard.md, handout.md, imu_bridge.md, the launch
+    files' comments and the README's new rows parses with the CLI's parser; each ``pidrone up``
+    also builds its plan and passes every check that runs before anything starts (from a
+    student's repository)."""
     commands = doc_commands()
     assert len(commands) > 30, commands
     assert {"drone.md", "dashboard.md", "README.md", "sim.toml", "drone.toml"} <= {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -9,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys, codec, range_t, state_t
-from pidrone.interfaces.eventlog import read_events
+from pidrone.interfaces.eventlog import EventLogWriter, read_events
 from pidrone.interfaces.keys import message_type_for
 
-from .support import Bus, Processes, assert_sane_state
+from .support import Bus, Processes, assert_sane_state, bad_log_lines
 
 pytestmark = pytest.mark.zenoh
 
@@ -101,3 +102,61 @@ def test_echo_prints_requested_field_only(
         bus.put(keys.range, codec.encode(msg))
     echo.finish(timeout=10.0)
     assert [float(line) for line in echo.stdout().splitlines()] == values[:5]
+
+
+def range_payload(value: float, utime: int) -> bytes:
+    msg = range_t()
+    msg.header.utime = utime
+    msg.range, msg.min_range, msg.max_range = value, 0.0, 3.0
+    return codec.encode(msg)
+
+
+def test_play_gives_a_flight_another_drones_name_over_and_over(
+    procs: Processes, drone: str, tmp_path: Path
+) -> None:
+    """A log recorded as drone ``flight`` played with ``--drone <the test's drone> --loop
+    --keys sensor/range`` reaches ``echo 'sensor/*'`` (this drone's keys) as its ranges, in
+    order, pass after pass, and nothing of its other keys; the player stops on SIGINT."""
+    log_path = tmp_path / "flight.lcmlog"
+    with EventLogWriter(log_path) as log:
+        log.write(1_000_000, "pidrone/flight/sensor/range", range_payload(0.4, 1_000_000))
+        log.write(1_010_000, "pidrone/flight/sensor/other", range_payload(9.9, 1_010_000))
+        log.write(1_020_000, "pidrone/flight/sensor/range", range_payload(0.5, 1_020_000))
+    echo = procs.cli("echo", "sensor/*", "--field", "range", "-n", "5", name="echo")
+    echo.wait_running()
+    player = procs.cli(
+        "play", str(log_path), "--drone", drone, "--loop", "--keys", "sensor/range",
+        "--speed", "10", name="play",
+    )  # fmt: skip
+    echo.finish(timeout=15.0)
+    assert [float(line) for line in echo.stdout().splitlines()] == [0.4, 0.5, 0.4, 0.5, 0.4]
+    player.stop()
+    passes = re.search(r"played \d+ events, (\d+) whole passes", player.stderr())
+    assert passes and int(passes[1]) >= 2, player.stderr()
+
+
+def test_play_refuses_to_merge_two_drones_into_one(procs: Processes, tmp_path: Path) -> None:
+    log_path = tmp_path / "two.lcmlog"
+    with EventLogWriter(log_path) as log:
+        log.write(1_000_000, "pidrone/a/sensor/range", range_payload(0.4, 1_000_000))
+        log.write(1_000_000, "pidrone/b/sensor/range", range_payload(0.4, 1_000_000))
+    player = procs.cli("play", str(log_path), "--drone", "pi7", name="play")
+    assert player.wait_exit(15.0) == 2
+    errors = bad_log_lines(player.stderr())
+    assert len(errors) == 1, player.stderr()
+    assert "drones a, b: --drone pi7 would merge them; choose one with --keys" in errors[0]
+
+
+def test_echo_of_a_silent_key_names_the_drones_it_can_see(procs: Processes, drone: str) -> None:
+    """``echo sensor/range --drone nobody`` hears nothing: after 3 s it says so, once, and
+    names the drone whose simulator is alive and how to pick it."""
+    sim = procs.service("simulator")
+    sim.wait_running()
+    echo = procs.cli("echo", "sensor/range", "--drone", "nobody", name="echo")
+    notice = "nothing has arrived on pidrone/nobody/sensor/range in 3 s; "
+    echo.wait_for_stderr(notice, timeout=15.0)
+    echo.stop()
+    line = next(line for line in echo.stderr().splitlines() if notice in line)
+    assert line.endswith(f"drones alive: {drone} (simulator); pick one with --drone {drone}")
+    assert echo.stderr().count(notice) == 1 and echo.stdout() == ""
+    sim.stop()

@@ -1,7 +1,11 @@
-"""The `pidrone` command line: every --help teaches, the offline commands keep their formats."""
+"""The `pidrone` command line: every --help teaches, the offline commands keep their formats,
+nothing heavy is imported before a command needs it, and a mistyped word gets a suggestion."""
 
 from __future__ import annotations
 
+import argparse
+import importlib
+import importlib.metadata
 import json
 import subprocess
 import sys
@@ -9,8 +13,15 @@ from pathlib import Path
 
 import pytest
 
+from pidrone.interfaces import codec, encode, range_t
+from pidrone.interfaces.eventlog import Event, EventLogWriter
+from pidrone.interfaces.keys import absolute_key
 from pidrone.services import cli, launcher
+from pidrone.services.recorder import parse_remap, play_plan
 from pidrone.services.runner import SERVICES
+from pidrone.services.topics import Arrivals, topic_table
+
+REPO = Path(__file__).resolve().parents[2]
 
 SUMMARY_ROWS = {"rmse", "coverage_1sigma", "count"}
 
@@ -37,6 +48,10 @@ def pidrone(*argv: str, cwd: Path | None = None) -> subprocess.CompletedProcess[
         ["grade"],
         ["grade", "batch"],
         ["grade", "gradescope-bundle"],
+        ["grade", "redteam"],
+        ["hz"],
+        ["topic", "list"],
+        ["log", "info"],
     ],
 )
 def test_every_command_has_help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
@@ -45,6 +60,8 @@ def test_every_command_has_help(argv: list[str], capsys: pytest.CaptureFixture[s
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
     assert "usage: pidrone" in text and len(text) > 200
+    if argv in (["hz"], ["topic", "list"], ["log", "info"], ["echo"], ["play"], ["record"]):
+        assert f"examples:\n  pidrone {' '.join(argv)} " in text, "the help teaches by example"
 
 
 def test_simulate_then_replay_writes_the_summary_format(tmp_path: Path) -> None:
@@ -130,3 +147,267 @@ def test_the_first_word_of_a_two_word_command_names_them(
     assert cli.main([word]) == 2
     err = capsys.readouterr().err
     assert f"pidrone {word}: give one of: pidrone {word} " in err
+
+
+# -- start-up: nothing heavy before a command needs it ----------------------------------------
+HEAVY = ("filterpy", "scipy", "matplotlib", "starlette", "pymavlink", "jinja2", "pidrone.grader")
+
+
+def modules_after(argv: list[str]) -> set[str]:
+    """``sys.modules`` of a fresh interpreter once ``cli.main(argv)`` has exited."""
+    code = (
+        "import contextlib, io, json, sys\n"
+        "from pidrone.services import cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        f"        cli.main({argv!r})\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(json.dumps(sorted(sys.modules)))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    return set(json.loads(done.stdout))
+
+
+def heavy(modules: set[str]) -> list[str]:
+    return sorted(m for m in modules if any(m == h or m.startswith(h + ".") for h in HEAVY))
+
+
+def test_pidrone_help_imports_no_command_and_nothing_heavy() -> None:
+    modules = modules_after(["--help"])
+    assert not heavy(modules), heavy(modules)
+    ours = {m for m in modules if m.startswith("pidrone.")}
+    assert ours == {"pidrone.services", "pidrone.services.cli"}, "no command module: " + str(ours)
+
+
+@pytest.mark.parametrize(
+    ("argv", "module"),
+    [
+        (["echo", "--help"], "pidrone.services.echo"),
+        (["hz", "--help"], "pidrone.services.topics"),
+        (["topic", "list", "--help"], "pidrone.services.topics"),
+        (["log", "info", "--help"], "pidrone.services.log_info"),
+        (["play", "--help"], "pidrone.services.recorder"),
+        (["--version"], "pidrone.services.cli"),
+    ],
+)
+def test_a_commands_help_imports_its_module_alone(argv: list[str], module: str) -> None:
+    modules = modules_after(argv)
+    assert module in modules
+    assert not heavy(modules) and "numpy" not in modules, heavy(modules)
+    assert "pidrone.services.demo" not in modules and "pidrone.services.doctor" not in modules
+
+
+def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() -> None:
+    """The grader's commands come from the entry-point group; each entry point is a command
+    its ``register()`` returns, and every row names functions that exist."""
+    points = importlib.metadata.entry_points(group=cli.ENTRY_POINT_GROUP)
+    assert {ep.name for ep in points} == {
+        "grade",
+        "grade batch",
+        "grade gradescope-bundle",
+        "grade redteam",
+    }
+    assert not any(c.module.startswith("pidrone.grader") for c in cli.COMMANDS)
+    by_name = {c.name: c for c in cli.commands()}
+    assert {ep.name for ep in points} <= set(by_name)
+    for command in by_name.values():
+        module = importlib.import_module(command.module)
+        assert callable(getattr(module, command.add_arguments)), command
+        assert callable(getattr(module, command.run)), command
+
+
+@pytest.mark.parametrize(
+    ("value", "why"),
+    [
+        ("pidrone.not_here:register", "cannot import pidrone.not_here:register"),
+        ("pidrone.grader.cli:register", "returns no command of that name"),
+    ],
+)
+def test_an_entry_point_that_cannot_serve_its_command_is_one_line(
+    value: str, why: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A drone image with the entry points but not the grader's code says so, exit code 2."""
+    point = importlib.metadata.EntryPoint("grade x", value, cli.ENTRY_POINT_GROUP)
+    with pytest.raises(SystemExit) as exit_info:
+        cli._load(point)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1
+    assert err.startswith("pidrone grade x: not available here (") and why in err
+
+
+def test_the_version_is_the_installed_distributions(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--version"])
+    assert exit_info.value.code == 0
+    version = importlib.metadata.version("pidrone-ukf")
+    assert capsys.readouterr().out == f"pidrone-ukf {version}\n"
+
+
+# -- a mistyped word --------------------------------------------------------------------------
+def refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """What ``pidrone argv`` says on stderr; it must exit 2 with one line."""
+    try:
+        code = cli.main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, (code, err)
+    return err
+
+
+@pytest.mark.parametrize(
+    ("argv", "suggestion"),
+    [
+        (["eco", "sensor/range"], "'echo'"),
+        (["topics"], "'topic list'"),
+        (["run", "ukf", "--ir-var", "0.001"], "'ukf2d'"),
+        (["log", "inf", "flight.lcmlog"], "'pidrone log info'"),
+        (["echo", "sensor/range", "--feild", "range"], "--field"),
+        (["hz", "sensor/imu", "--cont", "3"], "--count"),
+        (["play", "x.lcmlog", "--lop"], "--loop"),
+    ],
+)
+def test_a_mistyped_command_or_flag_gets_the_closest_one(
+    argv: list[str], suggestion: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    err = refused(argv, capsys)
+    assert ("did you mean" in err or "maybe you meant" in err) and suggestion in err, err
+
+
+def test_a_bad_value_of_a_new_command_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert "FROM=TO" in refused(["play", "x.lcmlog", "--remap", "pidrone/flight"], capsys)
+    assert "no wildcards" in refused(["play", "x.lcmlog", "--remap", "a/*=b"], capsys)
+    assert "1 or more" in refused(["hz", "sensor/range", "--count", "0"], capsys)
+    assert "above 0" in refused(["topic", "list", "--seconds", "soon"], capsys)
+
+
+# -- keys as people type them ------------------------------------------------------------------
+def test_a_key_not_under_pidrone_is_the_drones_own() -> None:
+    assert absolute_key("sensor/range", "pi7") == "pidrone/pi7/sensor/range"
+    assert absolute_key("**", "pi7") == "pidrone/pi7/**"
+    assert absolute_key("pidrone/*/state/ukf2d", "pi7") == "pidrone/*/state/ukf2d"
+    for bad in ("sensor//range", "/sensor", "sensor/**x", ""):
+        with pytest.raises(ValueError, match="not a key expression") as info:
+            absolute_key(bad, "pi7")
+        assert "\n" not in str(info.value) and ".rs:" not in str(info.value)
+
+
+def test_the_docs_never_spell_the_host_name_into_a_key() -> None:
+    texts = {"README.md": (REPO / "README.md").read_text(), "cli": cli.EXAMPLES}
+    texts.update({p.name: p.read_text() for p in (REPO / "course_docs").rglob("*.md")})
+    texts.update({c.name: c.epilog for c in cli.COMMANDS})
+    assert not [name for name, text in texts.items() if "$(hostname)" in text]
+
+
+# -- play: which events, on which keys ---------------------------------------------------------
+FLIGHT: list[Event] = [
+    (1_000_000, "pidrone/flight/sensor/range", b"r"),
+    (1_010_000, "pidrone/flight/sensor/imu", b"i"),
+    (1_020_000, "pidrone/flight/truth/state", b"t"),
+]
+
+
+def keys_of(events: list[Event]) -> list[str]:
+    return [key for _, key, _ in events]
+
+
+def test_play_publishes_a_chosen_part_of_a_log_on_chosen_keys() -> None:
+    assert play_plan(FLIGHT) == FLIGHT
+    assert keys_of(play_plan(FLIGHT, keys=["sensor/*"])) == keys_of(FLIGHT)[:2]
+    assert keys_of(play_plan(FLIGHT, keys=["pidrone/other/**", "truth/state"])) == [
+        "pidrone/flight/truth/state"
+    ]
+    as_pi7 = ["pidrone/pi7/sensor/range", "pidrone/pi7/sensor/imu", "pidrone/pi7/truth/state"]
+    assert keys_of(play_plan(FLIGHT, drone="pi7")) == as_pi7
+    assert keys_of(play_plan(FLIGHT, remaps=[("pidrone/flight", "pidrone/pi7")])) == as_pi7
+    renamed = play_plan(FLIGHT, remaps=[("sensor/range", "sensor/range_raw")], drone="pi7")
+    assert keys_of(renamed)[:2] == ["pidrone/pi7/sensor/range_raw", "pidrone/pi7/sensor/imu"]
+    # chunk by chunk: pidrone/fl is no start of pidrone/flight/...
+    assert play_plan(FLIGHT, remaps=[("pidrone/fl", "pidrone/x")]) == FLIGHT
+    assert [(u, p) for u, _, p in play_plan(FLIGHT, drone="pi7")] == [(u, p) for u, _, p in FLIGHT]
+
+
+def test_play_refuses_to_merge_drones_or_to_play_nothing() -> None:
+    two = [*FLIGHT, (1_030_000, "pidrone/other/sensor/range", b"r")]
+    with pytest.raises(ValueError, match="drones flight, other: --drone pi7 would merge them"):
+        play_plan(two, drone="pi7")
+    assert len(play_plan(two, keys=["pidrone/flight/**"], drone="pi7")) == 3
+    with pytest.raises(ValueError, match="no event of the log"):
+        play_plan(FLIGHT, keys=["state/*"])
+    assert parse_remap(" pidrone/flight = pidrone/pi7 ") == ("pidrone/flight", "pidrone/pi7")
+    with pytest.raises(argparse.ArgumentTypeError):
+        parse_remap("sensor/range=")
+
+
+# -- hz and topic list: the figures ------------------------------------------------------------
+def test_arrivals_give_the_rate_and_the_spread_of_the_gaps() -> None:
+    arrivals = Arrivals(window=3)
+    payload = encode(range_t())
+    for now in (10.0, 10.1, 10.3, 10.6):
+        arrivals.add("pidrone/d/sensor/range", payload, now=now)
+    arrivals.add("pidrone/d/other", b"not lcm", now=10.0)
+    other, rng = arrivals.rates()
+    assert (other.type, other.count, other.rate_hz, other.window) == ("unknown", 1, 0.0, 0)
+    assert (rng.type, rng.count, rng.window) == ("range_t", 4, 3)
+    assert rng.rate_hz == pytest.approx(5.0)  # mean gap 0.2 s
+    assert (rng.min_s, rng.max_s) == (pytest.approx(0.1), pytest.approx(0.3))
+    assert rng.std_s == pytest.approx((0.02 / 3) ** 0.5)
+    arrivals.add("pidrone/d/sensor/range", payload, now=11.0)  # the window keeps the last 3
+    assert arrivals.rates()[1].min_s == pytest.approx(0.2)
+    table = topic_table(arrivals.rates(), {"d": ["simulator", "ukf2d"]}, 2.0)
+    assert "pidrone/d/sensor/range  range_t" in table and "  d: simulator, ukf2d" in table
+    assert codec.type_name(range_t) == "range_t"
+
+
+# -- log info ----------------------------------------------------------------------------------
+def write_log(path: Path, events: list[Event]) -> Path:
+    with EventLogWriter(path) as writer:
+        for event in events:
+            writer.write(*event)
+    return path
+
+
+def test_log_info_counts_keys_types_and_rates(
+    up_down_events: list[Event], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = write_log(tmp_path / "flight.lcmlog", up_down_events)
+    assert cli.main(["log", "info", str(log), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    counts: dict[str, int] = {}
+    for _, key, _ in up_down_events:
+        counts[key] = counts.get(key, 0) + 1
+    assert {k["key"]: k["messages"] for k in info["keys"]} == counts
+    assert info["messages"] == len(up_down_events) and info["size_bytes"] == log.stat().st_size
+    times = [utime for utime, _, _ in up_down_events]
+    assert info["duration_s"] == (max(times) - min(times)) / 1e6
+    assert info["types"] == {
+        "ground_truth_t": counts["pidrone/unit/truth/state"],
+        "imu_t": counts["pidrone/unit/sensor/imu"],
+        "range_t": counts["pidrone/unit/sensor/range"],
+    }
+    rates = {k["key"]: k["rate_hz"] for k in info["keys"]}
+    assert rates["pidrone/unit/sensor/range"] == pytest.approx(57, rel=0.05)
+    assert cli.main(["log", "info", str(log)]) == 0
+    text = capsys.readouterr().out
+    assert f"duration:  {(max(times) - min(times)) / 1e6:.3f} s" in text
+    assert f"messages:  {len(up_down_events)}" in text
+    assert f"pidrone/unit/sensor/range  {counts['pidrone/unit/sensor/range']:>7} msgs" in text
+
+
+def test_log_info_of_an_empty_missing_or_broken_log(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    empty = write_log(tmp_path / "empty.lcmlog", [])
+    assert cli.main(["log", "info", str(empty)]) == 0
+    assert "messages:  0" in capsys.readouterr().out
+    assert cli.main(["log", "info", str(tmp_path / "nope.lcmlog")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"pidrone log info: no such log file: {tmp_path / 'nope.lcmlog'}\n"
+    broken = tmp_path / "broken.lcmlog"
+    broken.write_bytes(b"this is not an lcm log" * 10)
+    assert cli.main(["log", "info", str(broken)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"pidrone log info: {broken} holds no LCM event: is it an LCM log?\n"

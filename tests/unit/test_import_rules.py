@@ -1,0 +1,141 @@
+"""The import rules of the architecture, on every module's syntax tree.
+
+interfaces -> nothing of ours; services -> interfaces (and services); grader -> interfaces and
+services; nothing imports ``tests`` or ``solutions``. Every import counts: at the top, inside
+functions (the lazy ones), relative ones, and ``importlib.import_module("...")`` or
+``__import__("...")`` with a literal name. The generated LCM code is skipped.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PARTS = {
+    "interfaces": "pidrone.interfaces",
+    "services": "pidrone.services",
+    "grader": "pidrone.grader",
+}
+GENERATED = ROOT / "interfaces" / "lcmtypes"
+FORBIDDEN = {
+    "interfaces": ("pidrone.services", "pidrone.grader"),
+    "services": ("pidrone.grader",),
+    "grader": (),
+}
+NEVER = ("tests", "solutions")
+# Scripts of the repository that are no package: they too must not import tests or solutions.
+SCRIPT_FOLDERS = ("bench", "docker")
+
+# Known debts: edges that break a rule, in files this change does not own. Each is
+# (file, imported module): line. A new edge fails; so does a debt that is paid and still listed.
+KNOWN_DEBTS: dict[tuple[str, str], int] = {
+    # The grading benchmark grades the mutation corpus that lives with the grader's tests.
+    ("bench/grade_speed.py", "tests.grader.corpus"): 135,
+}
+
+Edge = tuple[str, int, str]  # (file relative to the repository, line, imported module)
+
+
+def package_of(path: Path) -> str:
+    """The dotted package a module at ``path`` belongs to (for its relative imports)."""
+    relative = path.relative_to(ROOT)
+    part = relative.parts[0]
+    base = PARTS.get(part, part)
+    return ".".join([base, *relative.parts[1:-1]])
+
+
+def imported(tree: ast.AST, package: str) -> list[tuple[int, str]]:
+    """(line, module) of every import in ``tree``; ``from a import b`` gives ``a`` and ``a.b``."""
+    found: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1]
+                module = ".".join([*base, node.module] if node.module else base)
+            else:
+                module = node.module or ""
+            found.append((node.lineno, module))
+            found += [(node.lineno, f"{module}.{alias.name}") for alias in node.names]
+        elif isinstance(node, ast.Call) and node.args:
+            func = node.func
+            name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+            first = node.args[0]
+            literal = first.value if isinstance(first, ast.Constant) else None
+            if name in ("import_module", "__import__") and isinstance(literal, str):
+                found.append((node.lineno, literal))
+    return found
+
+
+def _within(module: str, prefixes: tuple[str, ...]) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
+def forbidden_edges(path: Path, source: str | None = None) -> list[Edge]:
+    """The imports of the module at ``path`` that break a rule, each named once: ``from
+    pidrone.grader import batch`` is the edge ``pidrone.grader``."""
+    relative = path.relative_to(ROOT)
+    tree = ast.parse(path.read_text() if source is None else source, str(path))
+    banned = FORBIDDEN.get(relative.parts[0], ()) + NEVER
+    edges = {
+        (line, module)
+        for line, module in imported(tree, package_of(path))
+        if _within(module, banned)
+    }
+    return sorted(
+        (relative.as_posix(), line, module)
+        for line, module in edges
+        if (line, module.rpartition(".")[0]) not in edges
+    )
+
+
+def modules() -> list[Path]:
+    paths = [p for part in PARTS for p in (ROOT / part).rglob("*.py")]
+    paths += [p for folder in SCRIPT_FOLDERS for p in (ROOT / folder).rglob("*.py")]
+    return sorted(p for p in paths if GENERATED not in p.parents)
+
+
+def test_the_scanner_sees_lazy_relative_and_literal_imports() -> None:
+    """The check can fail: each kind of import it must catch, in a module of services/."""
+    source = (
+        "import importlib\n"
+        "def lazy():\n"
+        "    from pidrone.grader import batch\n"
+        "    from ...grader.report import write_reports\n"
+        "    importlib.import_module('pidrone.grader.redteam')\n"
+        "    from pidrone import grader\n"
+        "    import solutions.state_estimators\n"
+        "from pidrone.interfaces import Node\n"
+    )
+    path = ROOT / "services" / "hardware" / "example.py"
+    found = {module for _, _, module in forbidden_edges(path, source)}
+    assert found == {
+        "pidrone.grader",  # from pidrone.grader import batch; from pidrone import grader
+        "pidrone.grader.report",  # the relative one
+        "pidrone.grader.redteam",
+        "solutions.state_estimators",
+    }
+    assert package_of(path) == "pidrone.services.hardware"
+
+
+def test_no_module_imports_across_the_rules() -> None:
+    paths = modules()
+    assert len(paths) > 60 and ROOT / "services" / "cli.py" in paths
+    edges = [edge for path in paths for edge in forbidden_edges(path)]
+    new = [e for e in edges if (e[0], e[2]) not in KNOWN_DEBTS]
+    assert not new, "imports that break the rules (file, line, module):\n" + "\n".join(
+        f"  {file}:{line} imports {module}" for file, line, module in new
+    )
+    paid = set(KNOWN_DEBTS) - {(file, module) for file, _, module in edges}
+    assert not paid, f"known debts no longer there: remove them from KNOWN_DEBTS: {sorted(paid)}"
+
+
+@pytest.mark.parametrize("part", sorted(PARTS))
+def test_every_part_is_walked(part: str) -> None:
+    walked = [p for p in modules() if p.relative_to(ROOT).parts[0] == part]
+    assert len(walked) >= 5, walked
