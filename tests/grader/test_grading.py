@@ -138,3 +138,16 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     assert "could not be loaded" in grade.checks[0].feedback[0]
     # the import has the first part's own wall clock, not the whole run's
     assert grade.checks[0].feedback[0].endswith("never ends?): wall-clock limit of 1 s reached.")
+
+
+def test_the_grade_command_takes_the_students_file_alone(tmp_path: Path) -> None:
+    from pidrone.services import cli
+
+    loose = tmp_path / "my_ukf.py"  # Gradescope's plain upload, under the student's own name
+    loose.write_text((classroom.REPO_ROOT / "stencil" / STUDENT_FILE).read_text())
+    results = tmp_path / "results.json"
+    assert cli.main(["grade", str(loose), "--results", str(results)]) == 0
+    graded = json.loads(results.read_text())
+    assert graded["score"] == 0
+    assert "single file hand-in" in graded.get("output", ""), graded.get("output")
+    assert cli.main(["grade", str(tmp_path / "notes.txt")]) == 2

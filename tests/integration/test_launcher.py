@@ -279,7 +279,7 @@ def test_a_service_exiting_with_code_2_is_not_restarted_and_stops_the_set() -> N
 # -- every command line of the drone and dashboard guides parses ------------------------------
 GUIDES = [
     REPO_ROOT / "course_docs" / name
-    for name in ("drone.md", "dashboard.md", "handout.md", "imu_bridge.md")
+    for name in ("drone.md", "dashboard.md", "handout.md", "imu_bridge.md", "ta_guide.md")
 ]
 LAUNCH_FILES = sorted((REPO_ROOT / "course_docs" / "launch").glob("*.toml"))
 SHELL_STOPS = {"|", ">", ">>", "&", "&&", ";", "2>&1"}
@@ -303,7 +303,8 @@ def commands_in(text: str) -> list[list[str]]:
     for line in code_lines(text):
         for old, new in PLACEHOLDERS.items():
             line = line.replace(old, new)
-        words = shlex.split(line, comments=True)
+        # ./pidrone is the checkout's own launcher, as the TA guide spells it
+        words = ["pidrone" if w == "./pidrone" else w for w in shlex.split(line, comments=True)]
         while "pidrone" in words:
             words = words[words.index("pidrone") :]
             end = next((i for i, w in enumerate(words) if w in SHELL_STOPS), len(words))
@@ -354,13 +355,13 @@ def local_paths(argv: list[str]) -> list[str]:
 
 
 def test_every_command_of_the_guides_and_launch_files_parses(monkeypatch) -> None:
-    """Each ``pidrone`` command in drone.md, dashboard.md, handout.md, imu_bridge.md, the launch
-    files' comments and the README's new rows parses with the CLI's parser; each ``pidrone up``
+    """Each ``pidrone`` command in drone.md, dashboard.md, handout.md, imu_bridge.md,
+    ta_guide.md, the launch files' comments and the README's new rows parses with the CLI's parser; each ``pidrone up``
     also builds its plan and passes every check that runs before anything starts (from a
     student's repository)."""
     commands = doc_commands()
     assert len(commands) > 30, commands
-    assert {"drone.md", "dashboard.md", "README.md", "sim.toml", "drone.toml"} <= {
+    assert {"drone.md", "dashboard.md", "ta_guide.md", "README.md", "sim.toml", "drone.toml"} <= {
         name for name, _ in commands
     }
     monkeypatch.chdir(REPO_ROOT / "solutions")  # the student file is where the guides say
