@@ -356,9 +356,9 @@ def local_paths(argv: list[str]) -> list[str]:
 
 def test_every_command_of_the_guides_and_launch_files_parses(monkeypatch) -> None:
     """Each ``pidrone`` command in drone.md, dashboard.md, handout.md, imu_bridge.md,
-    ta_guide.md, the launch files' comments and the README's new rows parses with the CLI's parser; each ``pidrone up``
-    also builds its plan and passes every check that runs before anything starts (from a
-    student's repository)."""
+    ta_guide.md, the launch files' comments and the README's new rows parses with the CLI's
+    parser; each ``pidrone up`` also builds its plan and passes every check that runs before
+    anything starts (from a student's repository)."""
     commands = doc_commands()
     assert len(commands) > 30, commands
     assert {"drone.md", "dashboard.md", "ta_guide.md", "README.md", "sim.toml", "drone.toml"} <= {
