@@ -77,6 +77,21 @@ def install_stop_signals(stop: threading.Event | None, on_stop: object) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+# A session that could not reach its router (not up yet, or gone): worth starting again, unlike
+# a configuration error (2), which the launcher never restarts. sysexits' EX_TEMPFAIL.
+EXIT_NO_SESSION = 75
+
+
+def session_failure_code(exc: Exception) -> int:
+    """2 for what retrying cannot fix (refused credentials, a malformed endpoint or config),
+    EXIT_NO_SESSION when nothing answered."""
+    from pidrone.interfaces.transport import RouterRefused
+
+    if isinstance(exc, RouterRefused):
+        return 2
+    return EXIT_NO_SESSION if "Unable to connect" in str(exc) else 2
+
+
 def run_service(
     name: str, build: Callable[[Node, argparse.Namespace], object], args: argparse.Namespace
 ) -> int:
@@ -90,7 +105,7 @@ def run_service(
         node = ZenohNode(name, drone=args.drone, transport=options_from_args(args))
     except Exception as exc:  # zenoh raises ZError for bad endpoints or config
         log.error("cannot open a Zenoh session: %s", exc)
-        return 2
+        return session_failure_code(exc)
     with node:
         install_stop_signals(threading.Event(), node.shutdown)
         try:
