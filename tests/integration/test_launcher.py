@@ -276,14 +276,12 @@ def test_a_service_exiting_with_code_2_is_not_restarted_and_stops_the_set() -> N
     assert good.proc is not None and good.proc.poll() is not None
 
 
-# -- every command line of the drone and dashboard guides parses ------------------------------
-GUIDES = [
-    REPO_ROOT / "course_docs" / name
-    for name in ("drone.md", "dashboard.md", "handout.md", "imu_bridge.md", "ta_guide.md")
-]
+# -- every command line of the docs parses ----------------------------------------------------
+GUIDES = sorted((REPO_ROOT / "course_docs").glob("*.md"))
 LAUNCH_FILES = sorted((REPO_ROOT / "course_docs" / "launch").glob("*.toml"))
 SHELL_STOPS = {"|", ">", ">>", "&", "&&", ";", "2>&1"}
-PLACEHOLDERS = {"IR_VARIANCE_ESTIMATE": "0.0005"}
+# The docs' shell variables and placeholders, as a reader would fill them in.
+PLACEHOLDERS = {"IR_VARIANCE_ESTIMATE": "0.0005", "$seed": "1", "$q": "0.05"}
 
 
 def code_lines(text: str) -> list[str]:
@@ -303,8 +301,14 @@ def commands_in(text: str) -> list[list[str]]:
     for line in code_lines(text):
         for old, new in PLACEHOLDERS.items():
             line = line.replace(old, new)
+        try:
+            split = shlex.split(line, comments=True)
+        except ValueError:  # a line of a program's output, with a lone quote in it
+            if line.startswith(("pidrone ", "./pidrone ")):
+                raise
+            continue
         # ./pidrone is the checkout's own launcher, as the TA guide spells it
-        words = ["pidrone" if w == "./pidrone" else w for w in shlex.split(line, comments=True)]
+        words = ["pidrone" if w == "./pidrone" else w for w in split]
         while "pidrone" in words:
             words = words[words.index("pidrone") :]
             end = next((i for i, w in enumerate(words) if w in SHELL_STOPS), len(words))
@@ -314,21 +318,12 @@ def commands_in(text: str) -> list[list[str]]:
 
 
 def readme_commands() -> list[list[str]]:
-    """The README's command spans that are real commands (no placeholders: [..], |, CAPS)."""
+    """The README's command spans that are real commands: no placeholders ([..], |, CAPS), and
+    not a command's bare name mentioned in a sentence."""
     spans = re.findall(r"`(pidrone [^`]+)`", (REPO_ROOT / "README.md").read_text())
     concrete = [s for s in spans if not re.search(r"[\[|]|\b[A-Z]{2,}\b", s)]
-    markers = (
-        "--launch",
-        "--without",
-        "fc_feed",
-        "--record-odometry",
-        "play flight.lcmlog",
-        "echo sensor/",
-        "topic list",
-        "hz ",
-        "log info",
-    )  # the rows on up and fc_feed, and on the bus and log commands
-    return [shlex.split(s)[1:] for s in concrete if any(m in s for m in markers)]
+    names = {c.name for c in cli.commands()}
+    return [shlex.split(s)[1:] for s in concrete if s.removeprefix("pidrone ") not in names]
 
 
 def launch_file_commands(path: Path) -> list[list[str]]:
@@ -355,12 +350,11 @@ def local_paths(argv: list[str]) -> list[str]:
 
 
 def test_every_command_of_the_guides_and_launch_files_parses(monkeypatch) -> None:
-    """Each ``pidrone`` command in drone.md, dashboard.md, handout.md, imu_bridge.md,
-    ta_guide.md, the launch files' comments and the README's new rows parses with the CLI's
-    parser; each ``pidrone up`` also builds its plan and passes every check that runs before
-    anything starts (from a student's repository)."""
+    """Each ``pidrone`` command of course_docs/, of the launch files' comments and of the
+    README parses with the CLI's parser; each ``pidrone up`` also builds its plan and passes
+    every check that runs before anything starts (from a student's repository)."""
     commands = doc_commands()
-    assert len(commands) > 30, commands
+    assert len(commands) > 90, commands
     assert {"drone.md", "dashboard.md", "ta_guide.md", "README.md", "sim.toml", "drone.toml"} <= {
         name for name, _ in commands
     }
@@ -374,7 +368,7 @@ def test_every_command_of_the_guides_and_launch_files_parses(monkeypatch) -> Non
         try:
             args = parser.parse_args(cli._join_compound(argv, {n for n in names if " " in n}))
         except SystemExit as exc:
-            if exc.code == 0 and "--help" in argv:
+            if exc.code == 0 and {"--help", "--version"} & set(argv):
                 continue
             pytest.fail(f"{source}: pidrone {shlex.join(argv)} does not parse")
         if argv[0] == "up":
