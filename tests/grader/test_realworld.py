@@ -107,3 +107,17 @@ def test_stale_refusing_also_costs_honesty(graded: dict[str, Grade]) -> None:
 def test_the_realworld_folder_holds_only_listed_files() -> None:
     files = {p.stem for p in Path(HERE).glob("*.py") if p.stem != "__init__"}
     assert files == set(CORRECT)
+
+
+def test_no_report_carries_an_answer_line(graded: dict[str, Grade], tmp_path: Path) -> None:
+    from pidrone.grader.report import write_reports
+    from pidrone.services import classroom
+
+    answers = classroom.answer_lines()
+    texts = {}
+    for name in ("measurement-without-return", "update-before-predict", "course-filterpy-argument"):
+        folder = tmp_path / name
+        write_reports(graded[name], folder)
+        texts |= {f"{name}/{p.name}": p.read_text() for p in folder.glob("report.*")}
+    assert len(texts) == 6
+    assert classroom.answers_in(texts, answers) == []
