@@ -32,8 +32,8 @@ def flight_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_a_flight_is_reported_beside_the_scores_and_changes_none(flight_log: Path) -> None:
     grade = grade_submission(SOLUTION_REPO, figures=True, flights=(flight_log,))
     assert grade.score == pytest.approx(100.0) and grade.max_score == pytest.approx(100.0)
-    check = grade.checks[-1]
-    assert check.name == "Real flights (not scored)" and check.max_score == 0.0
+    check = next(c for c in grade.checks if c.name == "Real flights (not scored)")
+    assert check.max_score == 0.0
     line = check.feedback[0]
     assert line.startswith("flight hop: RMSE ") and "the reference UKF" in line, line
     rmse_mm = float(line.split("RMSE ")[1].split(" mm")[0])
