@@ -3,7 +3,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test lint bench setup lcm clean
+.PHONY: demo test test-heavy lint bench setup lcm clean
 
 setup:
 	@./pidrone --bootstrap-only
@@ -11,12 +11,20 @@ setup:
 demo: setup
 	./pidrone demo
 
-# Two test files at a time: most of the suite waits on real processes and sockets, and each
-# test has its own ports, drone name and temporary folders.
+# Three test files at a time on two cores: much of the suite waits on real processes and
+# sockets, and each test has its own ports, drone name and temporary folders. The 15 slowest
+# tests are printed at the end, so the budget (6 minutes here) stays visible.
+PYTEST := $(PY) -m pytest -q -n 3 --dist loadfile --durations=15
+
 test: setup
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PYTEST) -m "not heavy"
+
+# What installs the project (the Gradescope bundle's setup.sh, the student template's workflow)
+# or grades the hostile corpus as a batch: minutes each, run by CI after `make test`.
+test-heavy: setup
+	$(PYTEST) -m heavy
 
 lint: setup
 	$(PY) -m ruff check .

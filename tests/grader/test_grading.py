@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from pidrone.grader.checks import SCENARIOS, Scenario
 from pidrone.grader.grade import STUDENT_FILE, grade_submission
 from pidrone.grader.report import gradescope_results, write_reports
 from pidrone.grader.results import Grade
@@ -16,6 +17,7 @@ from pidrone.grader.sandbox import SandboxLimits
 from pidrone.services import classroom
 
 from .corpus import CORRECT, WRONG, Variant
+from .corpus import SCENARIOS as SCENARIO_CHECK
 
 ALL = [*WRONG, *CORRECT]
 
@@ -23,14 +25,28 @@ ALL = [*WRONG, *CORRECT]
 pytestmark = pytest.mark.timeout(600)
 
 
+def flights_for(variant: Variant) -> tuple[Scenario, ...]:
+    """The canned flights a variant's test needs: all four where the whole filter's verdict is
+    asserted (the correct and the local variants, and those that must fail it), none where
+    only a function's check is (a wrong transition also wrecks the flights; what the flights
+    say of it is not what its test checks, and the flights are most of a grade's time)."""
+    if variant in CORRECT or variant.local or SCENARIO_CHECK in variant.must_fail:
+        return SCENARIOS
+    return ()
+
+
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
     """Every variant graded once, two at a time (the machine has two cores)."""
     root = tmp_path_factory.mktemp("corpus")
-    folders = {v.name: v.write(root) for v in ALL}
+    variants = {v.name: v for v in ALL}
+    folders = {name: v.write(root) for name, v in variants.items()}
+
+    def grade(name: str) -> Grade:
+        return grade_submission(folders[name], flights_for(variants[name]), figures=False)
+
     with ThreadPoolExecutor(max_workers=2) as pool:
-        grades = pool.map(lambda name: grade_submission(folders[name], figures=False), folders)
-        return dict(zip(folders, grades, strict=True))
+        return dict(zip(folders, pool.map(grade, folders), strict=True))
 
 
 def failed_checks(grade: Grade) -> set[str]:

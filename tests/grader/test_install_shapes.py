@@ -35,6 +35,7 @@ SETUP_TIMEOUT_S = 900
 
 pytestmark = [
     pytest.mark.slow,
+    pytest.mark.heavy,
     pytest.mark.timeout(SETUP_TIMEOUT_S + 300),
     pytest.mark.skipif(os.geteuid() != 0, reason="setup.sh runs as root, as on Gradescope"),
     pytest.mark.skipif(shutil.which("bwrap") is None, reason="bubblewrap is not installed"),

@@ -18,7 +18,7 @@ from pidrone.grader.sandbox import SandboxLimits
 # hostile submissions that hang then cost seconds, and the containment tested is the same.
 PURE_LIMITS = SandboxLimits(wall_s=3.0, cpu_s=3.0)
 SCENARIO_LIMITS = SandboxLimits(wall_s=4.0, cpu_s=4.0)
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.heavy]
 
 
 @pytest.fixture(scope="module")
