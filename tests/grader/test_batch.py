@@ -34,8 +34,9 @@ from .corpus import SOLUTION, STUDENT_FILE, WRONG
 DEADLINE = "2026-03-01T23:59:00+00:00"
 ON_TIME = "2026-02-27T12:00:00+00:00"
 AFTER = "2026-03-02T10:30:00+00:00"
-# The reference replays a scenario in well under a second; a hang costs 4 x 2.5 s.
-QUICK_SCENARIOS = SandboxLimits(wall_s=2.5, cpu_s=2.0)
+# The reference replays a scenario in about a second (several on a loaded machine); a filter
+# that hangs in its loop costs one scenario's limit: the scenarios after it are not tried.
+QUICK_SCENARIOS = SandboxLimits(wall_s=6.0, cpu_s=5.0)
 # The module's first test waits for the whole batch (half a minute here, more when loaded).
 pytestmark = pytest.mark.timeout(400)
 HANG = "        while True:\n            pass\n"

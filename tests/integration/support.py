@@ -144,8 +144,8 @@ class Processes:
         self.drone = drone
         self.procs: list[Proc] = []
 
-    def start(self, argv: list[str], name: str) -> Proc:
-        """Start ``argv`` in a new process group, stdout and stderr to files."""
+    def start(self, argv: list[str], name: str, cwd: Path | None = None) -> Proc:
+        """Start ``argv`` (in ``cwd``) in a new process group, stdout and stderr to files."""
         stem = f"{len(self.procs) + 1:02d}-{name}"
         stdout_path = self.dir / f"{stem}.out"
         stderr_path = self.dir / f"{stem}.err"
@@ -157,6 +157,7 @@ class Processes:
                 stdin=subprocess.DEVNULL,
                 env=self.env,
                 start_new_session=True,
+                cwd=cwd,
             )
         proc = Proc(name, argv, popen, stdout_path, stderr_path)
         self.procs.append(proc)
@@ -167,9 +168,9 @@ class Processes:
         rendezvous comes from $PIDRONE_RENDEZVOUS)."""
         return self.start([*CLI, "run", service, "--drone", self.drone, *args], name or service)
 
-    def cli(self, *args: str, name: str) -> Proc:
-        """``pidrone ARGS`` (record, play, echo, up, demo)."""
-        return self.start([*CLI, *args], name)
+    def cli(self, *args: str, name: str, cwd: Path | None = None) -> Proc:
+        """``pidrone ARGS`` (record, play, echo, up, demo), from ``cwd``."""
+        return self.start([*CLI, *args], name, cwd)
 
     def cleanup(self) -> None:
         for proc in self.procs:

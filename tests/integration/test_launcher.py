@@ -6,6 +6,7 @@ import logging
 import os
 import re
 import shlex
+import shutil
 import signal
 import time
 from collections.abc import Callable
@@ -128,6 +129,35 @@ def test_a_student_bug_is_shown_with_its_line_and_the_rest_keeps_running(
 
 
 STUDENT = Path("state_estimators/student_state_estimator_ukf_2d.py")
+
+
+def test_a_launch_file_runs_the_student_beside_the_reference_live(
+    procs: Processes, open_bus: Callable[[], Bus], keys: Keys, drone: str, tmp_path: Path
+) -> None:
+    """The course's sim.toml, as a student runs it from their repository: the reference on
+    state/ukf2d and the student's filter on state/ukf2d_student, both live, and analytics on
+    both."""
+    from pidrone.services.classroom import REPO_ROOT
+
+    shutil.copytree(REPO_ROOT / "solutions" / "state_estimators", tmp_path / "state_estimators")
+    launcher = procs.cli(
+        "up",
+        "--launch",
+        str(REPO_ROOT / "course_docs" / "launch" / "sim.toml"),
+        "--drone",
+        drone,
+        name="up-launch",
+        cwd=tmp_path,
+    )
+    bus = open_bus()
+    states = bus.collect(keys.state())
+    states.wait_for(keys.state("ukf2d"), count=20, timeout=30.0)
+    states.wait_for(keys.state("ukf2d_student"), count=20, timeout=30.0)
+    analysis = bus.collect(keys.analysis())
+    analysis.wait_for(keys.analysis("ukf2d_student"), count=5, timeout=20.0)
+    assert launcher.alive()
+    os.kill(launcher.pid, signal.SIGINT)
+    assert launcher.wait_exit(10.0) == 0
 
 
 # -- composing a plan ------------------------------------------------------------------------
