@@ -1,8 +1,8 @@
 """Grading speed: one submission, and a classroom of 40 graded 2 at a time.
 
 One submission is the reference solution graded as ``pidrone grade`` grades it
-(``grade_submission`` with figures): two sandboxed child processes (the pure checks, then the
-four scenario replays), the checks and one figure. It is timed twice, best of ``--repeats``:
+(``grade_submission`` with figures): one sandboxed child process (the pure checks, the two
+traces of the filter's scheduling and the four scenario replays), the checks and one figure. It is timed twice, best of ``--repeats``:
 *cold*, with the grader's scenario cache cleared (the simulated flights and the reference
 filters on them are made first, as in every ``pidrone grade`` process), and *warm*, with it
 filled (every grade of a batch after the first). **Baseline:** the bare replay of the same four

@@ -93,3 +93,19 @@ def open_bus(endpoint: str) -> Iterator[Callable[[], Bus]]:
     finally:
         for bus in buses:
             bus.close()
+
+
+# These modules grade whole corpora in module fixtures (minutes each, most of the suite's
+# CPU). Collected first, they start at once on workers of their own and overlap the rest of the
+# suite instead of trailing it.
+HEAVIEST_FIRST = (
+    "tests/grader/test_grading.py",
+    "tests/grader/test_realworld.py",
+    "tests/grader/test_sandbox.py",
+    "tests/grader/test_batch.py",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {path: i for i, path in enumerate(HEAVIEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))

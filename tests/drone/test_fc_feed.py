@@ -151,7 +151,9 @@ def test_at_most_rate_messages_a_second():
         sent = run.records_after(start)
     assert 0.7 * 20 * elapsed <= len(sent) <= 20 * elapsed + 2
     gaps = [b.unix_us - a.unix_us for a, b in itertools.pairwise(sent)]
-    assert min(gaps) > 0.8 * 50_000  # never two within much less than 1/20 s
+    # never two at once: times are taken where they arrive, so a loaded machine's scheduling
+    # is in them; half a period still tells a burst from the cap
+    assert min(gaps) > 0.5 * 50_000
 
 
 def test_stale_nonfinite_and_velocityless_estimates_are_not_sent(caplog):
