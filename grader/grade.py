@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import json
 import tempfile
 import threading
 import time
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader import asynchronous, checks, rubric, schemas
+from pidrone.grader import asynchronous, checks, rubric, scenario_cache, schemas
 from pidrone.grader.checks import Outcome, Scenario, ScenarioRun
 from pidrone.grader.results import CheckResult, Figure, Grade
 from pidrone.grader.sandbox import SandboxLimits, run_task
@@ -83,6 +84,14 @@ class Prepared:
 
 @functools.cache
 def prepare(scenario: Scenario) -> Prepared:
+    """The scenario's sensor events and the reference filters on it: from the on-disk cache
+    for a canned (simulated) flight made by the same code, else computed (and cached)."""
+    name = None
+    if not scenario.log:
+        name = f"{scenario.name}-{scenario.seed}-{scenario.duration:g}-{_code_digest()}"
+        cached = scenario_cache.load(name)
+        if cached is not None:
+            return Prepared(scenario, *cached)
     keys = Keys(DRONE)
     if scenario.log:
         events = list(logged_events(Path(scenario.log)))
@@ -92,7 +101,21 @@ def prepare(scenario: Scenario) -> Prepared:
         )
     sensors = [[u, k, p.hex()] for u, k, p in events if k in (keys.range, keys.imu)]
     _, collector = replay_events(events, ["ukf2d", "ema"], REFERENCE_ARGS)
+    if name is not None:
+        scenario_cache.store(name, sensors, collector)
     return Prepared(scenario, sensors, collector)
+
+
+@functools.cache
+def _code_digest() -> str:
+    """What the canned flights and their reference runs are made of, and how they are set."""
+    from pidrone.interfaces import codec, eventlog, replay_node
+    from pidrone.services import analytics, ema, estimator_base, scenario, ukf2d
+
+    modules = [simulator, ukf2d, ema, estimator_base, scenario, analytics, replay_node, codec]
+    modules += [eventlog, checks]
+    settings = json.dumps(vars(REFERENCE_ARGS), sort_keys=True)
+    return scenario_cache.source_digest(modules, extra=settings)
 
 
 @functools.cache

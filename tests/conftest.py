@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import tempfile
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -21,6 +22,9 @@ from pidrone.services.wheel import build_wheel
 from tests.integration.support import Bus, Processes, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
+# The grader's cache of the canned flights (grader/scenario_cache.py): one for every test
+# process of every run, outside the tester's home; its file names carry the code's hash.
+os.environ.setdefault("PIDRONE_CACHE", str(Path(tempfile.gettempdir()) / "pidrone-test-cache"))
 
 
 @pytest.fixture(scope="session")

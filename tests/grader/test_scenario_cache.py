@@ -1,0 +1,65 @@
+"""The canned flights' cache: what comes back from disk is what was computed, a damaged file
+is made again, and a change to the code that makes the flights is a new file."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from pidrone.grader import checks, grade, scenario_cache
+
+SCENARIO = checks.Scenario("hover", "hover", 21, 3.0)  # short: the cache, not the flight
+
+
+@pytest.fixture
+def fresh(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    monkeypatch.setenv(scenario_cache.CACHE_ENV, str(tmp_path))
+    grade.prepare.cache_clear()
+    yield tmp_path
+    grade.prepare.cache_clear()
+
+
+def test_what_comes_back_is_what_was_computed(fresh: Path) -> None:
+    computed = grade.prepare(SCENARIO)
+    files = list(fresh.glob("*.json"))
+    assert len(files) == 1 and files[0].name.startswith("hover-21-3-")
+    grade.prepare.cache_clear()
+    cached = grade.prepare(SCENARIO)
+    assert cached is not computed
+    assert cached.sensor_events == computed.sensor_events
+    assert cached.collector.summary() == computed.collector.summary()
+    assert cached.collector.truth.utimes == computed.collector.truth.utimes
+    assert cached.collector.truth.z == computed.collector.truth.z
+    for name, track in computed.collector.estimators.items():
+        assert vars(cached.collector.estimators[name]) == vars(track)
+
+
+def test_a_damaged_file_is_made_again(fresh: Path) -> None:
+    computed = grade.prepare(SCENARIO)
+    (path,) = fresh.glob("*.json")
+    path.write_text('{"format": 1, "sensors": [')
+    grade.prepare.cache_clear()
+    again = grade.prepare(SCENARIO)
+    assert again.collector.summary() == computed.collector.summary()
+    assert scenario_cache.load(path.stem) is not None, "rewritten whole"
+
+
+def test_other_code_is_another_file(fresh: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    grade.prepare(SCENARIO)
+    grade.prepare.cache_clear()
+    monkeypatch.setattr(grade, "_code_digest", lambda: "changed")
+    grade.prepare(SCENARIO)
+    assert len(list(fresh.glob("*.json"))) == 2
+
+
+def test_an_unwritable_cache_only_costs_the_work(tmp_path: Path, monkeypatch) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv(scenario_cache.CACHE_ENV, str(blocker / "cache"))
+    grade.prepare.cache_clear()
+    try:
+        assert grade.prepare(SCENARIO).sensor_events
+    finally:
+        grade.prepare.cache_clear()
