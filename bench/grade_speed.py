@@ -2,9 +2,10 @@
 
 One submission is the reference solution graded as ``pidrone grade`` grades it
 (``grade_submission`` with figures): one sandboxed child process (the pure checks, the two
-traces of the filter's scheduling and the four scenario replays), the checks and one figure. It is timed twice, best of ``--repeats``:
-*cold*, with the grader's scenario cache cleared (the simulated flights and the reference
-filters on them are made first, as in every ``pidrone grade`` process), and *warm*, with it
+traces of the filter's scheduling and the four scenario replays), the checks and one figure.
+It is timed twice, best of ``--repeats``: *cold*, with the grader's scenario caches emptied, in
+memory and on disk (the simulated flights and the reference filters on them are made first, as
+in the first ``pidrone grade`` process on a machine), and *warm*, with it
 filled (every grade of a batch after the first). **Baseline:** the bare replay of the same four
 scenarios through the reference estimator, ``replay_events(events, ["ukf2d"], ...)`` on flights
 simulated beforehand, in this process and in this run: the filter's own work, so the ratio is
@@ -41,7 +42,7 @@ from typing import TypeVar
 import benchlib
 from benchlib import Figure
 
-from pidrone.grader import batch, checks, grade
+from pidrone.grader import batch, checks, grade, scenario_cache
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import classroom, simulator
 from pidrone.services.scenario import replay_events, simulated_events
@@ -183,9 +184,10 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
         reference = classroom.write_solution(root / "reference")
         bare, cold, warm = [], [], []
         score = 0.0
-        for _ in range(repeats):
+        for repeat in range(repeats):
             bare.append(timed(lambda: bare_replay(flights))[0])
             grade.prepare.cache_clear()
+            os.environ[scenario_cache.CACHE_ENV] = str(root / f"cache-{repeat}")  # empty
             wall, graded = timed(lambda: grade.grade_submission(reference))
             cold.append(wall)
             score = graded.score
