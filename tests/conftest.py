@@ -110,6 +110,18 @@ HEAVIEST_FIRST = (
 )
 
 
+# Tests that count every message of a busy bus (Zenoh drops when a link falls behind, as it is
+# made to): collected last, they run once the corpora's grading no longer loads the machine.
+LOADED_BUS_LAST = ("tests/faults/",)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     rank = {path: i for i, path in enumerate(HEAVIEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))
+
+    def order(item: pytest.Item) -> int:
+        path = item.nodeid.split("::")[0]
+        if path.startswith(LOADED_BUS_LAST):
+            return len(rank) + 1
+        return rank.get(path, len(rank))
+
+    items.sort(key=order)
