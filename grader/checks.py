@@ -55,8 +55,8 @@ def unfinished(error: str) -> str | None:
 PORTING_HINTS = (
     (
         "unexpected keyword argument 'compute_log_likelihood'",
-        "compute_log_likelihood is an argument of the course's older FilterPy; FilterPy 1.4.5 "
-        "does not take it: remove it",
+        "compute_log_likelihood is an argument of the course's own older FilterPy; the "
+        "FilterPy that comes with the course tools does not take it: remove it",
     ),
     ("No module named 'rospy'", "the pidrone Node API replaces rospy: see the stencil"),
     ("No module named 'tf'", "tf is ROS's; for the 2D filter no quaternion maths is needed"),
