@@ -19,11 +19,13 @@ import logging
 import os
 import re
 import shlex
+import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -448,6 +450,33 @@ def test_pidrone_doctor_works_as_a_viewer(room: Room, traffic: Traffic) -> None:
     assert re.search(r"alpha\s.*simulator", out), out
     assert ALPHA.range in out and "putter-bravo" in out, out
     assert "putter-alpha" not in out and "putter-viewer-2" not in out, out
+
+
+def test_the_dashboard_works_as_a_viewer(room: Room, traffic: Traffic) -> None:
+    """``pidrone dashboard --config viewer-1.json5``: a viewer sees alpha's keys through the
+    secured router, and its own subscriptions put nothing."""
+    traffic.viewer_seen.wait_for(ALPHA.range, count=5, timeout=20.0)
+    port = free_port()
+    dashboard = room.procs.cli(
+        "dashboard", "--port", str(port), "--config", str(room.file("viewer-1.json5")),
+        name="dashboard-viewer",
+    )  # fmt: skip
+    health: dict = {}
+
+    def sees_alpha() -> bool:
+        nonlocal health
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=2) as r:
+                health = json.loads(r.read())
+        except OSError:
+            return False
+        return ALPHA.range in health.get("keys", {})
+
+    assert wait_until(sees_alpha, 30.0), (health, dashboard.describe())
+    assert "alpha" in health["drones"]
+    assert health["keys"][ALPHA.range]["count"] > 0
+    os.kill(dashboard.pid, signal.SIGINT)
+    assert dashboard.wait_exit(10.0) == 0
 
 
 # -- who is refused ----------------------------------------------------------------------------
