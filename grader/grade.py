@@ -38,7 +38,6 @@ from pidrone.services.report import plot_run
 from pidrone.services.scenario import replay_events, simulated_events
 
 STUDENT_ESTIMATOR = "ukf2d_student"
-LOOP_HZ = 30.0
 DRONE = "grader"  # the harness's node listens on these keys
 REFERENCE_ARGS = argparse.Namespace(
     ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False, alpha=0.2
@@ -250,7 +249,9 @@ def _student_track(result: dict) -> tuple[Track, tuple[int, ...]]:
 
 
 def scenario_parts(
-    prepared: list[Prepared], limits: SandboxLimits = SCENARIO_LIMITS, loop_hz: float = LOOP_HZ
+    prepared: list[Prepared],
+    limits: SandboxLimits = SCENARIO_LIMITS,
+    loop_hz: float = SEE_EVERY_READING_HZ,
 ) -> dict[str, Part]:
     """One replay part per scenario, named after it."""
     return {
@@ -299,7 +300,7 @@ def scenario_runs(
     scenarios: tuple[Scenario, ...],
     hide: Iterable[Path] = (),
     limits: SandboxLimits = SCENARIO_LIMITS,
-    loop_hz: float = LOOP_HZ,
+    loop_hz: float = SEE_EVERY_READING_HZ,
 ) -> list[ScenarioRun]:
     """Replay ``scenarios`` through the submission in a sandboxed run of their own."""
     prepared = [prepare(s) for s in scenarios]
