@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple, NoReturn
@@ -512,6 +513,24 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:
+        if not _is_session_failure(exc):
+            raise
+        # a tool (doctor, watch, topic list, ...) that could not open its session: one line,
+        # with the code a service gives, never a traceback
+        from pidrone.services.runner import session_failure_code
+
+        said = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", str(exc))  # zenoh's own source line
+        print(f"pidrone {args.command}: cannot open a Zenoh session: {said}", file=sys.stderr)
+        return session_failure_code(exc)
+
+
+def _is_session_failure(exc: Exception) -> bool:
+    """A refusal by the router, or zenoh's own error (its module, so that zenoh need not be
+    imported to name it)."""
+    from pidrone.interfaces.transport import RouterRefused
+
+    return isinstance(exc, RouterRefused) or type(exc).__module__.split(".")[0] == "zenoh"
 
 
 if __name__ == "__main__":

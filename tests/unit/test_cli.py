@@ -411,3 +411,18 @@ def test_log_info_of_an_empty_missing_or_broken_log(
     assert cli.main(["log", "info", str(broken)]) == 2
     err = capsys.readouterr().err
     assert err == f"pidrone log info: {broken} holds no LCM event: is it an LCM log?\n"
+
+
+def test_a_tool_that_cannot_reach_its_router_says_so_in_one_line() -> None:
+    from tests.integration.support import free_port
+
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    done = subprocess.run(
+        [sys.executable, "-m", "pidrone.services.cli", "doctor", "--seconds", "0.5",
+         "--mode", "client", "--connect", nobody],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 75, done.stderr  # worth trying again: the router is not up
+    assert lines == [lines[0]] and "cannot open a Zenoh session" in lines[0], done.stderr
+    assert "Traceback" not in done.stderr and ".rs:" not in done.stderr
