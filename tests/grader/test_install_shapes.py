@@ -18,7 +18,6 @@ import shutil
 import subprocess
 import sys
 import uuid
-import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,6 +26,8 @@ import yaml
 
 from pidrone.grader import bundle
 from pidrone.grader.submission import STUDENT_FILE
+
+from .test_bundle import unpack_like_gradescope
 
 ROOT = Path(__file__).resolve().parents[2]
 SOLUTION = ROOT / "solutions"
@@ -43,20 +44,14 @@ pytestmark = [
 
 
 @pytest.fixture(scope="module")
-def autograder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+def autograder(tmp_path_factory: pytest.TempPathFactory, course_wheel: Path) -> Iterator[Path]:
     """An /autograder tree set up by the bundle's setup.sh; removed afterwards."""
     archive = tmp_path_factory.mktemp("bundle") / "autograder.zip"
-    bundle.build_bundle(archive, ROOT)
+    bundle.build_bundle(archive, ROOT, wheel=course_wheel)
     # Outside /tmp and the home folder, as /autograder is: the sandbox covers those.
     root = Path("/var/lib/pidrone-tests") / f"autograder-{uuid.uuid4().hex[:8]}"
+    unpack_like_gradescope(archive, root)
     source = root / "source"
-    with zipfile.ZipFile(archive) as z:
-        for info in z.infolist():
-            target = source / info.filename
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(z.read(info))
-            target.chmod((info.external_attr >> 16) & 0o777)
-    shutil.copy2(source / "run_autograder", root / "run_autograder")
     env = {
         **os.environ,
         "AUTOGRADER_ROOT": str(root),
