@@ -14,6 +14,10 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from pidrone.interfaces import codec, ground_truth_t, imu_t, range_t
 from pidrone.interfaces.eventlog import EventLogWriter, read_events
 from pidrone.services import cli, log_import, scenario
+from pidrone.services.flightlog.scenario import ImportOptions, ImportResult, import_log, log_events
+from pidrone.services.flightlog.series import LogImportError
+from pidrone.services.flightlog.timeline import REBOOT_GAP_US, FcTimeline, TimeOutOfLine
+from pidrone.services.flightlog.tlog import pressure_altitude
 from pidrone.services.hardware.mavlink_imu import (
     BOOT_MS_WRAP_US,
     FRAME_ID,
@@ -21,7 +25,6 @@ from pidrone.services.hardware.mavlink_imu import (
     quaternion_enu_flu,
 )
 from pidrone.services.hardware.mavlink_sim_fc import write_tlog
-from pidrone.services.log_import import FcTimeline, ImportOptions, LogImportError
 from tests.drone.flightlogs import (
     BARO_ZERO,
     BOOT_MS_START,
@@ -39,11 +42,11 @@ BOOT_US = BOOT_MS_START * 1000
 
 
 # -- helpers ---------------------------------------------------------------------------------
-def convert(path: Path, **options: object) -> log_import.ImportResult:
-    return log_import.import_log(path, ImportOptions(drone="test", **options))  # type: ignore[arg-type]
+def convert(path: Path, **options: object) -> ImportResult:
+    return import_log(path, ImportOptions(drone="test", **options))  # type: ignore[arg-type]
 
 
-def decoded(result: log_import.ImportResult, suffix: str, msg_type: type) -> list:
+def decoded(result: ImportResult, suffix: str, msg_type: type) -> list:
     return [codec.decode(p, msg_type, k) for _, k, p in result.events if k.endswith(suffix)]
 
 
@@ -74,7 +77,7 @@ def payloads(path: Path, suffix: str) -> list[bytes]:
     return [p for _, k, p in read_events(path) if k.endswith(suffix)]
 
 
-def replay_rmse(result: log_import.ImportResult, *flags: str) -> dict:
+def replay_rmse(result: ImportResult, *flags: str) -> dict:
     parser = argparse.ArgumentParser()
     scenario.add_replay_arguments(parser)
     args = parser.parse_args(["scenario.lcmlog", *flags])
@@ -103,15 +106,15 @@ def test_the_fc_timeline_continues_after_a_reboot():
         without_arrivals.stamp(30_000_000 + k * 10_000)
     # Booted again: its time restarts near zero; the recorder saw a 4 s silence. The first
     # sample of the new clock is only believed with the second.
-    with pytest.raises(log_import.TimeOutOfLine):
+    with pytest.raises(TimeOutOfLine):
         with_arrivals.stamp(1_500_000, None, arrival_us=90_000 + 4_000_000)
     after = with_arrivals.stamp(1_510_000, None, arrival_us=90_000 + 4_010_000)
     assert after == 30_090_000 + 4_010_000
     assert with_arrivals.stamp(1_520_000, None, arrival_us=4_110_000) == after + 10_000
-    with pytest.raises(log_import.TimeOutOfLine):
+    with pytest.raises(TimeOutOfLine):
         without_arrivals.stamp(1_500_000)
-    assert without_arrivals.stamp(1_510_000) == 30_090_000 + log_import.REBOOT_GAP_US
-    assert log_import.REBOOT_GAP_US > 2_000_000  # estimators start over after 2 s of nothing
+    assert without_arrivals.stamp(1_510_000) == 30_090_000 + REBOOT_GAP_US
+    assert REBOOT_GAP_US > 2_000_000  # estimators start over after 2 s of nothing
     assert (with_arrivals.reboots, without_arrivals.reboots) == (1, 1)
 
 
@@ -120,12 +123,12 @@ def test_the_fc_timeline_believes_a_jump_only_when_the_next_sample_agrees():
     stamps = [timeline.stamp(5_000_000 + k * 10_000, None, arrival_us=k * 10_000) for k in range(5)]
     # A corrupt time stamp, far ahead of the arrival times, then one far back: each alone.
     for corrupt in (900_000_000, 1_000, 1 << 60):
-        with pytest.raises(log_import.TimeOutOfLine):
+        with pytest.raises(TimeOutOfLine):
             timeline.stamp(corrupt, None, arrival_us=50_000)
     assert timeline.stamp(5_050_000, None, arrival_us=50_000) == 5_050_000  # the line goes on
     assert (timeline.out_of_line, timeline.reboots) == (3, 0)
     # Racing ahead of the arrival times twice running is a new clock: continued after the old.
-    with pytest.raises(log_import.TimeOutOfLine):
+    with pytest.raises(TimeOutOfLine):
         timeline.stamp(9_000_000, None, arrival_us=60_000)
     assert timeline.stamp(9_010_000, None, arrival_us=70_000) == 5_050_000 + 20_000
     assert (timeline.out_of_line, timeline.reboots) == (3, 1)
@@ -133,16 +136,14 @@ def test_the_fc_timeline_believes_a_jump_only_when_the_next_sample_agrees():
     # Without arrival times, a confirmed jump ahead is a pause in logging: times kept.
     dataflash = FcTimeline()
     dataflash.stamp(1_000_000)
-    with pytest.raises(log_import.TimeOutOfLine):
+    with pytest.raises(TimeOutOfLine):
         dataflash.stamp(8_000_000)
     assert dataflash.stamp(8_010_000) == 8_010_000 and dataflash.reboots == 0
 
 
 def test_pressure_altitude_inverts_the_standard_atmosphere():
     for altitude in (-100.0, 0.0, 120.0, 1500.0, 3000.0):
-        assert log_import.pressure_altitude(isa_pressure_hpa(altitude)) == pytest.approx(
-            altitude, abs=1e-3
-        )
+        assert pressure_altitude(isa_pressure_hpa(altitude)) == pytest.approx(altitude, abs=1e-3)
 
 
 # -- .tlog -----------------------------------------------------------------------------------
@@ -397,7 +398,7 @@ def test_import_main_writes_the_scenario_and_prints_a_summary(tmp_path, capsys):
     log, out = flight_tlog(tmp_path / "my flight.tlog"), tmp_path / "out" / "scenario.lcmlog"
     code, stdout, stderr = run_import(capsys, log, out)
     assert (code, stderr) == (0, "")
-    expected = list(log_import.log_events(log))  # drone: the file name, made key-safe
+    expected = list(log_events(log))  # drone: the file name, made key-safe
     assert read_events(out) == expected
     assert {key.split("/")[1] for _, key, _ in expected} == {"my_flight"}
     assert "6.0 s of flight as drone 'my_flight'" in stdout
@@ -550,9 +551,9 @@ def test_pymavlinks_chatter_about_bad_bytes_stays_off_the_terminal(tmp_path, cap
 
 def test_log_events_yields_the_scenario_for_the_grader(tmp_path):
     log = flight_bin(tmp_path / "flight.bin")
-    events = list(log_import.log_events(log, range_source="baro", start_s=1.0))
+    events = list(log_events(log, range_source="baro", start_s=1.0))
     options = ImportOptions(drone="flight", range_source="baro", start_s=1.0)
-    assert events == log_import.import_log(log, options).events
+    assert events == import_log(log, options).events
     assert {key for _, key, _ in events} == {
         "pidrone/flight/sensor/imu",
         "pidrone/flight/sensor/range",

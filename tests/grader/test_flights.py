@@ -13,7 +13,7 @@ import pytest
 from pidrone.grader.grade import flight_limits, grade_submission, logged_events
 from pidrone.interfaces.eventlog import EventLogError
 from pidrone.services.classroom import REPO_ROOT
-from pidrone.services.log_import import log_events, write_scenario
+from pidrone.services.flightlog.scenario import log_events, write_scenario
 from tests.drone.flightlogs import flight_tlog
 
 SOLUTION_REPO = REPO_ROOT / "solutions"
