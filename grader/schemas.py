@@ -4,6 +4,10 @@ The child runs the student's code in its own process, so whatever it sends back 
 a submission can patch the harness, print over the answer or return nonsense. A result that
 does not match its task's schema is the submission's doing and is graded as such
 (``bad_result``, with the path of the first mismatch), never as the grader's failure.
+
+The schemas are JSON Schema draft-07, compiled once per task into Python functions by
+fastjsonschema: a scenario's replay answers thousands of rows, and a validator that walks them
+through a generic engine cost a third of a second a grade.
 """
 
 from __future__ import annotations
@@ -11,8 +15,9 @@ from __future__ import annotations
 import functools
 from typing import Any
 
-import jsonschema
+import fastjsonschema
 
+DRAFT = "http://json-schema.org/draft-07/schema#"
 INT = {"type": "integer"}
 NUMBER = {"type": "number"}
 TEXT = {"type": "string"}
@@ -100,8 +105,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "type": "array",
             "items": {
                 "type": "array",
-                "prefixItems": [INT, INT, NUMBER, NUMBER, NUMBER],
-                "items": False,
+                "items": [INT, INT, NUMBER, NUMBER, NUMBER],
+                "additionalItems": False,
                 "minItems": 5,
             },
         },
@@ -114,8 +119,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 
 
 @functools.cache
-def _validator(task: str) -> jsonschema.protocols.Validator:
-    return jsonschema.Draft202012Validator(SCHEMAS[task])
+def _validator(task: str) -> Any:
+    return fastjsonschema.compile({"$schema": DRAFT, **SCHEMAS[task]})
 
 
 def problem(task: str, result: Any) -> str | None:
@@ -123,8 +128,12 @@ def problem(task: str, result: Any) -> str | None:
     (one line). Tasks without a schema are not checked."""
     if task not in SCHEMAS:
         return None
-    error = jsonschema.exceptions.best_match(_validator(task).iter_errors(result))
-    if error is None:
-        return None
-    where = "/".join(str(p) for p in error.absolute_path) or "the top level"
-    return f"at {where}: {error.message[:200]}"
+    try:
+        _validator(task)(result)
+    except fastjsonschema.JsonSchemaValueException as error:
+        where = "/".join(str(p) for p in error.path[1:]) or "the top level"
+        message = error.message.removeprefix(error.name).strip()
+        return f"at {where}: {message[:200]}"
+    except RecursionError:
+        return "at the top level: nested too deeply"
+    return None

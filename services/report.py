@@ -63,6 +63,8 @@ def plot_run(collector: RunCollector, path: Path, primary: str = "ukf2d", title:
     tracks = [t for t in [collector.ir_raw, *collector.estimators.values()] if t.utime]
     t0 = min((t.utime[0] for t in tracks), default=0)
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 7), sharex=True, height_ratios=[3, 2])
+    # Fixed margins that fit these labels: tight_layout would draw the figure twice.
+    fig.subplots_adjust(left=0.07, right=0.985, top=0.955, bottom=0.075, hspace=0.14)
     if collector.ir_raw.utime:
         top.plot(
             _seconds(collector.ir_raw, t0),
@@ -110,8 +112,8 @@ def plot_run(collector: RunCollector, path: Path, primary: str = "ukf2d", title:
     bottom.legend(loc="upper right", fontsize=8)
     for ax in (top, bottom):
         ax.grid(alpha=0.3)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    # zlib level 1: a tenth of the encoding time of the default, for a file about 1.3x larger
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return path
