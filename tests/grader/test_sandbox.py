@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pidrone.grader import child, sandbox
+from pidrone.grader import child, isolation, sandbox
 from pidrone.grader.sandbox import SandboxError, SandboxLimits, SandboxOutcome, run_task
 
 ROOT = Path(sandbox.__file__).resolve().parents[1]
@@ -34,7 +34,7 @@ STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
 SOLUTION = ROOT / "solutions" / STUDENT_FILE
 STENCIL = ROOT / "stencil" / STUDENT_FILE
 TOKEN = f"pidrone-sandbox-test-{os.getpid()}"
-AVAILABLE = sandbox.available_isolation()
+AVAILABLE = isolation.available_isolation()
 HAS_BWRAP = "bwrap" in AVAILABLE
 NEEDS_BWRAP = pytest.mark.skipif(not HAS_BWRAP, reason="bubblewrap (bwrap) is not installed")
 # The modes with a pid namespace; ``plain`` gets a smoke test of its own.
@@ -242,16 +242,16 @@ def test_modes_are_chosen_by_parameter_or_environment(
     fallback = next(mode for mode in AVAILABLE if mode != "bwrap") if len(AVAILABLE) > 1 else None
     if fallback is None:
         pytest.skip("only one isolation mode here")
-    monkeypatch.setenv(sandbox.ISOLATION_ENV, fallback)
+    monkeypatch.setenv(isolation.ISOLATION_ENV, fallback)
     assert run_task(correct, "probe", {}, QUICK).isolation.startswith(fallback)
-    assert sandbox.choose_isolation(AVAILABLE[0]) == AVAILABLE[0]  # the parameter wins
-    monkeypatch.setenv(sandbox.ISOLATION_ENV, "auto")
-    assert sandbox.choose_isolation() == AVAILABLE[0]
+    assert isolation.choose_isolation(AVAILABLE[0]) == AVAILABLE[0]  # the parameter wins
+    monkeypatch.setenv(isolation.ISOLATION_ENV, "auto")
+    assert isolation.choose_isolation() == AVAILABLE[0]
     with pytest.raises(SandboxError):
-        sandbox.choose_isolation("chroot")
+        isolation.choose_isolation("chroot")
     if not HAS_BWRAP:
         with pytest.raises(SandboxError):
-            sandbox.choose_isolation("bwrap")
+            isolation.choose_isolation("bwrap")
 
 
 def test_the_graders_own_mistakes_raise(correct: Path) -> None:

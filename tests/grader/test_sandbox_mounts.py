@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import sandbox
-from pidrone.grader.sandbox import _bwrap_mounts
+from pidrone.grader import isolation
+from pidrone.grader.isolation import bwrap_mounts
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -55,7 +55,7 @@ def _visible(mounts: list[str], path: Path) -> bool:
 
 
 def _check(needed: list[Path], hidden: list[Path], secrets: list[Path]) -> list[str]:
-    mounts = _bwrap_mounts(needed, hidden, SCRATCH)
+    mounts = bwrap_mounts(needed, hidden, SCRATCH)
     for path in needed:
         assert _visible(mounts, path), f"{path} is needed but hidden: {mounts}"
     for path in secrets:
@@ -106,7 +106,7 @@ def test_a_needed_folder_that_is_itself_covered_is_bound_over_its_cover() -> Non
 def test_covers_come_before_the_binds_inside_them() -> None:
     venv = Path("/opt/venv")
     grader = venv / "site-packages/pidrone/grader"
-    layers = _layers(_bwrap_mounts([grader / "child.py"], [grader], SCRATCH))
+    layers = _layers(bwrap_mounts([grader / "child.py"], [grader], SCRATCH))
     order = [where for _, where in layers]
     assert order.index(grader) < order.index(grader / "child.py")
 
@@ -121,24 +121,24 @@ def userns_restricted(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterat
     fake.write_text("#!/bin/sh\necho 'bwrap: setting up uid map: Permission denied' >&2\nexit 1\n")
     fake.chmod(0o755)
     monkeypatch.setenv("PATH", f"{fake.parent}:{os.environ['PATH']}")
-    monkeypatch.setattr(sandbox, "_unshare_prefix", lambda: None)
-    monkeypatch.setattr(sandbox, "_fallback_is_safe", lambda mode: False)
-    for cached in (sandbox._bwrap_prefix, sandbox._bwrap_probe):
+    monkeypatch.setattr(isolation, "unshare_prefix", lambda: None)
+    monkeypatch.setattr(isolation, "_fallback_is_safe", lambda mode: False)
+    for cached in (isolation.bwrap_prefix, isolation.bwrap_probe):
         cached.cache_clear()
     yield
-    for cached in (sandbox._bwrap_prefix, sandbox._bwrap_probe):
+    for cached in (isolation.bwrap_prefix, isolation.bwrap_probe):
         cached.cache_clear()
 
 
 def test_a_refused_user_namespace_is_named_with_its_fix(userns_restricted: None) -> None:
-    assert sandbox.available_isolation() == []
-    with pytest.raises(sandbox.SandboxError) as raised:
-        sandbox.choose_isolation("auto")
+    assert isolation.available_isolation() == []
+    with pytest.raises(isolation.SandboxError) as raised:
+        isolation.choose_isolation("auto")
     message = str(raised.value)
     assert "setting up uid map: Permission denied" in message
-    assert f"sudo sysctl -w {sandbox.USERNS_SYSCTL}=0" in message
-    with pytest.raises(sandbox.SandboxError, match="sysctl"):
-        sandbox.choose_isolation("bwrap")
+    assert f"sudo sysctl -w {isolation.USERNS_SYSCTL}=0" in message
+    with pytest.raises(isolation.SandboxError, match="sysctl"):
+        isolation.choose_isolation("bwrap")
 
 
 def test_the_grade_says_the_fix_instead_of_a_bare_failure(userns_restricted: None) -> None:
@@ -147,11 +147,11 @@ def test_the_grade_says_the_fix_instead_of_a_bare_failure(userns_restricted: Non
     repo = ROOT / "solutions"
     grade = grade_submission(repo, figures=False)
     assert grade.score == 0
-    assert any(sandbox.USERNS_SYSCTL in note for note in grade.notes), grade.notes
+    assert any(isolation.USERNS_SYSCTL in note for note in grade.notes), grade.notes
 
 
 def test_the_template_workflow_lifts_the_restriction() -> None:
     workflow = (ROOT / "stencil/.github/workflows/classroom.yml").read_text()
-    assert f"sudo sysctl -w {sandbox.USERNS_SYSCTL}=0" in workflow
-    assert workflow.index(sandbox.USERNS_SYSCTL) < workflow.index("pidrone grade")
+    assert f"sudo sysctl -w {isolation.USERNS_SYSCTL}=0" in workflow
+    assert workflow.index(isolation.USERNS_SYSCTL) < workflow.index("pidrone grade")
     assert "cache: pip" in workflow
