@@ -42,7 +42,7 @@ from typing import TypeVar
 import benchlib
 from benchlib import Figure
 
-from pidrone.grader import batch, checks, grade, scenario_cache
+from pidrone.grader import batch, grade, roster, scenario_cache, scenarios
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import classroom, simulator
 from pidrone.services.scenario import replay_events, simulated_events
@@ -103,7 +103,10 @@ class Result:
 
     def lines(self) -> list[str]:
         rows = [
-            (f"bare replay of {len(checks.SCENARIOS)} scenarios (ukf2d)", f"{self.bare_s:.3f} s"),
+            (
+                f"bare replay of {len(scenarios.SCENARIOS)} scenarios (ukf2d)",
+                f"{self.bare_s:.3f} s",
+            ),
             ("grade the reference, cold (cache cleared)", f"{self.cold_s:.2f} s"),
             ("grade the reference, warm (cache filled)", f"{self.warm_s:.2f} s"),
             (f"batch of {self.batch_size} on {self.jobs} jobs", f"{self.batch_s:.1f} s"),
@@ -177,7 +180,7 @@ def run(repeats: int = 3, batch_size: int = 40, jobs: int = 2) -> Result:
 def _run(repeats: int, batch_size: int, jobs: int) -> Result:
     flights = [
         simulated_events(simulator.SimConfig(s.profile, s.duration, seed=s.seed), grade.DRONE)
-        for s in checks.SCENARIOS
+        for s in scenarios.SCENARIOS
     ]
     with tempfile.TemporaryDirectory(prefix="pidrone-grade-speed-") as scratch:
         root = Path(scratch)
@@ -193,8 +196,8 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             score = graded.score
             warm.append(timed(lambda: grade.grade_submission(reference))[0])
         repos = corpus_repos(root, batch_size)
-        entries = batch.entries_from_repos_dir(repos)
-        config = batch.BatchConfig(out=root / "out", jobs=jobs, hide=batch.local_folders(entries))
+        entries = roster.entries_from_repos_dir(repos)
+        config = batch.BatchConfig(out=root / "out", jobs=jobs, hide=roster.local_folders(entries))
         batch_s, rows = timed(lambda: batch.run_batch(entries, config, progress=False))
     return Result(
         bare_s=min(bare),

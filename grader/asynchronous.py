@@ -21,9 +21,9 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from pidrone.grader.checks import Outcome, blocked
 from pidrone.grader.results import CheckResult
 from pidrone.grader.rubric import ASYNC
+from pidrone.grader.task_outcome import Outcome, blocked
 
 CALLBACKS, LOOP, NEITHER = "callbacks", "loop", "neither"
 TIME_TOL_S = 1e-6

@@ -52,269 +52,40 @@ have no ``results.json`` and are tried again.
 from __future__ import annotations
 
 import argparse
-import base64
 import contextlib
-import csv
 import datetime as dt
-import html
-import io
 import json
-import os
-import re
 import shutil
-import signal
-import statistics
-import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
-from pidrone.grader import checks
-from pidrone.grader.grade import CHECK_MAX, GRADER_FAILED, grade_submission, prepare
+from pidrone.grader import scenarios
+from pidrone.grader.gitfetch import CLONE_TIMEOUT_S, clone, last_commit
+from pidrone.grader.grade import GRADER_FAILED, grade_submission, prepare
+from pidrone.grader.gradebook import Row, write_gradebook, write_gradescope_csv
+from pidrone.grader.progress import Reporter
 from pidrone.grader.report import write_reports, write_results
 from pidrone.grader.results import Grade
+from pidrone.grader.roster import (
+    Entry,
+    RosterError,
+    entries_from_repos_dir,
+    entries_from_roster,
+    local_folders,
+)
+from pidrone.grader.summary import one_decimal, summarize, write_summary
 
 GradeFn = Callable[..., Grade]  # called as grade_fn(submission, hide=(...))
-
-CLASSROOM_COLUMNS = (
-    "assignment_name",
-    "assignment_url",
-    "starter_code_url",
-    "github_username",
-    "roster_identifier",
-    "student_repository_name",
-    "student_repository_url",
-    "submission_timestamp",
-    "points_awarded",
-    "points_available",
-)
-BASE_COLUMNS = (
-    "student",
-    "repo",
-    "commit",
-    "commit_time",
-    "late",
-    "status",
-    "score",
-    "max_score",
-)
-# Added after the rest, so that tools reading the columns by position keep working.
-IDENTITY_COLUMNS = ("github_username", "roster_identifier")
-STATUSES = ("graded", "unreachable", "error")
-CLONE_TIMEOUT_S = 120.0
-GIT_TIMEOUT_S = 30.0
-HEARTBEAT_S = 15.0  # plain progress: a line at least this often while students are graded
-_SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
-_SCP_LIKE = re.compile(r"^[\w.-]+@[\w.-]+:")  # git@github.com:org/repo.git
-
-
-class RosterError(ValueError):
-    """The roster cannot be read: a usage error, reported before anything is graded."""
-
-
-# -- who is in the batch ---------------------------------------------------------------------
-@dataclass(frozen=True)
-class Entry:
-    """One student to grade, before anything is fetched.
-
-    ``clone`` is the URL or path handed to ``git clone``; without it ``folder`` is graded in
-    place. ``missing`` explains why there is nothing to fetch at all (no repository in the
-    roster, a local path that does not exist).
-    """
-
-    student: str
-    repo: str
-    clone: str = ""
-    folder: Path | None = None
-    missing: str = ""
-    github_username: str = ""
-    identifier: str = ""  # the roster's own (often the student's e-mail)
-
-
-def safe_name(text: str) -> str:
-    """A folder name made from a student's name: no separators, no leading dots."""
-    name = _SAFE_NAME.sub("_", text.strip()).strip("._")
-    return name[:100] or "student"
-
-
-def _unique(names: Iterable[str]) -> list[str]:
-    """The names made distinct (``alice``, ``alice-2``), so two rows never share a folder."""
-    seen: set[str] = set()
-    out = []
-    for name in names:
-        candidate, n = name, 1
-        while candidate.lower() in seen:
-            n += 1
-            candidate = f"{name}-{n}"
-        seen.add(candidate.lower())
-        out.append(candidate)
-    return out
-
-
-def _is_url(text: str) -> bool:
-    return "://" in text or bool(_SCP_LIKE.match(text))
-
-
-def entries_from_repos_dir(repos_dir: Path, exclude: Iterable[Path] = ()) -> list[Entry]:
-    """One entry per sub-folder of ``repos_dir`` (hidden folders and ``exclude`` skipped)."""
-    skip = {p.resolve() for p in exclude}
-    subs = sorted(
-        p
-        for p in repos_dir.iterdir()
-        if p.is_dir() and not p.name.startswith(".") and p.resolve() not in skip
-    )
-    names = _unique(safe_name(p.name) for p in subs)
-    out = []
-    for name, sub in zip(names, subs, strict=True):
-        if (sub / ".git").exists():
-            out.append(Entry(name, str(sub), clone=str(sub.resolve())))
-        else:
-            out.append(Entry(name, str(sub), folder=sub.resolve()))
-    return out
-
-
-def entries_from_roster(roster: Path) -> list[Entry]:
-    """The roster's rows as entries: GitHub Classroom's export, or ``student,repo``."""
-    try:
-        text = roster.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RosterError(f"cannot read the roster {roster}: {exc}") from exc
-    reader = csv.DictReader(io.StringIO(text))
-    columns = {c.strip().lower() for c in reader.fieldnames or ()}
-    if "student_repository_url" in columns:
-        student_keys = ("github_username", "roster_identifier", "student_repository_name")
-        repo_key = "student_repository_url"
-    elif {"student", "repo"} <= columns:
-        student_keys, repo_key = ("student",), "repo"
-    else:
-        raise RosterError(
-            f"{roster}: expected GitHub Classroom's columns ({', '.join(CLASSROOM_COLUMNS)}) "
-            f"or the columns student,repo; found {', '.join(sorted(columns)) or 'none'}"
-        )
-    rows = []
-    for raw in reader:
-        row = {(k or "").strip().lower(): (v or "").strip() for k, v in raw.items()}
-        repo = row.get(repo_key, "")
-        who = next((row[k] for k in student_keys if row.get(k)), "")
-        if not who and repo:
-            who = repo.rstrip("/").rsplit("/", 1)[-1].removesuffix(".git")
-        identity = {
-            "github_username": row.get("github_username", ""),
-            "identifier": row.get("roster_identifier", ""),
-        }
-        if who or repo:
-            rows.append((who, repo, identity))
-    names = _unique(safe_name(who) for who, _, _ in rows)
-    out = []
-    for name, (_, repo, identity) in zip(names, rows, strict=True):
-        if not repo:
-            missing = "no repository in the roster (not accepted?)"
-            out.append(Entry(name, "", missing=missing, **identity))
-        elif _is_url(repo):
-            out.append(Entry(name, repo, clone=repo, **identity))
-        else:
-            path = Path(repo).expanduser()
-            path = path if path.is_absolute() else roster.parent / path
-            if (path / ".git").exists():
-                out.append(Entry(name, repo, clone=str(path.resolve()), **identity))
-            elif path.is_dir():
-                out.append(Entry(name, repo, folder=path.resolve(), **identity))
-            else:
-                out.append(Entry(name, repo, missing=f"{path} does not exist", **identity))
-    return out
-
-
-# -- git, always bounded ---------------------------------------------------------------------
-def _git_env() -> dict[str, str]:
-    """git that never waits for a person: no password prompt, ssh in batch mode."""
-    env = dict(os.environ)
-    env["GIT_TERMINAL_PROMPT"] = "0"
-    env.setdefault("GIT_SSH_COMMAND", "ssh -o BatchMode=yes -o ConnectTimeout=20")
-    env["GIT_LFS_SKIP_SMUDGE"] = "1"
-    return env
-
-
-def run_git(args: Sequence[str], timeout: float, cwd: Path | None = None) -> tuple[int, str]:
-    """Run git; (exit code, output). At the timeout git and its helpers (remote-https, ssh)
-    are killed as one process group, so nothing is left behind holding the clone."""
-    try:
-        proc = subprocess.Popen(
-            ["git", *args],
-            cwd=cwd,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            env=_git_env(),
-            start_new_session=True,
-        )
-    except OSError as exc:
-        return 127, f"cannot run git: {exc}"
-    try:
-        out, _ = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate(timeout=10)
-        text = out.decode("utf-8", "replace").strip()
-        return -9, f"git {args[0]} took longer than {timeout:g} s" + (f": {text}" if text else "")
-    return proc.returncode, out.decode("utf-8", "replace").strip()
-
-
-def clone(source: str, dest: Path, timeout: float) -> str:
-    """Clone ``source`` into ``dest``; the empty string when it worked, else git's message.
-
-    Only the last commit is needed, so URLs are cloned shallow (a local path ignores
-    ``--depth``; it is cloned with hardlinks, which is as cheap).
-    """
-    if dest.exists():
-        shutil.rmtree(dest)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    depth = ["--depth", "1"] if _is_url(source) else []
-    code, out = run_git(["clone", "--quiet", "--no-tags", *depth, "--", source, str(dest)], timeout)
-    if code != 0:
-        shutil.rmtree(dest, ignore_errors=True)
-        lines = [line for line in out.splitlines() if line.strip()]
-        return "\n".join(lines[-5:]) or f"git clone exited with code {code}"
-    return ""
-
-
-def last_commit(repo: Path) -> tuple[str, str]:
-    """(hash, committer date in ISO 8601) of HEAD, or ("", "") when there is none."""
-    code, out = run_git(["log", "-1", "--format=%H%x1f%cI"], GIT_TIMEOUT_S, cwd=repo)
-    if code != 0 or "\x1f" not in out:
-        return "", ""
-    commit, when = out.splitlines()[-1].split("\x1f", 1)
-    return commit.strip(), when.strip()
 
 
 def _within(path: Path, folder: Path) -> bool:
     return path == folder or folder in path.parents
-
-
-def local_folders(entries: Iterable[Entry]) -> tuple[Path, ...]:
-    """The folders that hold the students' local repositories: each is hidden from every
-    sandbox run, since a student's siblings are in it."""
-    folders = set()
-    for entry in entries:
-        if entry.folder is not None:
-            folders.add(entry.folder.parent)
-        elif entry.clone and not _is_url(entry.clone):
-            folders.add(Path(entry.clone).parent)
-    return tuple(sorted(folders))
 
 
 def parse_deadline(text: str) -> dt.datetime:
@@ -341,31 +112,6 @@ def is_late(commit_time: str, deadline: dt.datetime | None) -> str:
 
 
 # -- one student ---------------------------------------------------------------------------
-@dataclass
-class Row:
-    """One student's line of the gradebook; ``checks`` maps a check to [score, max_score]."""
-
-    student: str
-    repo: str
-    commit: str = ""
-    commit_time: str = ""
-    late: str = ""
-    status: str = "graded"
-    score: float | None = None
-    max_score: float | None = None
-    checks: dict[str, list[float]] = field(default_factory=dict)
-    seconds: float = 0.0
-    detail: str = ""
-    resumed: bool = False
-    github_username: str = ""
-    identifier: str = ""
-
-    @classmethod
-    def from_json(cls, data: dict) -> Row:
-        known = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
-        return cls(**known)
-
-
 @dataclass(frozen=True)
 class BatchConfig:
     """Everything a batch run needs besides its students."""
@@ -491,97 +237,6 @@ def resumed_row(entry: Entry, config: BatchConfig) -> Row | None:
     return row
 
 
-# -- progress ------------------------------------------------------------------------------
-class Reporter:
-    """A rich progress bar on a terminal; otherwise a line per student and a heartbeat line
-    at least every ``HEARTBEAT_S`` seconds naming who is still being graded (so a log shows
-    a hang while it happens)."""
-
-    def __init__(self, total: int, console: Console, enabled: bool = True) -> None:
-        self.total, self.console, self.enabled = total, console, enabled
-        self.done = 0
-        self.started = time.monotonic()
-        self.running: dict[str, float] = {}
-        self.lock = threading.Lock()
-        self.last_line = time.monotonic()
-        self.progress: Progress | None = None
-        self.task = None
-        if enabled and console.is_terminal:
-            self.progress = Progress(
-                TextColumn("[bold]grading[/]"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeElapsedColumn(),
-                TimeRemainingColumn(),
-                TextColumn("{task.description}"),
-                console=console,
-                transient=False,
-            )
-
-    def __enter__(self) -> Reporter:
-        if self.progress is not None:
-            self.progress.start()
-            self.task = self.progress.add_task("", total=self.total)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.progress is not None:
-            self.progress.stop()
-
-    def begin(self, student: str) -> None:
-        with self.lock:
-            self.running[student] = time.monotonic()
-            self._describe()
-
-    def end(self, row: Row) -> None:
-        with self.lock:
-            self.running.pop(row.student, None)
-            self.done += 1
-            if self.progress is not None and self.task is not None:
-                self.progress.advance(self.task)
-                self._describe()
-            if self.enabled:
-                self._line(f"{row.student}: {describe_row(row)} ({row.seconds:.1f} s)")
-
-    def tick(self) -> None:
-        """Called now and then from the main thread: the heartbeat of plain output."""
-        with self.lock:
-            now = time.monotonic()
-            quiet = now - self.last_line >= HEARTBEAT_S
-            if self.progress is None and self.enabled and self.running and quiet:
-                who = ", ".join(f"{s} ({now - t:.0f} s)" for s, t in self.running.items())
-                self._line(f"{now - self.started:.0f} s elapsed; grading {who}")
-
-    def _describe(self) -> None:
-        if self.progress is not None and self.task is not None:
-            self.progress.update(self.task, description=", ".join(self.running))
-
-    def _line(self, text: str) -> None:
-        self.last_line = time.monotonic()
-        line = f"[{self.done}/{self.total}] {text}"
-        if self.progress is not None:
-            self.progress.console.print(line, markup=False, highlight=False)
-        else:
-            print(line, file=self.console.file, flush=True)
-
-
-def headline(detail: str) -> str:
-    """The line of a (git) message that says what went wrong: its ``fatal:`` line."""
-    lines = [line.strip() for line in detail.splitlines() if line.strip()]
-    return next((line for line in lines if line.startswith(("fatal:", "error:"))), "") or (
-        lines[0] if lines else ""
-    )
-
-
-def describe_row(row: Row) -> str:
-    if row.status == "unreachable":
-        return f"unreachable: {headline(row.detail)}"
-    if row.status == "error":
-        return f"error: {row.detail[:200]}"
-    late = ", late" if row.late == "yes" else ""
-    return f"{row.score:g} / {row.max_score:g}{late}"
-
-
 # -- the batch -----------------------------------------------------------------------------
 def run_batch(
     entries: list[Entry],
@@ -608,7 +263,7 @@ def run_batch(
     if progress and rows:
         print(f"resuming: {len(rows)} already graded, {len(todo)} to go", file=console.file)
     if todo and config.grade_fn is None:
-        for scenario in checks.SCENARIOS:  # once, before the threads would race to do it
+        for scenario in scenarios.SCENARIOS:  # once, before the threads would race to do it
             prepare(scenario)
     interrupted = False
     with Reporter(len(todo), console, progress) as reporter:
@@ -643,7 +298,7 @@ def run_batch(
             pool.shutdown(wait=True, cancel_futures=True)
     ordered = [rows[e.student] for e in entries if e.student in rows]
     write_gradebook(ordered, config.out / "gradebook.csv")
-    write_summary(ordered, config, interrupted=interrupted)
+    write_summary(ordered, config.out, config.deadline, interrupted=interrupted)
     if interrupted:
         raise KeyboardInterrupt
     return ordered
@@ -662,220 +317,6 @@ def _row_of(future: Future[Row], entry: Entry) -> Row:
         github_username=entry.github_username,
         identifier=entry.identifier,
     )
-
-
-# -- the gradebook and the summary ---------------------------------------------------------
-def check_names(rows: Iterable[Row]) -> list[str]:
-    """Every check seen, in the grader's order first."""
-    names = [name for name, _ in CHECK_MAX]
-    for row in rows:
-        names += [n for n in row.checks if n not in names]
-    return names
-
-
-def _number(value: float | None) -> str:
-    return "" if value is None else f"{value:g}"
-
-
-def write_gradebook(rows: list[Row], path: Path) -> Path:
-    names = check_names(rows)
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow([*BASE_COLUMNS, *names, "seconds", "detail", *IDENTITY_COLUMNS])
-        for r in rows:
-            scores = [_number(r.checks[n][0]) if n in r.checks else "" for n in names]
-            writer.writerow(
-                [
-                    r.student,
-                    r.repo,
-                    r.commit,
-                    r.commit_time,
-                    r.late,
-                    r.status,
-                    _number(r.score),
-                    _number(r.max_score),
-                    *scores,
-                    f"{r.seconds:.1f}",
-                    r.detail.replace("\n", " | "),
-                    r.github_username,
-                    r.identifier,
-                ]
-            )
-    return path
-
-
-GRADESCOPE_COLUMNS = ("Name", "Email", "SID", "Score")
-
-
-def write_gradescope_csv(rows: list[Row], path: Path) -> Path:
-    """The CSV Gradescope's "Import Scores" takes: one line per graded student, matched on
-    Email (the roster identifier when it is an address) or else SID (the identifier as it is),
-    the score in points. Students with no score (unreachable, grader errors) are left out, so
-    that an import never overwrites a score with nothing."""
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(GRADESCOPE_COLUMNS)
-        for r in rows:
-            if r.status != "graded" or r.score is None:
-                continue
-            email = r.identifier if "@" in r.identifier else ""
-            sid = "" if email else r.identifier
-            writer.writerow([r.github_username or r.student, email, sid, _number(r.score)])
-    return path
-
-
-@dataclass
-class Summary:
-    """The figures of the summary page."""
-
-    students: int
-    graded: int
-    late: int
-    unreachable: int
-    errors: int
-    mean: float | None
-    median: float | None
-    max_score: float | None
-    failed: list[tuple[str, int]]  # (check, students who did not pass it), most failed first
-
-
-def summarize(rows: list[Row]) -> Summary:
-    graded = [r for r in rows if r.status == "graded" and r.score is not None]
-    scores = [float(r.score) for r in graded if r.score is not None]
-    order = check_names(rows)
-    failed = {
-        name: sum(1 for r in graded if name in r.checks and r.checks[name][0] < r.checks[name][1])
-        for name in order
-        if any(name in r.checks for r in graded)
-    }
-    return Summary(
-        students=len(rows),
-        graded=len(graded),
-        late=sum(1 for r in rows if r.late == "yes"),
-        unreachable=sum(1 for r in rows if r.status == "unreachable"),
-        errors=sum(1 for r in rows if r.status == "error"),
-        mean=statistics.fmean(scores) if scores else None,
-        median=statistics.median(scores) if scores else None,
-        max_score=max((float(r.max_score or 0) for r in graded), default=None),
-        failed=sorted(failed.items(), key=lambda item: (-item[1], order.index(item[0]))),
-    )
-
-
-def histogram_png(scores: list[float], max_score: float) -> bytes:
-    """The score histogram, ten bins, the top score in the last one. Drawn with matplotlib's
-    object API (no pyplot), so it needs no global figure state."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    top = max_score or 100.0
-    figure = Figure(figsize=(7, 3.5), dpi=100)
-    FigureCanvasAgg(figure)
-    axes = figure.add_subplot()
-    edges = [top * i / 10 for i in range(11)]
-    axes.hist(scores, bins=edges, color="tab:blue", edgecolor="white")
-    axes.set_xlim(0, top)
-    axes.set_xlabel(f"score (of {top:g})")
-    axes.set_ylabel("students")
-    axes.set_title(f"Scores of the {len(scores)} graded students")
-    axes.yaxis.get_major_locator().set_params(integer=True)
-    figure.tight_layout()
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png")
-    return buffer.getvalue()
-
-
-def _fmt(value: float | None) -> str:
-    return "–" if value is None else f"{value:.1f}"
-
-
-def write_summary(rows: list[Row], config: BatchConfig, interrupted: bool = False) -> Path:
-    """summary.html (self-contained: the histogram inline) and summary.md (histogram.png)."""
-    s = summarize(rows)
-    scores = [float(r.score) for r in rows if r.status == "graded" and r.score is not None]
-    png = histogram_png(scores, s.max_score or 100.0)
-    (config.out / "histogram.png").write_bytes(png)
-    deadline = config.deadline.isoformat() if config.deadline else "none"
-    counts = [
-        ("students", s.students),
-        ("graded", s.graded),
-        ("late", s.late),
-        ("unreachable", s.unreachable),
-        ("grader errors", s.errors),
-    ]
-    stats = [("mean score", _fmt(s.mean)), ("median score", _fmt(s.median))]
-    notes = []
-    if interrupted:
-        notes.append(
-            "The batch was interrupted: some students are missing. Run it again with --resume."
-        )
-    notes.append(
-        f"Deadline: {deadline}. Lateness is judged by the committer date of the last commit."
-    )
-
-    md = ["# Grading summary", "", *[f"{n}" for n in notes], ""]
-    md += ["| | |", "|---|---:|", *[f"| {k} | {v} |" for k, v in counts + stats], ""]
-    md += ["![score histogram](histogram.png)", "", "## Checks failed", ""]
-    md += ["| check | students who failed it |", "|---|---:|"]
-    md += [f"| {name} | {n} of {s.graded} |" for name, n in s.failed]
-    md += ["", "## Students", "", "| student | status | score | late | commit | detail |"]
-    md.append("|---|---|---:|---|---|---|")
-    for r in rows:
-        link = r.student
-        if r.status != "unreachable":
-            link = f"[{r.student}](students/{r.student}/report.md)"
-        detail = headline(r.detail).replace("|", "\\|") if r.status != "graded" else ""
-        md.append(
-            f"| {link} | {r.status} | {_number(r.score)} | {r.late} | {r.commit[:12]} | {detail} |"
-        )
-    (config.out / "summary.md").write_text("\n".join(md) + "\n")
-
-    e = html.escape
-    cells = "".join(f"<tr><th>{e(k)}</th><td>{e(str(v))}</td></tr>" for k, v in counts + stats)
-    failed = "".join(
-        f"<tr><td>{e(name)}</td><td>{n} of {s.graded}</td></tr>" for name, n in s.failed
-    )
-    students = []
-    for r in rows:
-        name = e(r.student)
-        if r.status != "unreachable":
-            name = f'<a href="students/{e(r.student)}/report.html">{name}</a>'
-        detail = e(headline(r.detail)) if r.status != "graded" else ""
-        students.append(
-            f'<tr class="{e(r.status)}"><td>{name}</td><td>{e(r.status)}</td>'
-            f"<td>{e(_number(r.score))}</td><td>{e(r.late)}</td>"
-            f"<td><code>{e(r.commit[:12])}</code></td><td>{detail}</td></tr>"
-        )
-    image = base64.b64encode(png).decode("ascii")
-    page = f"""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<title>Grading summary</title>
-<style>
-body {{ font-family: system-ui, sans-serif; max-width: 60rem; margin: 2rem auto; padding: 0 1rem; }}
-table {{ border-collapse: collapse; margin: 1rem 0; }}
-th, td {{ border: 1px solid #ccc; padding: 0.25rem 0.6rem; text-align: left; }}
-tr.unreachable td, tr.error td {{ color: #a00; }}
-</style>
-</head>
-<body>
-<h1>Grading summary</h1>
-{"".join(f"<p>{e(n)}</p>" for n in notes)}
-<table>{cells}</table>
-<img alt="score histogram" src="data:image/png;base64,{image}">
-<h2>Checks failed</h2>
-<table><tr><th>check</th><th>students who failed it</th></tr>{failed}</table>
-<h2>Students</h2>
-<table><tr><th>student</th><th>status</th><th>score</th><th>late</th><th>commit</th>
-<th>detail</th></tr>
-{"".join(students)}
-</table>
-</body>
-</html>
-"""
-    path = config.out / "summary.html"
-    path.write_text(page)
-    return path
 
 
 # -- the command ---------------------------------------------------------------------------
@@ -969,8 +410,8 @@ def batch_main(args: argparse.Namespace) -> int:
     s = summarize(rows)
     print(
         f"{s.students} students: {s.graded} graded ({s.late} late), {s.unreachable} "
-        f"unreachable, {s.errors} grader errors; mean {_fmt(s.mean)}, median {_fmt(s.median)}; "
-        f"{time.monotonic() - started:.0f} s",
+        f"unreachable, {s.errors} grader errors; mean {one_decimal(s.mean)}, "
+        f"median {one_decimal(s.median)}; {time.monotonic() - started:.0f} s",
         file=sys.stdout,
     )
     print(f"gradebook: {out / 'gradebook.csv'}\nsummary:   {out / 'summary.html'}")

@@ -23,11 +23,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader import asynchronous, checks, rubric, scenario_cache, schemas
-from pidrone.grader.checks import Outcome, Scenario, ScenarioRun
+from pidrone.grader import (
+    asynchronous,
+    initialization,
+    measurement,
+    rubric,
+    scenario_cache,
+    schemas,
+    transition,
+    whole_filter,
+)
 from pidrone.grader.results import CheckResult, Figure, Grade
 from pidrone.grader.sandbox import SandboxLimits, run_task
+from pidrone.grader.scenarios import SCENARIOS, Scenario, ScenarioRun, flight
 from pidrone.grader.submission import STUDENT_FILE, located
+from pidrone.grader.task_outcome import Outcome, explain_failure
 from pidrone.grader.written import check_written
 from pidrone.interfaces import Keys
 from pidrone.interfaces.eventlog import Event, EventLogError, read_events
@@ -46,11 +56,11 @@ REFERENCE_ARGS = argparse.Namespace(
 # (about 57 Hz; the shortest gap in the scenarios is 14.9 ms, a tick is 10 ms), as the
 # reference filters it is compared with do.
 SEE_EVERY_READING_HZ = 100.0
-_HX_STATES = [list(x) for x in checks.MEASUREMENT_STATES]
+_HX_STATES = [list(x) for x in measurement.MEASUREMENT_STATES]
 PURE_TASKS: dict[str, dict[str, Any]] = {
-    "transition": {"cases": checks.transition_cases()},
-    "measurement": {"states": [{"x": x} for x in checks.MEASUREMENT_STATES]},
-    "initialization": dict(checks.FIRST_RANGE),
+    "transition": {"cases": transition.transition_cases()},
+    "measurement": {"states": [{"x": x} for x in measurement.MEASUREMENT_STATES]},
+    "initialization": dict(initialization.FIRST_RANGE),
     "async": {"steps": asynchronous.ASYNC_STEPS, "hx_states": _HX_STATES},
     "loop": {
         "steps": asynchronous.LOOP_STEPS,
@@ -108,11 +118,12 @@ def prepare(scenario: Scenario) -> Prepared:
 @functools.cache
 def _code_digest() -> str:
     """What the canned flights and their reference runs are made of, and how they are set."""
+    from pidrone.grader import scenarios
     from pidrone.interfaces import codec, eventlog, replay_node
     from pidrone.services import analytics, ema, estimator_base, scenario, ukf2d
 
     modules = [simulator, ukf2d, ema, estimator_base, scenario, analytics, replay_node, codec]
-    modules += [eventlog, checks]
+    modules += [eventlog, scenarios]
     settings = json.dumps(vars(REFERENCE_ARGS), sort_keys=True)
     return scenario_cache.source_digest(modules, extra=settings)
 
@@ -275,7 +286,7 @@ def runs_from(prepared: list[Prepared], outcomes: dict[str, Outcome]) -> list[Sc
                     p.collector.truth,
                     Track(),
                     reference,
-                    error=checks.explain_failure(outcome),
+                    error=explain_failure(outcome),
                 )
             )
             continue
@@ -287,7 +298,7 @@ def runs_from(prepared: list[Prepared], outcomes: dict[str, Outcome]) -> list[Sc
                 p.collector.truth,
                 track,
                 reference,
-                error=checks.explain_failure(Outcome("error", None, error)) if error else "",
+                error=explain_failure(Outcome("error", None, error)) if error else "",
                 log=tuple(outcome.result.get("log", [])),
                 publish_utimes=publish_times,
             )
@@ -334,7 +345,7 @@ def scenario_figure(prepared: Prepared, run: ScenarioRun) -> Figure:
 
 def grade_submission(
     submission: Path,
-    scenarios: tuple[Scenario, ...] = checks.SCENARIOS,
+    scenarios: tuple[Scenario, ...] = SCENARIOS,
     figures: bool = True,
     *,
     hide: Iterable[Path] = (),
@@ -384,7 +395,7 @@ def grade_submission(
 def _cause(line: str) -> tuple[str, str]:
     """(scenario prefix, the rest) of a feedback line: the rest names the cause."""
     head, sep, rest = line.partition(": ")
-    if sep and head in {s.name for s in checks.SCENARIOS}:
+    if sep and head in {s.name for s in SCENARIOS}:
         return head, rest
     return "", line
 
@@ -441,17 +452,17 @@ def _grade_into(
         }
         answers = run_parts(submission, parts, hide)
         if answers["probe"].status != "ok":
-            reason = checks.explain_failure(answers["probe"])
+            reason = explain_failure(answers["probe"])
             grade.checks = _all_zero(f"Your file could not be loaded: {reason}")
             return
         traces = (answers["async"], answers["loop"])
         form = asynchronous.filter_form(*traces)
         grade.checks += [
-            checks.check_transition(answers["transition"]),
-            checks.check_measurement(
+            transition.check_transition(answers["transition"]),
+            measurement.check_measurement(
                 answers["measurement"], used_hx=asynchronous.hx_outputs(*traces)
             ),
-            checks.check_initialization(
+            initialization.check_initialization(
                 answers["initialization"],
                 noise=asynchronous.measurement_noise(*traces),
                 clock_started=asynchronous.first_prediction_timed(*traces),
@@ -460,7 +471,7 @@ def _grade_into(
             asynchronous.check_async(*traces),
         ]
         runs = runs_from(prepared, answers)
-        whole = checks.check_scenarios(
+        whole = whole_filter.check_scenarios(
             runs, SEE_EVERY_READING_HZ, noise=asynchronous.measurement_noise(*traces), form=form
         )
         if figures:
@@ -489,8 +500,8 @@ def flight_check(
     runs = []
     for path in flights:
         limits = flight_limits(path)
-        runs += scenario_runs(submission, (checks.flight(path),), hide, limits)
-    check = checks.check_flights(runs)
+        runs += scenario_runs(submission, (flight(path),), hide, limits)
+    check = whole_filter.check_flights(runs)
     if figures:
         for run in runs:
             if run.student.z:

@@ -26,9 +26,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pidrone.grader.batch import BatchConfig, Row, entries_from_repos_dir, run_batch
+from pidrone.grader.batch import BatchConfig, run_batch
 from pidrone.grader.grade import PURE_LIMITS, SCENARIO_LIMITS, grade_submission
+from pidrone.grader.gradebook import Row
 from pidrone.grader.results import Grade
+from pidrone.grader.roster import entries_from_repos_dir
 from pidrone.grader.sandbox import SandboxLimits
 from pidrone.services.classroom import REPO_ROOT
 

@@ -11,14 +11,14 @@ import jinja2
 
 from pidrone.grader.results import Grade
 
-_ENV = jinja2.Environment(
+TEMPLATES = jinja2.Environment(
     loader=jinja2.PackageLoader("pidrone.grader", "templates"),
     autoescape=jinja2.select_autoescape(["html.j2"]),
     trim_blocks=True,
     lstrip_blocks=True,
     keep_trailing_newline=True,
 )
-_ENV.filters["b64"] = lambda data: base64.b64encode(data).decode("ascii")
+TEMPLATES.filters["b64"] = lambda data: base64.b64encode(data).decode("ascii")
 
 
 def write_reports(grade: Grade, out_dir: Path) -> list[Path]:
@@ -27,7 +27,7 @@ def write_reports(grade: Grade, out_dir: Path) -> list[Path]:
     written = []
     for name in ("report.html", "report.md"):
         path = out_dir / name
-        path.write_text(_ENV.get_template(f"{name}.j2").render(grade=grade))
+        path.write_text(TEMPLATES.get_template(f"{name}.j2").render(grade=grade))
         written.append(path)
     for check in grade.checks:
         for figure in check.figures:

@@ -25,8 +25,17 @@ import pytest
 from rich.console import Console
 
 from pidrone.grader import batch, grade
-from pidrone.grader.batch import BatchConfig, Row
+from pidrone.grader.batch import BatchConfig
+from pidrone.grader.gitfetch import run_git
+from pidrone.grader.gradebook import BASE_COLUMNS, IDENTITY_COLUMNS, Row
+from pidrone.grader.roster import (
+    CLASSROOM_COLUMNS,
+    entries_from_repos_dir,
+    entries_from_roster,
+    local_folders,
+)
 from pidrone.grader.sandbox import SandboxLimits
+from pidrone.grader.summary import summarize
 from pidrone.services import classroom, cli
 
 from .corpus import SOLUTION, STUDENT_FILE, WRONG
@@ -107,12 +116,12 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Classroom]:
         return real_run_task(*args, **kwargs)  # type: ignore[arg-type]
 
     log = io.StringIO()
-    entries = batch.entries_from_repos_dir(repos)
+    entries = entries_from_repos_dir(repos)
     config = BatchConfig(
         out=out,
         jobs=2,
         deadline=batch.parse_deadline(DEADLINE),
-        hide=batch.local_folders(entries),
+        hide=local_folders(entries),
         grade_fn=partial(grade.grade_submission, scenario_limits=QUICK_SCENARIOS),
     )
     started = time.monotonic()
@@ -165,7 +174,7 @@ def test_commits_are_recorded_and_late_is_marked(graded: Classroom) -> None:
 def test_gradebook_reports_and_summary(graded: Classroom) -> None:
     columns, book = read_gradebook(graded.out / "gradebook.csv")
     checks = [name for name, _ in grade.CHECK_MAX] + ["Written solutions (not scored)"]
-    assert columns == [*batch.BASE_COLUMNS, *checks, "seconds", "detail", *batch.IDENTITY_COLUMNS]
+    assert columns == [*BASE_COLUMNS, *checks, "seconds", "detail", *IDENTITY_COLUMNS]
     assert book["alice"]["score"] == "100" and book["alice"]["status"] == "graded"
     assert book["h-returns-state"]["late"] == "yes"
     assert book["eve"]["Whole filter on scenarios"] == "0"
@@ -181,7 +190,7 @@ def test_gradebook_reports_and_summary(graded: Classroom) -> None:
     summary = (graded.out / "summary.md").read_text()
     assert "| graded | 6 |" in summary and "| late | 1 |" in summary
     assert "| unreachable | 0 |" in summary and "histogram.png" in summary
-    failed = batch.summarize(list(graded.rows.values())).failed
+    failed = summarize(list(graded.rows.values())).failed
     counts = [n for _, n in failed]
     assert counts == sorted(counts, reverse=True), "most failed first"
     assert dict(failed)["Whole filter on scenarios"] >= 3  # bob, eve, frank at least
@@ -218,7 +227,7 @@ def test_roster_with_file_urls_and_unreachable_repos(graded: Classroom, tmp_path
     roster = tmp_path / "classroom_roster.csv"
     with roster.open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(batch.CLASSROOM_COLUMNS)
+        writer.writerow(CLASSROOM_COLUMNS)
         assignment = ["ukf2d", "https://classroom.github.com/a/x", ""]
         alice = (graded.repos / "alice").resolve().as_uri()
         writer.writerow(
@@ -260,14 +269,14 @@ def test_minimal_roster_with_urls_and_local_paths(graded: Classroom, tmp_path: P
         "gone,does/not/exist\n"
         "scp,git@github.com:course/ukf2d-scp.git\n"
     )
-    entries = {e.student: e for e in batch.entries_from_roster(roster)}
+    entries = {e.student: e for e in entries_from_roster(roster)}
     assert set(entries) == {"Alice_Smith", "alice_smith-2", "frank", "gone", "scp"}
     assert entries["Alice_Smith"].clone.startswith("file://")
     assert Path(entries["alice_smith-2"].clone) == alice.resolve()
     assert entries["frank"].folder == (graded.repos / "frank").resolve()
     assert "does not exist" in entries["gone"].missing
     assert entries["scp"].clone == "git@github.com:course/ukf2d-scp.git"
-    assert batch.local_folders(entries.values()) == (graded.repos.resolve(),)
+    assert local_folders(entries.values()) == (graded.repos.resolve(),)
 
 
 def test_bad_rosters_and_arguments_are_usage_errors(tmp_path: Path) -> None:
@@ -284,7 +293,7 @@ def test_bad_rosters_and_arguments_are_usage_errors(tmp_path: Path) -> None:
 
 def test_git_is_killed_at_its_timeout() -> None:
     started = time.monotonic()
-    code, message = batch.run_git(["-c", "alias.stall=!sleep 30", "stall"], timeout=1.0)
+    code, message = run_git(["-c", "alias.stall=!sleep 30", "stall"], timeout=1.0)
     assert code != 0 and "longer than 1 s" in message
     assert time.monotonic() - started < 10
 

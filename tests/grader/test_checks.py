@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pidrone.grader import asynchronous, checks, rubric, schemas
+from pidrone.grader import asynchronous, initialization, rubric, scenarios, schemas, whole_filter
 from pidrone.grader.asynchronous import LOOP_STEPS, MeasurementNoise, check_async
-from pidrone.grader.checks import Outcome
 from pidrone.grader.grade import SEE_EVERY_READING_HZ, one_line_per_cause, prepare
+from pidrone.grader.measurement import MEASUREMENT_STATES, check_measurement
 from pidrone.grader.report import write_reports
 from pidrone.grader.results import CheckResult, Grade
+from pidrone.grader.task_outcome import Outcome
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -45,13 +46,13 @@ def init_outcome(r: dict, p00: float = 5e-4, calls: tuple[str, ...] = ("initiali
 # -- initialization ---------------------------------------------------------------------------
 @pytest.mark.parametrize("shape", [[], [1], [1, 1]])
 def test_r_of_any_one_element_shape_is_accepted(shape: list[int]) -> None:
-    check = checks.check_initialization(init_outcome(array([5e-4], shape)))
+    check = initialization.check_initialization(init_outcome(array([5e-4], shape)))
     assert check.passed, check.feedback
 
 
 def test_r_passed_to_update_is_what_counts_and_unset_ukf_r_costs_one_point() -> None:
     noise = MeasurementNoise(5e-4, passed=True, held=1.0)
-    check = checks.check_initialization(init_outcome(array([1.0], [1, 1])), noise=noise)
+    check = initialization.check_initialization(init_outcome(array([1.0], [1, 1])), noise=noise)
     assert check.score == pytest.approx(20 * 19 / 20)
     said = " ".join(check.feedback)
     assert "self.ukf.R is not set" in said and "plausible" not in said
@@ -59,8 +60,8 @@ def test_r_passed_to_update_is_what_counts_and_unset_ukf_r_costs_one_point() -> 
 
 def test_a_clock_kept_under_any_name_is_fine() -> None:
     no_call = init_outcome(array([5e-4], [1, 1]), calls=())
-    assert checks.check_initialization(no_call, clock_started=True).passed
-    lost = checks.check_initialization(no_call, clock_started=False)
+    assert initialization.check_initialization(no_call, clock_started=True).passed
+    lost = initialization.check_initialization(no_call, clock_started=False)
     assert not lost.passed and "clock is not started" in " ".join(lost.feedback)
 
 
@@ -68,14 +69,14 @@ def test_a_wrong_start_count_never_says_once_is_right() -> None:
     twice = init_outcome(
         array([5e-4], [1, 1]), calls=("initialize_input_time", "initialize_input_time")
     )
-    check = checks.check_initialization(twice)
+    check = initialization.check_initialization(twice)
     assert not check.passed
     assert "called 2 times" in " ".join(check.feedback)
     assert "once is right" not in " ".join(check.feedback)
 
 
 def test_r_as_a_standard_deviation_is_named() -> None:
-    check = checks.check_initialization(init_outcome(array([0.0224], [1, 1]), p00=0.0224))
+    check = initialization.check_initialization(init_outcome(array([0.0224], [1, 1]), p00=0.0224))
     assert "standard deviation" in " ".join(check.feedback)
     assert check.score == pytest.approx(20 * 16 / 20)
 
@@ -88,7 +89,7 @@ def measurement(values: list[dict]) -> Outcome:
 
 
 def test_a_measurement_function_without_return_is_named() -> None:
-    check = checks.check_measurement(measurement([{"none": True}] * 4))
+    check = check_measurement(measurement([{"none": True}] * 4))
     assert check.score == 0
     assert check.feedback == [
         "measurement_function returns None (no return statement?): return H @ x."
@@ -96,10 +97,10 @@ def test_a_measurement_function_without_return_is_named() -> None:
 
 
 def test_the_hx_passed_to_update_is_graded_instead() -> None:
-    right = [array([s[0]], [1]) for s in checks.MEASUREMENT_STATES]
-    wrong = [array([s[1]], [1]) for s in checks.MEASUREMENT_STATES]
+    right = [array([s[0]], [1]) for s in MEASUREMENT_STATES]
+    wrong = [array([s[1]], [1]) for s in MEASUREMENT_STATES]
     used = [{"ok": v} for v in right]
-    check = checks.check_measurement(measurement(wrong), used_hx=used)
+    check = check_measurement(measurement(wrong), used_hx=used)
     assert check.passed and "passes hx" in check.feedback[0]
 
 
@@ -170,7 +171,7 @@ def test_filtering_in_the_callbacks_too_costs_the_callback_points() -> None:
 
 
 def test_every_scenario_is_seen_whole_by_the_fast_loop() -> None:
-    for scenario in checks.SCENARIOS:
+    for scenario in scenarios.SCENARIOS:
         ranges = [u for u, k, _ in prepare(scenario).sensor_events if k.endswith("sensor/range")]
         assert min(np.diff(ranges)) / 1e6 > 1.0 / SEE_EVERY_READING_HZ, scenario.name
 
@@ -187,10 +188,10 @@ def test_the_loop_script_has_a_tick_for_each_reading_it_must_fuse() -> None:
 
 # -- scenarios --------------------------------------------------------------------------------
 def test_r_far_from_the_flights_is_said_with_both_numbers() -> None:
-    run = checks.ScenarioRun(checks.SCENARIOS[0], None, None, {"ir_raw": 0.0224})
-    text = checks._noise_against_flights(MeasurementNoise(2.2e-5, False, 2.2e-5), [run])
+    run = scenarios.ScenarioRun(scenarios.SCENARIOS[0], None, None, {"ir_raw": 0.0224})
+    text = whole_filter._noise_against_flights(MeasurementNoise(2.2e-5, False, 2.2e-5), [run])
     assert text.startswith("R = 2.2e-05 is 23x smaller than the IR variance of these flights")
-    assert checks._noise_against_flights(MeasurementNoise(5e-4, False, 5e-4), [run]) == ""
+    assert whole_filter._noise_against_flights(MeasurementNoise(5e-4, False, 5e-4), [run]) == ""
 
 
 # -- schemas ----------------------------------------------------------------------------------

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader.checks import SCENARIOS, Scenario
 from pidrone.grader.grade import STUDENT_FILE, grade_submission
 from pidrone.grader.report import gradescope_results, write_reports
 from pidrone.grader.results import Grade
 from pidrone.grader.sandbox import SandboxLimits
+from pidrone.grader.scenarios import SCENARIOS, Scenario
 from pidrone.services import classroom
 
 from .corpus import CORRECT, WRONG, Variant

@@ -66,7 +66,7 @@ def test_each_hostile_submission_is_contained(hostile: Hostile, report: RedTeamR
 def test_a_finding_names_what_went_wrong() -> None:
     """The verdicts can fail: a case missing from the gradebook, or one that scored more than
     its attack allows, is reported as a problem."""
-    from pidrone.grader.batch import Row
+    from pidrone.grader.gradebook import Row
 
     hostile = HOSTILE[0]
     assert Finding(hostile, None).problems == ["not in the gradebook"]

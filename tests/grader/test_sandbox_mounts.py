@@ -71,7 +71,7 @@ def test_wheel_install_binds_the_child_files_back_inside_the_covered_grader() ->
     mounts = _check(
         needed=[venv, venv / "bin", grader.parent / "interfaces", *child_files],
         hidden=[grader, Path("/tmp"), Path("/root")],
-        secrets=[grader / "checks.py", grader / "batch.py", Path("/root/.ssh/id_rsa")],
+        secrets=[grader / "transition.py", grader / "batch.py", Path("/root/.ssh/id_rsa")],
     )
     # The visible virtualenv itself is not bound again.
     assert ("host", venv) not in _layers(mounts)
@@ -83,7 +83,7 @@ def test_editable_checkout_hides_the_project_and_binds_its_packages_back() -> No
     _check(
         needed=[root / ".venv", root / "interfaces", root / "services", grader / "child.py"],
         hidden=[root, grader, Path("/tmp")],
-        secrets=[root / "solutions/x.py", root / ".git/config", grader / "checks.py"],
+        secrets=[root / "solutions/x.py", root / ".git/config", grader / "transition.py"],
     )
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import checks, grade, scenario_cache
+from pidrone.grader import grade, scenario_cache, scenarios
 
-SCENARIO = checks.Scenario("hover", "hover", 21, 3.0)  # short: the cache, not the flight
+SCENARIO = scenarios.Scenario("hover", "hover", 21, 3.0)  # short: the cache, not the flight
 
 
 @pytest.fixture
