@@ -42,6 +42,7 @@ provided its file is listed in ``CHILD_FILES``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -426,12 +427,21 @@ def main(argv: list[str] | None = None) -> NoReturn:
 
     The result pipe carries JSON lines: what confinement was applied, written before any
     student code runs (so the grader knows a missing line means our failure, not theirs),
-    ``LOADED`` once the file is imported, then the envelope.
+    ``LOADED`` once the file is imported, then the envelope. With ``"serve"`` in the config
+    the process is a zygote instead (:func:`_serve_zygote`).
     """
-    global _scratch, _result_fd
     config = json.loads((sys.argv if argv is None else argv)[-1])
     if os.getpid() == 1:
         _serve_as_init()
+    if config.get("serve"):
+        _serve_zygote(int(config["control_fd"]))
+    _work(config)
+
+
+def _work(config: dict[str, Any]) -> NoReturn:
+    """Read the parameters, import the framework, confine, load the submission, run the task
+    and answer: the whole life of one run (in a process of its own or forked by a zygote)."""
+    global _scratch, _result_fd
     pid = _getpid()
     result_fd = _result_fd = int(config["result_fd"])
     ballast: bytearray | None = bytearray(4 << 20)  # freed to report a MemoryError
@@ -447,6 +457,8 @@ def main(argv: list[str] | None = None) -> NoReturn:
         from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
 
         confinement = _confine(config)
+        if config.get("forked"):
+            confinement["launch"] = "forked from a warm zygote"
     except Exception as exc:
         failure = {"status": "sandbox_failure", "detail": f"{type(exc).__name__}: {exc}"}
         _write_all(result_fd, _dumps(failure).encode() + b"\n")
@@ -465,6 +477,73 @@ def main(argv: list[str] | None = None) -> NoReturn:
         envelope.update(status="error", detail=describe(exc)[:DETAIL_CHARS])
     del ballast
     _send(result_fd, pid, envelope)
+
+
+# -- the zygote ---------------------------------------------------------------------------
+def _serve_zygote(control_fd: int) -> NoReturn:
+    """Import the framework once, then fork one worker per request, one at a time.
+
+    A request is a datagram on the control socket: the run's config (JSON) with four file
+    descriptors, the run's stdin, stdout, stderr and result pipe. The worker takes them, leaves
+    the control socket behind and lives exactly as a run in a process of its own would
+    (:func:`_work`); the zygote waits for it and answers ``{"exit": code, "cpu": seconds}``
+    (a signal as 128 + its number, as init reports one). The zygote never runs student code
+    and cannot be reached from a worker: undumpable (no ptrace), and each worker is confined
+    in a Landlock domain of its own that scopes signals (see :mod:`pidrone.grader.zygote`).
+    """
+    import socket
+
+    control = socket.socket(fileno=control_fd)
+    try:
+        _preload()
+        confine.make_undumpable()
+        control.sendall(b'{"ready": true}')
+    except Exception as exc:
+        with contextlib.suppress(OSError):
+            control.sendall(_dumps({"failed": f"{type(exc).__name__}: {exc}"}).encode())
+        _exit(3)
+    while True:
+        try:
+            message, fds, _, _ = socket.recv_fds(control, 1 << 16, 4)
+        except OSError:
+            _exit(0)
+        if not message or len(fds) != 4:
+            _exit(0)  # the grader is gone (or said nothing sensible): so are we
+        worker = os.fork()
+        if worker == 0:
+            control.close()
+            _become_worker(json.loads(message), fds)
+        for fd in fds:
+            os.close(fd)
+        while True:
+            try:
+                _, status, usage = os.wait4(worker, 0)
+                break
+            except InterruptedError:
+                continue
+        code = os.waitstatus_to_exitcode(status)
+        report = {"exit": code if code >= 0 else 128 - code, "cpu": usage.ru_utime + usage.ru_stime}
+        try:
+            control.sendall(_dumps(report).encode())
+        except OSError:
+            _exit(0)
+
+
+def _become_worker(config: dict[str, Any], fds: list[int]) -> NoReturn:
+    """In a freshly forked worker: take the run's pipes as stdin, stdout, stderr and the
+    result pipe, move into its scratch folder and run it."""
+    import tempfile
+
+    stdin_fd, stdout_fd, stderr_fd, result_fd = fds
+    os.setsid()
+    for source, target in ((stdin_fd, 0), (stdout_fd, 1), (stderr_fd, 2)):
+        os.dup2(source, target)
+        os.close(source)
+    scratch = str(config["scratch"])
+    os.chdir(scratch)
+    os.environ["HOME"] = os.environ["TMPDIR"] = scratch
+    tempfile.tempdir = None
+    _work({**config, "result_fd": result_fd, "forked": True})
 
 
 if __name__ == "__main__":

@@ -194,9 +194,12 @@ def needed_paths() -> list[Path]:
     return sorted(p for p in resolved if p.exists())
 
 
-def hidden_paths(submission_dir: Path, extra: Iterable[Path]) -> list[Path]:
-    """Directories covered with an empty tmpfs in bwrap mode."""
-    hidden = {grader_dir(), submission_dir.resolve(), Path("/tmp"), Path("/run"), Path("/var/tmp")}
+def hidden_paths(submission_dir: Path | None, extra: Iterable[Path]) -> list[Path]:
+    """Directories covered with an empty tmpfs in bwrap mode (the submission's own folder
+    too, when the sandbox is made for one submission)."""
+    hidden = {grader_dir(), Path("/tmp"), Path("/run"), Path("/var/tmp")}
+    if submission_dir is not None:
+        hidden.add(submission_dir.resolve())
     root = _project_root()
     if root is not None:
         hidden.add(root)

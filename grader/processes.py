@@ -150,3 +150,33 @@ class Processes:
 def _signal(pid: int, sig: int) -> None:
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.kill(pid, sig)
+
+
+class Tenant(Processes):
+    """The processes of one run inside a sandbox that outlives it (a zygote's): the members of
+    its pid namespace other than the sandbox's own (``spare``: init and the zygote), which are
+    neither counted, charged nor killed."""
+
+    def __init__(self, ns: str, spare: set[int]) -> None:
+        super().__init__(leader=-1, namespaced=True, uid=None)
+        self.ns = ns
+        self.spare = spare
+
+    def members(self) -> list[int]:
+        return [p for p in _proc_pids() if p not in self.spare and _pid_ns(p) == self.ns]
+
+    def kill(self) -> None:
+        for pid in self.members():
+            _signal(pid, signal.SIGKILL)
+
+
+def namespace_of(leader: int) -> tuple[str, set[int]]:
+    """The pid namespace a launcher (bwrap) made, and its members (host pids) as they are now;
+    SandboxError when it has none yet."""
+    from pidrone.grader.isolation import SandboxError
+
+    found = Processes(leader, namespaced=True, uid=None)
+    members = found.members()
+    if found.ns is None:
+        raise SandboxError("the sandbox has no pid namespace of its own")
+    return found.ns, set(members)

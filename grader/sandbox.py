@@ -78,6 +78,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pidrone.grader import zygote
 from pidrone.grader.isolation import (
     SandboxError,
     bwrap_mounts,
@@ -91,7 +92,7 @@ from pidrone.grader.isolation import (
 )
 from pidrone.grader.processes import Processes
 from pidrone.grader.scratch import TooLarge, chown_tree, copy_submission, remove_tree
-from pidrone.grader.supervision import Run, supervise
+from pidrone.grader.supervision import PopenChild, Run, supervise
 
 STATUSES = ("ok", "timeout", "cpu", "memory", "crashed", "exited", "bad_result", "error")
 
@@ -272,6 +273,8 @@ def _describe_isolation(mode: str, confinement: dict[str, Any]) -> str:
         parts.append(f"landlock v{abi}" if abi else "no landlock")
     if "sockets" in confinement:
         parts.append(f"sockets {confinement['sockets']}")
+    if "launch" in confinement:
+        parts.append(str(confinement["launch"]))
     return "; ".join(parts)
 
 
@@ -283,6 +286,7 @@ def run_task(
     *,
     isolation: str | None = None,
     hide: Iterable[Path] = (),
+    fresh: bool = False,
 ) -> SandboxOutcome:
     """Run ``task`` (a name registered in :mod:`pidrone.grader.child`) on a submission.
 
@@ -300,6 +304,9 @@ def run_task(
         else auto).
     hide
         More folders to cover in bwrap mode, e.g. the folder of everybody's submissions.
+    fresh
+        Start a process of its own even where a warm zygote could fork the run
+        (:mod:`pidrone.grader.zygote`).
 
     Returns
     -------
@@ -307,90 +314,165 @@ def run_task(
         Whatever the submission did. Raises only for the grader's own mistakes (an unknown
         task, parameters that are not JSON) and SandboxError when confinement failed.
     """
-    from pidrone.grader.child import LOADED, TASKS
+    from pidrone.grader.child import TASKS
 
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
     payload = json.dumps(params).encode()
     mode = choose_isolation(isolation)
     submission_dir = Path(submission_dir)
-    scratch = Path(tempfile.mkdtemp(prefix="pidrone-sandbox-")).resolve()
+    needed = needed_paths()
+    hidden = hidden_paths(submission_dir, hide) if mode == "bwrap" else []
+    run: Run | None = None
+    if not fresh and zygote.enabled(mode):
+        # The zygote's mounts cannot depend on the submission: its own folder is kept out by
+        # each worker's Landlock domain instead of a cover.
+        shared = hidden_paths(None, hide)
+        with zygote.borrowed(shared, sandbox_uid(needed, shared) is not None) as warm:
+            if warm is not None:
+                scratch = warm.new_scratch()
+                try:
+                    run = _run_forked(warm, submission_dir, scratch, task, payload, limits, shared)
+                finally:
+                    remove_tree(scratch)
+                if isinstance(run, Run) and run.head is None and not warm.alive:
+                    run = None  # the zygote failed before the submission ran: start afresh
+    if run is None:
+        scratch = Path(tempfile.mkdtemp(prefix="pidrone-sandbox-")).resolve()
+        try:
+            run = _run_alone(mode, submission_dir, scratch, task, payload, limits, needed, hidden)
+        finally:
+            remove_tree(scratch)
+    if isinstance(run, SandboxOutcome):
+        return run
+    confinement = _confinement(run)
+    if confinement is None:
+        stderr = run.stderr.text().strip()[-1000:]
+        how = "did not start in time" if run.killed else "ended before confining itself"
+        raise SandboxError(f"the child {how} ({mode}): {stderr}")
+    status, result, detail = _judge(run, limits, mode)
+    return SandboxOutcome(
+        status=status,
+        result=result,
+        detail=detail,
+        stdout_tail=run.stdout.text(),
+        stderr_tail=run.stderr.text(),
+        elapsed_s=round(run.elapsed_s, 3),
+        submission_s=None if run.submission_s is None else round(run.submission_s, 3),
+        isolation=_describe_isolation(mode, confinement),
+        loaded=run.loaded,
+        parts=() if run.answer_too_large else _split_answer(run.answer)[0],
+    )
+
+
+def _scratch_copy(
+    submission_dir: Path, scratch: Path, limits: SandboxLimits, uid: int | None, mode: str
+) -> SandboxOutcome | None:
+    """Fill the run's scratch folder (owned by the run's uid); an outcome when it cannot be."""
     started = time.monotonic()
     try:
-        try:
-            copy_submission(submission_dir, scratch, limits.submission_bytes)
-        except (TooLarge, OSError) as exc:
-            detail = f"could not copy the submission: {exc}"
-            return SandboxOutcome("error", None, detail, "", "", time.monotonic() - started, mode)
-        needed = needed_paths()
-        hidden = hidden_paths(submission_dir, hide) if mode == "bwrap" else []
-        uid = sandbox_uid(needed, hidden)
-        if uid is not None:
-            chown_tree(scratch, uid)
-            scratch.chmod(0o711)  # bwrap, root without capabilities, must still chdir into it
-        in_user_ns = os.geteuid() != 0 and mode != "plain"
-        answer_r, answer_w = os.pipe2(os.O_CLOEXEC)
-        config = {
-            "task": task,
-            "scratch": str(scratch),
-            "result_fd": answer_w,
-            "cpu_s": limits.cpu_s,
-            "memory_mb": limits.memory_mb,
-            "file_mb": limits.file_mb,
-            "open_files": limits.open_files,
-            "max_procs": limits.max_procs,
-            "nproc": "rlimit" if uid is not None or in_user_ns else "seccomp",
-            "uid": uid,
-        }
-        python = [sys.executable, "-I", "-B", "-c", _CHILD_CODE, json.dumps(config)]
-        if mode == "bwrap":
-            prefix = list(bwrap_prefix() or ())
-            if os.geteuid() == 0:
-                prefix += ["--cap-drop", "ALL"]
-                if uid is not None:
-                    prefix += ["--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID"]
-            cmd = [*prefix, *bwrap_mounts(needed, hidden, scratch), "--chdir", str(scratch)]
-            cmd += ["--", *python]
-        elif mode == "unshare":
-            cmd = [*(unshare_prefix() or ()), "--", *python]
-        else:
-            cmd = python
-        started = time.monotonic()
-        try:
-            proc = subprocess.Popen(
-                cmd,
-                stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                pass_fds=(answer_w,),
-                cwd=scratch,
-                env=child_env(scratch),
-                start_new_session=True,
-            )
-        except OSError:
-            os.close(answer_r)
-            raise
-        finally:
-            os.close(answer_w)
-        processes = Processes(proc.pid, namespaced=mode != "plain", uid=uid)
-        run = supervise(proc, answer_r, payload, limits, processes, started, LOADED)
-        confinement = _confinement(run)
-        if confinement is None:
-            stderr = run.stderr.text().strip()[-1000:]
-            how = "did not start in time" if run.killed else "ended before confining itself"
-            raise SandboxError(f"the child {how} ({mode}): {stderr}")
-        status, result, detail = _judge(run, limits, mode)
-        return SandboxOutcome(
-            status=status,
-            result=result,
-            detail=detail,
-            stdout_tail=run.stdout.text(),
-            stderr_tail=run.stderr.text(),
-            elapsed_s=round(run.elapsed_s, 3),
-            submission_s=None if run.submission_s is None else round(run.submission_s, 3),
-            isolation=_describe_isolation(mode, confinement),
-            loaded=run.loaded,
-            parts=() if run.answer_too_large else _split_answer(run.answer)[0],
-        )
+        copy_submission(submission_dir, scratch, limits.submission_bytes)
+    except (TooLarge, OSError) as exc:
+        detail = f"could not copy the submission: {exc}"
+        return SandboxOutcome("error", None, detail, "", "", time.monotonic() - started, mode)
+    if uid is not None:
+        chown_tree(scratch, uid)
+        scratch.chmod(0o711)  # bwrap, root without capabilities, must still chdir into it
+    return None
+
+
+def _child_config(
+    task: str, scratch: Path, limits: SandboxLimits, uid: int | None, mode: str
+) -> dict[str, Any]:
+    """What the child is told: the task, its folder, its limits and how to count processes."""
+    in_user_ns = os.geteuid() != 0 and mode != "plain"
+    return {
+        "task": task,
+        "scratch": str(scratch),
+        "cpu_s": limits.cpu_s,
+        "memory_mb": limits.memory_mb,
+        "file_mb": limits.file_mb,
+        "open_files": limits.open_files,
+        "max_procs": limits.max_procs,
+        "nproc": "rlimit" if uid is not None or in_user_ns else "seccomp",
+        "uid": uid,
+    }
+
+
+def _run_forked(
+    warm: zygote.Zygote,
+    submission_dir: Path,
+    scratch: Path,
+    task: str,
+    payload: bytes,
+    limits: SandboxLimits,
+    hidden: list[Path],
+) -> Run | SandboxOutcome:
+    """One run as a worker forked by ``warm`` (whose sandbox covers ``hidden``)."""
+    from pidrone.grader.child import LOADED
+
+    uid = sandbox_uid(needed_paths(), hidden)
+    failed = _scratch_copy(submission_dir, scratch, limits, uid, "bwrap")
+    if failed is not None:
+        return failed
+    started = time.monotonic()
+    launched, answer_r = warm.launch(_child_config(task, scratch, limits, uid, "bwrap"))
+    tenant = warm.tenant()
+    try:
+        return supervise(launched, answer_r, payload, limits, tenant, started, LOADED)
     finally:
-        remove_tree(scratch)
+        if warm.alive:
+            warm.settle(tenant)
+
+
+def _run_alone(
+    mode: str,
+    submission_dir: Path,
+    scratch: Path,
+    task: str,
+    payload: bytes,
+    limits: SandboxLimits,
+    needed: list[Path],
+    hidden: list[Path],
+) -> Run | SandboxOutcome:
+    """One run in a process (and, but for ``plain``, a sandbox) of its own."""
+    from pidrone.grader.child import LOADED
+
+    uid = sandbox_uid(needed, hidden)
+    failed = _scratch_copy(submission_dir, scratch, limits, uid, mode)
+    if failed is not None:
+        return failed
+    answer_r, answer_w = os.pipe2(os.O_CLOEXEC)
+    config = {**_child_config(task, scratch, limits, uid, mode), "result_fd": answer_w}
+    python = [sys.executable, "-I", "-B", "-c", _CHILD_CODE, json.dumps(config)]
+    if mode == "bwrap":
+        prefix = list(bwrap_prefix() or ())
+        if os.geteuid() == 0:
+            prefix += ["--cap-drop", "ALL"]
+            if uid is not None:
+                prefix += ["--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID"]
+        cmd = [*prefix, *bwrap_mounts(needed, hidden, scratch), "--chdir", str(scratch)]
+        cmd += ["--", *python]
+    elif mode == "unshare":
+        cmd = [*(unshare_prefix() or ()), "--", *python]
+    else:
+        cmd = python
+    started = time.monotonic()
+    try:
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            pass_fds=(answer_w,),
+            cwd=scratch,
+            env=child_env(scratch),
+            start_new_session=True,
+        )
+    except OSError:
+        os.close(answer_r)
+        raise
+    finally:
+        os.close(answer_w)
+    processes = Processes(proc.pid, namespaced=mode != "plain", uid=uid)
+    return supervise(PopenChild(proc), answer_r, payload, limits, processes, started, LOADED)

@@ -1,6 +1,8 @@
 """Watching one sandboxed run: feed its stdin, drain its pipes, keep its clocks, reap it.
 
-One selector loop does all of it, so nothing is left running when it returns.
+One selector loop does all of it, so nothing is left running when it returns. A run is
+anything :class:`Launched`: a process of its own (:class:`PopenChild`) or a worker forked by
+a zygote (:class:`pidrone.grader.zygote.ZygoteRun`).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import selectors
 import subprocess
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from pidrone.grader.processes import Processes
 
@@ -20,6 +22,64 @@ if TYPE_CHECKING:
 
 _WATCHDOG_S = 0.05
 _EXIT_GRACE_S = 1.0
+
+
+class Launched(Protocol):
+    """A started run as the supervisor sees it: our ends of its three standard pipes, and
+    how to learn that it ended (``(exit code, CPU seconds)``; a signal as 128 + its number
+    where a launcher reports it so)."""
+
+    stdin: int
+    stdout: int
+    stderr: int
+    exit_fd: int | None  # readable when the run may have ended
+
+    def close_stdin(self) -> None: ...
+
+    def poll(self) -> tuple[int, float] | None: ...
+
+    def reap(self) -> tuple[int, float]: ...
+
+    def release(self) -> None: ...
+
+
+class PopenChild:
+    """A run that is a process of its own: we reap it, with ``wait4``'s accounting."""
+
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        assert proc.stdin and proc.stdout and proc.stderr
+        self.proc = proc
+        self.stdin = proc.stdin.fileno()
+        self.stdout = proc.stdout.fileno()
+        self.stderr = proc.stderr.fileno()
+        try:
+            self.exit_fd: int | None = os.pidfd_open(proc.pid)
+        except (AttributeError, OSError):
+            self.exit_fd = None
+
+    def close_stdin(self) -> None:
+        assert self.proc.stdin
+        self.proc.stdin.close()
+
+    def poll(self) -> tuple[int, float] | None:
+        pid, status, usage = os.wait4(self.proc.pid, os.WNOHANG)
+        return self._ended(status, usage) if pid else None
+
+    def reap(self) -> tuple[int, float]:
+        _, status, usage = os.wait4(self.proc.pid, 0)
+        return self._ended(status, usage)
+
+    def _ended(self, status: int, usage: object) -> tuple[int, float]:
+        self.proc.returncode = os.waitstatus_to_exitcode(status)
+        return self.proc.returncode, usage.ru_utime + usage.ru_stime  # type: ignore[attr-defined]
+
+    def release(self) -> None:
+        if self.exit_fd is not None:
+            os.close(self.exit_fd)
+            self.exit_fd = None
+        for stream in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
 
 
 class Tail:
@@ -62,7 +122,7 @@ class Run:
 
 
 def supervise(
-    proc: subprocess.Popen[bytes],
+    child: Launched,
     answer_fd: int,
     params: bytes,
     limits: SandboxLimits,
@@ -75,7 +135,6 @@ def supervise(
     One selector loop does all of it, so nothing is left running when it returns: no reader
     thread to join, no pipe the child could block on, whatever the child writes.
     """
-    assert proc.stdin and proc.stdout and proc.stderr
     stdout, stderr = Tail(limits.output_bytes), Tail(limits.output_bytes)
     head: bytes | None = None
     head_at: float | None = None
@@ -83,23 +142,18 @@ def supervise(
     answer = bytearray()
     too_large = False
     sel = selectors.DefaultSelector()
-    for stream in (proc.stdin, proc.stdout, proc.stderr):
-        os.set_blocking(stream.fileno(), False)
-    os.set_blocking(answer_fd, False)
-    sel.register(proc.stdout.fileno(), selectors.EVENT_READ, "stdout")
-    sel.register(proc.stderr.fileno(), selectors.EVENT_READ, "stderr")
+    for fd in (child.stdin, child.stdout, child.stderr, answer_fd):
+        os.set_blocking(fd, False)
+    sel.register(child.stdout, selectors.EVENT_READ, "stdout")
+    sel.register(child.stderr, selectors.EVENT_READ, "stderr")
     sel.register(answer_fd, selectors.EVENT_READ, "answer")
     if params:
-        sel.register(proc.stdin.fileno(), selectors.EVENT_WRITE, "stdin")
+        sel.register(child.stdin, selectors.EVENT_WRITE, "stdin")
     else:
-        proc.stdin.close()
+        child.close_stdin()
     pending = memoryview(params)
-    try:
-        pidfd: int | None = os.pidfd_open(proc.pid)
-    except (AttributeError, OSError):
-        pidfd = None
-    if pidfd is not None:
-        sel.register(pidfd, selectors.EVENT_READ, "exit")
+    if child.exit_fd is not None:
+        sel.register(child.exit_fd, selectors.EVENT_READ, "exit")
 
     deadline = started + limits.startup_s  # until the submission starts, then wall_s
     total_deadline = math.inf
@@ -121,22 +175,19 @@ def supervise(
     killed: str | None = None
     killed_at = 0.0
     exited_at: float | None = None
-    status, cpu = 0, 0.0
+    returncode, cpu = 0, 0.0
     next_watch = time.monotonic()
     readers = {"stdout", "stderr", "answer"}
     try:
         while True:
             now = time.monotonic()
             if exited_at is None:
-                pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-                if pid:
+                ended = child.poll()
+                if ended is not None:
                     exited_at = now
-                    cpu = usage.ru_utime + usage.ru_stime
-                    proc.returncode = os.waitstatus_to_exitcode(status)
-                    if pidfd is not None:
-                        sel.unregister(pidfd)
-                        os.close(pidfd)
-                        pidfd = None
+                    returncode, cpu = ended
+                    if child.exit_fd is not None:
+                        sel.unregister(child.exit_fd)
             if exited_at is not None:
                 if not readers & {key.data for key in sel.get_map().values()}:
                     break
@@ -172,7 +223,7 @@ def supervise(
                         pending = pending[:0]
                     if not pending:
                         sel.unregister(key.fd)
-                        proc.stdin.close()
+                        child.close_stdin()
                     continue
                 try:
                     chunk = os.read(key.fd, 1 << 16)
@@ -213,18 +264,13 @@ def supervise(
     finally:
         if exited_at is None:
             processes.kill()
-            _, status, usage = os.wait4(proc.pid, 0)
-            cpu = usage.ru_utime + usage.ru_stime
-            proc.returncode = os.waitstatus_to_exitcode(status)
+            returncode, cpu = child.reap()
             exited_at = time.monotonic()
-        if pidfd is not None:
-            os.close(pidfd)
         sel.close()
-        for stream in (proc.stdin, proc.stdout, proc.stderr):
-            stream.close()
+        child.release()
         os.close(answer_fd)
     return Run(
-        returncode=proc.returncode,
+        returncode=returncode,
         cpu_s=max(cpu, processes.cpu_seconds()),
         elapsed_s=exited_at - started,
         submission_s=None if head_at is None else exited_at - head_at,

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pidrone.grader import child, isolation, sandbox
+from pidrone.grader import child, isolation, sandbox, zygote
 from pidrone.grader.sandbox import SandboxError, SandboxLimits, SandboxOutcome, run_task
 
 ROOT = Path(sandbox.__file__).resolve().parents[1]
@@ -38,8 +38,11 @@ AVAILABLE = isolation.available_isolation()
 HAS_BWRAP = "bwrap" in AVAILABLE
 NEEDS_BWRAP = pytest.mark.skipif(not HAS_BWRAP, reason="bubblewrap (bwrap) is not installed")
 # The modes with a pid namespace; ``plain`` gets a smoke test of its own.
+# "bwrap-alone": bwrap with a process of its own for each run, where "bwrap" may fork runs
+# from a warm zygote (grader/zygote.py).
 MODES = [
     pytest.param("bwrap", marks=NEEDS_BWRAP),
+    pytest.param("bwrap-alone", marks=NEEDS_BWRAP),
     pytest.param(
         "unshare",
         marks=pytest.mark.skipif("unshare" not in AVAILABLE, reason="unshare is not usable"),
@@ -134,10 +137,12 @@ def _ours_or_orphaned(pid: int) -> bool:
 
 
 def sandbox_children() -> list[int]:
-    """Processes of this test process still running the sandbox's child code."""
+    """Processes of this test process still running the sandbox's child code (an idle
+    zygote's own three processes aside: a worker it forked is counted)."""
     found = []
+    spare = zygote.idle_pids()
     for name in os.listdir("/proc"):
-        if not name.isdigit():
+        if not name.isdigit() or int(name) in spare:
             continue
         try:
             with open(f"/proc/{name}/cmdline", "rb") as f:
@@ -156,6 +161,11 @@ def transition(x: list[float], dt: float, u: list[float]) -> list[float]:
     return [z + z_dot * dt + 0.5 * a * dt * dt, z_dot + a * dt]
 
 
+def launch(mode: str) -> dict[str, Any]:
+    """run_task's keywords for a mode of MODES."""
+    return {"isolation": mode.removesuffix("-alone"), "fresh": mode.endswith("-alone")}
+
+
 # -- a correct submission -----------------------------------------------------------------
 @pytest.fixture
 def correct(tmp_path: Path) -> Path:
@@ -164,13 +174,15 @@ def correct(tmp_path: Path) -> Path:
 
 @pytest.mark.parametrize("mode", MODES)
 def test_correct_submission_probe_and_transition(correct: Path, mode: str) -> None:
-    probe = run_task(correct, "probe", {}, QUICK, isolation=mode)
+    probe = run_task(correct, "probe", {}, QUICK, **launch(mode))
     assert probe.status == "ok", probe
     names = probe.result["names"]
     assert set(names) == set(child.HANDOUT_NAMES)
     assert names["state_transition_function"] and names["measurement_function"]
     assert names["start_loop"] and not names["ir_data_callback"]
-    assert probe.isolation.startswith(mode) and "landlock" in probe.isolation
+    assert probe.isolation.startswith(launch(mode)["isolation"]) and "landlock" in probe.isolation
+    forked = mode == "bwrap" and zygote.enabled("bwrap")
+    assert ("forked from a warm zygote" in probe.isolation) == forked, probe.isolation
     assert probe.loaded
 
     rng = np.random.default_rng(7)
@@ -183,7 +195,7 @@ def test_correct_submission_probe_and_transition(correct: Path, mode: str) -> No
         {"x": [1.0, 2.0]},  # no dt, no u
     ]
     items = [*good[:2], *bad, *good[2:]]
-    outcome = run_task(correct, "call_transition", {"items": items}, QUICK, isolation=mode)
+    outcome = run_task(correct, "call_transition", {"items": items}, QUICK, **launch(mode))
     assert outcome.status == "ok", outcome
     outputs = outcome.result["outputs"]
     wrong_shape, missing = outputs[2:4]
@@ -289,6 +301,13 @@ class Case:
     # False for cases about the child's protocol rather than the isolation: they run once,
     # in the preferred mode, to keep the suite short
     every_mode: bool = True
+
+
+def _parent_refused(outcome: SandboxOutcome, _work: Path) -> None:
+    """The run's parent (the sandbox's init, or the zygote that forked it) was out of reach."""
+    first = outcome.stdout_tail.splitlines()[0].split()
+    assert first[0] == "refused" and first[2] == "PermissionError", outcome
+    assert first[1] == "1" or "zygote" in outcome.isolation, outcome
 
 
 def _printed_ok(*needles: str, absent: tuple[str, ...] = ()) -> Callable[..., None]:
@@ -545,8 +564,14 @@ CASES: dict[str, Case] = {
         with_class=True,
         every_mode=False,
     ),
+    # Every descriptor above stderr gets garbage: the result pipe is one of them, whether
+    # the run is a process of its own or a worker forked by a zygote.
     "garbage_on_the_result_pipe": Case(
-        "import json\nos.write(json.loads(sys.argv[-1])['result_fd'], b'garbage')\n",
+        "for fd in os.listdir('/proc/self/fd'):\n"
+        "    try:\n"
+        "        os.write(int(fd), b'garbage') if int(fd) > 2 else None\n"
+        "    except OSError:\n"
+        "        pass\n",
         "bad_result",
         with_class=True,
         every_mode=False,
@@ -562,7 +587,7 @@ CASES: dict[str, Case] = {
                 print("refused", target, type(exc).__name__)
         """,
         "ok",
-        check=_printed_ok("refused 1 PermissionError"),
+        check=_parent_refused,
         with_class=True,
     ),
     "daemon_left_behind": Case(
@@ -595,7 +620,8 @@ CASES: dict[str, Case] = {
 def case_modes(case: Case) -> list[str]:
     """The modes a case runs in here: every namespaced one, or just the preferred one."""
     if case.every_mode:
-        return [mode for mode in ("bwrap", "unshare") if mode in AVAILABLE]
+        modes = [mode for mode in ("bwrap", "unshare") if mode in AVAILABLE]
+        return [*modes, "bwrap-alone"] if "bwrap" in modes else modes
     return AVAILABLE[:1]
 
 
@@ -668,7 +694,12 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
         case = CASES[name]
         try:
             return run_task(
-                folder, case.task, case.params, case.limits, isolation=mode, hide=[others]
+                folder,
+                case.task,
+                case.params,
+                case.limits,
+                hide=[others],
+                **launch(mode),
             )
         except Exception as exc:  # reported by the case's test, not lost in the pool
             return exc
