@@ -1,12 +1,13 @@
 """Grading speed: one submission, and a classroom of 40 graded 2 at a time.
 
 One submission is the reference solution graded as ``pidrone grade`` grades it
-(``grade_submission`` with figures): one sandboxed child process (the pure checks, the two
-traces of the filter's scheduling and the four scenario replays), the checks and one figure.
-It is timed twice, best of ``--repeats``: *cold*, with the grader's scenario caches emptied, in
-memory and on disk (the simulated flights and the reference filters on them are made first, as
-in the first ``pidrone grade`` process on a machine), and *warm*, with it
-filled (every grade of a batch after the first). **Baseline:** the bare replay of the same four
+(``grade_submission`` with figures): one sandboxed run (the pure checks, the two traces of the
+filter's scheduling and the four scenario replays), the checks and one figure. It is timed
+twice, best of ``--repeats``: *cold*, as in the first ``pidrone grade`` process on a machine:
+the scenario caches emptied, in memory and on disk (the flights are simulated and the reference
+filters replayed on them), and no warm zygote (grader/zygote.py), so the sandbox's interpreter
+starts and imports numpy and FilterPy; and *warm*, with both in place (every grade of a batch
+after the first). **Baseline:** the bare replay of the same four
 scenarios through the reference estimator, ``replay_events(events, ["ukf2d"], ...)`` on flights
 simulated beforehand, in this process and in this run: the filter's own work, so the ratio is
 what the sandbox (process start, imports, the copy of the submission), the checks and the
@@ -42,7 +43,7 @@ from typing import TypeVar
 import benchlib
 from benchlib import Figure
 
-from pidrone.grader import batch, grade, roster, scenario_cache, scenarios
+from pidrone.grader import batch, grade, roster, scenario_cache, scenarios, zygote
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import classroom, simulator
 from pidrone.services.scenario import replay_events, simulated_events
@@ -189,7 +190,8 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
         score = 0.0
         for repeat in range(repeats):
             bare.append(timed(lambda: bare_replay(flights))[0])
-            grade.prepare.cache_clear()
+            grade.clear_caches()
+            zygote.shutdown()
             os.environ[scenario_cache.CACHE_ENV] = str(root / f"cache-{repeat}")  # empty
             wall, graded = timed(lambda: grade.grade_submission(reference))
             cold.append(wall)

@@ -19,6 +19,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,7 @@ from pidrone.grader import (
     whole_filter,
 )
 from pidrone.grader.results import CheckResult, Figure, Grade
-from pidrone.grader.sandbox import SandboxLimits, run_task
+from pidrone.grader.sandbox import SandboxLimits, run_task, warm_up
 from pidrone.grader.scenarios import SCENARIOS, Scenario, ScenarioRun, flight
 from pidrone.grader.submission import STUDENT_FILE, located
 from pidrone.grader.task_outcome import Outcome, explain_failure
@@ -91,16 +92,32 @@ class Prepared:
     collector: RunCollector  # truth, raw IR and the reference filters on the same flight
 
 
+@dataclass(frozen=True)
+class FlightInputs:
+    """A scenario's flight as the student's filter is fed it, and the reference run on it when
+    the on-disk cache already had one (``events`` is then not needed, and None)."""
+
+    sensors: list[list]  # [utime, key, payload hex]: no truth in it
+    events: tuple[Event, ...] | None
+    collector: RunCollector | None
+
+
+def _cache_name(scenario: Scenario) -> str | None:
+    """The on-disk cache's name for a canned (simulated) flight; None for a recorded one."""
+    if scenario.log:
+        return None
+    return f"{scenario.name}-{scenario.seed}-{scenario.duration:g}-{_code_digest()}"
+
+
 @functools.cache
-def prepare(scenario: Scenario) -> Prepared:
-    """The scenario's sensor events and the reference filters on it: from the on-disk cache
-    for a canned (simulated) flight made by the same code, else computed (and cached)."""
-    name = None
-    if not scenario.log:
-        name = f"{scenario.name}-{scenario.seed}-{scenario.duration:g}-{_code_digest()}"
+def flight_inputs(scenario: Scenario) -> FlightInputs:
+    """The scenario's sensor events: from the on-disk cache (with the reference run) for a
+    canned flight made by the same code, else simulated or read from its log."""
+    name = _cache_name(scenario)
+    if name is not None:
         cached = scenario_cache.load(name)
         if cached is not None:
-            return Prepared(scenario, *cached)
+            return FlightInputs(cached[0], None, cached[1])
     keys = Keys(DRONE)
     if scenario.log:
         events = list(logged_events(Path(scenario.log)))
@@ -109,10 +126,29 @@ def prepare(scenario: Scenario) -> Prepared:
             simulator.SimConfig(scenario.profile, scenario.duration, seed=scenario.seed), DRONE
         )
     sensors = [[u, k, p.hex()] for u, k, p in events if k in (keys.range, keys.imu)]
-    _, collector = replay_events(events, ["ukf2d", "ema"], REFERENCE_ARGS)
-    if name is not None:
-        scenario_cache.store(name, sensors, collector)
-    return Prepared(scenario, sensors, collector)
+    return FlightInputs(sensors, tuple(events), None)
+
+
+@functools.cache
+def prepare(scenario: Scenario) -> Prepared:
+    """The scenario's sensor events and the reference filters on it (replayed, and cached on
+    disk, unless :func:`flight_inputs` found them there). Apart from :func:`flight_inputs`
+    so that the references can replay while the submission runs."""
+    found = flight_inputs(scenario)
+    collector = found.collector
+    if collector is None:
+        assert found.events is not None
+        _, collector = replay_events(list(found.events), ["ukf2d", "ema"], REFERENCE_ARGS)
+        name = _cache_name(scenario)
+        if name is not None:
+            scenario_cache.store(name, found.sensors, collector)
+    return Prepared(scenario, found.sensors, collector)
+
+
+def clear_caches() -> None:
+    """Forget the flights and reference runs of this process (the disk cache stays)."""
+    flight_inputs.cache_clear()
+    prepare.cache_clear()
 
 
 @functools.cache
@@ -260,16 +296,16 @@ def _student_track(result: dict) -> tuple[Track, tuple[int, ...]]:
 
 
 def scenario_parts(
-    prepared: list[Prepared],
+    scenarios: Iterable[Scenario],
     limits: SandboxLimits = SCENARIO_LIMITS,
     loop_hz: float = SEE_EVERY_READING_HZ,
 ) -> dict[str, Part]:
     """One replay part per scenario, named after it."""
     return {
-        p.scenario.name: Part(
-            "replay", {"events": p.sensor_events, "loop_hz": loop_hz}, limits, rerun=False
+        sc.name: Part(
+            "replay", {"events": flight_inputs(sc).sensors, "loop_hz": loop_hz}, limits, rerun=False
         )
-        for p in prepared
+        for sc in scenarios
     }
 
 
@@ -314,10 +350,8 @@ def scenario_runs(
     loop_hz: float = SEE_EVERY_READING_HZ,
 ) -> list[ScenarioRun]:
     """Replay ``scenarios`` through the submission in a sandboxed run of their own."""
-    prepared = [prepare(s) for s in scenarios]
-    return runs_from(
-        prepared, run_parts(submission, scenario_parts(prepared, limits, loop_hz), hide)
-    )
+    answers = run_parts(submission, scenario_parts(scenarios, limits, loop_hz), hide)
+    return runs_from([prepare(s) for s in scenarios], answers)
 
 
 def scenario_figure(prepared: Prepared, run: ScenarioRun) -> Figure:
@@ -440,17 +474,24 @@ def _grade_into(
     flights: tuple[Path, ...],
 ) -> None:
     """The checks of :func:`grade_submission` on a folder laid out as a repository."""
+    warm_up(hide)  # the sandbox's imports overlap the flights' simulation below
     try:
-        prepared = [prepare(sc) for sc in scenarios]
+        for sc in scenarios:
+            flight_inputs(sc)  # before the references' thread starts, which needs them too
         parts = {
             "probe": Part("probe", {}, pure_limits),
             **{name: Part(name, params, pure_limits) for name, params in PURE_TASKS.items()},
             # every filter's loop runs fast enough to see every reading (a callback-form
             # filter's loop only sleeps): a loop form is compared with references that fuse
             # every reading
-            **scenario_parts(prepared, scenario_limits, SEE_EVERY_READING_HZ),
+            **scenario_parts(scenarios, scenario_limits, SEE_EVERY_READING_HZ),
         }
-        answers = run_parts(submission, parts, hide)
+        # The reference filters replay (when not cached) while the submission runs: the
+        # grader only waits on the sandbox meanwhile.
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="references") as pool:
+            references = pool.submit(lambda: [prepare(sc) for sc in scenarios])
+            answers = run_parts(submission, parts, hide)
+            prepared = references.result()
         if answers["probe"].status != "ok":
             reason = explain_failure(answers["probe"])
             grade.checks = _all_zero(f"Your file could not be loaded: {reason}")

@@ -365,6 +365,20 @@ def run_task(
     )
 
 
+def warm_up(hide: Iterable[Path] = (), isolation: str | None = None) -> None:
+    """Start, in the background, the zygote that :func:`run_task` with these ``hide`` folders
+    will fork its runs from (where runs are forked at all), so that its imports overlap the
+    caller's own preparation. Never raises: a machine without isolation finds out in run_task.
+    """
+    try:
+        mode = choose_isolation(isolation)
+    except SandboxError:
+        return
+    if zygote.enabled(mode):
+        shared = hidden_paths(None, hide)
+        zygote.warm_up(shared, sandbox_uid(needed_paths(), shared) is not None)
+
+
 def _scratch_copy(
     submission_dir: Path, scratch: Path, limits: SandboxLimits, uid: int | None, mode: str
 ) -> SandboxOutcome | None:

@@ -43,6 +43,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -239,16 +240,34 @@ class ZygoteRun:
         self.exit_fd = None
 
 
-_idle: dict[tuple[tuple[str, ...], bool], list[Zygote]] = {}
+Key = tuple[tuple[str, ...], bool]
+_idle: dict[Key, list[Zygote]] = {}
+_starting: dict[Key, Future[Zygote]] = {}
 _lock = threading.Lock()
 _broken: list[str] = []  # why zygotes cannot start here, once known
+# Every zygote is started from this one thread: bwrap's --die-with-parent follows the thread
+# that started it, and a batch's worker threads end with the batch.
+_starter = ThreadPoolExecutor(max_workers=1, thread_name_prefix="zygote-starter")
+
+
+def _key(hidden: list[Path], with_uid: bool) -> Key:
+    return tuple(str(p) for p in hidden), with_uid
+
+
+def warm_up(hidden: list[Path], with_uid: bool) -> None:
+    """Start a zygote for these covers in the background unless one is idle or starting, so
+    that its imports overlap whatever the grader does before its first run."""
+    key = _key(hidden, with_uid)
+    with _lock:
+        if not _broken and not _idle.get(key) and key not in _starting:
+            _starting[key] = _starter.submit(Zygote, hidden, with_uid)
 
 
 @contextlib.contextmanager
 def borrowed(hidden: list[Path], with_uid: bool) -> Iterator[Zygote | None]:
     """An idle zygote for this set of covers (started if there is none), returned to the pool
     afterwards if it is still sound; None where zygotes cannot start here (said once)."""
-    key = (tuple(str(p) for p in hidden), with_uid)
+    key = _key(hidden, with_uid)
     zygote: Zygote | None = None
     with _lock:
         pool = _idle.setdefault(key, [])
@@ -258,20 +277,20 @@ def borrowed(hidden: list[Path], with_uid: bool) -> Iterator[Zygote | None]:
                 zygote = candidate
             else:
                 candidate.discard()
-        broken = bool(_broken)
-    if zygote is None and broken:
-        yield None
-        return
-    if zygote is None:
+        starting = None if zygote is not None else _starting.pop(key, None)
+        if zygote is None and starting is None and not _broken:
+            starting = _starter.submit(Zygote, hidden, with_uid)
+    if zygote is None and starting is not None:
         try:
-            zygote = Zygote(hidden, with_uid)
-        except SandboxError as exc:
+            zygote = starting.result()
+        except Exception as exc:  # noqa: BLE001 - any failure to start means: start runs alone
             with _lock:
                 if not _broken:
                     log.warning("runs start one process each: %s", exc)
                 _broken.append(str(exc))
-            yield None
-            return
+    if zygote is None:
+        yield None
+        return
     try:
         yield zygote
     finally:
@@ -295,6 +314,11 @@ def shutdown() -> None:
     """Stop every idle zygote (they would die with this process anyway: --die-with-parent)."""
     with _lock:
         zygotes = [z for pool in _idle.values() for z in pool]
+        starting = list(_starting.values())
         _idle.clear()
+        _starting.clear()
+    for future in starting:
+        with contextlib.suppress(SandboxError):
+            zygotes.append(future.result())
     for zygote in zygotes:
         zygote.discard()

@@ -16,16 +16,16 @@ SCENARIO = scenarios.Scenario("hover", "hover", 21, 3.0)  # short: the cache, no
 @pytest.fixture
 def fresh(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     monkeypatch.setenv(scenario_cache.CACHE_ENV, str(tmp_path))
-    grade.prepare.cache_clear()
+    grade.clear_caches()
     yield tmp_path
-    grade.prepare.cache_clear()
+    grade.clear_caches()
 
 
 def test_what_comes_back_is_what_was_computed(fresh: Path) -> None:
     computed = grade.prepare(SCENARIO)
     files = list(fresh.glob("*.json"))
     assert len(files) == 1 and files[0].name.startswith("hover-21-3-")
-    grade.prepare.cache_clear()
+    grade.clear_caches()
     cached = grade.prepare(SCENARIO)
     assert cached is not computed
     assert cached.sensor_events == computed.sensor_events
@@ -40,7 +40,7 @@ def test_a_damaged_file_is_made_again(fresh: Path) -> None:
     computed = grade.prepare(SCENARIO)
     (path,) = fresh.glob("*.json")
     path.write_text('{"format": 1, "sensors": [')
-    grade.prepare.cache_clear()
+    grade.clear_caches()
     again = grade.prepare(SCENARIO)
     assert again.collector.summary() == computed.collector.summary()
     assert scenario_cache.load(path.stem) is not None, "rewritten whole"
@@ -48,7 +48,7 @@ def test_a_damaged_file_is_made_again(fresh: Path) -> None:
 
 def test_other_code_is_another_file(fresh: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     grade.prepare(SCENARIO)
-    grade.prepare.cache_clear()
+    grade.clear_caches()
     monkeypatch.setattr(grade, "_code_digest", lambda: "changed")
     grade.prepare(SCENARIO)
     assert len(list(fresh.glob("*.json"))) == 2
@@ -58,8 +58,8 @@ def test_an_unwritable_cache_only_costs_the_work(tmp_path: Path, monkeypatch) ->
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     monkeypatch.setenv(scenario_cache.CACHE_ENV, str(blocker / "cache"))
-    grade.prepare.cache_clear()
+    grade.clear_caches()
     try:
         assert grade.prepare(SCENARIO).sensor_events
     finally:
-        grade.prepare.cache_clear()
+        grade.clear_caches()
