@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 import re
-import socket
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -38,7 +37,8 @@ def sanitize_chunk(name: str) -> str:
 
 def default_drone_name() -> str:
     """``$PIDRONE_DRONE`` if set, else this host's short name, made key-safe."""
-    return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or socket.gethostname().split(".")[0])
+    # os.uname() is gethostname() without importing socket (every command pays its imports)
+    return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or os.uname().nodename.split(".")[0])
 
 
 @dataclass(frozen=True)

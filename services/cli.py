@@ -13,13 +13,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple, NoReturn
-
-if TYPE_CHECKING:
-    from importlib.metadata import EntryPoint
+from typing import Any, NamedTuple, NoReturn
 
 ENTRY_POINT_GROUP = "pidrone.commands"
 DISTRIBUTION = "pidrone-ukf"
@@ -361,12 +359,72 @@ def _register_run(
     return parsers
 
 
-def _entry_points() -> dict[str, EntryPoint]:
-    """The commands other packages add, by name (ours win a clash); imports none of them."""
-    from importlib.metadata import entry_points
+class EntryPoint(NamedTuple):
+    """One ``pidrone.commands`` entry point: a command's name and ``module:object``."""
 
+    name: str
+    value: str
+
+    @property
+    def module(self) -> str:
+        return self.value.partition(":")[0].strip()
+
+    def load(self) -> Any:
+        found: Any = importlib.import_module(self.module)
+        for part in self.value.partition(":")[2].strip().split("."):
+            found = getattr(found, part) if part else found
+        return found
+
+
+def _distribution(folder_name: str) -> str:
+    """A ``*.dist-info``/``*.egg-info`` folder's distribution, normalised as packaging does."""
+    return re.sub(r"[-_.]+", "-", folder_name.rpartition(".")[0].split("-")[0]).lower()
+
+
+def _entry_points() -> dict[str, EntryPoint]:
+    """The commands other packages add, by name (ours win a clash); imports none of them.
+
+    Read from each installed distribution's ``entry_points.txt`` on ``sys.path``, the first of
+    a distribution winning as with importlib.metadata, whose own import (email, zipfile, csv)
+    would cost more than the whole of ``pidrone --help`` besides (a test compares the two).
+    """
     ours = {c.name for c in COMMANDS} | {RUN}
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name not in ours}
+    seen: set[str] = set()
+    found: dict[str, EntryPoint] = {}
+    for folder in sys.path:
+        try:
+            entries = sorted(os.listdir(folder or "."))
+        except OSError:
+            continue
+        for entry in entries:
+            if not entry.endswith((".dist-info", ".egg-info")):
+                continue
+            distribution = _distribution(entry)
+            if distribution in seen:
+                continue
+            seen.add(distribution)
+            try:
+                with open(os.path.join(folder or ".", entry, "entry_points.txt")) as f:
+                    text = f.read()
+            except OSError:
+                continue
+            for name, value in _group(text, ENTRY_POINT_GROUP):
+                if name not in ours:
+                    found.setdefault(name, EntryPoint(name, value))
+    return found
+
+
+def _group(text: str, group: str) -> list[tuple[str, str]]:
+    """The ``name = value`` lines of one ``[group]`` section of an entry_points.txt."""
+    lines, inside = [], False
+    for raw in text.splitlines():
+        line = raw.strip()
+        if line.startswith("[") and line.endswith("]"):
+            inside = line[1:-1].strip() == group
+        elif inside and "=" in line and not line.startswith(("#", ";")):
+            name, _, value = line.partition("=")
+            lines.append((name.strip(), value.strip()))
+    return lines
 
 
 def _load(entry_point: EntryPoint) -> Command:

@@ -14,10 +14,13 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
-from pidrone.interfaces import Node, codec
+from pidrone.interfaces import codec
 from pidrone.interfaces.keys import ANY, absolute_key, parse
+
+if TYPE_CHECKING:
+    from pidrone.interfaces import Node
 
 SILENCE_S = 3.0
 

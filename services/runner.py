@@ -15,10 +15,13 @@ import sys
 import threading
 from collections.abc import Callable
 from types import ModuleType
+from typing import TYPE_CHECKING
 
-from pidrone.interfaces import Node
 from pidrone.interfaces.keys import default_drone_name
 from pidrone.interfaces.transport import add_transport_arguments, options_from_args
+
+if TYPE_CHECKING:
+    from pidrone.interfaces import Node
 
 SERVICES: dict[str, tuple[str, str]] = {
     "simulator": ("pidrone.services.simulator", "simulated sensors and ground truth"),

@@ -219,6 +219,38 @@ def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() ->
         assert callable(getattr(module, command.run)), command
 
 
+def test_the_entry_points_read_without_importlib_metadata_are_its_own() -> None:
+    """The CLI reads entry_points.txt itself (importing importlib.metadata costs more than
+    the rest of ``pidrone --help``): it must find what importlib.metadata finds."""
+    points = importlib.metadata.entry_points(group=cli.ENTRY_POINT_GROUP)
+    assert {name: ep.value for name, ep in cli._entry_points().items()} == {
+        ep.name: ep.value for ep in points
+    }
+
+
+def test_entry_points_first_distribution_on_the_path_wins(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for folder, dist, name, value in [
+        ("first", "Tool_Kit-1.0.dist-info", "fly high", "toolkit.new:register"),
+        ("second", "tool.kit-0.9.dist-info", "fly high", "toolkit.old:register"),
+        ("second", "other-2.0.egg-info", "land", "other.cli:commands"),
+    ]:
+        info = tmp_path / folder / dist
+        info.mkdir(parents=True)
+        (info / "entry_points.txt").write_text(
+            "[console_scripts]\nnot-ours = x:y\n\n"
+            f"[{cli.ENTRY_POINT_GROUP}]\n# a comment\n{name} = {value}\nrun = hijack:it\n"
+        )
+    monkeypatch.setattr(sys, "path", [str(tmp_path / "first"), str(tmp_path / "second")])
+    found = cli._entry_points()
+    assert set(found) == {"fly high", "land"}, "ours (run) win a clash; other groups unread"
+    assert found["fly high"].value == "toolkit.new:register"
+    assert found["fly high"].module == "toolkit.new"
+    (tmp_path / "first" / "Tool_Kit-1.0.dist-info" / "entry_points.txt").unlink()
+    assert set(cli._entry_points()) == {"land"}, "the shadowed copy of Tool-Kit is not read"
+
+
 @pytest.mark.parametrize(
     ("value", "why"),
     [
