@@ -283,7 +283,7 @@ def borrowed(hidden: list[Path], with_uid: bool) -> Iterator[Zygote | None]:
     if zygote is None and starting is not None:
         try:
             zygote = starting.result()
-        except Exception as exc:  # noqa: BLE001 - any failure to start means: start runs alone
+        except Exception as exc:  # any failure to start means: every run starts alone
             with _lock:
                 if not _broken:
                     log.warning("runs start one process each: %s", exc)

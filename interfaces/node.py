@@ -2,8 +2,10 @@
 against, with two backends (``ZenohNode`` for real sessions, ``ReplayNode`` for virtual time).
 
     node.subscribe(key, range_t, callback)     # callback(msg) with a decoded, typed message
+    node.subscribe_keyed(key, range_t, cb)     # cb(concrete_key, msg): who sent it, on wildcards
     pub = node.publisher(key, state_t); pub.publish(msg)
     rate = node.rate(30.0); while node.ok(): ...; rate.sleep()
+    node.sleep(0.5)                            # on the node's clock; True once it has stopped
     node.now()                                 # seconds on the node's clock
     node.log.info(...)
 
@@ -69,6 +71,33 @@ class NodeStats:
     throttled: Counter[str] = field(default_factory=Counter)
 
 
+class Subscription:
+    """What the ``subscribe*`` methods return: ``close()`` (or zenoh's word, ``undeclare()``)
+    stops the deliveries. A message already being delivered on another thread may still arrive;
+    closing twice, or after the node has closed, does nothing."""
+
+    __slots__ = ("_cancel", "key")
+
+    def __init__(self, key: str, cancel: Callable[[], None]) -> None:
+        self.key = key
+        self._cancel: Callable[[], None] | None = cancel
+
+    @property
+    def closed(self) -> bool:
+        """Whether ``close()`` was called (closing the node does not set it)."""
+        return self._cancel is None
+
+    def close(self) -> None:
+        cancel, self._cancel = self._cancel, None
+        if cancel is not None:
+            cancel()
+
+    undeclare = close
+
+    def __repr__(self) -> str:
+        return f"Subscription({self.key!r}{', closed' if self.closed else ''})"
+
+
 class Publisher(Generic[M]):
     """Publishes one message type on one key; ``publish`` refuses any other type."""
 
@@ -85,7 +114,7 @@ class Publisher(Generic[M]):
                 f"publisher on {self.key!r} sends {self.msg_type.__name__}, "
                 f"got {type(msg).__name__}"
             )
-        self.node._put(self.key, msg.encode())  # type: ignore[attr-defined]
+        self.node._put(self.key, msg.encode())
         self.node.stats.published[self.key] += 1
 
 
@@ -129,36 +158,32 @@ class Node(ABC):
         self,
         key: str,
         msg_type: type[M],
-        callback: Callable[..., Any],
+        callback: Callable[[M], object],
         *,
-        keyed: bool = False,
         on_reject: Callable[[str], None] | None = None,
-    ) -> object:
+    ) -> Subscription:
         """Call ``callback(msg)`` for every valid ``msg_type`` payload on ``key`` (may hold
-        wildcards). Bad payloads are logged and counted, never passed on.
+        wildcards). Bad payloads are logged and counted, never passed on;
+        ``on_reject(concrete_key)`` is told of each one after it is logged."""
+        run = self._run_callback
+        return self._subscribe(
+            key, self._decoding(msg_type, on_reject, lambda k, msg: run(k, callback, msg))
+        )
 
-        ``keyed`` calls ``callback(concrete_key, msg)`` instead: on a wildcard subscription the
-        drone a message came from is only in its key. ``on_reject(concrete_key)`` is told of
-        each bad payload after it is logged (the dashboard shows the count)."""
-
-        def deliver(concrete_key: str, payload: bytes) -> None:
-            if self._throttle_us and self._throttled(concrete_key):
-                return
-            try:
-                msg = codec.decode(payload, msg_type, concrete_key)
-            except codec.DecodeError as exc:
-                self.stats.rejected[concrete_key] += 1
-                self.warn.warning(f"reject:{concrete_key}", str(exc))
-                if on_reject is not None:
-                    on_reject(concrete_key)
-                return
-            self.stats.received[concrete_key] += 1
-            if keyed:
-                self._run_callback(callback, (concrete_key, msg), concrete_key, unpack=True)
-            else:
-                self._run_callback(callback, msg, concrete_key)
-
-        return self._subscribe_raw(key, deliver)
+    def subscribe_keyed(
+        self,
+        key: str,
+        msg_type: type[M],
+        callback: Callable[[str, M], object],
+        *,
+        on_reject: Callable[[str], None] | None = None,
+    ) -> Subscription:
+        """``subscribe``, calling ``callback(concrete_key, msg)``: on a wildcard subscription
+        the drone a message came from is only in its key (the dashboard's intake)."""
+        run = self._run_callback
+        return self._subscribe(
+            key, self._decoding(msg_type, on_reject, lambda k, msg: run(k, callback, k, msg))
+        )
 
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Put already-encoded bytes on ``key`` (the player republishing a log)."""
@@ -166,14 +191,14 @@ class Node(ABC):
         self._put(key, payload)
         self.stats.published[key] += 1
 
-    def subscribe_raw(self, key: str, callback: RawCallback) -> object:
+    def subscribe_raw(self, key: str, callback: RawCallback) -> Subscription:
         """Call ``callback(key, payload)`` with undecoded bytes (recorder, echo)."""
 
         def deliver(concrete_key: str, payload: bytes) -> None:
             self.stats.received[concrete_key] += 1
-            self._run_callback(callback, (concrete_key, payload), concrete_key, unpack=True)
+            self._run_callback(concrete_key, callback, concrete_key, payload)
 
-        return self._subscribe_raw(key, deliver)
+        return self._subscribe(key, deliver)
 
     def throttle(self, key: str, hz: float) -> None:
         """Deliver at most ``hz`` messages a second on ``key`` to this node's typed
@@ -242,8 +267,16 @@ class Node(ABC):
         self._device_changed(device, online)
 
     def wait(self, seconds: float) -> bool:
-        """Sleep up to ``seconds``; return True early when the node is shut down."""
+        """Sleep up to ``seconds`` of wall-clock time, whatever the node's clock (timeouts of
+        I/O and of other processes); return True early when the node is shut down."""
         return self._shutdown.wait(seconds)
+
+    def sleep(self, seconds: float) -> bool:
+        """Let ``seconds`` pass on this node's clock and return True once the node has stopped
+        (``ok()`` is False): a live node wakes early when it is shut down, a replay delivers
+        every event due meanwhile. ``while not node.sleep(period): ...`` ends with the node."""
+        self._shutdown.wait(max(0.0, seconds))
+        return not self.ok()
 
     def shutdown(self) -> None:
         """Ask the node to stop: ``ok()`` turns False and ``spin()`` returns."""
@@ -263,12 +296,45 @@ class Node(ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _decoding(
+        self,
+        msg_type: type[M],
+        on_reject: Callable[[str], None] | None,
+        handle: Callable[[str, M], None],
+    ) -> RawCallback:
+        """The raw delivery of a typed subscription: throttle, decode (a bad payload is logged,
+        counted and reported, never passed on), count, then ``handle(concrete_key, msg)``."""
+
+        def deliver(concrete_key: str, payload: bytes) -> None:
+            if self._throttle_us and self._throttled(concrete_key):
+                return
+            try:
+                msg = codec.decode(payload, msg_type, concrete_key)
+            except codec.DecodeError as exc:
+                self.stats.rejected[concrete_key] += 1
+                self.warn.warning(f"reject:{concrete_key}", str(exc))
+                if on_reject is not None:
+                    on_reject(concrete_key)
+                return
+            self.stats.received[concrete_key] += 1
+            handle(concrete_key, msg)
+
+        return deliver
+
+    def _subscribe(self, key: str, deliver: RawCallback) -> Subscription:
+        return Subscription(key, self._subscribe_raw(key, deliver))
+
     # -- for the backends ------------------------------------------------------------------
     @abstractmethod
-    def _subscribe_raw(self, key: str, deliver: RawCallback) -> object: ...
+    def _subscribe_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
+        """Call ``deliver(concrete_key, payload)`` for every payload on ``key``; return the
+        function that stops it (``Subscription.close`` calls it once)."""
 
     @abstractmethod
-    def _put(self, key: str, payload: bytes) -> None: ...
+    def _put(self, key: str, payload: bytes) -> None:
+        """Send already-encoded ``payload`` on ``key``: the one publishing hook of a backend,
+        called by ``Publisher.publish`` and ``publish_raw`` after their checks. Subclasses may
+        extend it (the grader's tracing node notes where each publication happened)."""
 
     def _device_changed(self, device: str, online: bool) -> None:  # noqa: B027 (optional hook)
         """Backends that can announce a device's liveliness do it here."""
@@ -276,11 +342,12 @@ class Node(ABC):
     def _declare_publisher(self, key: str) -> None:  # noqa: B027 (optional hook)
         """Backends that declare publishers up front do it here (never inside a callback)."""
 
-    def _run_callback(self, callback: Callable, arg: Any, key: str, unpack: bool = False) -> None:
-        """Run a user callback; an exception is logged with the line it came from, and the
-        node keeps running (a student's bug must not take the other services down)."""
+    def _run_callback(self, key: str, callback: Callable[..., object], *args: Any) -> None:
+        """Run ``callback(*args)`` for a message on ``key``; an exception is logged with the
+        line it came from, and the node keeps running (a student's bug must not take the other
+        services down)."""
         try:
-            callback(*arg) if unpack else callback(arg)
+            callback(*args)
         except self.fatal_exceptions as exc:
             if self.fatal_error is None:
                 self.fatal_error = exc

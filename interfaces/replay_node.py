@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import zenoh
@@ -97,6 +97,12 @@ class ReplayNode(Node):
     def run_until(self, utime: float) -> None:
         self._advance_to(utime)
 
+    def sleep(self, seconds: float) -> bool:
+        """Advance the virtual clock by ``seconds``, delivering every event due by then; True
+        once the node has stopped (shut down, or its events exhausted and their end passed)."""
+        self._advance_to(self._now_us + max(0.0, seconds) * 1e6)
+        return not self.ok()
+
     def _advance_to(self, target_us: float) -> None:
         queue = self._queue
         while queue and queue[0][0] <= target_us and super().ok():
@@ -118,10 +124,16 @@ class ReplayNode(Node):
             self._routes[key] = routed
         return routed
 
-    def _subscribe_raw(self, key: str, deliver: RawCallback) -> object:
-        self._subscriptions.append((zenoh.KeyExpr(key), deliver))
+    def _subscribe_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
+        entry = (zenoh.KeyExpr(key), deliver)
+        self._subscriptions.append(entry)
         self._routes.clear()
-        return deliver
+
+        def cancel() -> None:
+            self._subscriptions = [s for s in self._subscriptions if s is not entry]
+            self._routes.clear()  # rebuilt on the next event without it
+
+        return cancel
 
     def _put(self, key: str, payload: bytes) -> None:
         utime = round(self._now_us)

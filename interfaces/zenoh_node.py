@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -34,7 +35,7 @@ class WallRate(Rate):
     def sleep(self) -> None:
         delay = self._next - time.monotonic()
         if delay > 0:
-            self._node._shutdown.wait(delay)
+            self._node.sleep(delay)
             self._next += self.period
         else:
             self._next = time.monotonic() + self.period
@@ -69,7 +70,7 @@ class ZenohNode(Node):
     def rate(self, hz: float) -> Rate:
         return WallRate(self, hz)
 
-    def _subscribe_raw(self, key: str, deliver: RawCallback) -> zenoh.Subscriber:
+    def _subscribe_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
         def on_sample(sample: zenoh.Sample) -> None:
             deliver(str(sample.key_expr), sample.payload.to_bytes())
 
@@ -78,7 +79,16 @@ class ZenohNode(Node):
         )
         with self._lock:
             self._subscribers.append(sub)
-        return sub
+
+        def cancel() -> None:
+            with self._lock:
+                # not listed once close() has taken it: undeclared there, with the session
+                if not any(s is sub for s in self._subscribers):
+                    return
+                self._subscribers = [s for s in self._subscribers if s is not sub]
+            sub.undeclare()
+
+        return cancel
 
     def _declare_publisher(self, key: str) -> None:
         with self._lock:

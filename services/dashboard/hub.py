@@ -535,4 +535,4 @@ def subscribed_keys() -> list[tuple[str, type]]:
 def feed(node: Node, hub: Hub) -> None:
     """Subscribe ``hub`` to every drone's sensors, truth, states and analysis on ``node``."""
     for key_expr, msg_type in subscribed_keys():
-        node.subscribe(key_expr, msg_type, hub.ingest, keyed=True, on_reject=hub.reject)
+        node.subscribe_keyed(key_expr, msg_type, hub.ingest, on_reject=hub.reject)

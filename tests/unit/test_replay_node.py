@@ -79,11 +79,10 @@ def test_keyed_subscriptions_name_the_concrete_key_and_rejects_are_reported() ->
     node = ReplayNode(events)
     got: list[tuple[str, int]] = []
     rejected: list[str] = []
-    node.subscribe(
+    node.subscribe_keyed(
         Keys("*").range,
         range_t,
         lambda key, m: got.append((key, m.header.utime)),
-        keyed=True,
         on_reject=rejected.append,
     )
     node.spin()
