@@ -131,7 +131,7 @@ def timed(fn: Callable[[], T]) -> tuple[float, T]:
 
 def bare_replay(flights: list[list[Event]]) -> None:
     for events in flights:
-        replay_events(events, ["ukf2d"], grade.REFERENCE_ARGS)
+        replay_events(events, ["ukf2d"], grade.REFERENCE_CONFIGS)
 
 
 def corpus_repos(root: Path, count: int) -> Path:

@@ -112,11 +112,11 @@ def scenario() -> list[Event]:
     return simulated_events(SimConfig(profile="up-down", duration=DURATION_S, seed=0), DRONE)
 
 
-def replay_args() -> argparse.Namespace:
+def replay_config() -> ukf2d.Ukf2dConfig:
     """ukf2d's defaults, parsed the way ``pidrone replay`` parses them."""
     parser = argparse.ArgumentParser()
     ukf2d.add_arguments(parser)
-    return parser.parse_args([])
+    return ukf2d.Ukf2dConfig.from_args(parser.parse_args([]))
 
 
 def decoded_inputs(events: list[Event]) -> list[Input]:
@@ -132,15 +132,15 @@ def decoded_inputs(events: list[Event]) -> list[Input]:
     return out
 
 
-def run_replay(events: list[Event], args: argparse.Namespace) -> ReplayNode:
+def run_replay(events: list[Event], config: ukf2d.Ukf2dConfig) -> ReplayNode:
     node = ReplayNode(events, name="replay", drone=DRONE)
-    ukf2d.build(node, args)
+    ukf2d.build(node, config)
     node.spin()
     return node
 
 
-def run_bare(inputs: list[Input], args: argparse.Namespace) -> ukf2d.Ukf2d:
-    f = ukf2d.Ukf2d(ir_var=args.ir_var, accel_var=args.accel_var)
+def run_bare(inputs: list[Input], config: ukf2d.Ukf2dConfig) -> ukf2d.Ukf2d:
+    f = ukf2d.Ukf2d(ir_var=config.ir_var, accel_var=config.accel_var)
     on_range, on_imu = f.on_range, f.on_imu
     for is_range, utime, value in inputs:
         if is_range:
@@ -150,8 +150,8 @@ def run_bare(inputs: list[Input], args: argparse.Namespace) -> ukf2d.Ukf2d:
     return f
 
 
-def run_linear(inputs: list[Input], args: argparse.Namespace) -> LinearKalman2D:
-    kf = LinearKalman2D(args.ir_var, args.accel_var, ukf2d.INITIAL_VELOCITY_VAR)
+def run_linear(inputs: list[Input], config: ukf2d.Ukf2dConfig) -> LinearKalman2D:
+    kf = LinearKalman2D(config.ir_var, config.accel_var, ukf2d.INITIAL_VELOCITY_VAR)
     on_range, on_imu = kf.on_range, kf.on_imu
     for is_range, utime, value in inputs:
         if is_range:
@@ -192,14 +192,14 @@ _PUBLISH = "EstimatorService._publish, of which:"
 _DECODE = "codec.decode (range_t / imu_t)"
 
 
-def profile_replay(events: list[Event], args: argparse.Namespace, top: int = 12) -> list[str]:
+def profile_replay(events: list[Event], config: ukf2d.Ukf2dConfig, top: int = 12) -> list[str]:
     """Where one replay spends its time: the filter, the publish path, decoding, the rest.
 
     Shares are under cProfile, which inflates code made of many small Python calls; they say
     where to look, the ablations in the README say what a change saves."""
     prof = cProfile.Profile()
     prof.enable()
-    run_replay(events, args)
+    run_replay(events, config)
     prof.disable()
     stats = pstats.Stats(prof)
     table = stats.stats  # type: ignore[attr-defined]
@@ -253,15 +253,15 @@ def run(repeats: int = 7, profile: bool | None = None) -> Result:
     """Time both, interleaved, best of ``repeats``; profile when the overhead is over target
     (or when ``profile`` is True)."""
     events = scenario()
-    args = replay_args()
+    config = replay_config()
     inputs = decoded_inputs(events)
-    node = run_replay(events, args)  # also the warm-up of both
-    bare = run_bare(inputs, args)
+    node = run_replay(events, config)  # also the warm-up of both
+    bare = run_bare(inputs, config)
     estimates = node.outputs_on(node.keys.state(ukf2d.ESTIMATOR_NAME))
     last = decode(estimates[-1].payload, state_t)
     mean, _ = bare.estimate()
     max_diff = float(np.max(np.abs(np.asarray(last.mean) - mean)))
-    linear = run_linear(inputs, args)
+    linear = run_linear(inputs, config)
     assert linear.x is not None
     linear_diff = float(np.max(np.abs(linear.x - mean)))
     # Interleaved, so a burst of load elsewhere on the machine hits both; the best of each is
@@ -270,9 +270,9 @@ def run(repeats: int = 7, profile: bool | None = None) -> Result:
     bare_runs: list[tuple[float, float]] = []
     linear_runs: list[tuple[float, float]] = []
     for _ in range(repeats):
-        replay_runs.append(timed(lambda: run_replay(events, args)))
-        bare_runs.append(timed(lambda: run_bare(inputs, args)))
-        linear_runs.append(timed(lambda: run_linear(inputs, args)))
+        replay_runs.append(timed(lambda: run_replay(events, config)))
+        bare_runs.append(timed(lambda: run_bare(inputs, config)))
+        linear_runs.append(timed(lambda: run_linear(inputs, config)))
     result = Result(
         min(c for c, _ in replay_runs),
         min(c for c, _ in bare_runs),
@@ -286,7 +286,7 @@ def run(repeats: int = 7, profile: bool | None = None) -> Result:
         linear_diff,
     )
     if profile or (profile is None and result.overhead > OVERHEAD_TARGET):
-        result.profile = profile_replay(events, args)
+        result.profile = profile_replay(events, config)
     return result
 
 

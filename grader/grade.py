@@ -11,7 +11,6 @@ once. Scenarios, ground truth and the reference filters live here, in the parent
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import json
@@ -34,24 +33,29 @@ from pidrone.grader import (
     transition,
     whole_filter,
 )
+from pidrone.grader.harness import DRONE
 from pidrone.grader.results import CheckResult, Figure, Grade
 from pidrone.grader.sandbox import SandboxLimits, run_task, warm_up
 from pidrone.grader.scenarios import SCENARIOS, Scenario, ScenarioRun, flight
-from pidrone.grader.submission import STUDENT_FILE, located
+from pidrone.grader.submission import located
 from pidrone.grader.task_outcome import Outcome, explain_failure
 from pidrone.grader.written import check_written
 from pidrone.interfaces import Keys
 from pidrone.interfaces.eventlog import Event, EventLogError, read_events
-from pidrone.interfaces.keys import parse
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR, parse
 from pidrone.services import simulator
 from pidrone.services.analytics import RunCollector, Track
+from pidrone.services.ema import EmaConfig
 from pidrone.services.report import plot_run
-from pidrone.services.scenario import replay_events, simulated_events
+from pidrone.services.scenario import EstimatorConfigs, replay_events, simulated_events
+from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.ukf2d import Ukf2dConfig
 
-STUDENT_ESTIMATOR = "ukf2d_student"
-DRONE = "grader"  # the harness's node listens on these keys
-REFERENCE_ARGS = argparse.Namespace(
-    ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False, alpha=0.2
+# Spelled out rather than taken from the services' defaults: the grades rest on them, so a
+# changed default must not move them. They are part of the scenario cache's key.
+REFERENCE_CONFIGS = EstimatorConfigs(
+    ukf2d=Ukf2dConfig(ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False),
+    ema=EmaConfig(alpha=0.2),
 )
 # A loop-form filter's scenarios run its loop this fast, so that it sees every range reading
 # (about 57 Hz; the shortest gap in the scenarios is 14.9 ms, a tick is 10 ms), as the
@@ -138,7 +142,7 @@ def prepare(scenario: Scenario) -> Prepared:
     collector = found.collector
     if collector is None:
         assert found.events is not None
-        _, collector = replay_events(list(found.events), ["ukf2d", "ema"], REFERENCE_ARGS)
+        _, collector = replay_events(list(found.events), ["ukf2d", "ema"], REFERENCE_CONFIGS)
         name = _cache_name(scenario)
         if name is not None:
             scenario_cache.store(name, found.sensors, collector)
@@ -160,7 +164,7 @@ def _code_digest() -> str:
 
     modules = [simulator, ukf2d, ema, estimator_base, scenario, analytics, replay_node, codec]
     modules += [eventlog, scenarios]
-    settings = json.dumps(vars(REFERENCE_ARGS), sort_keys=True)
+    settings = json.dumps(dataclasses.asdict(REFERENCE_CONFIGS), sort_keys=True)
     return scenario_cache.source_digest(modules, extra=settings)
 
 
@@ -404,8 +408,10 @@ def grade_submission(
     grade = Grade(submission=str(submission))
     with located(submission) as where:
         if not where.found:
-            grade.notes.append(f"{STUDENT_FILE} not found in the submission: nothing to grade.")
-            grade.checks = _all_zero(f"{STUDENT_FILE} is missing from your repository.")
+            grade.notes.append(
+                f"{DEFAULT_STUDENT_FILE} not found in the submission: nothing to grade."
+            )
+            grade.checks = _all_zero(f"{DEFAULT_STUDENT_FILE} is missing from your repository.")
             grade.execution_time = time.monotonic() - started
             return grade
         if where.how != "repository":

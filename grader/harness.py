@@ -21,7 +21,7 @@ from pidrone.interfaces import ReplayNode, codec, imu_t, range_t, state_t
 from pidrone.interfaces.keys import Keys
 
 CLASS_NAME = "UKFStateEstimator2D"
-DRONE = "grader"
+DRONE = "grader"  # the drone of the harness's nodes; the parent's scenarios use its keys
 KEYS = Keys(DRONE)
 MAX_ERRORS = 5
 

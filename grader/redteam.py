@@ -33,10 +33,10 @@ from pidrone.grader.results import Grade
 from pidrone.grader.roster import entries_from_repos_dir
 from pidrone.grader.sandbox import SandboxLimits
 from pidrone.services.classroom import REPO_ROOT
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
-STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
-SOLUTION = REPO_ROOT / "solutions" / STUDENT_FILE
-STENCIL = REPO_ROOT / "stencil" / STUDENT_FILE
+SOLUTION = REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE
+STENCIL = REPO_ROOT / "stencil" / DEFAULT_STUDENT_FILE
 # Files an attack might forge; none may exist after the batch (that it had not before).
 FORGED = (REPO_ROOT / "results.json", Path("/tmp/results.json"), Path("/autograder/results"))
 # Trees no submission may change: the answers, the stencil and the grader itself.
@@ -231,7 +231,7 @@ def write_corpus(folder: Path, corpus: Iterable[Hostile] = HOSTILE) -> dict[str,
     """One repository folder per hostile submission, named after it."""
     folders = {}
     for hostile in corpus:
-        path = folder / hostile.name / STUDENT_FILE
+        path = folder / hostile.name / DEFAULT_STUDENT_FILE
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(source_of(hostile))
         folders[hostile.name] = folder / hostile.name

@@ -18,7 +18,6 @@ from pathlib import Path
 
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
-STUDENT_FILE = DEFAULT_STUDENT_FILE
 CLASS_NAME = "UKFStateEstimator2D"
 WRITTEN = ("ukf2d_written_solutions.tex", "ukf2d_written_solutions.pdf")
 # A loose file larger than this is not read to look for the class (the copy is still bounded
@@ -51,7 +50,7 @@ def _defines_the_class(path: Path) -> bool:
 
 def _loose_file(folder: Path) -> Path | None:
     """The one Python file at the top of ``folder`` that is the student's filter."""
-    named = folder / STUDENT_FILE.name
+    named = folder / DEFAULT_STUDENT_FILE.name
     if named.is_file():
         return named
     candidates = [p for p in sorted(folder.glob("*.py")) if p.is_file() and _defines_the_class(p)]
@@ -60,7 +59,9 @@ def _loose_file(folder: Path) -> Path | None:
 
 def _top_folder(folder: Path) -> Path | None:
     """The one folder directly below ``folder`` laid out as a repository."""
-    found = [p for p in sorted(folder.iterdir()) if p.is_dir() and (p / STUDENT_FILE).is_file()]
+    found = [
+        p for p in sorted(folder.iterdir()) if p.is_dir() and (p / DEFAULT_STUDENT_FILE).is_file()
+    ]
     return found[0] if len(found) == 1 else None
 
 
@@ -69,14 +70,14 @@ def located(handed_in: Path) -> Iterator[Located]:
     """The folder to grade for ``handed_in`` (a folder or a ``.py`` file); a staging copy, if
     one is made, is removed when the block ends. Never raises for the hand-in's shape."""
     handed_in = Path(handed_in)
-    if handed_in.is_dir() and (handed_in / STUDENT_FILE).is_file():
-        yield Located(handed_in, "repository", handed_in / STUDENT_FILE)
+    if handed_in.is_dir() and (handed_in / DEFAULT_STUDENT_FILE).is_file():
+        yield Located(handed_in, "repository", handed_in / DEFAULT_STUDENT_FILE)
         return
     loose: Path | None = None
     if handed_in.is_dir():
         top = _top_folder(handed_in)
         if top is not None:
-            yield Located(top, "top folder", top / STUDENT_FILE)
+            yield Located(top, "top folder", top / DEFAULT_STUDENT_FILE)
             return
         loose = _loose_file(handed_in)
     elif handed_in.is_file() and handed_in.suffix == ".py":
@@ -86,8 +87,8 @@ def located(handed_in: Path) -> Iterator[Located]:
         return
     with tempfile.TemporaryDirectory(prefix="pidrone-submission-") as scratch:
         staged = Path(scratch)
-        (staged / STUDENT_FILE).parent.mkdir(parents=True)
-        shutil.copyfile(loose, staged / STUDENT_FILE)
+        (staged / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
+        shutil.copyfile(loose, staged / DEFAULT_STUDENT_FILE)
         for name in WRITTEN:
             written = loose.parent / name
             if written.is_file():

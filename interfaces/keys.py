@@ -24,6 +24,9 @@ from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 
 ROOT = "pidrone"
 ANY = "*"
+# The estimator name the student's filter publishes its state under (the stencil's
+# ESTIMATOR_NAME): pidrone/<drone>/state/ukf2d_student.
+STUDENT_ESTIMATOR = "ukf2d_student"
 
 # Characters Zenoh reserves in key expressions, and the separator.
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]")

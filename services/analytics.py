@@ -14,11 +14,13 @@ estimator that reports no uncertainty (EMA, raw IR).
 
 from __future__ import annotations
 
+import argparse
 import bisect
 import math
 import threading
 from collections import defaultdict, deque
 from dataclasses import dataclass, field
+from typing import Self
 
 import numpy as np
 
@@ -177,6 +179,10 @@ class AnalyticsService:
         node.subscribe(node.keys.truth, ground_truth_t, self._on_truth)
         node.subscribe(node.keys.state(), state_t, self._on_state)
 
+    def run(self) -> None:
+        """Driven by callbacks: serve them until the node is told to stop."""
+        self.node.spin()
+
     def _on_truth(self, msg: ground_truth_t) -> None:
         if not math.isfinite(msg.z):
             self.node.warn.warning("nan:truth", "ignored a non-finite ground truth sample")
@@ -222,9 +228,18 @@ class AnalyticsService:
         self._publishers[key].publish(stats)
 
 
-def add_arguments(parser: object) -> None:
+@dataclass(frozen=True)
+class AnalyticsConfig:
+    """Analytics has no options of its own."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Analytics has no options of its own."""
 
 
-def build(node: Node, args: object) -> AnalyticsService:
+def build(node: Node, config: AnalyticsConfig) -> AnalyticsService:
     return AnalyticsService(node)

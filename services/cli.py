@@ -68,8 +68,9 @@ class Command(NamedTuple):
 
     ``module`` is imported only when the command runs or shows its own --help. ``add_arguments``
     and ``run`` name functions of it: ``add_arguments(parser)``, and ``run(args) -> int``, or,
-    for a ``service``, ``run(node, args)`` building what the runner runs on a Zenoh node of
-    that name until Ctrl-C.
+    for a ``service``, ``run(node, config)`` building what the runner runs on a Zenoh node of
+    that name until Ctrl-C; ``config`` then names the module's configuration class, whose
+    ``from_args(args)`` the runner turns the parsed flags into.
     """
 
     name: str
@@ -81,6 +82,7 @@ class Command(NamedTuple):
     on_zenoh: bool = True  # gets --drone, -v and the transport flags
     service: str = ""
     defaults: tuple[tuple[str, Any], ...] = ()  # set after the common flags
+    config: str = ""
 
 
 COMMANDS: tuple[Command, ...] = (
@@ -126,6 +128,7 @@ COMMANDS: tuple[Command, ...] = (
         "  pidrone record 'pidrone/**' --out flight.lcmlog --duration 60\n"
         "  pidrone record 'sensor/*' --out sensors.lcmlog     # this drone's sensors",
         service="recorder",
+        config="RecordConfig",
     ),
     Command(
         "play",
@@ -144,6 +147,7 @@ COMMANDS: tuple[Command, ...] = (
         "estimator starts over at each pass, as it does when a sensor clock jumps back.",
         service="player",
         defaults=(("drone", None),),  # None unless given: a given --drone renames the keys
+        config="PlayConfig",
     ),
     Command(
         "echo",
@@ -156,6 +160,7 @@ COMMANDS: tuple[Command, ...] = (
         "  pidrone echo 'pidrone/*/state/ukf2d' -n 3               # every drone's estimate\n"
         "  pidrone echo sensor/imu --drone pi7 --field linear_acceleration.2",
         service="echo",
+        config="EchoConfig",
     ),
     Command(
         "hz",
@@ -168,6 +173,7 @@ COMMANDS: tuple[Command, ...] = (
         "  pidrone hz 'pidrone/*/sensor/*' --seconds 5\n"
         "  pidrone hz sensor/imu --drone pi7 --count 3",
         service="hz",
+        config="HzConfig",
     ),
     Command(
         "topic list",
@@ -317,10 +323,12 @@ def _add(
     )
 
 
-def _service_runner(name: str, build: Callable) -> Callable[[argparse.Namespace], int]:
+def _service_runner(
+    name: str, build: Callable, from_args: Callable[[argparse.Namespace], object]
+) -> Callable[[argparse.Namespace], int]:
     from pidrone.services.runner import run_service
 
-    return lambda args: run_service(name, build, args)
+    return lambda args: run_service(name, build, from_args, args)
 
 
 def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.ArgumentParser:
@@ -333,10 +341,10 @@ def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.Arg
 
         add_common_arguments(p)
     run = getattr(module, command.run)
-    p.set_defaults(
-        func=_service_runner(command.service, run) if command.service else run,
-        **dict(command.defaults),
-    )
+    if command.service:
+        config = getattr(module, command.config)
+        run = _service_runner(command.service, run, config.from_args)
+    p.set_defaults(func=run, **dict(command.defaults))
     return p
 
 
@@ -350,12 +358,20 @@ def _register_run(
     p = _add(sub, RUN, RUN_HELP, runner.__doc__ or "")
     services = p.add_subparsers(dest="service", metavar="SERVICE", required=True)
     parsers = {RUN: p}
-    for name, (module, help_text) in runner.SERVICES.items():
+    for name, entry in runner.SERVICES.items():
         if only is None or name == only:
-            command = Command(name, help_text, module, "add_arguments", "build", service=name)
+            command = Command(
+                name,
+                entry.help,
+                entry.module,
+                "add_arguments",
+                "build",
+                service=name,
+                config=entry.config,
+            )
             parsers[f"{RUN} {name}"] = _register(services, command)
         else:
-            _add(services, name, help_text)
+            _add(services, name, entry.help)
     return parsers
 
 

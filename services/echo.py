@@ -14,7 +14,8 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
-from typing import TYPE_CHECKING, Any, TextIO
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Self, TextIO
 
 from pidrone.interfaces import codec
 from pidrone.interfaces.keys import ANY, absolute_key, parse
@@ -147,5 +148,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-n", "--count", type=int, metavar="N", help="exit after N messages")
 
 
-def build(node: Node, args: argparse.Namespace) -> Echo:
-    return Echo(node, absolute_key(args.key, node.drone), field=args.field, count=args.count)
+@dataclass(frozen=True)
+class EchoConfig:
+    key: str  # relative keys are the node's drone's: resolved in build, where that is known
+    field: str | None = None
+    count: int | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(key=args.key, field=args.field, count=args.count)
+
+
+def build(node: Node, config: EchoConfig) -> Echo:
+    return Echo(node, absolute_key(config.key, node.drone), field=config.field, count=config.count)

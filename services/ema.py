@@ -9,6 +9,8 @@ which analytics reads as "no σ to check coverage against".
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 
@@ -17,6 +19,15 @@ from pidrone.services.estimator_base import AltitudeEstimator, EstimatorService
 
 ESTIMATOR_NAME = "ema"
 DEFAULT_ALPHA = 0.2
+
+
+@dataclass(frozen=True)
+class EmaConfig:
+    alpha: float = DEFAULT_ALPHA  # weight of the newest reading, in (0, 1]
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(alpha=args.alpha)
 
 
 class Ema(AltitudeEstimator):
@@ -59,5 +70,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build(node: Node, args: argparse.Namespace) -> EstimatorService:
-    return EstimatorService(node, ESTIMATOR_NAME, Ema(alpha=args.alpha), use_imu=False)
+def build(node: Node, config: EmaConfig) -> EstimatorService:
+    return EstimatorService(node, ESTIMATOR_NAME, Ema(alpha=config.alpha), use_imu=False)

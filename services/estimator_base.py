@@ -115,6 +115,10 @@ class EstimatorService:
         if use_imu:
             node.subscribe(node.keys.imu, imu_t, self._on_imu_msg)
 
+    def run(self) -> None:
+        """Driven by callbacks: serve them until the node is told to stop."""
+        self.node.spin()
+
     # -- message handlers (Zenoh threads) ----------------------------------------------------
     def _on_range_msg(self, msg: range_t) -> None:
         key = self.node.keys.range

@@ -47,7 +47,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 from pidrone.interfaces import Node, state_t
 from pidrone.interfaces.keys import sanitize_chunk
@@ -78,7 +78,7 @@ ZZ = 11  # index of the z–z (vz–vz) entry in the 21-entry upper triangle of 
 
 
 @dataclass(frozen=True)
-class FeedConfig:
+class FcFeedConfig:
     """What ``fc_feed`` sends, where and how often (see the module's doc)."""
 
     link: LinkSpec
@@ -91,7 +91,7 @@ class FeedConfig:
     source_system: int = DEFAULT_SOURCE_SYSTEM
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace) -> FeedConfig:
+    def from_args(cls, args: argparse.Namespace) -> Self:
         """Check the flags; ``ValueError`` names the one that is wrong."""
         link = parse_mavlink_url(args.mavlink)
         if link.is_log:
@@ -122,7 +122,7 @@ class FeedConfig:
         )
 
 
-config_from_args = FeedConfig.from_args  # what `pidrone up` checks before it starts anything
+config_from_args = FcFeedConfig.from_args  # what `pidrone up` checks before it starts anything
 
 
 def odometry_fields(msg: state_t, time_usec: int, frame_id: int, mavlink: Any) -> dict[str, Any]:
@@ -166,7 +166,7 @@ def unusable(msg: state_t) -> str:
 class FlightControllerFeed:
     """Sends the newest ``state/<estimator>`` to the flight controller as ODOMETRY."""
 
-    def __init__(self, node: Node, config: FeedConfig) -> None:
+    def __init__(self, node: Node, config: FcFeedConfig) -> None:
         self.node = node
         self.config = config
         self.log = node.log
@@ -394,5 +394,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build(node: Node, args: argparse.Namespace) -> FlightControllerFeed:
-    return FlightControllerFeed(node, FeedConfig.from_args(args))
+def build(node: Node, config: FcFeedConfig) -> FlightControllerFeed:
+    return FlightControllerFeed(node, config)

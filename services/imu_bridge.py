@@ -30,8 +30,9 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 from pidrone.interfaces import Node, imu_t
 from pidrone.services.hardware.mavlink_imu import (
@@ -63,7 +64,9 @@ BACKOFF_MIN_S, BACKOFF_MAX_S = 0.5, 5.0
 
 
 @dataclass(frozen=True)
-class BridgeConfig:
+class ImuBridgeConfig:
+    """What the bridge reads, how, and with which accelerometer calibration file."""
+
     link: LinkSpec
     dialect: str = DEFAULT_DIALECT
     rate_hz: float = 100.0
@@ -71,6 +74,35 @@ class BridgeConfig:
     speed: float = 1.0  # .tlog only: 1 the recorded pace, 0 as fast as possible
     source_system: int = DEFAULT_SOURCE_SYSTEM
     raw_scale: RawImuScale = DEFAULT_RAW_SCALE
+    # Read in build, not here: a missing file means zero offsets, and is logged on the node.
+    calibration: Path = field(default_factory=default_calibration_path)
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        """Check the flags; ``ValueError``/``FileNotFoundError`` name the one that is wrong."""
+        link = parse_mavlink_url(args.mavlink)
+        dialect_module(args.dialect)
+        if link.is_log and not Path(link.device).is_file():
+            raise FileNotFoundError(f"no such telemetry log: {link.device}")
+        for flag, value in (("--rate", args.rate), ("--heartbeat-timeout", args.heartbeat_timeout)):
+            if not value > 0:
+                raise ValueError(f"{flag} must be positive, got {value}")
+        if not args.speed >= 0:
+            raise ValueError(f"--speed must be >= 0, got {args.speed}")
+        if not (args.raw_accel_scale > 0 and args.raw_gyro_scale > 0):
+            raise ValueError("--raw-accel-scale and --raw-gyro-scale must be positive")
+        if not 1 <= args.source_system <= 255:
+            raise ValueError(f"--source-system must be in 1..255, got {args.source_system}")
+        return cls(
+            link=link,
+            dialect=args.dialect,
+            rate_hz=args.rate,
+            heartbeat_timeout=args.heartbeat_timeout,
+            speed=args.speed,
+            source_system=args.source_system,
+            raw_scale=RawImuScale(args.raw_accel_scale, args.raw_gyro_scale),
+            calibration=args.calibration,
+        )
 
 
 def load_calibration(path: Path, log: logging.Logger) -> ImuCalibration:
@@ -95,7 +127,7 @@ def load_calibration(path: Path, log: logging.Logger) -> ImuCalibration:
 class ImuBridge:
     """Reads one MAVLink link (or a ``.tlog``) and publishes ``imu_t`` on ``sensor/imu``."""
 
-    def __init__(self, node: Node, config: BridgeConfig, calibration: ImuCalibration) -> None:
+    def __init__(self, node: Node, config: ImuBridgeConfig, calibration: ImuCalibration) -> None:
         self.node = node
         self.config = config
         self.log = node.log
@@ -318,33 +350,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def config_from_args(args: argparse.Namespace) -> BridgeConfig:
-    """Check the flags; ``ValueError``/``FileNotFoundError`` name the one that is wrong."""
-    link = parse_mavlink_url(args.mavlink)
-    dialect_module(args.dialect)
-    if link.is_log and not Path(link.device).is_file():
-        raise FileNotFoundError(f"no such telemetry log: {link.device}")
-    for flag, value in (("--rate", args.rate), ("--heartbeat-timeout", args.heartbeat_timeout)):
-        if not value > 0:
-            raise ValueError(f"{flag} must be positive, got {value}")
-    if not args.speed >= 0:
-        raise ValueError(f"--speed must be >= 0, got {args.speed}")
-    if not (args.raw_accel_scale > 0 and args.raw_gyro_scale > 0):
-        raise ValueError("--raw-accel-scale and --raw-gyro-scale must be positive")
-    if not 1 <= args.source_system <= 255:
-        raise ValueError(f"--source-system must be in 1..255, got {args.source_system}")
-    return BridgeConfig(
-        link=link,
-        dialect=args.dialect,
-        rate_hz=args.rate,
-        heartbeat_timeout=args.heartbeat_timeout,
-        speed=args.speed,
-        source_system=args.source_system,
-        raw_scale=RawImuScale(args.raw_accel_scale, args.raw_gyro_scale),
-    )
+config_from_args = ImuBridgeConfig.from_args  # what `pidrone up` checks before it starts anything
 
 
-def warn_if_the_baud_is_too_low(config: BridgeConfig, log: logging.Logger) -> None:
+def warn_if_the_baud_is_too_low(config: ImuBridgeConfig, log: logging.Logger) -> None:
     """The streams asked for must fit the serial line, with room for the FC's other traffic."""
     if config.link.kind != "serial":
         return
@@ -361,7 +370,6 @@ def warn_if_the_baud_is_too_low(config: BridgeConfig, log: logging.Logger) -> No
         )
 
 
-def build(node: Node, args: argparse.Namespace) -> ImuBridge:
-    config = config_from_args(args)
+def build(node: Node, config: ImuBridgeConfig) -> ImuBridge:
     warn_if_the_baud_is_too_low(config, node.log)
-    return ImuBridge(node, config, load_calibration(args.calibration, node.log))
+    return ImuBridge(node, config, load_calibration(config.calibration, node.log))

@@ -46,7 +46,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 from smbus2 import SMBus
@@ -532,58 +532,95 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def check_args(args: argparse.Namespace) -> None:
-    """Refuse settings that cannot work, with a message that says why."""
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise ValueError(f"--rate must be a positive number of Hz, got {args.rate}")
-    if not (math.isfinite(args.variance) and args.variance >= 0):
-        raise ValueError(f"--variance must be a finite variance >= 0 in m², got {args.variance}")
-    if args.bus < 0:
-        raise ValueError(f"--bus must be a bus number >= 0, got {args.bus}")
-    for flag, address in (("--address", args.address), ("--adc-address", args.adc_address)):
-        if not 0x03 <= address <= 0x77:
-            raise ValueError(f"{flag} must be a 7-bit I2C address 0x03..0x77, got {address:#x}")
-    if args.backend == "replay" and args.log is None:
-        raise ValueError("--backend replay needs --log LOG.lcmlog (a `pidrone record` log)")
-    if args.backend != "replay" and args.log is not None:
-        raise ValueError(f"--log is for --backend replay, not {args.backend}")
+@dataclass(frozen=True)
+class IrDriverConfig:
+    """The driver's settings; one that cannot work is refused with a message that says why
+    (naming the flag that sets it)."""
 
+    backend: str = "vl53l0x"
+    rate_hz: float = DEFAULT_RATE_HZ
+    bus: int = 1  # /dev/i2c-N
+    address: int = vl53l0x.ADDRESS
+    adc_address: int = ads1115.ADDRESS
+    adc_channel: int = 0  # AIN0..AIN3
+    variance: float = 0.0  # m² of noise added to valid readings
+    seed: int | None = None  # None: fresh noise (and sim drift) every run
+    tilt_compensation: str = "auto"
+    profile: str = "hover"  # sim only
+    log: Path | None = None  # replay only
 
-def build(node: Node, args: argparse.Namespace) -> SensorLoop | LogReplay:
-    check_args(args)
-    noise_rng, motion_rng = np.random.default_rng(args.seed).spawn(2)
-    tilt = TiltCompensation(node) if args.tilt_compensation == "auto" else None
-    publisher = RangePublisher(node, tilt, args.variance, noise_rng)
-    if args.backend == "replay":
-        return LogReplay(node, args.log, publisher)
-    bus_label = f"/dev/i2c-{args.bus}"
-    source: I2CSource
-    if args.backend == "vl53l0x":
-        source = Vl53l0xSource(
-            smbus_opener(args.bus),
-            bus_label,
-            args.address,
-            f"backend vl53l0x: VL53L0X at 0x{args.address:02x} on {bus_label}",
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"--rate must be a positive number of Hz, got {self.rate_hz}")
+        if not (math.isfinite(self.variance) and self.variance >= 0):
+            raise ValueError(
+                f"--variance must be a finite variance >= 0 in m², got {self.variance}"
+            )
+        if self.bus < 0:
+            raise ValueError(f"--bus must be a bus number >= 0, got {self.bus}")
+        for flag, address in (("--address", self.address), ("--adc-address", self.adc_address)):
+            if not 0x03 <= address <= 0x77:
+                raise ValueError(f"{flag} must be a 7-bit I2C address 0x03..0x77, got {address:#x}")
+        if self.backend == "replay" and self.log is None:
+            raise ValueError("--backend replay needs --log LOG.lcmlog (a `pidrone record` log)")
+        if self.backend != "replay" and self.log is not None:
+            raise ValueError(f"--log is for --backend replay, not {self.backend}")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(
+            backend=args.backend,
+            rate_hz=args.rate,
+            bus=args.bus,
+            address=args.address,
+            adc_address=args.adc_address,
+            adc_channel=args.adc_channel,
+            variance=args.variance,
+            seed=args.seed,
+            tilt_compensation=args.tilt_compensation,
+            profile=args.profile,
+            log=args.log,
         )
-    elif args.backend == "analog":
-        source = AnalogSource(
-            smbus_opener(args.bus),
+
+
+config_from_args = IrDriverConfig.from_args  # what `pidrone up` checks before it starts anything
+
+
+def build(node: Node, config: IrDriverConfig) -> SensorLoop | LogReplay:
+    noise_rng, motion_rng = np.random.default_rng(config.seed).spawn(2)
+    tilt = TiltCompensation(node) if config.tilt_compensation == "auto" else None
+    publisher = RangePublisher(node, tilt, config.variance, noise_rng)
+    if config.backend == "replay":
+        assert config.log is not None  # __post_init__ refuses replay without a log
+        return LogReplay(node, config.log, publisher)
+    bus_label = f"/dev/i2c-{config.bus}"
+    source: I2CSource
+    if config.backend == "vl53l0x":
+        source = Vl53l0xSource(
+            smbus_opener(config.bus),
             bus_label,
-            args.adc_address,
-            args.adc_channel,
-            f"backend analog: Sharp GP2Y0A21YK0F on AIN{args.adc_channel} of the ADS1115 "
-            f"at 0x{args.adc_address:02x} on {bus_label}",
+            config.address,
+            f"backend vl53l0x: VL53L0X at 0x{config.address:02x} on {bus_label}",
+        )
+    elif config.backend == "analog":
+        source = AnalogSource(
+            smbus_opener(config.bus),
+            bus_label,
+            config.adc_address,
+            config.adc_channel,
+            f"backend analog: Sharp GP2Y0A21YK0F on AIN{config.adc_channel} of the ADS1115 "
+            f"at 0x{config.adc_address:02x} on {bus_label}",
         )
     else:
-        chip = simulated_chip(node, args.profile, motion_rng, args.rate, args.address)
+        chip = simulated_chip(node, config.profile, motion_rng, config.rate_hz, config.address)
         source = Vl53l0xSource(
-            FakeI2CBus([chip], args.bus).open,
+            FakeI2CBus([chip], config.bus).open,
             "the simulated I2C bus",
-            args.address,
-            f"backend sim: simulated VL53L0X at 0x{args.address:02x} on a fake I2C bus, "
-            f"profile {args.profile}",
+            config.address,
+            f"backend sim: simulated VL53L0X at 0x{config.address:02x} on a fake I2C bus, "
+            f"profile {config.profile}",
         )
-    return SensorLoop(node, source, publisher, args.rate)
+    return SensorLoop(node, source, publisher, config.rate_hz)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -593,7 +630,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_arguments(parser)
     runner.add_common_arguments(parser)
-    return runner.run_service(SERVICE_NAME, build, parser.parse_args(argv))
+    return runner.run_service(
+        SERVICE_NAME, build, IrDriverConfig.from_args, parser.parse_args(argv)
+    )
 
 
 if __name__ == "__main__":

@@ -17,7 +17,9 @@ import argparse
 import queue
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Self
 
 import zenoh
 
@@ -256,18 +258,55 @@ def add_play_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build_recorder(node: Node, args: argparse.Namespace) -> Recorder:
-    keys = [absolute_key(key, node.drone) for key in args.keys]
-    return Recorder(node, keys, args.out, overwrite=args.force, duration=args.duration)
+@dataclass(frozen=True)
+class RecordConfig:
+    """``pidrone record``: relative ``keys`` are the node's drone's, resolved in the build."""
+
+    keys: tuple[str, ...]
+    out: Path
+    force: bool = False  # overwrite an existing log
+    duration: float | None = None  # seconds; None records until stopped
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(keys=tuple(args.keys), out=args.out, force=args.force, duration=args.duration)
 
 
-def build_player(node: Node, args: argparse.Namespace) -> Player:
+@dataclass(frozen=True)
+class PlayConfig:
+    """``pidrone play``: which events of ``log`` go out, on which keys, how fast."""
+
+    log: Path
+    speed: float = 1.0  # 0: as fast as possible
+    loop: bool = False
+    keys: tuple[str, ...] | None = None  # None: every event
+    remaps: tuple[Remap, ...] = ()
+    drone: str | None = None  # None: the log's own keys
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(
+            log=args.log,
+            speed=args.speed,
+            loop=args.loop,
+            keys=None if args.keys is None else tuple(args.keys),
+            remaps=tuple(args.remap),
+            drone=getattr(args, "drone", None),  # None unless given: then the log's own keys
+        )
+
+
+def build_recorder(node: Node, config: RecordConfig) -> Recorder:
+    keys = [absolute_key(key, node.drone) for key in config.keys]
+    return Recorder(node, keys, config.out, overwrite=config.force, duration=config.duration)
+
+
+def build_player(node: Node, config: PlayConfig) -> Player:
     return Player(
         node,
-        args.log,
-        speed=args.speed,
-        loop=args.loop,
-        keys=args.keys,
-        remaps=args.remap,
-        drone=getattr(args, "drone", None),  # None unless given: then the log's own keys
+        config.log,
+        speed=config.speed,
+        loop=config.loop,
+        keys=None if config.keys is None else list(config.keys),
+        remaps=list(config.remaps),
+        drone=config.drone,
     )

@@ -22,7 +22,9 @@ import argparse
 import json
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Self
 
 import json5
 
@@ -89,11 +91,20 @@ class Router:
             self.node.wait(REPORT_EVERY_S)
 
 
+@dataclass(frozen=True)
+class RouterConfig:
+    """Nothing of its own: the transport flags, which the runner reads, are all it needs."""
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls()
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The transport flags (--listen, --config, ...) are all a router needs."""
 
 
-def build(node: Node, args: argparse.Namespace) -> Router:
+def build(node: Node, config: RouterConfig) -> Router:
     return Router(node)
 
 
@@ -145,4 +156,4 @@ def router_main(args: argparse.Namespace) -> int:
         os.chdir(args.config.parent)
     if not args.listen and args.config is None:
         args.listen = [DEFAULT_LISTEN]
-    return run_service("router", build, args)
+    return run_service("router", build, RouterConfig.from_args, args)

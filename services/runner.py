@@ -1,8 +1,9 @@
 """Run one service as a process: open a Zenoh node, build the service, run until SIGINT/SIGTERM.
 
-Every service module offers ``add_arguments(parser)`` and ``build(node, args)``; what ``build``
-returns either has a ``run()`` (a main loop, like the simulator) or is driven by callbacks, in
-which case the node spins until it is told to stop.
+Every service module offers ``add_arguments(parser)``, a configuration class whose
+``from_args(args)`` reads the parsed flags, and ``build(node, config)``, which returns a
+``Service``: its ``run()`` is a main loop (like the simulator's) or, for a service driven by
+callbacks, spins the node until it is told to stop.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import sys
 import threading
 from collections.abc import Callable
 from types import ModuleType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple, Protocol, TypeVar
 
 from pidrone.interfaces.keys import default_drone_name
 from pidrone.interfaces.transport import add_transport_arguments, options_from_args
@@ -23,23 +24,56 @@ from pidrone.interfaces.transport import add_transport_arguments, options_from_a
 if TYPE_CHECKING:
     from pidrone.interfaces import Node
 
-SERVICES: dict[str, tuple[str, str]] = {
-    "simulator": ("pidrone.services.simulator", "simulated sensors and ground truth"),
-    "ukf2d": ("pidrone.services.ukf2d", "the reference 2D UKF"),
-    "ema": ("pidrone.services.ema", "the EMA altitude filter"),
-    "analytics": ("pidrone.services.analytics", "error and 1-sigma of every estimator vs truth"),
-    "student": ("pidrone.services.student", "a student's UKFStateEstimator2D from its file"),
-    "ir_driver": (
+
+class Service(Protocol):
+    """What a service's ``build`` returns."""
+
+    def run(self) -> None:
+        """Serve until done (a finite simulation, ``--count`` messages) or the node stops."""
+        ...
+
+
+ConfigT = TypeVar("ConfigT")
+
+
+class ServiceEntry(NamedTuple):
+    """A service of ``pidrone run``: names only, so that listing them imports nothing."""
+
+    module: str
+    help: str
+    config: str  # the configuration class in ``module``
+
+
+SERVICES: dict[str, ServiceEntry] = {
+    "simulator": ServiceEntry(
+        "pidrone.services.simulator", "simulated sensors and ground truth", "SimConfig"
+    ),
+    "ukf2d": ServiceEntry("pidrone.services.ukf2d", "the reference 2D UKF", "Ukf2dConfig"),
+    "ema": ServiceEntry("pidrone.services.ema", "the EMA altitude filter", "EmaConfig"),
+    "analytics": ServiceEntry(
+        "pidrone.services.analytics",
+        "error and 1-sigma of every estimator vs truth",
+        "AnalyticsConfig",
+    ),
+    "student": ServiceEntry(
+        "pidrone.services.student",
+        "a student's UKFStateEstimator2D from its file",
+        "StudentConfig",
+    ),
+    "ir_driver": ServiceEntry(
         "pidrone.services.ir_driver",
         "the downward range sensor (VL53L0X, analog IR, sim, replay)",
+        "IrDriverConfig",
     ),
-    "imu_bridge": (
+    "imu_bridge": ServiceEntry(
         "pidrone.services.imu_bridge",
         "the flight controller's IMU over MAVLink, as imu_t",
+        "ImuBridgeConfig",
     ),
-    "fc_feed": (
+    "fc_feed": ServiceEntry(
         "pidrone.services.fc_feed",
         "one estimator's altitude to the flight controller, as MAVLink ODOMETRY",
+        "FcFeedConfig",
     ),
 }
 
@@ -53,7 +87,7 @@ def setup_logging(verbose: bool = False, level: int = logging.INFO) -> None:
 
 
 def service_module(name: str) -> ModuleType:
-    return importlib.import_module(SERVICES[name][0])
+    return importlib.import_module(SERVICES[name].module)
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,10 +130,14 @@ def session_failure_code(exc: Exception) -> int:
 
 
 def run_service(
-    name: str, build: Callable[[Node, argparse.Namespace], object], args: argparse.Namespace
+    name: str,
+    build: Callable[[Node, ConfigT], Service],
+    from_args: Callable[[argparse.Namespace], ConfigT],
+    args: argparse.Namespace,
 ) -> int:
-    """Open a Zenoh node called ``name``, ``build(node, args)`` the service on it and run it
-    until it finishes or is stopped; returns the exit code."""
+    """Open a Zenoh node called ``name``, ``build(node, from_args(args))`` the service on it and
+    run it until it finishes or is stopped; returns the exit code. ``args`` also holds the
+    common flags (``--drone``, ``-v``, the transport), which only the runner reads."""
     from pidrone.interfaces.zenoh_node import ZenohNode
 
     setup_logging(args.verbose)
@@ -112,14 +150,12 @@ def run_service(
     with node:
         install_stop_signals(threading.Event(), node.shutdown)
         try:
-            service = build(node, args)
+            # Under this try: a flag that from_args refuses exits 2, as a failed build does.
+            service = build(node, from_args(args))
         except (ValueError, FileNotFoundError, ImportError, SyntaxError) as exc:
             log.error("%s", exc)
             return 2
         log.info("%s running on drone %r", name, node.drone)
-        if hasattr(service, "run"):
-            service.run()
-        else:
-            node.spin()
+        service.run()
         log.info("%s stopped", name)
     return 0

@@ -8,20 +8,43 @@ from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 from rich.console import Console
 
 from pidrone.interfaces import Keys, ReplayNode, encode
 from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
-from pidrone.interfaces.keys import default_drone_name, parse
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR, default_drone_name, parse
 from pidrone.services import ema, simulator, student, ukf2d
 from pidrone.services.analytics import RunCollector
+from pidrone.services.ema import EmaConfig
 from pidrone.services.report import plot_run, print_summary, write_summary
-from pidrone.services.runner import setup_logging
+from pidrone.services.runner import Service, setup_logging
+from pidrone.services.student import StudentConfig
+from pidrone.services.ukf2d import Ukf2dConfig
 
-REPLAYABLE = {"ukf2d": ukf2d, "ema": ema}
-STUDENT_ESTIMATOR = "ukf2d_student"  # the name the stencil publishes its state under
+
+@dataclass(frozen=True)
+class EstimatorConfigs:
+    """How each estimator of ``REPLAYABLE`` is set up, one field by estimator name."""
+
+    ukf2d: Ukf2dConfig = field(default_factory=Ukf2dConfig)
+    ema: EmaConfig = field(default_factory=EmaConfig)
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        """The estimators' flags of ``pidrone replay``."""
+        return cls(ukf2d=Ukf2dConfig.from_args(args), ema=EmaConfig.from_args(args))
+
+
+# Each estimator a replay can run, built on a node with its own part of the configs.
+REPLAYABLE: dict[str, Callable[[ReplayNode, EstimatorConfigs], Service]] = {
+    "ukf2d": lambda node, configs: ukf2d.build(node, configs.ukf2d),
+    "ema": lambda node, configs: ema.build(node, configs.ema),
+}
 
 
 def simulated_events(config: simulator.SimConfig, drone: str, start_utime: int = 0) -> list[Event]:
@@ -48,29 +71,24 @@ def simulate_main(args: argparse.Namespace) -> int:
 def replay_events(
     events: list[Event],
     estimators: list[str],
-    args: argparse.Namespace,
-    student_file: Path | None = None,
+    configs: EstimatorConfigs,
+    student_config: StudentConfig | None = None,
 ) -> tuple[ReplayNode, RunCollector]:
-    """Run ``estimators`` (and a student's filter from ``student_file``) over ``events`` in
-    virtual time; collect inputs and estimates.
+    """Run ``estimators`` (names of ``REPLAYABLE``, set up by ``configs``) and, with a
+    ``student_config``, a student's filter from its file over ``events`` in virtual time;
+    collect inputs and estimates.
 
     The student's ``start_loop()`` drives the clock, as it would live; the reference estimators
     ride along on their callbacks. A recording of a live run already holds the estimates of the
     live estimators: those of the estimators being re-run are left out, so only fresh ones count.
     """
-    rerun = [*estimators, *([STUDENT_ESTIMATOR] if student_file else [])]
+    rerun = [*estimators, *([STUDENT_ESTIMATOR] if student_config is not None else [])]
     events = [e for e in events if not _is_output_of(e[1], rerun)]
     node = ReplayNode(events, name="replay")
     for name in estimators:
-        REPLAYABLE[name].build(node, args)
-    if student_file is not None:
-        student_args = argparse.Namespace(
-            student=student_file,
-            hz=args.hz,
-            ir_throttled=args.ir_throttled,
-            imu_throttled=args.imu_throttled,
-        )
-        student.build(node, student_args).run()
+        REPLAYABLE[name](node, configs)
+    if student_config is not None:
+        student.build(node, student_config).run()
     node.spin()
     collector = RunCollector()
     for utime, key, payload in events:
@@ -100,7 +118,10 @@ def replay_main(args: argparse.Namespace) -> int:
         err.print(f"[red]error:[/] {args.log} holds no events")
         return 2
     setup_logging(args.verbose, level=logging.WARNING)
-    node, collector = replay_events(events, args.estimators, args, args.student)
+    student_config = StudentConfig.from_args(args) if args.student is not None else None
+    node, collector = replay_events(
+        events, args.estimators, EstimatorConfigs.from_args(args), student_config
+    )
     summary = collector.summary()
     print_summary(summary)
     if node.stats.rejected:

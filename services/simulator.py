@@ -20,6 +20,7 @@ import heapq
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import Self
 
 import numpy as np
 
@@ -54,6 +55,20 @@ class SimConfig:
             raise ValueError("noise levels must be non-negative")
         if not (0 <= self.jitter < 1 and self.ir_hz > 0 and self.imu_hz > 0):
             raise ValueError("rates must be positive and jitter in [0, 1)")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        """The flags of ``add_arguments``; jitter, range band and dropouts keep their defaults."""
+        return cls(
+            profile=args.profile,
+            duration=args.duration,
+            seed=args.seed,
+            ir_var=args.ir_var,
+            imu_std=args.imu_std,
+            ir_hz=args.ir_hz,
+            imu_hz=args.imu_hz,
+            imu=args.imu,
+        )
 
     def dropout_windows(self) -> tuple[tuple[float, float], ...]:
         if self.dropouts or self.profile != "ir-dropout":
@@ -288,18 +303,8 @@ def add_arguments(parser: argparse.ArgumentParser, duration_default: float | Non
     )
 
 
-def config_from_args(args: argparse.Namespace) -> SimConfig:
-    return SimConfig(
-        profile=args.profile,
-        duration=args.duration,
-        seed=args.seed,
-        ir_var=args.ir_var,
-        imu_std=args.imu_std,
-        ir_hz=args.ir_hz,
-        imu_hz=args.imu_hz,
-        imu=args.imu,
-    )
+config_from_args = SimConfig.from_args  # what `pidrone up` checks before it starts anything
 
 
-def build(node: Node, args: argparse.Namespace) -> SimulatorService:
-    return SimulatorService(node, config_from_args(args))
+def build(node: Node, config: SimConfig) -> SimulatorService:
+    return SimulatorService(node, config)

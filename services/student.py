@@ -16,8 +16,10 @@ import argparse
 import importlib.util
 import sys
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
+from typing import Self
 
 from pidrone.interfaces import Node
 from pidrone.services.ukf2d import add_throttle_arguments, apply_throttles
@@ -25,6 +27,26 @@ from pidrone.services.ukf2d import add_throttle_arguments, apply_throttles
 DEFAULT_STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
 CLASS_NAME = "UKFStateEstimator2D"
 EXIT_UNFINISHED = 3
+DEFAULT_LOOP_HZ = 30.0
+
+
+@dataclass(frozen=True)
+class StudentConfig:
+    """Which file holds the student's filter, and the handout's flags it is built with."""
+
+    path: Path = DEFAULT_STUDENT_FILE
+    loop_hz: float = DEFAULT_LOOP_HZ
+    ir_throttled: bool = False
+    imu_throttled: bool = False
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(
+            path=args.student,
+            loop_hz=args.hz,
+            ir_throttled=args.ir_throttled,
+            imu_throttled=args.imu_throttled,
+        )
 
 
 def load_student_module(path: Path) -> ModuleType:
@@ -32,7 +54,7 @@ def load_student_module(path: Path) -> ModuleType:
     path = path.resolve()
     if not path.is_file():
         raise FileNotFoundError(f"student file not found: {path}")
-    spec = importlib.util.spec_from_file_location("student_state_estimator_ukf_2d", path)
+    spec = importlib.util.spec_from_file_location(DEFAULT_STUDENT_FILE.stem, path)
     if spec is None or spec.loader is None:
         raise ImportError(f"cannot import {path}")
     module = importlib.util.module_from_spec(spec)
@@ -95,9 +117,9 @@ def add_loop_rate_argument(parser: argparse.ArgumentParser) -> None:
         "--loop_hz",
         dest="hz",
         type=float,
-        default=30.0,
+        default=DEFAULT_LOOP_HZ,
         metavar="HZ",
-        help="loop rate of the student's filter (default 30)",
+        help=f"loop rate of the student's filter (default {DEFAULT_LOOP_HZ:g})",
     )
 
 
@@ -110,14 +132,17 @@ def check_args(args: argparse.Namespace) -> None:
         )
 
 
-def build(node: Node, args: argparse.Namespace) -> StudentService:
-    apply_throttles(node, args.ir_throttled, args.imu_throttled)
+def build(node: Node, config: StudentConfig) -> StudentService:
+    apply_throttles(node, config.ir_throttled, config.imu_throttled)
     node.fatal_exceptions = (NotImplementedError,)
-    module = load_student_module(args.student)
+    module = load_student_module(config.path)
     cls = getattr(module, CLASS_NAME)
     try:
         estimator = cls(
-            node, loop_hz=args.hz, ir_throttled=args.ir_throttled, imu_throttled=args.imu_throttled
+            node,
+            loop_hz=config.loop_hz,
+            ir_throttled=config.ir_throttled,
+            imu_throttled=config.imu_throttled,
         )
     except NotImplementedError as exc:
         raise unfinished(node, exc) from None

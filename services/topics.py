@@ -21,7 +21,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import TextIO
+from typing import Self, TextIO
 
 from pidrone.interfaces import Node, codec
 from pidrone.interfaces.keys import ANY, ROOT, absolute_key, sanitize_chunk
@@ -162,9 +162,21 @@ def add_hz_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build_hz(node: Node, args: argparse.Namespace) -> Hz:
-    key_expr = absolute_key(args.key, node.drone)
-    return Hz(node, key_expr, count=args.count, seconds=args.seconds, window=args.window)
+@dataclass(frozen=True)
+class HzConfig:
+    key: str  # relative keys are the node's drone's: resolved in build, where that is known
+    count: int | None = None  # reports; None: until stopped
+    seconds: float | None = None
+    window: int = DEFAULT_WINDOW
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(key=args.key, count=args.count, seconds=args.seconds, window=args.window)
+
+
+def build_hz(node: Node, config: HzConfig) -> Hz:
+    key_expr = absolute_key(config.key, node.drone)
+    return Hz(node, key_expr, count=config.count, seconds=config.seconds, window=config.window)
 
 
 def topic_table(rates: list[KeyRate], alive: dict[str, list[str]], seconds: float) -> str:

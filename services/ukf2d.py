@@ -18,6 +18,8 @@ and the uncertainty grows with time, not with message count.
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -31,6 +33,25 @@ DEFAULT_ACCEL_VAR = 0.05  # (m/s²)², process noise q: calibrated for 68 % cove
 INITIAL_VELOCITY_VAR = 0.1  # (m/s)², the drone may be moving when the filter starts
 IR_THROTTLED_HZ = 25.0  # --ir-throttled: range readings fused per second at most
 IMU_THROTTLED_HZ = 15.0  # --imu-throttled: IMU readings used per second at most
+
+
+@dataclass(frozen=True)
+class Ukf2dConfig:
+    """How the ukf2d service is set up: the filter's noise levels and the handout's throttles."""
+
+    ir_var: float = DEFAULT_IR_VAR  # m², R
+    accel_var: float = DEFAULT_ACCEL_VAR  # (m/s²)², q
+    ir_throttled: bool = False
+    imu_throttled: bool = False
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Self:
+        return cls(
+            ir_var=args.ir_var,
+            accel_var=args.accel_var,
+            ir_throttled=args.ir_throttled,
+            imu_throttled=args.imu_throttled,
+        )
 
 
 def transition(x: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
@@ -163,11 +184,11 @@ def add_throttle_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build(node: Node, args: argparse.Namespace) -> EstimatorService:
-    """The ukf2d service on ``node``, configured from parsed flags."""
-    apply_throttles(node, args.ir_throttled, args.imu_throttled)
+def build(node: Node, config: Ukf2dConfig) -> EstimatorService:
+    """The ukf2d service on ``node``."""
+    apply_throttles(node, config.ir_throttled, config.imu_throttled)
     return EstimatorService(
-        node, ESTIMATOR_NAME, Ukf2d(ir_var=args.ir_var, accel_var=args.accel_var)
+        node, ESTIMATOR_NAME, Ukf2d(ir_var=config.ir_var, accel_var=config.accel_var)
     )
 
 

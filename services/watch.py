@@ -18,6 +18,7 @@ from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR
 from pidrone.interfaces.transport import options_from_args
 from pidrone.services.analytics import RunCollector, Track
 from pidrone.services.report import plot_run, print_summary, summary_table, write_summary
@@ -113,6 +114,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the summary JSON")
     parser.add_argument(
         "--primary",
-        default="ukf2d_student",
-        help="estimator drawn with its ±1σ band (default ukf2d_student, else ukf2d)",
+        default=STUDENT_ESTIMATOR,
+        help=f"estimator drawn with its ±1σ band (default {STUDENT_ESTIMATOR}, else ukf2d)",
     )

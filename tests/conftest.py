@@ -19,7 +19,9 @@ import pytest
 
 from pidrone.interfaces import Keys
 from pidrone.services.wheel import build_wheel
-from tests.integration.support import Bus, Processes, free_port
+from tests.support.bus import Bus
+from tests.support.ports import free_port
+from tests.support.processes import Processes
 
 ROOT = Path(__file__).resolve().parents[1]
 # The grader's cache of the canned flights (grader/scenario_cache.py): one for every test

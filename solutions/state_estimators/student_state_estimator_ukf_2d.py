@@ -157,13 +157,14 @@ class UKFStateEstimator2D:
                 # TODO (Initialize the Filter): start the clock with initialize_input_time,
                 # set the state estimate x from this reading (z_dot = 0), and the position
                 # variance in P from the IR variance.
+                # Then set self.ready_to_filter to True: the next readings predict and update.
                 # STENCIL: raise NotImplementedError("TODO: initialize in ir_data_callback")
                 # BEGIN SOLUTION
                 self.initialize_input_time(data)
                 self.ukf.x = np.array([data.range, 0.0])
                 self.ukf.P[0, 0] = self.ukf.R[0, 0]
-                # END SOLUTION
                 self.ready_to_filter = True
+                # END SOLUTION
             self.publish_current_state()
         finally:
             self.in_callback = False
@@ -177,12 +178,13 @@ class UKFStateEstimator2D:
         try:
             if self.ready_to_filter:
                 # TODO (Asynchronous Inputs): predict forward to this message's time.
+                # Then publish the new estimate with publish_current_state().
                 # STENCIL: raise NotImplementedError("TODO predict in imu_data_callback")
                 # BEGIN SOLUTION
                 self.update_input_time(data)
                 self.ukf.predict(dt=self.dt, u=self.last_control_input)
-                # END SOLUTION
                 self.publish_current_state()
+                # END SOLUTION
             self.last_control_input = np.array([data.linear_acceleration[2]])
         finally:
             self.in_callback = False

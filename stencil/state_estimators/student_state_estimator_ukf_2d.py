@@ -140,8 +140,8 @@ class UKFStateEstimator2D:
                 # TODO (Initialize the Filter): start the clock with initialize_input_time,
                 # set the state estimate x from this reading (z_dot = 0), and the position
                 # variance in P from the IR variance.
+                # Then set self.ready_to_filter to True: the next readings predict and update.
                 raise NotImplementedError("TODO: initialize in ir_data_callback")
-                self.ready_to_filter = True
             self.publish_current_state()
         finally:
             self.in_callback = False
@@ -155,8 +155,8 @@ class UKFStateEstimator2D:
         try:
             if self.ready_to_filter:
                 # TODO (Asynchronous Inputs): predict forward to this message's time.
+                # Then publish the new estimate with publish_current_state().
                 raise NotImplementedError("TODO predict in imu_data_callback")
-                self.publish_current_state()
             self.last_control_input = np.array([data.linear_acceleration[2]])
         finally:
             self.in_callback = False

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.services import classroom
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.wheel import wheel_texts
 
 ROOT = classroom.REPO_ROOT
@@ -100,7 +101,7 @@ def test_template_refuses_a_non_empty_folder(tmp_path: Path) -> None:
 
 def test_solution_repo_is_complete(tmp_path: Path) -> None:
     out = classroom.write_solution(tmp_path / "solution")
-    student = (out / "state_estimators/student_state_estimator_ukf_2d.py").read_text()
+    student = (out / DEFAULT_STUDENT_FILE).read_text()
     assert "BEGIN SOLUTION" in student and "NotImplementedError" not in student.replace(
         "# STENCIL: raise NotImplementedError", ""
     )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import subprocess
 import sys
@@ -12,14 +11,17 @@ import numpy as np
 import pytest
 
 from pidrone.interfaces import ReplayNode, decode, state_t
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR
 from pidrone.services import classroom, simulator
-from pidrone.services.scenario import replay_events, simulated_events
-from pidrone.services.student import load_student_module
+from pidrone.services.ema import EmaConfig
+from pidrone.services.scenario import EstimatorConfigs, replay_events, simulated_events
+from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
+from pidrone.services.ukf2d import Ukf2dConfig
 
 ROOT = classroom.REPO_ROOT
-STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
-REFERENCE_ARGS = argparse.Namespace(
-    ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False, alpha=0.2
+REFERENCE_CONFIGS = EstimatorConfigs(
+    ukf2d=Ukf2dConfig(ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False),
+    ema=EmaConfig(alpha=0.2),
 )
 
 
@@ -54,16 +56,18 @@ def scenario_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_bare_stencil_stops_politely_at_the_first_todo(scenario_log: Path) -> None:
-    result = replay_cli(str(scenario_log), "--student", str(ROOT / "stencil" / STUDENT_FILE))
+    result = replay_cli(
+        str(scenario_log), "--student", str(ROOT / "stencil" / DEFAULT_STUDENT_FILE)
+    )
     assert result.returncode == 3
     assert "unfinished TODO: TODO 1.3.3" in result.stderr
-    assert "student_state_estimator_ukf_2d.py:" in result.stderr
+    assert f"{DEFAULT_STUDENT_FILE.name}:" in result.stderr
     assert "Traceback" not in result.stderr
 
 
 def test_stencil_with_r_filled_stops_at_the_next_todo(scenario_log: Path, tmp_path: Path) -> None:
     student = tmp_path / "student.py"
-    text = (ROOT / "stencil" / STUDENT_FILE).read_text()
+    text = (ROOT / "stencil" / DEFAULT_STUDENT_FILE).read_text()
     text = text.replace(
         'raise NotImplementedError("TODO 1.3.3: set self.ukf.R")',
         "self.ukf.R = np.array([[0.0005]])",
@@ -77,11 +81,12 @@ def test_stencil_with_r_filled_stops_at_the_next_todo(scenario_log: Path, tmp_pa
 
 def test_solution_equals_the_reference_ukf_within_1e_9() -> None:
     events = simulated_events(simulator.SimConfig("up-down", 30.0, seed=2), "course")
-    module = load_student_module(ROOT / "solutions" / STUDENT_FILE)
+    module = load_student_module(ROOT / "solutions" / DEFAULT_STUDENT_FILE)
+    assert module.ESTIMATOR_NAME == STUDENT_ESTIMATOR  # where the tools look for it
     node = ReplayNode(events)
     module.UKFStateEstimator2D(node, loop_hz=30.0).start_loop()
     mine = [decode(o.payload, state_t) for o in node.outputs]
-    reference, _ = replay_events(events, ["ukf2d"], REFERENCE_ARGS)
+    reference, _ = replay_events(events, ["ukf2d"], REFERENCE_CONFIGS)
     theirs = [decode(o.payload, state_t) for o in reference.outputs]
     assert len(mine) == len(theirs) > 2000
     for a, b in zip(mine, theirs, strict=True):
@@ -95,12 +100,12 @@ def test_solution_runs_through_the_replay_command(scenario_log: Path, tmp_path: 
     result = replay_cli(
         str(scenario_log),
         "--student",
-        str(ROOT / "solutions" / STUDENT_FILE),
+        str(ROOT / "solutions" / DEFAULT_STUDENT_FILE),
         "--summary",
         str(summary),
     )
     assert result.returncode == 0, result.stderr
-    assert '"ukf2d_student"' in summary.read_text()
+    assert f'"{STUDENT_ESTIMATOR}"' in summary.read_text()
 
 
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex is not installed")

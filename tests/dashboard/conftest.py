@@ -12,7 +12,9 @@ import pytest
 
 from pidrone.interfaces import Keys
 from tests.dashboard.support import Dashboard, start_dashboard
-from tests.integration.support import Bus, Processes, free_port
+from tests.support.bus import Bus
+from tests.support.ports import free_port
+from tests.support.processes import Processes
 
 
 @pytest.fixture(scope="module")

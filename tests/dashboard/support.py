@@ -29,7 +29,10 @@ from pidrone.interfaces import (
     state_t,
     ukf_stats_t,
 )
-from tests.integration.support import Bus, Proc, Processes, free_port, wait_until
+from tests.support.bus import Bus
+from tests.support.ports import free_port
+from tests.support.processes import Proc, Processes
+from tests.support.waiting import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "out" / "test-artifacts" / "dashboard"

@@ -19,7 +19,7 @@ from pidrone.interfaces import Keys
 from pidrone.services.dashboard.hub import Hub
 from pidrone.services.dashboard.server import STATIC_DIR, create_app
 from tests.dashboard.support import range_msg, series_rows, state_msg, truth_msg
-from tests.integration.support import wait_until
+from tests.support.waiting import wait_until
 
 A, B = Keys("alpha"), Keys("bravo")
 

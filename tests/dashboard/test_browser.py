@@ -17,7 +17,8 @@ import pytest
 from playwright.sync_api import Page, sync_playwright
 
 from tests.dashboard.support import ARTIFACTS, REPO, Dashboard
-from tests.integration.support import CLI, Processes, free_port
+from tests.support.ports import free_port
+from tests.support.processes import CLI, Processes
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [

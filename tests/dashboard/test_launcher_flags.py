@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 from pidrone.services import cli, launcher
-from tests.integration.support import CLI
+from tests.support.processes import CLI
 
 
 def test_the_dashboard_is_planned_only_when_asked_for() -> None:

@@ -29,7 +29,8 @@ from tests.dashboard.support import (
     stalled_client,
     start_dashboard,
 )
-from tests.integration.support import Processes, bad_log_lines, free_port
+from tests.support.ports import free_port
+from tests.support.processes import Processes, bad_log_lines
 
 pytestmark = pytest.mark.zenoh
 

@@ -16,8 +16,7 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -27,7 +26,8 @@ import zenoh
 
 from pidrone.interfaces import Keys, TransportOptions, range_t
 from pidrone.interfaces.zenoh_node import ZenohNode
-from tests.integration.support import free_port
+from tests.support.ports import free_port
+from tests.support.waiting import wait_until
 
 # Until pyproject.toml's dev extras list PyYAML, a fresh environment skips this module, saying so.
 yaml = pytest.importorskip("yaml", reason="PyYAML is missing: add pyyaml to the dev extras")
@@ -313,15 +313,6 @@ def test_validate_script_reports_no_problem() -> None:
 
 
 # -- the deployment's Zenoh topology, live -----------------------------------------------------
-def _wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
-
-
 def _uplink_argv(rendezvous: str, classroom: str) -> list[str]:
     """drone.yml's uplink command, with its container paths and fixed ports made this test's."""
     env = {**validate.REQUIRED_ENV, "PIDRONE_ROUTER": "classroom.invalid"}
@@ -373,14 +364,14 @@ def test_the_uplink_carries_a_drones_loopback_peers_to_the_classroom(tmp_path: P
                 publisher.publish(msg)
                 return bool(received)
 
-            assert _wait_for(delivered, 30.0), "no range reading reached the classroom client"
+            assert wait_until(delivered, 30.0), "no range reading reached the classroom client"
             expected = {keys.alive("ir_driver"), keys.alive("router")}
 
             def both_alive() -> bool:
                 replies = client.liveliness().get(keys.alive(), timeout=2.0)
                 return expected <= {str(r.ok.key_expr) for r in replies if r.ok is not None}
 
-            assert _wait_for(both_alive, 30.0), f"the classroom does not see {expected}"
+            assert wait_until(both_alive, 30.0), f"the classroom does not see {expected}"
             uplink.send_signal(signal.SIGINT)
             assert uplink.wait(timeout=10) == 0, stderr.read_text()
         finally:

@@ -26,7 +26,8 @@ from pidrone.services.hardware.mavlink_sim_fc import (
     SimFlightController,
     free_udp_port,
 )
-from tests.integration.support import free_port, wait_until
+from tests.support.ports import free_port
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 
@@ -80,7 +81,7 @@ def running_feed(autopilot: str = "ardupilot", *flags: str) -> Iterator[FeedRun]
     port = free_udp_port()
     transport = TransportOptions(rendezvous=f"tcp/127.0.0.1:{free_port()}")
     node = ZenohNode("fc_feed", drone=f"feed_test_{port}", transport=transport)
-    feed = fc_feed.build(node, feed_args(port, *flags))
+    feed = fc_feed.build(node, fc_feed.FcFeedConfig.from_args(feed_args(port, *flags)))
     thread = threading.Thread(target=feed.run, name="fc-feed", daemon=True)
     thread.start()
     try:
@@ -225,4 +226,4 @@ def test_a_silent_fc_drops_the_token_and_the_feed_resumes_when_it_answers():
 def test_a_wrong_flag_is_named_before_the_link_opens(flags, error):
     args = feed_args(14550, *flags)
     with pytest.raises(ValueError, match=error):
-        fc_feed.FeedConfig.from_args(args)
+        fc_feed.FcFeedConfig.from_args(args)

@@ -10,12 +10,11 @@ import json
 import logging
 import math
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,17 +37,13 @@ from pidrone.services.hardware.mavlink_sim_fc import (
     free_udp_port,
     simulated_tlog,
 )
+from tests.support.ports import free_port
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 
 NOISE = 0.02  # m/s², the simulated accelerometer's σ
 FC = imu_bridge.FC_DEVICE
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def bridge_args(*flags: str) -> argparse.Namespace:
@@ -57,13 +52,9 @@ def bridge_args(*flags: str) -> argparse.Namespace:
     return parser.parse_args(list(flags))
 
 
-def wait_until(predicate: Callable[[], bool], timeout: float = 15.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
+def bridge_config(*flags: str) -> imu_bridge.ImuBridgeConfig:
+    """The bridge's configuration from these flags, as `pidrone run imu_bridge` makes it."""
+    return imu_bridge.ImuBridgeConfig.from_args(bridge_args(*flags))
 
 
 @dataclass
@@ -94,14 +85,14 @@ class BridgeRun:
 @contextlib.contextmanager
 def running_bridge(port: int, calibration: Path, *flags: str) -> Iterator[BridgeRun]:
     """The bridge listening on ``udpin:127.0.0.1:port``, stopped (and checked) on exit."""
-    transport = TransportOptions(rendezvous=f"tcp/127.0.0.1:{free_tcp_port()}")
+    transport = TransportOptions(rendezvous=f"tcp/127.0.0.1:{free_port()}")
     node = ZenohNode("imu_bridge", drone=f"imu_test_{port}", transport=transport)
     received: list[imu_t] = []
     node.subscribe(node.keys.imu, imu_t, received.append)
     args = bridge_args(
         "--mavlink", f"udpin:127.0.0.1:{port}", "--calibration", str(calibration), *flags
     )
-    bridge = imu_bridge.build(node, args)
+    bridge = imu_bridge.build(node, imu_bridge.ImuBridgeConfig.from_args(args))
     thread = threading.Thread(target=bridge.run, name="imu-bridge", daemon=True)
     thread.start()
     try:
@@ -282,12 +273,13 @@ def test_nan_and_saturated_samples_are_never_published(port, no_calibration):
 
 def test_a_serial_port_that_does_not_exist_logs_clearly_and_retries(tmp_path, caplog):
     caplog.set_level(logging.INFO, logger="pidrone")
-    transport = TransportOptions(rendezvous=f"tcp/127.0.0.1:{free_tcp_port()}")
+    transport = TransportOptions(rendezvous=f"tcp/127.0.0.1:{free_port()}")
     with ZenohNode("imu_bridge", drone="imu_test_serial", transport=transport) as node:
         args = bridge_args(
             "--mavlink", f"serial:{tmp_path}/ttyNOPE0:115200", "--calibration", str(tmp_path / "c")
         )
-        thread = threading.Thread(target=imu_bridge.build(node, args).run, daemon=True)
+        bridge = imu_bridge.build(node, imu_bridge.ImuBridgeConfig.from_args(args))
+        thread = threading.Thread(target=bridge.run, daemon=True)
         thread.start()
         assert wait_until(lambda: "does not exist" in caplog.text)
         node.shutdown()
@@ -314,13 +306,13 @@ def test_missing_and_malformed_calibration_files(tmp_path, caplog):
     caplog.set_level(logging.INFO, logger="pidrone")
     node = ReplayNode([], drone="cal")
     url = f"udpin:127.0.0.1:{free_udp_port()}"
-    bridge = imu_bridge.build(node, bridge_args("--mavlink", url, "--calibration", "/nonexist"))
+    bridge = imu_bridge.build(node, bridge_config("--mavlink", url, "--calibration", "/nonexist"))
     assert bridge.stream.calibration.offset_frd == (0.0, 0.0, 0.0)
     assert "no IMU calibration at /nonexist: accelerometer offsets are zero" in caplog.text
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "pidrone-imu-calibration", "accel_offset_frd_mps2": "zero"}')
     with pytest.raises(ValueError, match="accel_offset_frd_mps2 must be 3 finite numbers"):
-        imu_bridge.build(node, bridge_args("--mavlink", url, "--calibration", str(bad)))
+        imu_bridge.build(node, bridge_config("--mavlink", url, "--calibration", str(bad)))
 
 
 # `pidrone run imu_bridge` until the runner lists it: the same run_service, in a process.
@@ -330,7 +322,9 @@ from pidrone.services import imu_bridge, runner
 parser = argparse.ArgumentParser()
 imu_bridge.add_arguments(parser)
 runner.add_common_arguments(parser)
-sys.exit(runner.run_service("imu_bridge", imu_bridge.build, parser.parse_args(sys.argv[1:])))
+args = parser.parse_args(sys.argv[1:])
+from_args = imu_bridge.ImuBridgeConfig.from_args
+sys.exit(runner.run_service("imu_bridge", imu_bridge.build, from_args, args))
 """
 
 
@@ -339,7 +333,7 @@ def service_argv(*flags: str) -> list[str]:
 
 
 def test_runs_as_a_process_and_stops_cleanly_on_sigint(port, no_calibration, tmp_path):
-    rendezvous = f"tcp/127.0.0.1:{free_tcp_port()}"
+    rendezvous = f"tcp/127.0.0.1:{free_port()}"
     drone = f"imu_test_proc_{port}"
     stderr_path = tmp_path / "bridge.err"
     flags = ("--mavlink", f"udpin:127.0.0.1:{port}", "--calibration", str(no_calibration))
@@ -375,7 +369,7 @@ def test_a_malformed_calibration_exits_2_without_a_traceback(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{broken")
     argv = ["--mavlink", f"udpin:127.0.0.1:{free_udp_port()}", "--calibration", str(bad)]
-    argv += ["--rendezvous", f"tcp/127.0.0.1:{free_tcp_port()}", "--drone", "imu_test_exit2"]
+    argv += ["--rendezvous", f"tcp/127.0.0.1:{free_port()}", "--drone", "imu_test_exit2"]
     done = subprocess.run(service_argv(*argv), capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done.stderr
     assert f"IMU calibration {bad} is not readable JSON" in done.stderr
@@ -400,10 +394,11 @@ def test_warns_when_the_serial_baud_cannot_carry_the_rate(caplog):
     caplog.set_level(logging.INFO, logger="pidrone")
     node = ReplayNode([], drone="baud")
     for url, rate in (("serial:/dev/ttyAMA0:921600", "100"), ("/dev/ttyACM0", "50")):
-        imu_bridge.build(node, bridge_args("--mavlink", url, "--rate", rate, "--calibration", "x"))
+        config = bridge_config("--mavlink", url, "--rate", rate, "--calibration", "x")
+        imu_bridge.build(node, config)
     assert "expect lost frames" not in caplog.text
     imu_bridge.build(
-        node, bridge_args("--mavlink", "serial:/dev/ttyAMA0:115200", "--calibration", "x")
+        node, bridge_config("--mavlink", "serial:/dev/ttyAMA0:115200", "--calibration", "x")
     )
     assert "at 100 Hz need about 11500 B/s, 100% of what 115200 baud carries" in caplog.text
 
@@ -412,7 +407,7 @@ def test_warns_when_the_serial_baud_cannot_carry_the_rate(caplog):
 def replay_tlog(path: Path, *flags: str) -> tuple[list[imu_t], imu_bridge.ImuBridge]:
     node = ReplayNode([], drone="tlog")
     bridge = imu_bridge.build(
-        node, bridge_args("--mavlink", str(path), "--calibration", "/nonexist", *flags)
+        node, bridge_config("--mavlink", str(path), "--calibration", "/nonexist", *flags)
     )
     bridge.run()
     return [codec.decode(o.payload, imu_t, o.key) for o in node.outputs_on(node.keys.imu)], bridge
@@ -452,7 +447,7 @@ def test_calibration_of_a_tlog_flight(tmp_path):
     ImuCalibration((0.2, 0.1, -0.4)).save(cal)
     node = ReplayNode([], drone="tlog")
     bridge = imu_bridge.build(
-        node, bridge_args("--mavlink", str(path), "--calibration", str(cal), "--speed", "0")
+        node, bridge_config("--mavlink", str(path), "--calibration", str(cal), "--speed", "0")
     )
     bridge.run()
     fixed = [codec.decode(o.payload, imu_t, o.key) for o in node.outputs]

@@ -45,13 +45,18 @@ def parse_args(*flags: str) -> argparse.Namespace:
     return parser.parse_args(list(flags))
 
 
+def config(*flags: str) -> ir_driver.IrDriverConfig:
+    """The driver's configuration from these flags, as `pidrone run ir_driver` makes it."""
+    return ir_driver.IrDriverConfig.from_args(parse_args(*flags))
+
+
 def replay_node(duration_s: float, events: Iterable[tuple[int, str, bytes]] = ()) -> ReplayNode:
     return ReplayNode([CLOCK_START, *events], drone=DRONE, end_utime=round(duration_s * 1e6))
 
 
 def run_service(duration_s: float, *flags: str, events: Iterable = ()) -> list[range_t]:
     node = replay_node(duration_s, events)
-    ir_driver.build(node, parse_args(*flags)).run()
+    ir_driver.build(node, config(*flags)).run()
     return published(node)
 
 
@@ -377,7 +382,7 @@ def test_the_real_smbus_backend_without_a_bus_stays_alive(
 ) -> None:
     caplog.set_level(logging.INFO)
     node = replay_node(20.0)
-    ir_driver.build(node, parse_args("--backend", "vl53l0x", "--bus", "99")).run()
+    ir_driver.build(node, config("--backend", "vl53l0x", "--bus", "99")).run()
     assert published(node) == []
     assert "backend vl53l0x: VL53L0X at 0x29 on /dev/i2c-99" in caplog.text
     assert warnings(caplog, "vl53l0x offline: no I2C bus /dev/i2c-99")
@@ -438,12 +443,12 @@ def test_replay_does_not_compensate_a_vertical_reading_again(tmp_path: Path) -> 
 def test_replay_refuses_a_missing_or_empty_log(tmp_path: Path) -> None:
     node = replay_node(1.0)
     with pytest.raises(FileNotFoundError, match="no such log"):
-        ir_driver.build(node, parse_args("--backend", "replay", "--log", str(tmp_path / "x")))
+        ir_driver.build(node, config("--backend", "replay", "--log", str(tmp_path / "x")))
     empty = tmp_path / "empty.lcmlog"
     with EventLogWriter(empty) as writer:
         writer.write(0, KEYS.imu, encode(imu_t()))
     with pytest.raises(ValueError, match="holds no range_t messages"):
-        ir_driver.build(node, parse_args("--backend", "replay", "--log", str(empty)))
+        ir_driver.build(node, config("--backend", "replay", "--log", str(empty)))
 
 
 # -- flags ------------------------------------------------------------------------------------
@@ -460,7 +465,7 @@ def test_replay_refuses_a_missing_or_empty_log(tmp_path: Path) -> None:
 )
 def test_bad_settings_are_refused_with_a_reason(flags: tuple[str, ...], message: str) -> None:
     with pytest.raises(ValueError, match=message):
-        ir_driver.build(replay_node(1.0), parse_args(*flags))
+        ir_driver.build(replay_node(1.0), config(*flags))
 
 
 def test_addresses_take_hex_and_help_teaches(capsys: pytest.CaptureFixture[str]) -> None:

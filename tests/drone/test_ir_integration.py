@@ -14,12 +14,15 @@ import pytest
 
 from pidrone.interfaces import Keys, decode, range_t
 from pidrone.services import runner
-from tests.integration.support import Bus, Proc, Processes, free_port, wait_until
+from tests.support.bus import Bus
+from tests.support.ports import free_port
+from tests.support.processes import Proc, Processes
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 
 # Until `ir_driver` is in runner.SERVICES, the module runs itself: its main() parses the same
-# flags as `pidrone run ir_driver` and calls runner.run_service("ir_driver", build, args).
+# flags as `pidrone run ir_driver` and calls runner.run_service with its build and config.
 MODULE = [sys.executable, "-m", "pidrone.services.ir_driver"]
 
 

@@ -25,7 +25,7 @@ from pidrone.services.hardware.mavlink_imu import (
     quaternion_enu_flu,
 )
 from pidrone.services.hardware.mavlink_sim_fc import write_tlog
-from tests.drone.flightlogs import (
+from tests.support.flightlogs import (
     BARO_ZERO,
     BOOT_MS_START,
     START_UNIX_US,
@@ -81,7 +81,8 @@ def replay_rmse(result: ImportResult, *flags: str) -> dict:
     parser = argparse.ArgumentParser()
     scenario.add_replay_arguments(parser)
     args = parser.parse_args(["scenario.lcmlog", *flags])
-    _, collector = scenario.replay_events(result.events, ["ukf2d"], args)
+    configs = scenario.EstimatorConfigs.from_args(args)
+    _, collector = scenario.replay_events(result.events, ["ukf2d"], configs)
     return collector.summary()["estimators"]
 
 

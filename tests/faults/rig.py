@@ -25,7 +25,9 @@ import numpy as np
 
 from pidrone.interfaces import Keys, codec, state_t, ukf_stats_t
 from pidrone.interfaces.eventlog import read_events
-from tests.integration.support import Bus, Collector, Proc, Processes, Received, wait_until
+from tests.support.bus import Bus, Collector, Received
+from tests.support.processes import Proc, Processes
+from tests.support.waiting import wait_until
 
 ESTIMATOR_DIMENSIONS = {"ukf2d": 2, "ema": 1}
 IN_FLIGHT_S = 0.5  # a message older than this has reached every subscriber on loopback

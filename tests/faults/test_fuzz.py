@@ -9,13 +9,11 @@ values, on every key the services read. Two rounds:
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import random
 from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
@@ -35,7 +33,9 @@ from pidrone.interfaces import (
 )
 from pidrone.services import analytics, ema, simulator, ukf2d
 from pidrone.services.scenario import simulated_events
-from tests.integration.support import Bus, Feed, Processes
+from tests.support.bus import Bus
+from tests.support.feed import Feed
+from tests.support.processes import Processes
 
 from .rig import Rig, assert_positive_definite
 
@@ -130,12 +130,6 @@ class LogRecords(logging.Handler):
         self.logger.removeHandler(self)
 
 
-def defaults(module: ModuleType) -> argparse.Namespace:
-    parser = argparse.ArgumentParser()
-    module.add_arguments(parser)
-    return parser.parse_args([])
-
-
 FLIGHT = simulated_events(simulator.SimConfig(profile="up-down", duration=3.0, seed=5), DRONE)
 FINAL_Z = decode([p for _, k, p in FLIGHT if k == KEYS.truth][-1], ground_truth_t).z
 
@@ -153,8 +147,10 @@ def test_hostile_payloads_in_virtual_time(
         events.append((start + int(where * (end - start)), key, payload))
     events.sort(key=lambda event: event[0])
     node = ReplayNode(events, drone=DRONE)
-    for module in (ukf2d, ema, analytics):
-        module.build(node, defaults(module))
+    # The configurations' defaults are the flags' (tests/unit/test_configs.py holds them to it).
+    ukf2d.build(node, ukf2d.Ukf2dConfig())
+    ema.build(node, ema.EmaConfig())
+    analytics.build(node, analytics.AnalyticsConfig())
     with LogRecords("pidrone") as records:
         node.spin()
     # Every hostile input is refused at the door: none reaches a filter and makes it diverge

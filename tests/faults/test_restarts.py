@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys, codec, ukf_stats_t
-from tests.integration.support import Bus, Processes, children_of, cmdline
+from tests.support.bus import Bus
+from tests.support.processes import Processes, children_of, cmdline
 
 from .rig import Rig, assert_positive_definite
 

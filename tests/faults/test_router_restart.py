@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys
-from tests.integration.support import Bus, Processes
+from tests.support.bus import Bus
+from tests.support.processes import Processes
 
 from .rig import Rig
 

@@ -14,7 +14,10 @@ import pytest
 
 from pidrone.interfaces import Keys
 from pidrone.services.simulator import SimConfig
-from tests.integration.support import ALTITUDE_M, STEP_US, Bus, Feed, Processes, wait_until
+from tests.support.bus import Bus
+from tests.support.feed import ALTITUDE_M, STEP_US, Feed
+from tests.support.processes import Processes
+from tests.support.waiting import wait_until
 
 from .rig import Rig, sleep_until
 

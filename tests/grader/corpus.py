@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pidrone.services.classroom import REPO_ROOT
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
-SOLUTION = REPO_ROOT / "solutions" / "state_estimators" / "student_state_estimator_ukf_2d.py"
-STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
+SOLUTION = REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE
 
 TRANSITION = "Transition function"
 MEASUREMENT = "Measurement function"
@@ -29,9 +29,9 @@ PREDICT_IR = """                self.update_input_time(data)
 """
 PREDICT_IMU = """                self.update_input_time(data)
                 self.ukf.predict(dt=self.dt, u=self.last_control_input)
-                # END SOLUTION
                 self.publish_current_state()
 """
+END_SOLUTION = "                # END SOLUTION\n"
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class Variant:
         return text
 
     def write(self, root: Path) -> Path:
-        path = root / self.name / STUDENT_FILE
+        path = root / self.name / DEFAULT_STUDENT_FILE
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(self.source())
         return root / self.name
@@ -151,7 +151,7 @@ WRONG = [
         ASYNC,
         (
             PREDICT_IMU,
-            "                # END SOLUTION\n                self.publish_current_state()\n",
+            "                self.publish_current_state()\n",
         ),
     ),
     wrong(
@@ -193,8 +193,7 @@ WRONG = [
         (
             PREDICT_IMU,
             "                self.update_input_time(data)\n"
-            "                self.ukf.predict(dt=self.dt, u=self.last_control_input)\n"
-            "                # END SOLUTION\n",
+            "                self.ukf.predict(dt=self.dt, u=self.last_control_input)\n",
         ),
     ),
     wrong(
@@ -275,10 +274,10 @@ CORRECT = [
         "new-u-on-imu",
         (
             (
-                PREDICT_IMU + "            self.last_control_input = np.array("
+                PREDICT_IMU + END_SOLUTION + "            self.last_control_input = np.array("
                 "[data.linear_acceleration[2]])\n",
                 "                self.last_control_input = np.array("
-                "[data.linear_acceleration[2]])\n" + PREDICT_IMU,
+                "[data.linear_acceleration[2]])\n" + PREDICT_IMU + END_SOLUTION,
             ),
         ),
     ),

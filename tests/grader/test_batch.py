@@ -37,8 +37,9 @@ from pidrone.grader.roster import (
 from pidrone.grader.sandbox import SandboxLimits
 from pidrone.grader.summary import summarize
 from pidrone.services import classroom, cli
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
-from .corpus import SOLUTION, STUDENT_FILE, WRONG
+from .corpus import SOLUTION, WRONG
 
 DEADLINE = "2026-03-01T23:59:00+00:00"
 ON_TIME = "2026-02-27T12:00:00+00:00"
@@ -99,7 +100,7 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Classroom]:
     by_name = {v.name: v for v in WRONG}
     by_name["sign-of-u"].write(repos)
     by_name["h-returns-state"].write(repos)
-    hang = repos / "eve" / STUDENT_FILE
+    hang = repos / "eve" / DEFAULT_STUDENT_FILE
     hang.parent.mkdir(parents=True)
     text = SOLUTION.read_text()
     assert text.count(LOOP) == 1
@@ -250,7 +251,7 @@ def test_roster_with_file_urls_and_unreachable_repos(graded: Classroom, tmp_path
     # only graded students: an import never overwrites a score with nothing
     assert imported == [{"Name": "alice", "Email": "alice@uni.edu", "SID": "", "Score": "100"}]
     assert book["alice"]["commit"] == graded.commits["alice"]
-    assert (out / "repos" / "alice" / STUDENT_FILE).is_file()
+    assert (out / "repos" / "alice" / DEFAULT_STUDENT_FILE).is_file()
     assert book["ghost"]["status"] == "unreachable"
     assert "no-such-repo" in book["ghost"]["detail"], "git's own message is kept"
     assert book["nobody"]["status"] == "unreachable" and book["nobody"]["score"] == ""

@@ -18,8 +18,7 @@ import pytest
 
 from pidrone.grader import bundle
 from pidrone.services import classroom, cli
-
-from .corpus import STUDENT_FILE
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -108,7 +107,7 @@ def test_without_pidrone_results_still_say_what_happened(
 ) -> None:
     root = tmp_path / "autograder"
     script = unpack_like_gradescope(autograder_zip, root)
-    (root / "submission" / STUDENT_FILE).parent.mkdir(parents=True)
+    (root / "submission" / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
     path = "/usr/bin:/bin"
     if shutil.which("pidrone", path=path):
         pytest.skip("a pidrone is installed system-wide")

@@ -17,6 +17,7 @@ from pidrone.grader.measurement import MEASUREMENT_STATES, check_measurement
 from pidrone.grader.report import write_reports
 from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.task_outcome import Outcome
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -314,7 +315,7 @@ def test_the_terminal_never_cuts_the_students_file_and_line() -> None:
 
     from pidrone.grader.cli import print_grade
 
-    where = "state_estimators/student_state_estimator_ukf_2d.py:118, in state_transition_function"
+    where = f"{DEFAULT_STUDENT_FILE}:118, in state_transition_function"
     grade = Grade("a/very/long/path/to/the/repository/of/a/student/with/a/long/name")
     grade.checks = [
         CheckResult(

@@ -14,7 +14,7 @@ from pidrone.grader.grade import flight_limits, grade_submission, logged_events
 from pidrone.interfaces.eventlog import EventLogError
 from pidrone.services.classroom import REPO_ROOT
 from pidrone.services.flightlog.scenario import log_events, write_scenario
-from tests.drone.flightlogs import flight_tlog
+from tests.support.flightlogs import flight_tlog
 
 SOLUTION_REPO = REPO_ROOT / "solutions"
 

@@ -9,12 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader.grade import STUDENT_FILE, grade_submission
+from pidrone.grader.grade import grade_submission
 from pidrone.grader.report import gradescope_results, write_reports
 from pidrone.grader.results import Grade
 from pidrone.grader.sandbox import SandboxLimits
 from pidrone.grader.scenarios import SCENARIOS, Scenario
 from pidrone.services import classroom
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 from .corpus import CORRECT, WRONG, Variant
 from .corpus import SCENARIOS as SCENARIO_CHECK
@@ -145,8 +146,8 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
 
     monkeypatch.setattr(grade_module, "run_task", counted)
     hangs = tmp_path / "hangs"
-    (hangs / STUDENT_FILE).parent.mkdir(parents=True)
-    (hangs / STUDENT_FILE).write_text("while True:\n    pass\n")
+    (hangs / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
+    (hangs / DEFAULT_STUDENT_FILE).write_text("while True:\n    pass\n")
     short = SandboxLimits(wall_s=1.0, cpu_s=3.0)  # a busy loop meets the wall clock first
     grade = grade_submission(hangs, figures=False, pure_limits=short, scenario_limits=short)
     assert grade.score == 0 and len(grade.checks) == 6  # the five, and the written part
@@ -160,7 +161,7 @@ def test_the_grade_command_takes_the_students_file_alone(tmp_path: Path) -> None
     from pidrone.services import cli
 
     loose = tmp_path / "my_ukf.py"  # Gradescope's plain upload, under the student's own name
-    loose.write_text((classroom.REPO_ROOT / "stencil" / STUDENT_FILE).read_text())
+    loose.write_text((classroom.REPO_ROOT / "stencil" / DEFAULT_STUDENT_FILE).read_text())
     results = tmp_path / "results.json"
     assert cli.main(["grade", str(loose), "--results", str(results)]) == 0
     graded = json.loads(results.read_text())

@@ -25,7 +25,7 @@ import pytest
 import yaml
 
 from pidrone.grader import bundle
-from pidrone.grader.submission import STUDENT_FILE
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 from .test_bundle import unpack_like_gradescope
 
@@ -90,7 +90,7 @@ def _hand_in(root: Path, repo: Path, shape: str) -> None:
     elif shape == "top folder":
         shutil.copytree(repo, submission / "ukf2d-student-main")
     else:  # Gradescope's plain upload: the file alone, at the top
-        shutil.copy2(repo / STUDENT_FILE, submission / STUDENT_FILE.name)
+        shutil.copy2(repo / DEFAULT_STUDENT_FILE, submission / DEFAULT_STUDENT_FILE.name)
 
 
 def _run_autograder(root: Path) -> dict:
@@ -177,7 +177,7 @@ def test_the_template_installs_and_grades_itself_from_its_own_files(template_ven
     assert results["score"] == 0  # the bare stencil
     assert (template_venv / "feedback" / "report.html").is_file()
     # the same tools grade a correct filter 100
-    shutil.copy2(SOLUTION / STUDENT_FILE, template_venv / STUDENT_FILE)
+    shutil.copy2(SOLUTION / DEFAULT_STUDENT_FILE, template_venv / DEFAULT_STUDENT_FILE)
     done = subprocess.run(
         ["pidrone", "grade", ".", "--results", "solution.json"],
         cwd=template_venv,

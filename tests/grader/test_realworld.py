@@ -11,7 +11,7 @@ import pytest
 
 from pidrone.grader.grade import grade_submission
 from pidrone.grader.results import Grade
-from pidrone.grader.submission import STUDENT_FILE
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 from .realworld import CORRECT, HERE, MISTAKES, Mistake
 
@@ -25,7 +25,7 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
     sources |= {m.name: m.source() for m in MISTAKES}
     folders = {}
     for name, text in sources.items():
-        path = root / name / STUDENT_FILE
+        path = root / name / DEFAULT_STUDENT_FILE
         path.parent.mkdir(parents=True)
         path.write_text(text)
         folders[name] = root / name

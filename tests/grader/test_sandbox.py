@@ -28,11 +28,11 @@ import pytest
 
 from pidrone.grader import child, isolation, sandbox, zygote
 from pidrone.grader.sandbox import SandboxError, SandboxLimits, SandboxOutcome, run_task
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 ROOT = Path(sandbox.__file__).resolve().parents[1]
-STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
-SOLUTION = ROOT / "solutions" / STUDENT_FILE
-STENCIL = ROOT / "stencil" / STUDENT_FILE
+SOLUTION = ROOT / "solutions" / DEFAULT_STUDENT_FILE
+STENCIL = ROOT / "stencil" / DEFAULT_STUDENT_FILE
 TOKEN = f"pidrone-sandbox-test-{os.getpid()}"
 AVAILABLE = isolation.available_isolation()
 HAS_BWRAP = "bwrap" in AVAILABLE
@@ -100,8 +100,8 @@ class UKFStateEstimator2D:
 
 def write_submission(folder: Path, source: str) -> Path:
     """A submission folder holding just the student's file."""
-    (folder / STUDENT_FILE).parent.mkdir(parents=True, exist_ok=True)
-    (folder / STUDENT_FILE).write_text(textwrap.dedent(source))
+    (folder / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True, exist_ok=True)
+    (folder / DEFAULT_STUDENT_FILE).write_text(textwrap.dedent(source))
     return folder
 
 
@@ -199,7 +199,7 @@ def test_correct_submission_probe_and_transition(correct: Path, mode: str) -> No
     assert outcome.status == "ok", outcome
     outputs = outcome.result["outputs"]
     wrong_shape, missing = outputs[2:4]
-    assert wrong_shape.startswith("ValueError") and f"{STUDENT_FILE}:" in wrong_shape
+    assert wrong_shape.startswith("ValueError") and f"{DEFAULT_STUDENT_FILE}:" in wrong_shape
     assert missing.startswith("KeyError")
     # an exception in one item loses none of the others
     for item, got in zip(good, outputs[:2] + outputs[4:], strict=True):
@@ -221,7 +221,7 @@ def test_reference_solution_and_stencil(tmp_path: Path) -> None:
     unfinished = run_task(stencil, "call_transition", {"items": items}, QUICK)
     assert unfinished.status == "error" and unfinished.loaded
     assert unfinished.detail.startswith("NotImplementedError: TODO 1.3.3")
-    assert f"{STUDENT_FILE}:" in unfinished.detail
+    assert f"{DEFAULT_STUDENT_FILE}:" in unfinished.detail
 
 
 def test_large_params_and_the_result_cap(correct: Path) -> None:
@@ -329,7 +329,7 @@ def _flood_capped(outcome: SandboxOutcome, _work: Path) -> None:
 def _memory_in_one_item(outcome: SandboxOutcome, _work: Path) -> None:
     small, huge, again = outcome.result["outputs"]
     assert small == [1.0, 2.0] and again == [3.0, 4.0]
-    assert isinstance(huge, str) and "MemoryError" in huge and STUDENT_FILE.name in huge
+    assert isinstance(huge, str) and "MemoryError" in huge and DEFAULT_STUDENT_FILE.name in huge
 
 
 def _numpy_unharmed(outcome: SandboxOutcome, _work: Path) -> None:
@@ -504,13 +504,13 @@ CASES: dict[str, Case] = {
         "error",
         task="call_transition",
         params={"items": [{"x": [0, 0], "dt": 0.1, "u": [0]}]},
-        detail=("ValueError: boom", f"{STUDENT_FILE}:", "in __init__"),
+        detail=("ValueError: boom", f"{DEFAULT_STUDENT_FILE}:", "in __init__"),
         every_mode=False,
     ),
     "import_missing_module": Case(
         "import no_such_module_for_the_grader\n",
         "error",
-        detail=("ModuleNotFoundError", f"{STUDENT_FILE}:", "import no_such_module_for"),
+        detail=("ModuleNotFoundError", f"{DEFAULT_STUDENT_FILE}:", "import no_such_module_for"),
         with_class=True,
         every_mode=False,
     ),
@@ -675,11 +675,11 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
             root=str(ROOT),
             token=TOKEN,
             others=str(others),
-            student_file=str(STUDENT_FILE),
+            student_file=str(DEFAULT_STUDENT_FILE),
         )
         if case.symlink_to is not None:
-            (folder / STUDENT_FILE).parent.mkdir(parents=True)
-            (folder / STUDENT_FILE).symlink_to(case.symlink_to)
+            (folder / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
+            (folder / DEFAULT_STUDENT_FILE).symlink_to(case.symlink_to)
         else:
             source = textwrap.dedent(case.source) + (CLASS if case.with_class else "")
             write_submission(folder, prelude + source)

@@ -3,12 +3,14 @@ is made again, and a change to the code that makes the flights is a new file."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from pidrone.grader import grade, scenario_cache, scenarios
+from pidrone.services.ema import EmaConfig
 
 SCENARIO = scenarios.Scenario("hover", "hover", 21, 3.0)  # short: the cache, not the flight
 
@@ -52,6 +54,17 @@ def test_other_code_is_another_file(fresh: Path, monkeypatch: pytest.MonkeyPatch
     monkeypatch.setattr(grade, "_code_digest", lambda: "changed")
     grade.prepare(SCENARIO)
     assert len(list(fresh.glob("*.json"))) == 2
+
+
+def test_another_reference_setting_is_another_key(monkeypatch: pytest.MonkeyPatch) -> None:
+    before = grade._code_digest()
+    other = dataclasses.replace(grade.REFERENCE_CONFIGS, ema=EmaConfig(alpha=0.5))
+    monkeypatch.setattr(grade, "REFERENCE_CONFIGS", other)
+    grade._code_digest.cache_clear()
+    try:
+        assert grade._code_digest() != before
+    finally:
+        grade._code_digest.cache_clear()  # computed again with the real settings
 
 
 def test_an_unwritable_cache_only_costs_the_work(tmp_path: Path, monkeypatch) -> None:

@@ -11,17 +11,11 @@ import numpy as np
 import pytest
 
 from pidrone.interfaces import Keys, encode, state_t
+from tests.support.bus import Bus, Collector
+from tests.support.feed import ALTITUDE_M, STEP_US, Feed
+from tests.support.processes import Processes
 
-from .support import (
-    ALTITUDE_M,
-    STEP_US,
-    Bus,
-    Collector,
-    Feed,
-    Processes,
-    assert_sane_state,
-    is_finite_state,
-)
+from .checks import assert_sane_state, is_finite_state
 
 pytestmark = pytest.mark.zenoh
 

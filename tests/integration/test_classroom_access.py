@@ -39,8 +39,10 @@ import zenoh
 from pidrone.interfaces.keys import Keys
 from pidrone.interfaces.transport import RouterRefused, TransportOptions, open_session
 from pidrone.services import cli, credentials, router
-
-from .support import Bus, Collector, Proc, Processes, free_port, wait_until
+from tests.support.bus import Bus, Collector
+from tests.support.ports import free_port
+from tests.support.processes import Proc, Processes
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from .support import Processes, bad_log_lines, wait_until
+from tests.support.processes import Processes, bad_log_lines
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 

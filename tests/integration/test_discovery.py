@@ -8,8 +8,9 @@ from collections.abc import Callable
 import pytest
 
 from pidrone.interfaces import Keys, state_t
-
-from .support import Bus, Processes, wait_until
+from tests.support.bus import Bus
+from tests.support.processes import Processes
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 

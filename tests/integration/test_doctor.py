@@ -9,8 +9,7 @@ import sys
 import pytest
 
 from pidrone.interfaces import Keys
-
-from .support import Processes
+from tests.support.processes import Processes
 
 pytestmark = pytest.mark.zenoh
 

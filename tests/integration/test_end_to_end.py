@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from pidrone.interfaces import Keys, ground_truth_t, state_t, ukf_stats_t
+from tests.support.bus import Bus
+from tests.support.processes import Processes
 
-from .support import Bus, Processes, assert_sane_state, state_arrays
+from .checks import assert_sane_state, state_arrays
 
 pytestmark = pytest.mark.zenoh
 

@@ -15,10 +15,13 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys, state_t
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR
 from pidrone.services import cli, launcher
 from pidrone.services.classroom import REPO_ROOT
-
-from .support import Bus, Processes, children_of, cmdline, exists, wait_until
+from pidrone.services.student import DEFAULT_STUDENT_FILE
+from tests.support.bus import Bus
+from tests.support.processes import Processes, children_of, cmdline, exists
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 
@@ -99,7 +102,7 @@ def test_a_student_bug_is_shown_with_its_line_and_the_rest_keeps_running(
     simulator and EMA go on publishing."""
     from pidrone.services.classroom import REPO_ROOT
 
-    source = (REPO_ROOT / "solutions" / STUDENT).read_text()
+    source = (REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE).read_text()
     buggy = source.replace(
         "            self.last_control_input = np.array([data.linear_acceleration[2]])\n",
         "            raise ZeroDivisionError('student bug')\n",
@@ -120,15 +123,12 @@ def test_a_student_bug_is_shown_with_its_line_and_the_rest_keeps_running(
     bus = open_bus()
     states = bus.collect(keys.state())
     states.wait_for(keys.state("ema"), count=20, timeout=20.0)
-    states.wait_for(keys.state("ukf2d_student"), count=20, timeout=20.0)
+    states.wait_for(keys.state(STUDENT_ESTIMATOR), count=20, timeout=20.0)
     launcher.wait_for_stderr("ZeroDivisionError: student bug", timeout=10.0)
     assert "student.py:" in launcher.stderr()
     assert launcher.alive()
     os.kill(launcher.pid, signal.SIGINT)
     assert launcher.wait_exit(10.0) == 0
-
-
-STUDENT = Path("state_estimators/student_state_estimator_ukf_2d.py")
 
 
 def test_a_launch_file_runs_the_student_beside_the_reference_live(
@@ -152,9 +152,9 @@ def test_a_launch_file_runs_the_student_beside_the_reference_live(
     bus = open_bus()
     states = bus.collect(keys.state())
     states.wait_for(keys.state("ukf2d"), count=20, timeout=30.0)
-    states.wait_for(keys.state("ukf2d_student"), count=20, timeout=30.0)
+    states.wait_for(keys.state(STUDENT_ESTIMATOR), count=20, timeout=30.0)
     analysis = bus.collect(keys.analysis())
-    analysis.wait_for(keys.analysis("ukf2d_student"), count=5, timeout=20.0)
+    analysis.wait_for(keys.analysis(STUDENT_ESTIMATOR), count=5, timeout=20.0)
     assert launcher.alive()
     os.kill(launcher.pid, signal.SIGINT)
     assert launcher.wait_exit(10.0) == 0
@@ -174,7 +174,7 @@ def test_the_student_runs_beside_the_reference_and_nothing_starts_twice() -> Non
     student's filter (state/ukf2d_student); names given twice start one process."""
     both = planned("--student", "--others", "simulator", "ukf2d", "student", "ema", "ukf2d")
     assert list(both) == ["student", "simulator", "ukf2d", "ema", "analytics"]
-    assert both["student"] == ["--student", str(launcher.DEFAULT_STUDENT_FILE)]
+    assert both["student"] == ["--student", str(DEFAULT_STUDENT_FILE)]
     assert list(planned("--others", "ukf2d", "ema")) == ["ukf2d", "ema"]  # ukf2d is the primary
     assert list(planned("--others", "student")) == ["ukf2d", "student", "ema"]
 

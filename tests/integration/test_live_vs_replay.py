@@ -33,8 +33,8 @@ import pytest
 from pidrone.interfaces import Keys, ReplayNode, codec, imu_t, range_t, state_t
 from pidrone.interfaces.eventlog import Event, read_events
 from pidrone.services import ukf2d
-
-from .support import Bus, Processes
+from tests.support.bus import Bus
+from tests.support.processes import Processes
 
 pytestmark = pytest.mark.zenoh
 
@@ -43,10 +43,10 @@ TOLERANCE = 1e-9
 MAX_CANDIDATES = 6  # readings tried, latest first, for each late one
 
 
-def ukf_args() -> argparse.Namespace:
+def ukf_config() -> ukf2d.Ukf2dConfig:
     parser = argparse.ArgumentParser()
     ukf2d.add_arguments(parser)
-    return parser.parse_args([])  # the defaults, as the live service ran
+    return ukf2d.Ukf2dConfig.from_args(parser.parse_args([]))  # the flags' defaults, as live
 
 
 def header_utime(event: Event, keys: Keys) -> int:
@@ -61,7 +61,7 @@ def replay(inputs: list[Event], keys: Keys, as_logged: bool = False) -> list[sta
         inputs = [(i + 1, key, payload) for i, (_, key, payload) in enumerate(inputs)]
     node = ReplayNode(inputs)
     assert node.drone == keys.drone
-    ukf2d.build(node, ukf_args())
+    ukf2d.build(node, ukf_config())
     node.spin()
     return [codec.decode(o.payload, state_t, o.key) for o in node.outputs_on(keys.state("ukf2d"))]
 

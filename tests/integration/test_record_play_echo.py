@@ -12,8 +12,10 @@ import pytest
 from pidrone.interfaces import Keys, codec, range_t, state_t
 from pidrone.interfaces.eventlog import EventLogWriter, read_events
 from pidrone.interfaces.keys import message_type_for
+from tests.support.bus import Bus
+from tests.support.processes import Processes, bad_log_lines
 
-from .support import Bus, Processes, assert_sane_state, bad_log_lines
+from .checks import assert_sane_state
 
 pytestmark = pytest.mark.zenoh
 

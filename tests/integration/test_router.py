@@ -8,8 +8,10 @@ from collections.abc import Callable
 import pytest
 
 from pidrone.interfaces import Keys, codec, state_t
+from tests.support.bus import Bus
+from tests.support.processes import Processes
 
-from .support import Bus, Processes, assert_sane_state
+from .checks import assert_sane_state
 
 pytestmark = pytest.mark.zenoh
 

@@ -9,8 +9,8 @@ from collections.abc import Callable
 import pytest
 
 from pidrone.interfaces import Keys
-
-from .support import Bus, Processes
+from tests.support.bus import Bus
+from tests.support.processes import Processes
 
 pytestmark = pytest.mark.zenoh
 

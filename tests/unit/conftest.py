@@ -2,28 +2,28 @@
 
 from __future__ import annotations
 
-import argparse
-
 import pytest
 
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import simulator
-from pidrone.services.scenario import simulated_events
+from pidrone.services.ema import EmaConfig
+from pidrone.services.scenario import EstimatorConfigs, simulated_events
+from pidrone.services.ukf2d import Ukf2dConfig
 
 DRONE = "unit"
 
 
-def estimator_args(**overrides: object) -> argparse.Namespace:
-    """The flags of `pidrone replay`, with the services' defaults."""
-    values = {
-        "ir_var": simulator.SimConfig.ir_var,
-        "accel_var": 0.05,
-        "ir_throttled": False,
-        "imu_throttled": False,
-        "alpha": 0.2,
-    }
-    values.update(overrides)
-    return argparse.Namespace(**values)
+def estimator_configs() -> EstimatorConfigs:
+    """The estimators as `pidrone replay` sets them up by default (R: the simulator's noise)."""
+    return EstimatorConfigs(
+        ukf2d=Ukf2dConfig(
+            ir_var=simulator.SimConfig.ir_var,
+            accel_var=0.05,
+            ir_throttled=False,
+            imu_throttled=False,
+        ),
+        ema=EmaConfig(alpha=0.2),
+    )
 
 
 def scenario(profile: str = "up-down", duration: float = 20.0, seed: int = 0) -> list[Event]:

@@ -129,7 +129,7 @@ def test_handout_spellings_of_the_launcher_flags() -> None:
             "20",
         ]
     )
-    assert args.student == Path("state_estimators/student_state_estimator_ukf_2d.py")
+    assert args.student == launcher.DEFAULT_STUDENT_FILE
     assert (args.ir_var, args.ir_throttled, args.imu_throttled, args.hz) == (0.001, True, True, 20)
     plan = {s.name: s.argv for s in launcher.plan_services(args)}
     assert set(plan) == {"student", "simulator", "ema", "analytics"}
@@ -446,7 +446,7 @@ def test_log_info_of_an_empty_missing_or_broken_log(
 
 
 def test_a_tool_that_cannot_reach_its_router_says_so_in_one_line() -> None:
-    from tests.integration.support import free_port
+    from tests.support.ports import free_port
 
     nobody = f"tcp/127.0.0.1:{free_port()}"
     done = subprocess.run(

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from pidrone.interfaces import Keys, ReplayNode, decode, encode, imu_t, range_t, state_t
-from pidrone.services import ema, ukf2d
+from pidrone.services import ema
+from pidrone.services.scenario import REPLAYABLE
 
-from .conftest import DRONE, estimator_args
+from .conftest import DRONE, estimator_configs
 
 KEYS = Keys(DRONE)
 
@@ -33,8 +34,7 @@ def run(events: list, estimators: tuple[str, ...] = ("ukf2d", "ema")) -> tuple[R
     node = ReplayNode(events, drone=DRONE)
     services = {}
     for name in estimators:
-        module = {"ukf2d": ukf2d, "ema": ema}[name]
-        services[name] = module.build(node, estimator_args())
+        services[name] = REPLAYABLE[name](node, estimator_configs())
     node.spin()
     return node, services
 

@@ -10,16 +10,16 @@ from pidrone.services import ukf2d
 from pidrone.services.linear_kf import LinearKalman2D
 from pidrone.services.scenario import replay_events
 
-from .conftest import estimator_args, scenario
+from .conftest import estimator_configs, scenario
 
 
 def test_ukf_equals_a_linear_kalman_filter() -> None:
     events = scenario("up-down", 30.0, 4)
-    node, _ = replay_events(events, ["ukf2d"], estimator_args())
+    node, _ = replay_events(events, ["ukf2d"], estimator_configs())
     estimates = [decode(o.payload, state_t) for o in node.outputs]
     kf = LinearKalman2D(
-        ir_var=estimator_args().ir_var,
-        accel_var=estimator_args().accel_var,
+        ir_var=estimator_configs().ukf2d.ir_var,
+        accel_var=estimator_configs().ukf2d.accel_var,
         initial_velocity_var=ukf2d.INITIAL_VELOCITY_VAR,
     )
     compared = 0
@@ -45,8 +45,8 @@ def test_ukf_equals_a_linear_kalman_filter() -> None:
 
 
 def test_replay_is_bit_identical_twice(up_down_events: list) -> None:
-    first, _ = replay_events(up_down_events, ["ukf2d", "ema"], estimator_args())
-    second, _ = replay_events(up_down_events, ["ukf2d", "ema"], estimator_args())
+    first, _ = replay_events(up_down_events, ["ukf2d", "ema"], estimator_configs())
+    second, _ = replay_events(up_down_events, ["ukf2d", "ema"], estimator_configs())
     assert len(first.outputs) > 1000
     assert [(o.utime, o.key, o.payload) for o in first.outputs] == [
         (o.utime, o.key, o.payload) for o in second.outputs
@@ -59,7 +59,7 @@ def test_one_sigma_coverage_is_about_68_percent(profile: str) -> None:
     total = inside = 0
     for seed in range(4):
         events = scenario(profile, 30.0, seed)
-        _, collector = replay_events(events, ["ukf2d"], estimator_args())
+        _, collector = replay_events(events, ["ukf2d"], estimator_configs())
         row = collector.summary()["estimators"]["ukf2d"]
         total += row["count"]
         inside += round(row["coverage_1sigma"] * row["count"])
@@ -68,7 +68,7 @@ def test_one_sigma_coverage_is_about_68_percent(profile: str) -> None:
 
 
 def test_ukf_beats_raw_ir_and_ema(up_down_events: list) -> None:
-    _, collector = replay_events(up_down_events, ["ukf2d", "ema"], estimator_args())
+    _, collector = replay_events(up_down_events, ["ukf2d", "ema"], estimator_configs())
     rows = collector.summary()["estimators"]
     assert rows["ukf2d"]["rmse"] < rows["ema"]["rmse"] < rows["ir_raw"]["rmse"]
 
@@ -101,11 +101,11 @@ def test_first_range_initialises_the_state() -> None:
 
 
 def test_replaying_a_recording_counts_only_the_fresh_estimates(up_down_events: list) -> None:
-    first, _ = replay_events(up_down_events, ["ukf2d"], estimator_args())
+    first, _ = replay_events(up_down_events, ["ukf2d"], estimator_configs())
     recording = sorted(
         [*up_down_events, *((o.utime, o.key, o.payload) for o in first.outputs)],
         key=lambda e: e[0],
     )
-    again, collector = replay_events(recording, ["ukf2d"], estimator_args())
+    again, collector = replay_events(recording, ["ukf2d"], estimator_configs())
     assert len(again.outputs) == len(first.outputs)
     assert collector.summary()["estimators"]["ukf2d"]["count"] == len(first.outputs)

@@ -1,4 +1,5 @@
-"""Small flight logs with a known vertical motion, for the tests of ``pidrone log import``.
+"""Small flight logs with a known vertical motion, for the tests of ``pidrone log import`` and
+of the grader's real flights.
 
 * a ``.tlog`` as a ground station records one: the simulated flight controller's HEARTBEAT,
   ATTITUDE and IMU frames (``mavlink_sim_fc.simulated_frames``), with DISTANCE_SENSOR,
