@@ -132,7 +132,7 @@ def ukf2d_argv(drone: str, rendezvous: str) -> list[str]:
     return [
         PYTHON,
         "-m",
-        "pidrone.services.cli",
+        "pidrone.services.tools.cli",
         "run",
         "ukf2d",
         "--drone",

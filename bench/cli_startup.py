@@ -38,7 +38,9 @@ TARGET_RATIO = 2.0
 def pidrone_argv() -> list[str]:
     """The installed console script beside this interpreter, else the CLI module."""
     script = Path(sys.executable).with_name("pidrone")
-    return [str(script)] if script.is_file() else [benchlib.PYTHON, "-m", "pidrone.services.cli"]
+    return (
+        [str(script)] if script.is_file() else [benchlib.PYTHON, "-m", "pidrone.services.tools.cli"]
+    )
 
 
 def measure(argv: list[str], runs: int, env: dict[str, str] | None = None) -> tuple[float, float]:

@@ -45,8 +45,9 @@ from benchlib import Figure
 
 from pidrone.grader import batch, grade, roster, scenario_cache, scenarios, zygote
 from pidrone.interfaces.eventlog import Event
-from pidrone.services import classroom, simulator
-from pidrone.services.scenario import replay_events, simulated_events
+from pidrone.services import simulator
+from pidrone.services.tools import classroom
+from pidrone.services.tools.scenario import replay_events, simulated_events
 
 ONE_TARGET_S = 10.0
 BATCH_TARGET_S = 180.0

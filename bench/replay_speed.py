@@ -35,8 +35,8 @@ from pidrone.interfaces import ReplayNode, decode, imu_t, range_t, state_t
 from pidrone.interfaces.keys import Keys
 from pidrone.services import ukf2d
 from pidrone.services.linear_kf import LinearKalman2D
-from pidrone.services.scenario import simulated_events
 from pidrone.services.simulator import SimConfig
+from pidrone.services.tools.scenario import simulated_events
 
 DURATION_S = 60.0
 OVERHEAD_TARGET = 0.20

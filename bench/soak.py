@@ -131,7 +131,7 @@ def main() -> int:
     rendezvous = f"tcp/127.0.0.1:{benchlib.free_port()}"
     keys = Keys(drone)
     common = ["--drone", drone, "--rendezvous", rendezvous]
-    cli = [benchlib.PYTHON, "-m", "pidrone.services.cli"]
+    cli = [benchlib.PYTHON, "-m", "pidrone.services.tools.cli"]
     workdir = Path(tempfile.mkdtemp(prefix="pidrone-soak-"))
     argvs = {name: [*cli, "run", name, *common] for name in SERVICES}
     if not args.no_record:

@@ -196,7 +196,7 @@ def service_commands(path: Path, env: Mapping[str, str]) -> list[ServiceCommand]
 
 @functools.cache
 def _pidrone_parser() -> argparse.ArgumentParser:
-    from pidrone.services.cli import build_parser
+    from pidrone.services.tools.cli import build_parser
 
     return build_parser()
 

@@ -41,8 +41,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from pidrone.services.classroom import REPO_ROOT
-from pidrone.services.wheel import WheelError, build_wheel
+from pidrone.services.tools.classroom import REPO_ROOT
+from pidrone.services.tools.wheel import WheelError, build_wheel
 
 EXECUTABLE = 0o755
 REGULAR = 0o644

@@ -26,7 +26,7 @@ from pidrone.grader.grade import grade_submission, logged_events
 from pidrone.grader.report import write_reports, write_results
 from pidrone.grader.results import Grade
 from pidrone.interfaces.eventlog import EventLogError
-from pidrone.services.cli import Command
+from pidrone.services.tools.cli import Command
 
 
 def grade_table(grade: Grade) -> Table:

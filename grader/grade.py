@@ -46,9 +46,9 @@ from pidrone.interfaces.keys import STUDENT_ESTIMATOR, parse
 from pidrone.services import simulator
 from pidrone.services.analytics import RunCollector, Track
 from pidrone.services.ema import EmaConfig
-from pidrone.services.report import plot_run
-from pidrone.services.scenario import EstimatorConfigs, replay_events, simulated_events
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools.report import plot_run
+from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
 from pidrone.services.ukf2d import Ukf2dConfig
 
 # Spelled out rather than taken from the services' defaults: the grades rest on them, so a
@@ -160,7 +160,8 @@ def _code_digest() -> str:
     """What the canned flights and their reference runs are made of, and how they are set."""
     from pidrone.grader import scenarios
     from pidrone.interfaces import codec, eventlog, replay_node
-    from pidrone.services import analytics, ema, estimator_base, scenario, ukf2d
+    from pidrone.services import analytics, ema, estimator_base, ukf2d
+    from pidrone.services.tools import scenario
 
     modules = [simulator, ukf2d, ema, estimator_base, scenario, analytics, replay_node, codec]
     modules += [eventlog, scenarios]

@@ -32,8 +32,8 @@ from pidrone.grader.gradebook import Row
 from pidrone.grader.results import Grade
 from pidrone.grader.roster import entries_from_repos_dir
 from pidrone.grader.sandbox import SandboxLimits
-from pidrone.services.classroom import REPO_ROOT
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools.classroom import REPO_ROOT
 
 SOLUTION = REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE
 STENCIL = REPO_ROOT / "stencil" / DEFAULT_STUDENT_FILE

@@ -30,8 +30,8 @@ import json5
 
 from pidrone.interfaces import Node
 from pidrone.interfaces.transport import build_config
-from pidrone.services.credentials import read_passwords
 from pidrone.services.runner import run_service, setup_logging
+from pidrone.services.tools.credentials import read_passwords
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 REPORT_EVERY_S = 10.0

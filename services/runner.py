@@ -37,19 +37,29 @@ ConfigT = TypeVar("ConfigT")
 
 
 class ServiceEntry(NamedTuple):
-    """A service of ``pidrone run``: names only, so that listing them imports nothing."""
+    """A service of ``pidrone run``: names only, so that listing them imports nothing.
+
+    This table is the one list of services: ``pidrone run`` and ``pidrone up`` offer its names,
+    and a replay (``pidrone replay``, the grader's reference runs) can re-run those marked
+    ``replayable`` (estimators that only react to the bus, built on a virtual-time node).
+    """
 
     module: str
     help: str
     config: str  # the configuration class in ``module``
+    replayable: bool = False
 
 
 SERVICES: dict[str, ServiceEntry] = {
     "simulator": ServiceEntry(
         "pidrone.services.simulator", "simulated sensors and ground truth", "SimConfig"
     ),
-    "ukf2d": ServiceEntry("pidrone.services.ukf2d", "the reference 2D UKF", "Ukf2dConfig"),
-    "ema": ServiceEntry("pidrone.services.ema", "the EMA altitude filter", "EmaConfig"),
+    "ukf2d": ServiceEntry(
+        "pidrone.services.ukf2d", "the reference 2D UKF", "Ukf2dConfig", replayable=True
+    ),
+    "ema": ServiceEntry(
+        "pidrone.services.ema", "the EMA altitude filter", "EmaConfig", replayable=True
+    ),
     "analytics": ServiceEntry(
         "pidrone.services.analytics",
         "error and 1-sigma of every estimator vs truth",
@@ -88,6 +98,9 @@ def setup_logging(verbose: bool = False, level: int = logging.INFO) -> None:
 
 def service_module(name: str) -> ModuleType:
     return importlib.import_module(SERVICES[name].module)
+
+
+REPLAYABLE = tuple(name for name, entry in SERVICES.items() if entry.replayable)
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys
-from pidrone.services.wheel import build_wheel
+from pidrone.services.tools.wheel import build_wheel
 from tests.support.bus import Bus
 from tests.support.ports import free_port
 from tests.support.processes import Processes

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.services import classroom
 from pidrone.services.student import DEFAULT_STUDENT_FILE
-from pidrone.services.wheel import wheel_texts
+from pidrone.services.tools import classroom
+from pidrone.services.tools.wheel import wheel_texts
 
 ROOT = classroom.REPO_ROOT
 
@@ -110,7 +110,7 @@ def test_solution_repo_is_complete(tmp_path: Path) -> None:
 
 
 def test_the_classroom_workflow_runs_commands_that_exist() -> None:
-    from pidrone.services import cli
+    from pidrone.services.tools import cli
 
     workflow = (ROOT / "stencil" / ".github" / "workflows" / "classroom.yml").read_text()
     commands = [

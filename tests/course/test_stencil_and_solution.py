@@ -12,10 +12,11 @@ import pytest
 
 from pidrone.interfaces import ReplayNode, decode, state_t
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR
-from pidrone.services import classroom, simulator
+from pidrone.services import simulator
 from pidrone.services.ema import EmaConfig
-from pidrone.services.scenario import EstimatorConfigs, replay_events, simulated_events
 from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
+from pidrone.services.tools import classroom
+from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
 from pidrone.services.ukf2d import Ukf2dConfig
 
 ROOT = classroom.REPO_ROOT
@@ -27,7 +28,7 @@ REFERENCE_CONFIGS = EstimatorConfigs(
 
 def replay_cli(*argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "pidrone.services.cli", "replay", *argv],
+        [sys.executable, "-m", "pidrone.services.tools.cli", "replay", *argv],
         capture_output=True,
         text=True,
         timeout=120,
@@ -41,7 +42,7 @@ def scenario_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
         [
             sys.executable,
             "-m",
-            "pidrone.services.cli",
+            "pidrone.services.tools.cli",
             "simulate",
             "--duration",
             "5",

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pidrone.services import classroom
+from pidrone.services.tools import classroom
 
 TOOL = classroom.REPO_ROOT / "stencil" / "ir_sample_variance_calculation.py"
 

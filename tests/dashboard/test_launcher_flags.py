@@ -7,7 +7,7 @@ import socket
 import subprocess
 import sys
 
-from pidrone.services import cli, launcher
+from pidrone.services.tools import cli, launcher
 from tests.support.processes import CLI
 
 
@@ -37,7 +37,7 @@ def test_the_dashboard_is_planned_only_when_asked_for() -> None:
         "vm",
     ]
     others = launcher.Launcher(plan, ["--drone", "vm"]).command(plan[0])
-    assert others[2:5] == ["pidrone.services.cli", "run", "ukf2d"]
+    assert others[2:5] == ["pidrone.services.tools.cli", "run", "ukf2d"]
 
 
 def test_a_taken_dashboard_port_stops_up_before_it_starts_anything() -> None:

@@ -348,7 +348,7 @@ def test_the_uplink_carries_a_drones_loopback_peers_to_the_classroom(tmp_path: P
         )
         argv = [*_uplink_argv(rendezvous, classroom), "--drone", drone]
         uplink = subprocess.Popen(
-            [sys.executable, "-m", "pidrone.services.cli", *argv],
+            [sys.executable, "-m", "pidrone.services.tools.cli", *argv],
             stdout=subprocess.DEVNULL,
             stderr=err,
             stdin=subprocess.DEVNULL,

@@ -13,11 +13,6 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from pidrone.interfaces import codec, ground_truth_t, imu_t, range_t
 from pidrone.interfaces.eventlog import EventLogWriter, read_events
-from pidrone.services import cli, log_import, scenario
-from pidrone.services.flightlog.scenario import ImportOptions, ImportResult, import_log, log_events
-from pidrone.services.flightlog.series import LogImportError
-from pidrone.services.flightlog.timeline import REBOOT_GAP_US, FcTimeline, TimeOutOfLine
-from pidrone.services.flightlog.tlog import pressure_altitude
 from pidrone.services.hardware.mavlink_imu import (
     BOOT_MS_WRAP_US,
     FRAME_ID,
@@ -25,6 +20,16 @@ from pidrone.services.hardware.mavlink_imu import (
     quaternion_enu_flu,
 )
 from pidrone.services.hardware.mavlink_sim_fc import write_tlog
+from pidrone.services.tools import cli, log_import, scenario
+from pidrone.services.tools.flightlog.scenario import (
+    ImportOptions,
+    ImportResult,
+    import_log,
+    log_events,
+)
+from pidrone.services.tools.flightlog.series import LogImportError
+from pidrone.services.tools.flightlog.timeline import REBOOT_GAP_US, FcTimeline, TimeOutOfLine
+from pidrone.services.tools.flightlog.tlog import pressure_altitude
 from tests.support.flightlogs import (
     BARO_ZERO,
     BOOT_MS_START,

@@ -32,7 +32,7 @@ from pidrone.interfaces import (
     ukf_stats_t,
 )
 from pidrone.services import analytics, ema, simulator, ukf2d
-from pidrone.services.scenario import simulated_events
+from pidrone.services.tools.scenario import simulated_events
 from tests.support.bus import Bus
 from tests.support.feed import Feed
 from tests.support.processes import Processes

@@ -12,8 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pidrone.services.classroom import REPO_ROOT
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools.classroom import REPO_ROOT
 
 SOLUTION = REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE
 

@@ -36,8 +36,8 @@ from pidrone.grader.roster import (
 )
 from pidrone.grader.sandbox import SandboxLimits
 from pidrone.grader.summary import summarize
-from pidrone.services import classroom, cli
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools import classroom, cli
 
 from .corpus import SOLUTION, WRONG
 

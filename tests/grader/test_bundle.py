@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader import bundle
-from pidrone.services import classroom, cli
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools import classroom, cli
 
 VENV_BIN = Path(sys.executable).parent
 

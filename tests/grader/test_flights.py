@@ -12,8 +12,8 @@ import pytest
 
 from pidrone.grader.grade import flight_limits, grade_submission, logged_events
 from pidrone.interfaces.eventlog import EventLogError
-from pidrone.services.classroom import REPO_ROOT
-from pidrone.services.flightlog.scenario import log_events, write_scenario
+from pidrone.services.tools.classroom import REPO_ROOT
+from pidrone.services.tools.flightlog.scenario import log_events, write_scenario
 from tests.support.flightlogs import flight_tlog
 
 SOLUTION_REPO = REPO_ROOT / "solutions"
@@ -64,7 +64,7 @@ def test_a_log_without_range_readings_is_refused(tmp_path: Path, flight_log: Pat
     garbage = tmp_path / "garbage.lcmlog"
     garbage.write_bytes(b"not a log at all")
     result = subprocess.run(
-        [sys.executable, "-m", "pidrone.services.cli", "grade", str(SOLUTION_REPO),
+        [sys.executable, "-m", "pidrone.services.tools.cli", "grade", str(SOLUTION_REPO),
          "--flight", str(garbage)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -77,7 +77,7 @@ def test_the_gradescope_results_carry_the_flight_at_no_points(
 ) -> None:
     results = tmp_path / "results.json"
     done = subprocess.run(
-        [sys.executable, "-m", "pidrone.services.cli", "grade", str(SOLUTION_REPO),
+        [sys.executable, "-m", "pidrone.services.tools.cli", "grade", str(SOLUTION_REPO),
          "--flight", str(flight_log), "--results", str(results)],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip

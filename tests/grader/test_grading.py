@@ -14,8 +14,8 @@ from pidrone.grader.report import gradescope_results, write_reports
 from pidrone.grader.results import Grade
 from pidrone.grader.sandbox import SandboxLimits
 from pidrone.grader.scenarios import SCENARIOS, Scenario
-from pidrone.services import classroom
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools import classroom
 
 from .corpus import CORRECT, WRONG, Variant
 from .corpus import SCENARIOS as SCENARIO_CHECK
@@ -158,7 +158,7 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
 
 
 def test_the_grade_command_takes_the_students_file_alone(tmp_path: Path) -> None:
-    from pidrone.services import cli
+    from pidrone.services.tools import cli
 
     loose = tmp_path / "my_ukf.py"  # Gradescope's plain upload, under the student's own name
     loose.write_text((classroom.REPO_ROOT / "stencil" / DEFAULT_STUDENT_FILE).read_text())

@@ -118,7 +118,7 @@ def test_bundle_grades_every_hand_in_shape(autograder: Path, shape: str) -> None
 @pytest.fixture(scope="module")
 def template_venv(tmp_path_factory: pytest.TempPathFactory, course_wheel: Path) -> Iterator[Path]:
     """A template made as a TA makes it, and a fresh virtualenv for its workflow's steps."""
-    from pidrone.services import classroom
+    from pidrone.services.tools import classroom
 
     root = Path("/var/lib/pidrone-tests") / f"template-{uuid.uuid4().hex[:8]}"
     try:

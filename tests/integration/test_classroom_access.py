@@ -38,7 +38,8 @@ import zenoh
 
 from pidrone.interfaces.keys import Keys
 from pidrone.interfaces.transport import RouterRefused, TransportOptions, open_session
-from pidrone.services import cli, credentials, router
+from pidrone.services import router
+from pidrone.services.tools import cli, credentials
 from tests.support.bus import Bus, Collector
 from tests.support.ports import free_port
 from tests.support.processes import Proc, Processes

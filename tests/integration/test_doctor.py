@@ -16,7 +16,7 @@ pytestmark = pytest.mark.zenoh
 
 def doctor(env: dict[str, str], seconds: float = 2.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "pidrone.services.cli", "doctor", "--seconds", str(seconds)],
+        [sys.executable, "-m", "pidrone.services.tools.cli", "doctor", "--seconds", str(seconds)],
         env=env,
         capture_output=True,
         text=True,

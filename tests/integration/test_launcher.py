@@ -16,9 +16,9 @@ import pytest
 
 from pidrone.interfaces import Keys, state_t
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR
-from pidrone.services import cli, launcher
-from pidrone.services.classroom import REPO_ROOT
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools import cli, launcher
+from pidrone.services.tools.classroom import REPO_ROOT
 from tests.support.bus import Bus
 from tests.support.processes import Processes, children_of, cmdline, exists
 from tests.support.waiting import wait_until
@@ -100,7 +100,7 @@ def test_a_student_bug_is_shown_with_its_line_and_the_rest_keeps_running(
     """``pidrone up --student FILE`` with a callback that raises: the error is logged with the
     student's file and line, the student's filter keeps handling the other callback, and the
     simulator and EMA go on publishing."""
-    from pidrone.services.classroom import REPO_ROOT
+    from pidrone.services.tools.classroom import REPO_ROOT
 
     source = (REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE).read_text()
     buggy = source.replace(
@@ -137,7 +137,7 @@ def test_a_launch_file_runs_the_student_beside_the_reference_live(
     """The course's sim.toml, as a student runs it from their repository: the reference on
     state/ukf2d and the student's filter on state/ukf2d_student, both live, and analytics on
     both."""
-    from pidrone.services.classroom import REPO_ROOT
+    from pidrone.services.tools.classroom import REPO_ROOT
 
     shutil.copytree(REPO_ROOT / "solutions" / "state_estimators", tmp_path / "state_estimators")
     launcher = procs.cli(

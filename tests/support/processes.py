@@ -18,7 +18,7 @@ import pytest
 
 from tests.support.waiting import wait_until
 
-CLI = [sys.executable, "-m", "pidrone.services.cli"]
+CLI = [sys.executable, "-m", "pidrone.services.tools.cli"]
 STOP_TIMEOUT_S = 5.0
 RUNNING_LINE = "running on drone"
 # What a clean log never contains: an ERROR record or a Python traceback.

@@ -7,7 +7,7 @@ import pytest
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import simulator
 from pidrone.services.ema import EmaConfig
-from pidrone.services.scenario import EstimatorConfigs, simulated_events
+from pidrone.services.tools.scenario import EstimatorConfigs, simulated_events
 from pidrone.services.ukf2d import Ukf2dConfig
 
 DRONE = "unit"

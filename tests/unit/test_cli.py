@@ -16,10 +16,10 @@ import pytest
 from pidrone.interfaces import codec, encode, range_t
 from pidrone.interfaces.eventlog import Event, EventLogWriter
 from pidrone.interfaces.keys import absolute_key
-from pidrone.services import cli, launcher
 from pidrone.services.recorder import parse_remap, play_plan
 from pidrone.services.runner import SERVICES
-from pidrone.services.topics import Arrivals, topic_table
+from pidrone.services.tools import cli, launcher
+from pidrone.services.tools.topics import Arrivals, topic_table
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -28,7 +28,7 @@ SUMMARY_ROWS = {"rmse", "coverage_1sigma", "count"}
 
 def pidrone(*argv: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "pidrone.services.cli", *argv],
+        [sys.executable, "-m", "pidrone.services.tools.cli", *argv],
         cwd=cwd,
         capture_output=True,
         text=True,
@@ -157,7 +157,7 @@ def modules_after(argv: list[str]) -> set[str]:
     """``sys.modules`` of a fresh interpreter once ``cli.main(argv)`` has exited."""
     code = (
         "import contextlib, io, json, sys\n"
-        "from pidrone.services import cli\n"
+        "from pidrone.services.tools import cli\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         "    try:\n"
         f"        cli.main({argv!r})\n"
@@ -179,25 +179,30 @@ def test_pidrone_help_imports_no_command_and_nothing_heavy() -> None:
     modules = modules_after(["--help"])
     assert not heavy(modules), heavy(modules)
     ours = {m for m in modules if m.startswith("pidrone.")}
-    assert ours == {"pidrone.services", "pidrone.services.cli"}, "no command module: " + str(ours)
+    assert ours == {"pidrone.services", "pidrone.services.tools", "pidrone.services.tools.cli"}, (
+        "no command module: " + str(ours)
+    )
 
 
 @pytest.mark.parametrize(
     ("argv", "module"),
     [
-        (["echo", "--help"], "pidrone.services.echo"),
-        (["hz", "--help"], "pidrone.services.topics"),
-        (["topic", "list", "--help"], "pidrone.services.topics"),
-        (["log", "info", "--help"], "pidrone.services.log_info"),
+        (["echo", "--help"], "pidrone.services.tools.echo"),
+        (["hz", "--help"], "pidrone.services.tools.topics"),
+        (["topic", "list", "--help"], "pidrone.services.tools.topics"),
+        (["log", "info", "--help"], "pidrone.services.tools.log_info"),
         (["play", "--help"], "pidrone.services.recorder"),
-        (["--version"], "pidrone.services.cli"),
+        (["--version"], "pidrone.services.tools.cli"),
     ],
 )
 def test_a_commands_help_imports_its_module_alone(argv: list[str], module: str) -> None:
     modules = modules_after(argv)
     assert module in modules
     assert not heavy(modules) and "numpy" not in modules, heavy(modules)
-    assert "pidrone.services.demo" not in modules and "pidrone.services.doctor" not in modules
+    assert (
+        "pidrone.services.tools.demo" not in modules
+        and "pidrone.services.tools.doctor" not in modules
+    )
 
 
 def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() -> None:
@@ -450,7 +455,7 @@ def test_a_tool_that_cannot_reach_its_router_says_so_in_one_line() -> None:
 
     nobody = f"tcp/127.0.0.1:{free_port()}"
     done = subprocess.run(
-        [sys.executable, "-m", "pidrone.services.cli", "doctor", "--seconds", "0.5",
+        [sys.executable, "-m", "pidrone.services.tools.cli", "doctor", "--seconds", "0.5",
          "--mode", "client", "--connect", nobody],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip

@@ -13,7 +13,6 @@ import pytest
 
 from pidrone.services import (
     analytics,
-    echo,
     ema,
     fc_feed,
     imu_bridge,
@@ -21,13 +20,12 @@ from pidrone.services import (
     recorder,
     router,
     runner,
-    scenario,
     simulator,
     student,
-    topics,
     ukf2d,
 )
 from pidrone.services.hardware.mavlink_link import parse_mavlink_url
+from pidrone.services.tools import echo, scenario, topics
 
 FC_URL = "udpin:127.0.0.1:14551"
 
@@ -127,3 +125,18 @@ def test_an_ir_driver_setting_that_cannot_work_is_refused_however_it_is_made() -
         ir_driver.IrDriverConfig(rate_hz=0.0)
     with pytest.raises(ValueError, match="needs --log"):
         ir_driver.IrDriverConfig.from_args(parsed(ir_driver.add_arguments, "--backend", "replay"))
+
+
+def test_the_replay_configs_name_exactly_the_replayable_services() -> None:
+    """One list of services (runner.SERVICES): a replay runs those marked replayable, each set
+    up by the EstimatorConfigs field of its name."""
+    from dataclasses import fields
+
+    from pidrone.services.runner import REPLAYABLE, SERVICES
+    from pidrone.services.tools.scenario import EstimatorConfigs
+
+    assert REPLAYABLE == ("ukf2d", "ema")
+    assert {f.name for f in fields(EstimatorConfigs)} == set(REPLAYABLE)
+    for name in REPLAYABLE:
+        config = getattr(EstimatorConfigs(), name)
+        assert type(config).__name__ == SERVICES[name].config

@@ -9,7 +9,7 @@ import pytest
 
 from pidrone.interfaces import Keys, ReplayNode, decode, encode, imu_t, range_t, state_t
 from pidrone.services import ema
-from pidrone.services.scenario import REPLAYABLE
+from pidrone.services.tools.scenario import build_replayable
 
 from .conftest import DRONE, estimator_configs
 
@@ -34,7 +34,7 @@ def run(events: list, estimators: tuple[str, ...] = ("ukf2d", "ema")) -> tuple[R
     node = ReplayNode(events, drone=DRONE)
     services = {}
     for name in estimators:
-        services[name] = REPLAYABLE[name](node, estimator_configs())
+        services[name] = build_replayable(node, name, estimator_configs())
     node.spin()
     return node, services
 

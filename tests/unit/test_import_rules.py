@@ -125,7 +125,7 @@ def test_the_scanner_sees_lazy_relative_and_literal_imports() -> None:
 
 def test_no_module_imports_across_the_rules() -> None:
     paths = modules()
-    assert len(paths) > 60 and ROOT / "services" / "cli.py" in paths
+    assert len(paths) > 60 and ROOT / "services" / "tools" / "cli.py" in paths
     edges = [edge for path in paths for edge in forbidden_edges(path)]
     new = [e for e in edges if (e[0], e[2]) not in KNOWN_DEBTS]
     assert not new, "imports that break the rules (file, line, module):\n" + "\n".join(

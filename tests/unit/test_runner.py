@@ -7,8 +7,8 @@ from __future__ import annotations
 import zenoh
 
 from pidrone.interfaces.transport import RouterRefused
-from pidrone.services import launcher
 from pidrone.services.runner import EXIT_NO_SESSION, session_failure_code
+from pidrone.services.tools import launcher
 
 
 def test_refused_credentials_are_a_configuration_error() -> None:

@@ -8,7 +8,7 @@ import pytest
 from pidrone.interfaces import decode, imu_t, range_t, state_t
 from pidrone.services import ukf2d
 from pidrone.services.linear_kf import LinearKalman2D
-from pidrone.services.scenario import replay_events
+from pidrone.services.tools.scenario import replay_events
 
 from .conftest import estimator_configs, scenario
 

@@ -30,10 +30,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from pidrone.services import credentials
-from pidrone.services.wheel import WheelError, build_wheel, wheel_texts
+from pidrone.services.tools import credentials
+from pidrone.services.tools.wheel import WheelError, build_wheel, wheel_texts
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = Path(__file__).resolve().parents[2]
 _BEGIN = re.compile(r"^\s*(#|%) BEGIN SOLUTION\s*$")
 _END = re.compile(r"^\s*(#|%) END SOLUTION\s*$")
 _STENCIL = re.compile(r"^(\s*)(#|%) STENCIL: ?(.*)$")

@@ -10,16 +10,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pidrone.services.flightlog.series import (
-    DOWNWARD,
-    TLOG,
-    FlightSeries,
-    LogImportError,
-    RangeReading,
-    Reference,
-    check_finite,
-)
-from pidrone.services.flightlog.timeline import FcTimeline, TimeOutOfLine
 from pidrone.services.hardware.mavlink_imu import (
     ATTITUDE,
     BOOT_MS_WRAP_US,
@@ -30,6 +20,16 @@ from pidrone.services.hardware.mavlink_imu import (
     imu_instance,
 )
 from pidrone.services.hardware.mavlink_link import DEFAULT_DIALECT
+from pidrone.services.tools.flightlog.series import (
+    DOWNWARD,
+    TLOG,
+    FlightSeries,
+    LogImportError,
+    RangeReading,
+    Reference,
+    check_finite,
+)
+from pidrone.services.tools.flightlog.timeline import FcTimeline, TimeOutOfLine
 
 MAVLINK_INVALID_SIGNAL = 1  # DISTANCE_SENSOR.signal_quality: 0 unknown, 1 invalid, 100 perfect
 TLOG_REFERENCES = ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")

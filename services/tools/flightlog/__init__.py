@@ -7,5 +7,5 @@ scenario, one job per module:
   dataflash  the DataFlash ``.bin`` reader
   scenario   readings to the events of a scenario, and writing them
 
-The command ``pidrone log import`` is ``pidrone.services.log_import``.
+The command ``pidrone log import`` is ``pidrone.services.tools.log_import``.
 """

@@ -20,18 +20,6 @@ from pidrone.interfaces import Keys, encode, ground_truth_t, range_t
 from pidrone.interfaces.eventlog import Event, EventLogWriter
 from pidrone.interfaces.keys import sanitize_chunk
 from pidrone.services.estimator_base import MAX_RANGE_M
-from pidrone.services.flightlog.dataflash import read_dataflash
-from pidrone.services.flightlog.series import (
-    DATAFLASH,
-    FORMAT_NAMES,
-    REFERENCE_FIELDS,
-    TLOG,
-    FlightSeries,
-    LogImportError,
-    RangeReading,
-    detect_format,
-)
-from pidrone.services.flightlog.tlog import read_tlog
 from pidrone.services.hardware.mavlink_imu import (
     ATTITUDE,
     ATTITUDE_MAX_AGE_US,
@@ -42,6 +30,18 @@ from pidrone.services.hardware.mavlink_imu import (
     ImuCalibration,
     imu_from_sample,
 )
+from pidrone.services.tools.flightlog.dataflash import read_dataflash
+from pidrone.services.tools.flightlog.series import (
+    DATAFLASH,
+    FORMAT_NAMES,
+    REFERENCE_FIELDS,
+    TLOG,
+    FlightSeries,
+    LogImportError,
+    RangeReading,
+    detect_format,
+)
+from pidrone.services.tools.flightlog.tlog import read_tlog
 
 RANGEFINDER, BARO = "rangefinder", "baro"
 RANGE_SOURCES = ("auto", RANGEFINDER, BARO)

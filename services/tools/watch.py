@@ -21,7 +21,7 @@ from rich.table import Table
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR
 from pidrone.interfaces.transport import options_from_args
 from pidrone.services.analytics import RunCollector, Track
-from pidrone.services.report import plot_run, print_summary, summary_table, write_summary
+from pidrone.services.tools.report import plot_run, print_summary, summary_table, write_summary
 
 
 class LiveView:

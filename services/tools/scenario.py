@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Self
@@ -21,15 +20,16 @@ from pidrone.interfaces.keys import STUDENT_ESTIMATOR, default_drone_name, parse
 from pidrone.services import ema, simulator, student, ukf2d
 from pidrone.services.analytics import RunCollector
 from pidrone.services.ema import EmaConfig
-from pidrone.services.report import plot_run, print_summary, write_summary
-from pidrone.services.runner import Service, setup_logging
+from pidrone.services.runner import REPLAYABLE, Service, service_module, setup_logging
 from pidrone.services.student import StudentConfig
+from pidrone.services.tools.report import plot_run, print_summary, write_summary
 from pidrone.services.ukf2d import Ukf2dConfig
 
 
 @dataclass(frozen=True)
 class EstimatorConfigs:
-    """How each estimator of ``REPLAYABLE`` is set up, one field by estimator name."""
+    """How each replayable service (``runner.REPLAYABLE``) is set up, a field by its name
+    (a test holds the two to the same names)."""
 
     ukf2d: Ukf2dConfig = field(default_factory=Ukf2dConfig)
     ema: EmaConfig = field(default_factory=EmaConfig)
@@ -40,11 +40,9 @@ class EstimatorConfigs:
         return cls(ukf2d=Ukf2dConfig.from_args(args), ema=EmaConfig.from_args(args))
 
 
-# Each estimator a replay can run, built on a node with its own part of the configs.
-REPLAYABLE: dict[str, Callable[[ReplayNode, EstimatorConfigs], Service]] = {
-    "ukf2d": lambda node, configs: ukf2d.build(node, configs.ukf2d),
-    "ema": lambda node, configs: ema.build(node, configs.ema),
-}
+def build_replayable(node: ReplayNode, name: str, configs: EstimatorConfigs) -> Service:
+    """The replayable service ``name`` on ``node``, set up by its part of ``configs``."""
+    return service_module(name).build(node, getattr(configs, name))
 
 
 def simulated_events(config: simulator.SimConfig, drone: str, start_utime: int = 0) -> list[Event]:
@@ -86,7 +84,7 @@ def replay_events(
     events = [e for e in events if not _is_output_of(e[1], rerun)]
     node = ReplayNode(events, name="replay")
     for name in estimators:
-        REPLAYABLE[name](node, configs)
+        build_replayable(node, name, configs)
     if student_config is not None:
         student.build(node, student_config).run()
     node.spin()

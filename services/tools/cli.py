@@ -89,14 +89,14 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "demo",
         "run simulator + ukf2d + ema + analytics over Zenoh, then summarise",
-        "pidrone.services.demo",
+        "pidrone.services.tools.demo",
         "add_arguments",
         "demo_main",
     ),
     Command(
         "simulate",
         "write a simulated scenario (sensors + truth) to an LCM log",
-        "pidrone.services.scenario",
+        "pidrone.services.tools.scenario",
         "add_simulate_arguments",
         "simulate_main",
         "example: pidrone simulate --profile ir-dropout --duration 60 --seed 1 --out d.lcmlog",
@@ -105,7 +105,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "replay",
         "run estimators over a log in virtual time and summarise",
-        "pidrone.services.scenario",
+        "pidrone.services.tools.scenario",
         "add_replay_arguments",
         "replay_main",
         "example: pidrone replay d.lcmlog --estimators ukf2d ema --summary d.json",
@@ -114,7 +114,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "up",
         "start a set of services, as the handout's state_estimator.py",
-        "pidrone.services.launcher",
+        "pidrone.services.tools.launcher",
         "add_arguments",
         "up_main",
     ),
@@ -152,7 +152,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "echo",
         "print the messages on a key expression",
-        "pidrone.services.echo",
+        "pidrone.services.tools.echo",
         "add_arguments",
         "build",
         "examples:\n"
@@ -165,7 +165,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "hz",
         "the rate of a key every second, and the min/max/std of its gaps, like rostopic hz",
-        "pidrone.services.topics",
+        "pidrone.services.tools.topics",
         "add_hz_arguments",
         "build_hz",
         "examples:\n"
@@ -178,7 +178,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "topic list",
         "the keys on the bus with their types and rates, and the services alive",
-        "pidrone.services.topics",
+        "pidrone.services.tools.topics",
         "add_list_arguments",
         "list_main",
         "examples:\n"
@@ -189,7 +189,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "watch",
         "live terminal view of a drone's estimators against truth",
-        "pidrone.services.watch",
+        "pidrone.services.tools.watch",
         "add_arguments",
         "watch_main",
         "example: pidrone watch --plot run.png",
@@ -204,7 +204,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "doctor",
         "which services are alive and which keys carry data, at what rate",
-        "pidrone.services.doctor",
+        "pidrone.services.tools.doctor",
         "add_arguments",
         "doctor_main",
         "example: pidrone doctor --seconds 5 --connect tcp/192.168.1.10:7447",
@@ -220,7 +220,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "log import",
         "turn a flight log (.tlog, DataFlash .bin) into a scenario to replay and grade",
-        "pidrone.services.log_import",
+        "pidrone.services.tools.log_import",
         "add_arguments",
         "import_main",
         "example: pidrone log import flight.tlog --out flight.lcmlog && "
@@ -230,7 +230,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "log info",
         "what an LCM log holds: duration, keys, counts, rates, types, like rosbag info",
-        "pidrone.services.log_info",
+        "pidrone.services.tools.log_info",
         "add_arguments",
         "info_main",
         "examples:\n"
@@ -241,7 +241,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "calibrate imu",
         "accelerometer zero of the flight controller's IMU (level, still), for imu_bridge",
-        "pidrone.services.calibrate",
+        "pidrone.services.tools.calibrate",
         "add_arguments",
         "calibrate_main",
         "example: pidrone calibrate imu --mavlink serial:/dev/ttyAMA0:115200",
@@ -259,7 +259,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "classroom",
         "make the student template repo and the reference repo",
-        "pidrone.services.classroom",
+        "pidrone.services.tools.classroom",
         "add_arguments",
         "classroom_main",
         "example: pidrone classroom template ../ukf2d-template",

@@ -120,7 +120,7 @@ class Launcher:
         return [
             sys.executable,
             "-m",
-            "pidrone.services.cli",
+            "pidrone.services.tools.cli",
             "run",
             service.name,
             *service.argv,

@@ -38,7 +38,8 @@ from rich.console import Console
 from rich.markup import escape
 
 from pidrone.interfaces import Keys
-from pidrone.services.flightlog.scenario import (
+from pidrone.services.hardware.mavlink_imu import NO_CALIBRATION, CalibrationError, ImuCalibration
+from pidrone.services.tools.flightlog.scenario import (
     BARO,
     RANGE_SOURCES,
     ImportOptions,
@@ -48,8 +49,7 @@ from pidrone.services.flightlog.scenario import (
     import_log,
     write_scenario,
 )
-from pidrone.services.flightlog.series import LogImportError
-from pidrone.services.hardware.mavlink_imu import NO_CALIBRATION, CalibrationError, ImuCalibration
+from pidrone.services.tools.flightlog.series import LogImportError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -20,10 +20,10 @@ from rich.live import Live
 from pidrone.interfaces.transport import options_from_args
 from pidrone.services import simulator
 from pidrone.services.analytics import RunCollector
-from pidrone.services.launcher import Launcher, ServiceProcess
 from pidrone.services.recorder import Recorder
-from pidrone.services.report import plot_run, print_summary, write_summary
-from pidrone.services.watch import LiveView
+from pidrone.services.tools.launcher import Launcher, ServiceProcess
+from pidrone.services.tools.report import plot_run, print_summary, write_summary
+from pidrone.services.tools.watch import LiveView
 
 ESTIMATOR_SERVICES = ("ukf2d", "ema", "analytics")
 READY_TIMEOUT_S = 30.0

@@ -17,7 +17,8 @@ from types import SimpleNamespace
 from typing import Any, ClassVar
 
 from pidrone.services.estimator_base import MAX_RANGE_M
-from pidrone.services.flightlog.series import (
+from pidrone.services.hardware.mavlink_imu import BadSample, attitude_angles, body_sample
+from pidrone.services.tools.flightlog.series import (
     DATAFLASH,
     DOWNWARD,
     FlightSeries,
@@ -26,8 +27,7 @@ from pidrone.services.flightlog.series import (
     Reference,
     check_finite,
 )
-from pidrone.services.flightlog.timeline import FcTimeline, TimeOutOfLine
-from pidrone.services.hardware.mavlink_imu import BadSample, attitude_angles, body_sample
+from pidrone.services.tools.flightlog.timeline import FcTimeline, TimeOutOfLine
 
 RFND_GOOD = 4  # ArduPilot's RangeFinder::Status::Good (RFND.Stat)
 DEFAULT_RANGEFINDER_BAND_M = (0.0, MAX_RANGE_M)  # a DataFlash log without its RNGFND params

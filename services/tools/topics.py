@@ -26,7 +26,7 @@ from typing import Self, TextIO
 from pidrone.interfaces import Node, codec
 from pidrone.interfaces.keys import ANY, ROOT, absolute_key, sanitize_chunk
 from pidrone.interfaces.transport import options_from_args
-from pidrone.services.echo import SILENCE_S, alive_by_drone, silence_notice
+from pidrone.services.tools.echo import SILENCE_S, alive_by_drone, silence_notice
 
 REPORT_PERIOD_S = 1.0
 DEFAULT_WINDOW = 10_000  # gaps kept per key: rostopic's habit of "all of them", bounded
