@@ -24,14 +24,15 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Self
+from typing import Any, Self
 
 import json5
 
 from pidrone.interfaces import Node
 from pidrone.interfaces.transport import build_config
+from pidrone.interfaces.zenoh_node import ZenohNode
+from pidrone.services.password_file import read_passwords
 from pidrone.services.runner import run_service, setup_logging
-from pidrone.services.tools.credentials import read_passwords
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 REPORT_EVERY_S = 10.0
@@ -40,17 +41,17 @@ REPORT_EVERY_S = 10.0
 class Router:
     """Keeps the router session open and says, now and then, who is connected."""
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: ZenohNode) -> None:
         self.node = node
         self._last: tuple[str, ...] | None = None
 
     def _peers(self) -> tuple[str, ...]:
-        info = self.node.session.info  # type: ignore[attr-defined]
+        info = self.node.session.info
         return tuple(sorted(str(z) for z in [*info.routers_zid(), *info.peers_zid()]))
 
     def _listen_endpoints(self) -> list[str]:
         """The endpoints of --listen, or else of the --config file."""
-        transport = self.node.transport  # type: ignore[attr-defined]
+        transport = self.node.transport
         if transport.listen:
             return list(transport.listen)
         endpoints = json.loads(build_config(transport).get_json("listen/endpoints"))
@@ -60,9 +61,9 @@ class Router:
 
     def _security(self) -> str:
         """Who may join and what they may do, as the config says."""
-        conf = build_config(self.node.transport)  # type: ignore[attr-defined]
+        conf = build_config(self.node.transport)
 
-        def get(key: str) -> object:
+        def get(key: str) -> Any:
             return json.loads(conf.get_json(key))
 
         parts = []
@@ -79,7 +80,7 @@ class Router:
     def run(self) -> None:
         self.node.log.info(
             "router %s listening on %s (%s)",
-            self.node.session.zid(),  # type: ignore[attr-defined]
+            self.node.session.zid(),
             ", ".join(self._listen_endpoints()) or "no endpoint (it only connects)",
             self._security(),
         )
@@ -105,6 +106,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build(node: Node, config: RouterConfig) -> Router:
+    if not isinstance(node, ZenohNode):  # the runner opens a Zenoh node: the router's session
+        raise TypeError(f"a router needs a Zenoh node, not {type(node).__name__}")
     return Router(node)
 
 

@@ -45,6 +45,7 @@ import json5
 
 from pidrone.interfaces.keys import ROOT, sanitize_chunk
 from pidrone.interfaces.transport import CLIENT_CONNECT_TIMEOUT_MS, DEFAULT_RENDEZVOUS
+from pidrone.services.password_file import CredentialsError, check_private, read_passwords
 
 ROUTER_FILE = "router.json5"
 PASSWORDS_FILE = "passwords.txt"
@@ -82,10 +83,6 @@ then:
   pidrone up --drone pi1 --config classroom/drone-pi1.json5 --others simulator ema
   pidrone doctor --config classroom/viewer-1.json5
 """
-
-
-class CredentialsError(ValueError):
-    """A value, file or folder this command cannot use; the message is one line naming it."""
 
 
 # -- names and endpoints -------------------------------------------------------------------------
@@ -152,36 +149,6 @@ def write_private(path: Path, text: str) -> None:
 def write_public(path: Path, text: str) -> None:
     write_private(path, text)
     path.chmod(0o644)
-
-
-def check_private(path: Path) -> None:
-    """Refuse a secret file that other users can read, as ssh does with a private key."""
-    mode = path.stat().st_mode & 0o777
-    if mode & 0o077:
-        raise CredentialsError(
-            f"{path} holds secrets but other users may read it (mode {mode:04o}): chmod 600 {path}"
-        )
-
-
-def read_passwords(path: Path) -> dict[str, str]:
-    """The ``user:password`` lines of a password file (the format zenoh's ``dictionary_file``
-    reads), checked: mode 0600, one user per line, no empty user or password."""
-    check_private(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CredentialsError(f"cannot read the password file {path}: {exc}") from None
-    passwords: dict[str, str] = {}
-    for number, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        user, sep, password = (part.strip() for part in line.partition(":"))
-        if not sep or not user or not password:
-            raise CredentialsError(f"{path}:{number}: expected user:password, got {line!r}")
-        if user in passwords:
-            raise CredentialsError(f"{path}:{number}: user {user!r} appears twice")
-        passwords[user] = password
-    return passwords
 
 
 def _base64(path: Path) -> str:

@@ -271,7 +271,7 @@ def test_the_graders_own_mistakes_raise(correct: Path) -> None:
         run_task(correct, "no_such_task", {}, QUICK)
     # a child that cannot even start is the grader's failure, never a verdict on the student
     with pytest.raises(SandboxError, match="did not start in time"):
-        run_task(correct, "probe", {}, SandboxLimits(startup_s=0.01))
+        run_task(correct, "probe", {}, SandboxLimits(startup_s=0.01), fresh=True)
     assert not sandbox_children()
 
 

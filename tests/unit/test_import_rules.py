@@ -1,7 +1,8 @@
 """The import rules of the architecture, on every module's syntax tree.
 
-interfaces -> nothing of ours; services -> interfaces (and services); grader -> interfaces and
-services; nothing imports ``tests`` or ``solutions``. Every import counts: at the top, inside
+interfaces -> nothing of ours; services -> interfaces (and services, but the services on the
+bus never the desk tools of ``services/tools/``); grader -> interfaces and services; nothing
+imports ``tests`` or ``solutions``. Every import counts: at the top, inside
 functions (the lazy ones), relative ones, and ``importlib.import_module("...")`` or
 ``__import__("...")`` with a literal name. The generated LCM code is skipped.
 """
@@ -20,9 +21,11 @@ PARTS = {
     "grader": "pidrone.grader",
 }
 GENERATED = ROOT / "interfaces" / "lcmtypes"
+# By folder; a file follows the deepest folder listed that holds it.
 FORBIDDEN = {
     "interfaces": ("pidrone.services", "pidrone.grader"),
-    "services": ("pidrone.grader",),
+    "services": ("pidrone.grader", "pidrone.services.tools"),
+    "services/tools": ("pidrone.grader",),
     "grader": (),
 }
 NEVER = ("tests", "solutions")
@@ -81,7 +84,8 @@ def forbidden_edges(path: Path, source: str | None = None) -> list[Edge]:
     pidrone.grader import batch`` is the edge ``pidrone.grader``."""
     relative = path.relative_to(ROOT)
     tree = ast.parse(path.read_text() if source is None else source, str(path))
-    banned = FORBIDDEN.get(relative.parts[0], ()) + NEVER
+    folders = [f for f in FORBIDDEN if relative.as_posix().startswith(f + "/")]
+    banned = FORBIDDEN[max(folders, key=len)] + NEVER if folders else NEVER
     edges = {
         (line, module)
         for line, module in imported(tree, package_of(path))
@@ -113,14 +117,18 @@ def test_the_scanner_sees_lazy_relative_and_literal_imports() -> None:
         "from pidrone.interfaces import Node\n"
     )
     path = ROOT / "services" / "hardware" / "example.py"
+    source += "from pidrone.services.tools import cli\n"
     found = {module for _, _, module in forbidden_edges(path, source)}
     assert found == {
         "pidrone.grader",  # from pidrone.grader import batch; from pidrone import grader
         "pidrone.grader.report",  # the relative one
         "pidrone.grader.redteam",
         "solutions.state_estimators",
+        "pidrone.services.tools",  # a service reaching a desk tool
     }
     assert package_of(path) == "pidrone.services.hardware"
+    tool = ROOT / "services" / "tools" / "example.py"
+    assert {m for _, _, m in forbidden_edges(tool, source)} == found - {"pidrone.services.tools"}
 
 
 def test_no_module_imports_across_the_rules() -> None:
