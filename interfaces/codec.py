@@ -4,16 +4,17 @@ LCM's generated ``decode`` only checks the 8-byte fingerprint and raises a bare
 ``ValueError("Decode error")``; a truncated payload surfaces as ``struct.error`` and trailing
 garbage is silently ignored. This codec turns all of those into one typed ``DecodeError``
 that names the key, the expected type and what was wrong, so a service can log one clear line
-and carry on.
+and carry on. The bytes themselves are packed and unpacked by ``lcm_struct``: the same wire
+format as the generated classes, with a few ``struct`` calls a message instead of one a field.
 """
 
 from __future__ import annotations
 
 import functools
-import io
 import struct
 from typing import Any, TypeVar
 
+from pidrone.interfaces import lcm_struct
 from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 
 # Payloads larger than this are refused before decoding: no message here is near it, and a
@@ -70,7 +71,7 @@ def encode(msg: Any) -> bytes:
     """Encode an LCM message; raises ``TypeError`` for anything that is not one of ours."""
     if type(msg) not in _MESSAGE_TYPE_SET:
         raise TypeError(f"not a pidrone LCM message: {type(msg).__name__}")
-    return msg.encode()
+    return lcm_struct.encode(msg)  # the same bytes as msg.encode(), in a few struct calls
 
 
 def decode(payload: bytes, msg_type: type[M], key: str = "?") -> M:
@@ -92,13 +93,11 @@ def decode(payload: bytes, msg_type: type[M], key: str = "?") -> M:
         raise DecodeError(key, msg_type, f"{what} ({data[:8].hex()})")
     if msg_type is lcmtypes.state_t:
         _check_state_dim(data, key)
-    buf = io.BytesIO(data)
-    buf.seek(8)
     try:
-        msg = msg_type._decode_one(buf)
+        msg, end = lcm_struct.decode_from(data, msg_type)
     except (struct.error, UnicodeDecodeError, ValueError, MemoryError, OverflowError) as exc:
         raise DecodeError(key, msg_type, f"payload is truncated or corrupt ({exc})") from None
-    extra = len(data) - buf.tell()
+    extra = len(data) - end
     if extra:
         raise DecodeError(key, msg_type, f"{extra} trailing bytes after the message")
     return msg
