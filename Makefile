@@ -26,9 +26,17 @@ test: setup
 test-heavy: setup
 	$(PYTEST) -m heavy
 
+# mypy cannot follow setuptools' editable finder (interfaces/ is pidrone.interfaces, ...), so
+# it reads the three folders through links named like the packages ([tool.mypy] in
+# pyproject.toml): an error in build/typecheck/pidrone/grader/x.py is one in grader/x.py.
+TYPECHECK := build/typecheck/pidrone
+
 lint: setup
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
+	@mkdir -p $(TYPECHECK)
+	@for part in interfaces services grader; do ln -sfn ../../../$$part $(TYPECHECK)/$$part; done
+	$(PY) -m mypy
 
 bench: setup
 	$(PY) bench/run_all.py

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TypeGuard
 
 from pidrone.grader.results import CheckResult
 from pidrone.grader.rubric import ASYNC
@@ -122,7 +123,7 @@ def _filter_calls(calls: Iterable[dict]) -> list[dict]:
     return [c for c in calls if c.get("call") in ("predict", "update")]
 
 
-def _ok(outcome: Outcome | None) -> bool:
+def _ok(outcome: Outcome | None) -> TypeGuard[Outcome]:
     return outcome is not None and outcome.status == "ok" and isinstance(outcome.result, dict)
 
 
@@ -312,10 +313,14 @@ def _loop_rules(check: CheckResult, result: dict) -> float:
     # Predictions go to the fused reading's header time.
     timed = [f for f in analysis.fused if f.reading is not None and f.reading.value != LATE]
     untimed = [f for f in timed if not f.clock_ok]
-    no_predict = [f for f in timed if f.predicts_before == 0 and f.reading.value in MUST_FUSE]
+    no_predict = [
+        f.reading
+        for f in timed
+        if f.reading is not None and f.predicts_before == 0 and f.reading.value in MUST_FUSE
+    ]
     if no_predict:
         check.say(
-            f"The update with the reading of {no_predict[0].reading.value} m had no "
+            f"The update with the reading of {no_predict[0].value} m had no "
             "prediction before it: predict to the reading's time first, then update."
         )
     if untimed:

@@ -383,12 +383,12 @@ def _block_sockets() -> None:
         def __init__(self, *args: object, **kwargs: object) -> None:
             refuse()
 
-    socket.socket = NoSocket  # type: ignore[misc]
-    socket.SocketType = NoSocket  # type: ignore[misc]
+    socket.socket = NoSocket  # type: ignore[misc]  # replacing a class of the stdlib
+    socket.SocketType = NoSocket
     for name in ("socketpair", "fromfd", "create_connection", "create_server"):
         setattr(socket, name, refuse)
-    _socket.socket = refuse  # type: ignore[attr-defined]
-    _socket.socketpair = refuse  # type: ignore[attr-defined]
+    _socket.socket = refuse  # type: ignore[misc, assignment]  # a class replaced by a function
+    _socket.socketpair = refuse
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -407,8 +407,8 @@ def _send(fd: int, pid: int, envelope: dict[str, Any]) -> NoReturn:
         detail = f"the task's result is not JSON-serialisable: {type(exc).__name__}: {exc}"
         data = _dumps({"status": "bad_result", "result": None, "detail": detail[:500]}).encode()
     except MemoryError:
-        data = _dumps({"status": "memory", "detail": "MemoryError while encoding the result"})
-        data = data.encode()
+        text = _dumps({"status": "memory", "detail": "MemoryError while encoding the result"})
+        data = text.encode()
     for stream in (sys.__stdout__, sys.__stderr__):
         try:
             if stream is not None:

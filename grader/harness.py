@@ -191,8 +191,11 @@ class CallRecorder:
             "hx_passed": kwargs.get("hx") is not None,
         }
         hx = kwargs.get("hx")
-        theirs = hx is not None and getattr(hx, "__func__", None) is not self._measurement
-        if theirs and self.hx_outputs is None:
+        if (
+            hx is not None
+            and getattr(hx, "__func__", None) is not self._measurement
+            and self.hx_outputs is None
+        ):
             # the filter measures with a function of its own: that is the one to grade
             self.hx_outputs = _each(
                 [{"x": x} for x in self._states], lambda c: hx(np.array(c["x"], dtype=float))
@@ -262,6 +265,7 @@ def async_trace(module: ModuleType, params: dict) -> dict:
     steps = []
     for seq, step in enumerate(params["steps"]):
         start_calls, start_published = len(recorder.calls), len(node.outputs)
+        msg: range_t | imu_t
         if step["kind"] == "range":
             msg, callback = range_msg(step["utime"], step["value"], seq), estimator.ir_data_callback
         else:
@@ -298,6 +302,7 @@ def loop_trace(module: ModuleType, params: dict) -> dict:
     events = []
     for seq, step in enumerate(params["steps"]):
         stamp = int(step.get("stamp", step["utime"]))
+        msg: range_t | imu_t
         if step["kind"] == "range":
             key, msg = KEYS.range, range_msg(stamp, step["value"], seq)
         else:

@@ -110,7 +110,7 @@ def unshare_prefix() -> tuple[str, ...] | None:
     if unshare is None:
         return None
     options = ("--net", "--pid", "--fork", "--kill-child", "--mount-proc", "--ipc", "--uts")
-    candidates = [(unshare, *options)] if os.geteuid() == 0 else []
+    candidates: list[tuple[str, ...]] = [(unshare, *options)] if os.geteuid() == 0 else []
     candidates.append((unshare, "--map-root-user", *options))
     for prefix in candidates:
         if _works([*prefix, "--", "true"]):

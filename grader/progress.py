@@ -11,6 +11,7 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
@@ -34,7 +35,7 @@ class Reporter:
         self.lock = threading.Lock()
         self.last_line = time.monotonic()
         self.progress: Progress | None = None
-        self.task = None
+        self.task: TaskID | None = None
         if enabled and console.is_terminal:
             self.progress = Progress(
                 TextColumn("[bold]grading[/]"),

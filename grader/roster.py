@@ -10,6 +10,7 @@ import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypedDict
 
 from pidrone.grader.gitfetch import is_url
 
@@ -48,6 +49,13 @@ class Entry:
     missing: str = ""
     github_username: str = ""
     identifier: str = ""  # the roster's own (often the student's e-mail)
+
+
+class _Identity(TypedDict):
+    """What a roster row says of the student besides the name: ``Entry``'s fields of it."""
+
+    github_username: str
+    identifier: str
 
 
 def safe_name(text: str) -> str:
@@ -96,6 +104,7 @@ def entries_from_roster(roster: Path) -> list[Entry]:
         raise RosterError(f"cannot read the roster {roster}: {exc}") from exc
     reader = csv.DictReader(io.StringIO(text))
     columns = {c.strip().lower() for c in reader.fieldnames or ()}
+    student_keys: tuple[str, ...]  # the columns that may name the student, the best first
     if "student_repository_url" in columns:
         student_keys = ("github_username", "roster_identifier", "student_repository_name")
         repo_key = "student_repository_url"
@@ -113,7 +122,7 @@ def entries_from_roster(roster: Path) -> list[Entry]:
         who = next((row[k] for k in student_keys if row.get(k)), "")
         if not who and repo:
             who = repo.rstrip("/").rsplit("/", 1)[-1].removesuffix(".git")
-        identity = {
+        identity: _Identity = {
             "github_username": row.get("github_username", ""),
             "identifier": row.get("roster_identifier", ""),
         }

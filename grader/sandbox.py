@@ -323,7 +323,7 @@ def run_task(
     submission_dir = Path(submission_dir)
     needed = needed_paths()
     hidden = hidden_paths(submission_dir, hide) if mode == "bwrap" else []
-    run: Run | None = None
+    run: Run | SandboxOutcome | None = None
     if not fresh and zygote.enabled(mode):
         # The zygote's mounts cannot depend on the submission: its own folder is kept out by
         # each worker's Landlock domain instead of a cover.

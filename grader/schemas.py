@@ -132,7 +132,7 @@ def problem(task: str, result: Any) -> str | None:
         _validator(task)(result)
     except fastjsonschema.JsonSchemaValueException as error:
         where = "/".join(str(p) for p in error.path[1:]) or "the top level"
-        message = error.message.removeprefix(error.name).strip()
+        message = error.message.removeprefix(error.name or "").strip()
         return f"at {where}: {message[:200]}"
     except RecursionError:
         return "at the top level: nested too deeply"

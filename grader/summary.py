@@ -71,6 +71,7 @@ def histogram_png(scores: list[float], max_score: float) -> bytes:
     object API (no pyplot), so it needs no global figure state."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     top = max_score or 100.0
     figure = Figure(figsize=(7, 3.5), dpi=100)
@@ -82,7 +83,9 @@ def histogram_png(scores: list[float], max_score: float) -> bytes:
     axes.set_xlabel(f"score (of {top:g})")
     axes.set_ylabel("students")
     axes.set_title(f"Scores of the {len(scores)} graded students")
-    axes.yaxis.get_major_locator().set_params(integer=True)
+    locator = axes.yaxis.get_major_locator()  # the default AutoLocator is a MaxNLocator
+    if isinstance(locator, MaxNLocator):
+        locator.set_params(integer=True)
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")

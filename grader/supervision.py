@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Protocol
 from pidrone.grader.processes import Processes
 
 if TYPE_CHECKING:
+    import resource
+
     from pidrone.grader.sandbox import SandboxLimits
 
 _WATCHDOG_S = 0.05
@@ -69,9 +71,9 @@ class PopenChild:
         _, status, usage = os.wait4(self.proc.pid, 0)
         return self._ended(status, usage)
 
-    def _ended(self, status: int, usage: object) -> tuple[int, float]:
+    def _ended(self, status: int, usage: resource.struct_rusage) -> tuple[int, float]:
         self.proc.returncode = os.waitstatus_to_exitcode(status)
-        return self.proc.returncode, usage.ru_utime + usage.ru_stime  # type: ignore[attr-defined]
+        return self.proc.returncode, usage.ru_utime + usage.ru_stime
 
     def release(self) -> None:
         if self.exit_fd is not None:

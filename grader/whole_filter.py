@@ -42,7 +42,7 @@ def _finite(run: ScenarioRun) -> bool:
 
 def _ir_variance(runs: Iterable[ScenarioRun]) -> float | None:
     """The variance of the raw range readings about the truth, pooled over ``runs``."""
-    squares = [r.reference["ir_raw"] ** 2 for r in runs if r.reference.get("ir_raw")]
+    squares = [ir**2 for r in runs if (ir := r.reference.get("ir_raw"))]
     return float(np.mean(squares)) if squares else None
 
 
@@ -156,9 +156,9 @@ def check_scenarios(
                 f"filter gives about 1 (allowed {NEES_BAND[0]} to {NEES_BAND[1]})."
             )
     # Better than the EMA where there is motion.
-    run = by_name.get("up-down")
-    if run and run not in broken:
-        rmse, ema = _rmse(run.residuals[1]), run.reference.get("ema") or 0.0
+    flight = by_name.get("up-down")
+    if flight and flight not in broken:
+        rmse, ema = _rmse(flight.residuals[1]), flight.reference.get("ema") or 0.0
         if rmse < ema:
             got += points["ema"]
         else:
@@ -167,11 +167,11 @@ def check_scenarios(
                 f"{ema * 1e3:.1f} mm: a tuned UKF should follow motion with less lag."
             )
     # Convergence after each step of the step profile.
-    run = by_name.get("step")
-    if run and run not in broken:
-        t, err, _ = run.residuals  # t is scenario time: scenarios start at 0
+    flight = by_name.get("step")
+    if flight and flight not in broken:
+        t, err, _ = flight.residuals  # t is scenario time: scenarios start at 0
         late = []
-        for onset in np.arange(5.0, run.scenario.duration - 1e-9, 5.0):
+        for onset in np.arange(5.0, flight.scenario.duration - 1e-9, 5.0):
             window = (t >= onset + STEP_SETTLE_S) & (t < onset + 5.0)
             if window.any() and np.max(np.abs(err[window])) > STEP_TOLERANCE_M:
                 late.append(onset)
@@ -185,9 +185,9 @@ def check_scenarios(
         else:
             got += points["step"]
     # Through an IR dropout: σ grows, the estimate coasts, and recovers when readings return.
-    run = by_name.get("ir-dropout")
-    if run and run not in broken:
-        got += points["dropout"] * _dropouts_ok(run, check, form)
+    flight = by_name.get("ir-dropout")
+    if flight and flight not in broken:
+        got += points["dropout"] * _dropouts_ok(flight, check, form)
     check.score = round(got * max_score / sum(points.values()), 6)
     if form != "loop":
         _publish_rate(runs, check)

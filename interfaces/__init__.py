@@ -17,12 +17,12 @@ if TYPE_CHECKING:
     from pidrone.interfaces.codec import encode as encode
     from pidrone.interfaces.keys import Keys as Keys
     from pidrone.interfaces.keys import default_drone_name as default_drone_name
-    from pidrone.interfaces.lcmtypes.pidrone import ground_truth_t as ground_truth_t
-    from pidrone.interfaces.lcmtypes.pidrone import header_t as header_t
-    from pidrone.interfaces.lcmtypes.pidrone import imu_t as imu_t
-    from pidrone.interfaces.lcmtypes.pidrone import range_t as range_t
-    from pidrone.interfaces.lcmtypes.pidrone import state_t as state_t
-    from pidrone.interfaces.lcmtypes.pidrone import ukf_stats_t as ukf_stats_t
+    from pidrone.interfaces.lcmtypes.pidrone.ground_truth_t import ground_truth_t as ground_truth_t
+    from pidrone.interfaces.lcmtypes.pidrone.header_t import header_t as header_t
+    from pidrone.interfaces.lcmtypes.pidrone.imu_t import imu_t as imu_t
+    from pidrone.interfaces.lcmtypes.pidrone.range_t import range_t as range_t
+    from pidrone.interfaces.lcmtypes.pidrone.state_t import state_t as state_t
+    from pidrone.interfaces.lcmtypes.pidrone.ukf_stats_t import ukf_stats_t as ukf_stats_t
     from pidrone.interfaces.node import Node as Node
     from pidrone.interfaces.node import Publisher as Publisher
     from pidrone.interfaces.node import Rate as Rate

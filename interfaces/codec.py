@@ -38,7 +38,7 @@ _MESSAGE_TYPE_SET = frozenset(MESSAGE_TYPES)
 def _by_fingerprint() -> dict[bytes, type]:
     # Built on first use: the generated hash code walks `pidrone.interfaces...` attributes,
     # which do not exist yet while this package is still being imported.
-    return {t._get_packed_fingerprint(): t for t in MESSAGE_TYPES}
+    return {fingerprint(t): t for t in MESSAGE_TYPES}
 
 
 M = TypeVar("M")
@@ -59,7 +59,8 @@ def type_name(msg_type: type) -> str:
 
 
 def fingerprint(msg_type: type) -> bytes:
-    return msg_type._get_packed_fingerprint()
+    """The 8 bytes that open every payload of ``msg_type``, as lcm-gen computes them."""
+    return lcm_struct.packed_fingerprint(msg_type)
 
 
 def identify(payload: bytes) -> type | None:

@@ -58,6 +58,13 @@ _U32 = struct.Struct(">I")
 _NUL = b"\0"
 
 
+def packed_fingerprint(cls: type) -> bytes:
+    """The fingerprint lcm-gen computed for ``cls``: taken from the generated class, never
+    derived again here."""
+    found: bytes = cls._get_packed_fingerprint()  # type: ignore[attr-defined]  # lcm-gen's, not on `type`
+    return found
+
+
 @dataclass(frozen=True)
 class Field:
     name: str
@@ -257,7 +264,9 @@ class _Writer:
         self.dec: list[str] = []
         # The pending run: its format, the values it packs, what they set once unpacked, and
         # how many there are.
-        self.fmt, self.args, self.sets, self.count = "", [], [], 0
+        self.fmt, self.count = "", 0
+        self.args: list[str] = []
+        self.sets: list[str] = []
 
     def local(self, prefix: str) -> str:
         return f"{prefix}{next(self.ids)}"
@@ -363,23 +372,25 @@ class _Writer:
             self.parts.append(f"pack_array({code!r}, {dims}, {at})")
             self.dec.append(f"{at}, o = read_array(data, o, {code!r}, {size}, {dims}, {row})")
             return
+        encode_one: Callable[..., bytes]
+        decode_one: Callable[[bytes, int], tuple[Any, int]]
         if field.type == "string":
             encode_one, decode_one = _encode_string, _decode_string
         else:
             inner = self.registry.codec(self.registry.cls(field.type))
 
-            def encode_one(value: Any, name: str = field.name) -> bytes:
+            def encode_nested(value: Any, name: str = field.name) -> bytes:
                 if type(value) is not inner.cls:
                     _wrong_type(name, inner.cls, value)
                 return inner.encode(value)[8:]  # nested structs go without their fingerprint
 
-            decode_one = inner.decode
+            encode_one, decode_one = encode_nested, inner.decode
         one, other = self.const("E", encode_one), self.const("D", decode_one)
         self.parts.append(f"join_elements({at}, {dims}, {one})")
         self.dec.append(f"{at}, o = read_elements(data, o, {dims}, {other})")
 
     def compile(self, cls: type, fields: Sequence[Field]) -> StructCodec:
-        fingerprint = cls._get_packed_fingerprint()
+        fingerprint = packed_fingerprint(cls)
         self.env.update(FP=fingerprint, C=cls)
         self.dec.append("m0 = new(C)")
         self.fields(fields, "m0")

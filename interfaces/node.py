@@ -24,7 +24,7 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Self, TypeVar
 
 from pidrone.interfaces import codec
 from pidrone.interfaces.keys import Keys
@@ -114,7 +114,7 @@ class Publisher(Generic[M]):
                 f"publisher on {self.key!r} sends {self.msg_type.__name__}, "
                 f"got {type(msg).__name__}"
             )
-        self.node._put(self.key, msg.encode())
+        self.node._put(self.key, codec.encode(msg))
         self.node.stats.published[self.key] += 1
 
 
@@ -290,7 +290,7 @@ class Node(ABC):
     def close(self) -> None:
         self.shutdown()
 
-    def __enter__(self) -> Node:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

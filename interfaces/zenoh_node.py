@@ -118,7 +118,9 @@ class ZenohNode(Node):
 
     def has_subscribers(self, key: str) -> bool:
         publisher = self._publishers.get(key)
-        return publisher is not None and publisher.matching_status.matching
+        if publisher is None:
+            return False
+        return publisher.matching_status.matching  # type: ignore[attr-defined]  # stub says bool
 
     def alive_services(self, drone: str = "*", timeout: float = 1.0) -> list[str]:
         """Keys of the liveliness tokens currently declared (``pidrone/<drone>/alive/*``)."""
@@ -141,7 +143,9 @@ class ZenohNode(Node):
             subscribers, self._subscribers = self._subscribers, []
             publishers, self._publishers = list(self._publishers.values()), {}
             devices, self._device_tokens = list(self._device_tokens.values()), {}
-        for entity in [*subscribers, *publishers, *devices, self._token]:
+        entities: list[zenoh.Subscriber | zenoh.Publisher | zenoh.LivelinessToken]
+        entities = [*subscribers, *publishers, *devices, self._token]
+        for entity in entities:
             try:
                 entity.undeclare()
             except zenoh.ZError as exc:

@@ -122,21 +122,23 @@ class RunCollector:
         if msg_type is None:
             return
         try:
-            msg = decode(payload, msg_type, key)
+            msg: object = decode(payload, msg_type, key)  # an instance of msg_type
         except DecodeError:
             self.rejected += 1
             return
         self._count[key] += 1
         self._first.setdefault(key, received_s)
         self._last[key] = received_s
-        if msg_type is ground_truth_t:
+        if isinstance(msg, ground_truth_t):
             self.truth.add(msg.header.utime, msg.z)
-        elif msg_type is range_t:
+        elif isinstance(msg, range_t):
             if msg.min_range <= msg.range <= msg.max_range:
                 self._append(self.ir_raw, msg.header.utime, msg.range, 0.0)
-        elif msg_type is state_t and msg.n >= 1:
-            name = parse(key).name  # type: ignore[union-attr]
-            self._append(self.estimators[name], msg.header.utime, msg.mean[0], msg.covariance[0][0])
+        elif isinstance(msg, state_t) and msg.n >= 1:
+            parsed = parse(key)
+            assert parsed is not None  # message_type_for parsed it
+            track = self.estimators[parsed.name]
+            self._append(track, msg.header.utime, msg.mean[0], msg.covariance[0][0])
 
     @staticmethod
     def _append(track: Track, utime: int, z: float, var: float) -> None:

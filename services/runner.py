@@ -113,7 +113,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     add_transport_arguments(parser)
 
 
-def install_stop_signals(stop: threading.Event | None, on_stop: object) -> None:
+def install_stop_signals(stop: threading.Event | None, on_stop: Callable[[], object]) -> None:
     """SIGINT and SIGTERM call ``on_stop()`` once; a second SIGINT exits at once."""
 
     def handler(signum: int, _frame: object) -> None:
@@ -121,7 +121,7 @@ def install_stop_signals(stop: threading.Event | None, on_stop: object) -> None:
             sys.exit(128 + signum)
         if stop is not None:
             stop.set()
-        on_stop()  # type: ignore[operator]
+        on_stop()
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

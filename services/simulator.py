@@ -20,11 +20,11 @@ import heapq
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Self
+from typing import Any, Self
 
 import numpy as np
 
-from pidrone.interfaces import Keys, Node, ground_truth_t, imu_t, range_t
+from pidrone.interfaces import Keys, Node, Publisher, ground_truth_t, imu_t, range_t
 
 Kinematics = tuple[float, float, float]  # z (m), ż (m/s), z̈ (m/s²)
 STATIONARY_Z = 0.3  # propped up on the bench, as for the handout's IR variance measurement
@@ -116,7 +116,7 @@ def _step(t: float) -> Kinematics:
     return _min_jerk(t, k * period, 0.8, z0, z1)
 
 
-def _takeoff_land(duration: float) -> Callable[[float], Kinematics]:
+def _takeoff_land(duration: float | None) -> Callable[[float], Kinematics]:
     total = duration if duration is not None else 30.0
     hold = max(0.5, total - 8.0)
 
@@ -197,6 +197,7 @@ def generate(
         _stamp(truth, utime, seq, "truth", "world_z_up")
         truth.z, truth.z_dot, truth.z_ddot = z, zd, zdd
         yield utime, keys.truth, truth
+        msg: range_t | imu_t
         if sensor == "range":
             msg = range_t()
             _stamp(msg, utime, seq, "range", "range_sensor")
@@ -213,10 +214,12 @@ def generate(
             yield utime, keys.imu, msg
 
 
-def _stamp(msg: object, utime: int, seq: dict[str, int], stream: str, frame: str) -> None:
-    msg.header.utime = utime  # type: ignore[attr-defined]
-    msg.header.seq = seq[stream]  # type: ignore[attr-defined]
-    msg.header.frame_id = frame  # type: ignore[attr-defined]
+def _stamp(
+    msg: range_t | imu_t | ground_truth_t, utime: int, seq: dict[str, int], stream: str, frame: str
+) -> None:
+    msg.header.utime = utime
+    msg.header.seq = seq[stream]
+    msg.header.frame_id = frame
     seq[stream] += 1
 
 
@@ -227,7 +230,7 @@ class SimulatorService:
     def __init__(self, node: Node, config: SimConfig) -> None:
         self.node = node
         self.config = config
-        self.publishers = {
+        self.publishers: dict[str, Publisher[Any]] = {
             node.keys.truth: node.publisher(node.keys.truth, ground_truth_t),
             node.keys.range: node.publisher(node.keys.range, range_t),
             node.keys.imu: node.publisher(node.keys.imu, imu_t),

@@ -19,7 +19,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Self
+from typing import Protocol, Self
 
 from pidrone.interfaces import Node
 from pidrone.services.ukf2d import add_throttle_arguments, apply_throttles
@@ -77,14 +77,20 @@ def unfinished(node: Node, exc: BaseException) -> SystemExit:
     return SystemExit(EXIT_UNFINISHED)
 
 
+class StudentEstimator(Protocol):
+    """What the runner calls of the handout's class (the rest it reaches through the node)."""
+
+    def start_loop(self) -> object: ...
+
+
 class StudentService:
-    def __init__(self, node: Node, estimator: object) -> None:
+    def __init__(self, node: Node, estimator: StudentEstimator) -> None:
         self.node = node
         self.estimator = estimator
 
     def run(self) -> None:
         try:
-            self.estimator.start_loop()  # type: ignore[attr-defined]
+            self.estimator.start_loop()
         except NotImplementedError as exc:
             raise unfinished(self.node, exc) from None
         except Exception as exc:

@@ -458,6 +458,7 @@ class Hub:
     def status(self) -> dict[str, object]:
         """The status frame's body: per drone its estimators, keys and ±1σ coverage."""
         keys, drones, counters = self._snapshot()
+        keys_of: dict[str, dict[str, object]] = {name: {} for name in drones}
         by_drone: dict[str, dict[str, object]] = {
             name: {
                 "estimators": sorted(info.estimators),
@@ -465,14 +466,14 @@ class Hub:
                     est: {"inside": inside, "count": count}
                     for est, (inside, count) in sorted(info.coverage.items())
                 },
-                "keys": {},
+                "keys": keys_of[name],
             }
             for name, info in drones.items()
         }
         for key, summary in keys.items():
             parsed = parse(key)
-            if parsed is not None and parsed.drone in by_drone:
-                by_drone[parsed.drone]["keys"][key] = summary  # type: ignore[index]
+            if parsed is not None and parsed.drone in keys_of:
+                keys_of[parsed.drone][key] = summary
         return {
             "now": self._wall_clock(),
             "drones": by_drone,
@@ -501,21 +502,21 @@ class Hub:
 
 
 def _series_row(kind: str, name: str, msg: object) -> tuple[str, Row | None]:
-    """The series a message belongs to and its row, None for what no view draws."""
-    t = msg.header.utime / 1e6  # type: ignore[attr-defined]
-    if kind == "sensor/range":
-        ok = msg.min_range <= msg.range <= msg.max_range  # type: ignore[attr-defined]
-        return "range", (t, msg.range) if ok else None  # type: ignore[attr-defined]
-    if kind == "truth/state":
-        return "truth", (t, msg.z)  # type: ignore[attr-defined]
-    if kind == "state":
-        if msg.n < 1:  # type: ignore[attr-defined]
+    """The series a message belongs to and its row, None for what no view draws (the key's
+    kind names the message's type)."""
+    if kind == "sensor/range" and isinstance(msg, range_t):
+        ok = msg.min_range <= msg.range <= msg.max_range
+        return "range", (msg.header.utime / 1e6, msg.range) if ok else None
+    if kind == "truth/state" and isinstance(msg, ground_truth_t):
+        return "truth", (msg.header.utime / 1e6, msg.z)
+    if kind == "state" and isinstance(msg, state_t):
+        if msg.n < 1:
             return f"state/{name}", None
-        var = msg.covariance[0][0]  # type: ignore[attr-defined]
+        var = msg.covariance[0][0]
         sigma = math.sqrt(var) if var > 0 else 0.0
-        return f"state/{name}", (t, msg.mean[0], sigma)  # type: ignore[attr-defined]
-    if kind == "analysis":
-        return f"analysis/{name}", (t, msg.error, msg.stddev)  # type: ignore[attr-defined]
+        return f"state/{name}", (msg.header.utime / 1e6, msg.mean[0], sigma)
+    if kind == "analysis" and isinstance(msg, ukf_stats_t):
+        return f"analysis/{name}", (msg.header.utime / 1e6, msg.error, msg.stddev)
     return kind, None  # sensor/imu: counted, not drawn
 
 

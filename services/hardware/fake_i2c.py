@@ -387,13 +387,13 @@ class SimulatedADS1115(SimulatedI2CDevice):
         super().__init__(address)
 
     def power_on_reset(self) -> None:
-        self._registers = {
+        self._registers: dict[int, int] = {
             ads1115.Register.CONVERSION: 0x0000,
             ads1115.Register.CONFIG: self.RESET_CONFIG,
             ads1115.Register.LO_THRESH: 0x8000,
             ads1115.Register.HI_THRESH: 0x7FFF,
         }
-        self._pointer = ads1115.Register.CONVERSION
+        self._pointer: int = ads1115.Register.CONVERSION
         self._done_at: float | None = None
 
     def set_voltage(self, channel: int, volts: float) -> None:

@@ -194,7 +194,7 @@ def quaternion_enu_flu(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return -q if q[0] < 0 else q
 
 
-def rotation_from_quaternion(q: Sequence[float]) -> np.ndarray:
+def rotation_from_quaternion(q: Sequence[float] | np.ndarray) -> np.ndarray:
     """The 3×3 rotation matrix of a unit quaternion (w, x, y, z)."""
     w, x, y, z = q
     return np.array(
@@ -272,7 +272,8 @@ class ImuCalibration:
                 f"IMU calibration {path}: offsets {offset} m/s² exceed {MAX_OFFSET:.1f} m/s² "
                 "(half a g): recalibrate with the drone level and still"
             )
-        return cls(tuple(float(v) for v in offset), str(path))  # type: ignore[arg-type]
+        x, y, z = (float(v) for v in offset)
+        return cls((x, y, z), str(path))
 
     def save(self, path: Path, **details: object) -> None:
         """Write the JSON file the bridge loads; ``details`` (samples, std, ...) go with it."""

@@ -251,7 +251,7 @@ class FlightControllerLink:
         return bool(readable)
 
     def _drain(self) -> list[Any]:
-        messages = []
+        messages: list[Any] = []
         while len(messages) < MAX_BATCH:
             msg = self._read_one()
             if msg is None:

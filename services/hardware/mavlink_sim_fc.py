@@ -612,7 +612,7 @@ def motion_from_args(args: argparse.Namespace) -> Motion:
         yaw=math.radians(args.yaw),
         accel_up=args.accel_up,
         wobble=args.wobble,
-        accel_bias_frd=bias,  # type: ignore[arg-type]
+        accel_bias_frd=bias,
         accel_noise=args.noise,
     )
 

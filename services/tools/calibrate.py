@@ -170,7 +170,8 @@ def calibrate_main(args: argparse.Namespace) -> int:
         return 1
     finally:
         link.close()
-    calibration = ImuCalibration(tuple(float(v) for v in offset))  # type: ignore[arg-type]
+    x, y, z = (float(v) for v in offset)
+    calibration = ImuCalibration((x, y, z))
     try:
         calibration.save(
             args.out,

@@ -158,22 +158,21 @@ def _fresh_dir(out_dir: Path) -> None:
 def _git_init(out_dir: Path, message: str) -> bool:
     if shutil.which("git") is None:
         return False
-    run = {"cwd": out_dir, "check": True, "capture_output": True}
-    subprocess.run(["git", "init", "--quiet", "--initial-branch=main"], **run)
-    subprocess.run(["git", "add", "--all"], **run)
-    subprocess.run(
-        [
-            "git",
-            "-c",
-            "user.name=pidrone course",
-            "-c",
-            "user.email=course@pidrone.invalid",
-            "commit",
-            "--quiet",
-            "-m",
-            message,
-        ],
-        **run,
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", *args], cwd=out_dir, check=True, capture_output=True)
+
+    git("init", "--quiet", "--initial-branch=main")
+    git("add", "--all")
+    git(
+        "-c",
+        "user.name=pidrone course",
+        "-c",
+        "user.email=course@pidrone.invalid",
+        "commit",
+        "--quiet",
+        "-m",
+        message,
     )
     return True
 

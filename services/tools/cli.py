@@ -272,7 +272,7 @@ def _formatter(prog: str) -> argparse.HelpFormatter:
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
 
 
-def _suggesting() -> dict[str, bool]:
+def _suggesting() -> dict[str, Any]:
     return {"suggest_on_error": True} if ARGPARSE_SUGGESTS else {}
 
 

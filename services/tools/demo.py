@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.live import Live
@@ -25,16 +26,19 @@ from pidrone.services.tools.launcher import Launcher, ServiceProcess
 from pidrone.services.tools.report import plot_run, print_summary, write_summary
 from pidrone.services.tools.watch import LiveView
 
+if TYPE_CHECKING:
+    from pidrone.interfaces.zenoh_node import ZenohNode
+
 ESTIMATOR_SERVICES = ("ukf2d", "ema", "analytics")
 READY_TIMEOUT_S = 30.0
 
 
-def _wait_ready(node: object, launcher: Launcher, names: tuple[str, ...], drone: str) -> bool:
+def _wait_ready(node: ZenohNode, launcher: Launcher, names: tuple[str, ...], drone: str) -> bool:
     deadline = time.monotonic() + READY_TIMEOUT_S
     wanted = {f"pidrone/{drone}/alive/{n}" for n in names}
     while time.monotonic() < deadline:
         launcher.poll()
-        if wanted <= set(node.alive_services(drone, timeout=0.5)):  # type: ignore[attr-defined]
+        if wanted <= set(node.alive_services(drone, timeout=0.5)):
             return True
         time.sleep(0.2)
     return False

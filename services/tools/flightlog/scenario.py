@@ -373,8 +373,8 @@ def _build(series: FlightSeries, options: ImportOptions, log: Path) -> ImportRes
             continue
         streams.append((utime, 1, keys.imu, encode(msg)))
     for seq, reading in enumerate(range_rows):
-        msg = _range_msg(reading, seq, ranges.frame_id)
-        streams.append((reading.utime, 2, keys.range, encode(msg)))
+        ranged = _range_msg(reading, seq, ranges.frame_id)
+        streams.append((reading.utime, 2, keys.range, encode(ranged)))
     streams.sort(key=lambda item: (item[0], item[1]))
     events = [(utime, key, payload) for utime, _, key, payload in streams]
     del streams
