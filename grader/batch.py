@@ -67,7 +67,7 @@ from rich.console import Console
 
 from pidrone.grader import scenarios
 from pidrone.grader.gitfetch import CLONE_TIMEOUT_S, clone, last_commit
-from pidrone.grader.grade import GRADER_FAILED, grade_submission, prepare
+from pidrone.grader.grade import GRADER_FAILED, drawing_in_processes, grade_submission, prepare
 from pidrone.grader.gradebook import Row, write_gradebook, write_gradescope_csv
 from pidrone.grader.progress import Reporter
 from pidrone.grader.report import write_reports, write_results
@@ -266,7 +266,8 @@ def run_batch(
         for scenario in scenarios.SCENARIOS:  # once, before the threads would race to do it
             prepare(scenario)
     interrupted = False
-    with Reporter(len(todo), console, progress) as reporter:
+    drawing = drawing_in_processes() if todo else contextlib.nullcontext()
+    with drawing, Reporter(len(todo), console, progress) as reporter:
 
         def work(entry: Entry) -> Row:
             reporter.begin(entry.student)

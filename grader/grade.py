@@ -11,14 +11,15 @@ once. Scenarios, ground truth and the reference filters live here, in the parent
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
-import tempfile
-import threading
+import multiprocessing
 import time
-from collections.abc import Iterable
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,7 +48,7 @@ from pidrone.services import simulator
 from pidrone.services.analytics import RunCollector, Track
 from pidrone.services.ema import EmaConfig
 from pidrone.services.student import DEFAULT_STUDENT_FILE
-from pidrone.services.tools.report import plot_run
+from pidrone.services.tools.report import render_png
 from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
 from pidrone.services.ukf2d import Ukf2dConfig
 
@@ -82,9 +83,7 @@ SCENARIO_LIMITS = SandboxLimits(wall_s=8.0, cpu_s=6.0)
 COMBINED_WALL_CAP_S = 30.0
 STUCK = ("timeout", "cpu")
 GRADER_FAILED = "The grader failed"  # how a note about the grader's own failure begins
-# pyplot keeps global state (the current figure, the figure manager): submissions graded on
-# several threads draw their figures one at a time.
-_PLOT_LOCK = threading.Lock()
+FIGURE_PROCESSES = 2
 
 
 @dataclass(frozen=True)
@@ -359,27 +358,59 @@ def scenario_runs(
     return runs_from([prepare(s) for s in scenarios], answers)
 
 
-def scenario_figure(prepared: Prepared, run: ScenarioRun) -> Figure:
-    """Height Readings and UKF Analysis for the student's filter on one scenario."""
-    collector = RunCollector()
-    collector.truth = prepared.collector.truth
-    collector.ir_raw = prepared.collector.ir_raw
-    collector.estimators["ema"] = prepared.collector.estimators["ema"]
-    collector.estimators[STUDENT_ESTIMATOR] = run.student
-    with tempfile.TemporaryDirectory() as scratch, _PLOT_LOCK:
-        path = plot_run(
-            collector,
-            Path(scratch) / "plot.png",
-            primary=STUDENT_ESTIMATOR,
-            title=f"Your filter on the {run.scenario.name} scenario",
+_figure_pool: ProcessPoolExecutor | None = None
+
+
+@contextlib.contextmanager
+def drawing_in_processes(workers: int = FIGURE_PROCESSES) -> Iterator[None]:
+    """Draw every figure of the grades inside the block in ``workers`` processes.
+
+    matplotlib holds the GIL for a whole drawing, so the threads of a batch drew their figures
+    one at a time; processes draw beside each other and beside the sandboxed runs. The pool is
+    forked here, before the caller starts its threads, with matplotlib already imported.
+    """
+    global _figure_pool
+    import matplotlib.pyplot  # noqa: F401 - imported once, before the fork
+
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+    for future in [pool.submit(int) for _ in range(workers)]:
+        future.result()  # every worker forked now, while this process has no other thread
+    _figure_pool = pool
+    try:
+        yield
+    finally:
+        _figure_pool = None
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def scenario_figures(pairs: list[tuple[Prepared, ScenarioRun]]) -> list[Figure]:
+    """Height Readings and UKF Analysis for the student's filter on each scenario, drawn at
+    in the processes of :func:`drawing_in_processes` when there are any, else here."""
+    jobs = []
+    for prepared, run in pairs:
+        collector = RunCollector()
+        collector.truth = prepared.collector.truth
+        collector.ir_raw = prepared.collector.ir_raw
+        collector.estimators["ema"] = prepared.collector.estimators["ema"]
+        collector.estimators[STUDENT_ESTIMATOR] = run.student
+        title = f"Your filter on the {run.scenario.name} scenario"
+        jobs.append((collector, STUDENT_ESTIMATOR, title))
+    pool = _figure_pool
+    try:
+        if pool is None:
+            raise BrokenProcessPool("no drawing processes")
+        pngs = [future.result() for future in [pool.submit(render_png, *job) for job in jobs]]
+    except (OSError, BrokenProcessPool):
+        pngs = [render_png(*job) for job in jobs]
+    return [
+        Figure(
+            f"scenario-{run.scenario.name}.png",
+            png,
+            f"{run.scenario.name}: your estimate with its ±1σ band against ground "
+            "truth (top), and its error against ±1σ (bottom).",
         )
-        png = path.read_bytes()
-    return Figure(
-        f"scenario-{run.scenario.name}.png",
-        png,
-        f"{run.scenario.name}: your estimate with its ±1σ band against ground "
-        "truth (top), and its error against ±1σ (bottom).",
-    )
+        for (_, run), png in zip(pairs, pngs, strict=True)
+    ]
 
 
 def grade_submission(
@@ -523,9 +554,12 @@ def _grade_into(
             runs, SEE_EVERY_READING_HZ, noise=asynchronous.measurement_noise(*traces), form=form
         )
         if figures:
-            for run in runs:
-                if run.student.z and (run.scenario.name == "up-down" or not whole.passed):
-                    whole.figures.append(scenario_figure(prepare(run.scenario), run))
+            drawn = [
+                (prepare(run.scenario), run)
+                for run in runs
+                if run.student.z and (run.scenario.name == "up-down" or not whole.passed)
+            ]
+            whole.figures += scenario_figures(drawn)
         grade.checks.append(whole)
         if flights:
             grade.checks.append(flight_check(submission, flights, hide, figures))
@@ -551,9 +585,7 @@ def flight_check(
         runs += scenario_runs(submission, (flight(path),), hide, limits)
     check = whole_filter.check_flights(runs)
     if figures:
-        for run in runs:
-            if run.student.z:
-                check.figures.append(scenario_figure(prepare(run.scenario), run))
+        check.figures += scenario_figures([(prepare(r.scenario), r) for r in runs if r.student.z])
     return check
 
 

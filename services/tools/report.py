@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +119,13 @@ def plot_run(collector: RunCollector, path: Path, primary: str = "ukf2d", title:
     fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return path
+
+
+# pyplot keeps global state (the current figure, the figure manager): threads draw one at a time.
+_PLOT_LOCK = threading.Lock()
+
+
+def render_png(collector: RunCollector, primary: str, title: str) -> bytes:
+    """:func:`plot_run` as PNG bytes (what a process drawing for the grader sends back)."""
+    with tempfile.TemporaryDirectory() as scratch, _PLOT_LOCK:
+        return plot_run(collector, Path(scratch) / "plot.png", primary, title).read_bytes()
