@@ -13,6 +13,10 @@ scripted messages at 30 Hz, recording where each call was made (the loop form's 
 which form the filter has). Each form is graded by its own rules; the feedback says which form
 was seen. The filter's clock is read from its behaviour, never from an attribute name: the
 clock at an update is the first reading's time plus every prediction's ``dt`` since.
+
+Its length is one job: one rubric item, whose two forms share the traces, the rules both must
+keep (each reading fused once, dt never negative, publication), the sentences and the one table
+of deductions; split, a rule would be stated twice.
 """
 
 from __future__ import annotations

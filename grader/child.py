@@ -38,6 +38,11 @@ result is computed in a process the submission controls, so treat it as the subm
 claim: compare it with reference values computed in the grader, never trust a verdict made
 here. A function defined elsewhere registers the same way, ``task("replay")(harness.replay)``,
 provided its file is listed in ``CHILD_FILES``.
+
+Its length is one job, the sandboxed side of a run from start to answer: everything in it
+must be in the few files the sandbox lets the child read (``CHILD_FILES``), and the order of
+its steps (trusted imports, confinement, the submission, the answer) is the security argument,
+best read in one place.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ default instance of every nested type that decoding then overwrites. On the repl
 a measurable share of each message's cost. This module reads the same ``interfaces/lcm/*.lcm``
 sources when it is imported, so the layouts are never a hand-kept copy, and writes for each type,
 once on first use, an ``encode`` and a ``decode`` function over precompiled ``struct.Struct``
-objects (``REGISTRY.codec(imu_t).source`` shows them). Nested structs are inlined, so a run of
+objects (``registry().codec(imu_t).source`` shows them). Nested structs are inlined, so a run of
 fixed-size fields crosses their boundaries and a string's length joins the run before it:
 ``imu_t`` is two ``pack`` calls, or two ``unpack_from`` and a slice.
 
@@ -25,6 +25,7 @@ else (constants, enums, other packages) is a ``ValueError`` at import, never a w
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import re
@@ -33,7 +34,6 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from importlib import resources
 from types import ModuleType
 from typing import Any
 
@@ -448,6 +448,8 @@ class Registry:
 
 
 def _read_sources() -> dict[str, tuple[Field, ...]]:
+    from importlib import resources
+
     structs: dict[str, tuple[Field, ...]] = {}
     folder = resources.files("pidrone.interfaces.lcm")
     for source in sorted(folder.iterdir(), key=lambda p: p.name):
@@ -459,14 +461,18 @@ def _read_sources() -> dict[str, tuple[Field, ...]]:
     return structs
 
 
-# Codecs are written on first use: the generated fingerprint code walks `pidrone.interfaces...`
-# attributes, which do not exist yet while this package is still being imported.
-REGISTRY = Registry(_read_sources(), lcmtypes)
+@functools.cache
+def registry() -> Registry:
+    """pidrone's types, read from the ``.lcm`` files on first use (every ``pidrone`` command
+    imports the codec; most never encode a message). Codecs are written on first use too: the
+    generated fingerprint code walks ``pidrone.interfaces...`` attributes, which do not exist
+    yet while this package is still being imported."""
+    return Registry(_read_sources(), lcmtypes)
 
 
 def encode(msg: Any) -> bytes:
     """``msg.encode()``, byte for byte: the fingerprint, then the fields."""
-    return REGISTRY.codec(type(msg)).encode(msg)
+    return registry().codec(type(msg)).encode(msg)
 
 
 def decode_from(data: bytes, cls: type, offset: int = 8) -> tuple[Any, int]:
@@ -474,4 +480,4 @@ def decode_from(data: bytes, cls: type, offset: int = 8) -> tuple[Any, int]:
 
     The caller checks the fingerprint before ``offset`` and whatever follows the end. A payload
     too short for the fields raises ``struct.error`` or ``ValueError``."""
-    return REGISTRY.codec(cls).decode(data, offset)
+    return registry().codec(cls).decode(data, offset)

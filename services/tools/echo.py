@@ -17,7 +17,6 @@ import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Self, TextIO
 
-from pidrone.interfaces import codec
 from pidrone.interfaces.keys import ANY, absolute_key, parse
 
 if TYPE_CHECKING:
@@ -87,6 +86,10 @@ class Echo:
         self.node.spin()
 
     def _on_message(self, key: str, payload: bytes) -> None:
+        # imported here, not at the top: ``pidrone echo --help`` needs neither the codec nor
+        # the message types (the node that delivers this has both loaded already)
+        from pidrone.interfaces import codec
+
         self.received += 1
         msg_type = codec.identify(payload)
         if msg_type is None:

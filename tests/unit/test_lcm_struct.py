@@ -190,10 +190,10 @@ def test_decoded_messages_are_lcm_gen_instances() -> None:
 
 def test_the_layouts_come_from_the_lcm_sources() -> None:
     sources = {p.stem for p in lcmgen.LCM_SOURCES_DIR.glob("*.lcm")}
-    assert set(lcm_struct.REGISTRY.structs) == sources
+    assert set(lcm_struct.registry().structs) == sources
     for cls in TYPES:
-        assert [f.name for f in lcm_struct.REGISTRY.structs[cls.__name__]] == cls.__slots__
-        assert lcm_struct.REGISTRY.codec(cls).fingerprint == cls._get_packed_fingerprint()
+        assert [f.name for f in lcm_struct.registry().structs[cls.__name__]] == cls.__slots__
+        assert lcm_struct.registry().codec(cls).fingerprint == cls._get_packed_fingerprint()
 
 
 @pytest.mark.parametrize(
@@ -233,7 +233,7 @@ def test_a_state_that_does_not_match_its_n_is_refused(spoil: Callable[[Any], Non
 
 
 def test_threads_asking_for_a_new_codec_at_once_all_get_it() -> None:
-    registry = lcm_struct.Registry(lcm_struct.REGISTRY.structs, lcmtypes)
+    registry = lcm_struct.Registry(lcm_struct.registry().structs, lcmtypes)
     payload = codec.encode(sample(lcmtypes.imu_t))
     start = threading.Barrier(8)
     decoded: list[Any] = []
