@@ -43,7 +43,7 @@ from typing import TypeVar
 import benchlib
 from benchlib import Figure
 
-from pidrone.grader import batch, grade, roster, scenario_cache, scenarios, zygote
+from pidrone.grader import batch, grade, references, roster, scenario_cache, scenarios, zygote
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import simulator
 from pidrone.services.tools import classroom
@@ -132,7 +132,7 @@ def timed(fn: Callable[[], T]) -> tuple[float, T]:
 
 def bare_replay(flights: list[list[Event]]) -> None:
     for events in flights:
-        replay_events(events, ["ukf2d"], grade.REFERENCE_CONFIGS)
+        replay_events(events, ["ukf2d"], references.REFERENCE_CONFIGS)
 
 
 def corpus_repos(root: Path, count: int) -> Path:
@@ -191,7 +191,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
         score = 0.0
         for repeat in range(repeats):
             bare.append(timed(lambda: bare_replay(flights))[0])
-            grade.clear_caches()
+            references.clear_caches()
             zygote.shutdown()
             os.environ[scenario_cache.CACHE_ENV] = str(root / f"cache-{repeat}")  # empty
             wall, graded = timed(lambda: grade.grade_submission(reference))

@@ -21,11 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import benchlib
+import cli_startup
 import dashboard
 import grade_speed
 import imu_rate
 import latency
 import replay_speed
+import service_ready
 from benchlib import Figure
 
 RESULTS = benchlib.BENCH_DIR / "results.md"
@@ -117,6 +119,8 @@ def main() -> int:
     host = benchlib.machine()
     print("\n".join(host), "", sep="\n", flush=True)
     outcomes = [
+        attempt("cli_startup", cli_startup.run),
+        attempt("service_ready", service_ready.run),
         attempt("latency", lambda: latency.run(samples=args.samples)),
         attempt("imu_rate", lambda: imu_rate.run(seconds=args.seconds)),
         attempt("replay_speed", lambda: replay_speed.run(repeats=args.repeats)),

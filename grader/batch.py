@@ -66,10 +66,12 @@ from pathlib import Path
 from rich.console import Console
 
 from pidrone.grader import scenarios
+from pidrone.grader.figures import drawing_in_processes
 from pidrone.grader.gitfetch import CLONE_TIMEOUT_S, clone, last_commit
-from pidrone.grader.grade import GRADER_FAILED, drawing_in_processes, grade_submission, prepare
+from pidrone.grader.grade import GRADER_FAILED, grade_submission
 from pidrone.grader.gradebook import Row, write_gradebook, write_gradescope_csv
 from pidrone.grader.progress import Reporter
+from pidrone.grader.references import prepare
 from pidrone.grader.report import write_reports, write_results
 from pidrone.grader.results import Grade
 from pidrone.grader.roster import (

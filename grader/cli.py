@@ -22,11 +22,12 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from pidrone.grader.grade import grade_submission, logged_events
+from pidrone.grader.grade import grade_submission
+from pidrone.grader.references import logged_events
 from pidrone.grader.report import write_reports, write_results
 from pidrone.grader.results import Grade
 from pidrone.interfaces.eventlog import EventLogError
-from pidrone.services.tools.cli import Command
+from pidrone.services.tools.command_table import Command
 
 
 def grade_table(grade: Grade) -> Table:

@@ -11,16 +11,10 @@ once. Scenarios, ground truth and the reference filters live here, in the parent
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import functools
-import json
-import multiprocessing
 import time
-from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -29,40 +23,30 @@ from pidrone.grader import (
     initialization,
     measurement,
     rubric,
-    scenario_cache,
-    schemas,
     transition,
     whole_filter,
 )
-from pidrone.grader.harness import DRONE
-from pidrone.grader.results import CheckResult, Figure, Grade
-from pidrone.grader.sandbox import SandboxLimits, run_task, warm_up
+from pidrone.grader.figures import scenario_figures
+from pidrone.grader.parts import Part, run_parts
+from pidrone.grader.references import Prepared, flight_inputs, logged_events, prepare
+from pidrone.grader.results import CheckResult, Grade
+from pidrone.grader.sandbox import SandboxLimits, warm_up
 from pidrone.grader.scenarios import SCENARIOS, Scenario, ScenarioRun, flight
 from pidrone.grader.submission import located
 from pidrone.grader.task_outcome import Outcome, explain_failure
 from pidrone.grader.written import check_written
-from pidrone.interfaces import Keys
-from pidrone.interfaces.eventlog import Event, EventLogError, read_events
-from pidrone.interfaces.keys import STUDENT_ESTIMATOR, parse
-from pidrone.services import simulator
-from pidrone.services.analytics import RunCollector, Track
-from pidrone.services.ema import EmaConfig
+from pidrone.services.analytics import Track
 from pidrone.services.student import DEFAULT_STUDENT_FILE
-from pidrone.services.tools.report import render_png
-from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
-from pidrone.services.ukf2d import Ukf2dConfig
 
-# Spelled out rather than taken from the services' defaults: the grades rest on them, so a
-# changed default must not move them. They are part of the scenario cache's key.
-REFERENCE_CONFIGS = EstimatorConfigs(
-    ukf2d=Ukf2dConfig(ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False),
-    ema=EmaConfig(alpha=0.2),
-)
 # A loop-form filter's scenarios run its loop this fast, so that it sees every range reading
 # (about 57 Hz; the shortest gap in the scenarios is 14.9 ms, a tick is 10 ms), as the
 # reference filters it is compared with do.
 SEE_EVERY_READING_HZ = 100.0
+
+
 _HX_STATES = [list(x) for x in measurement.MEASUREMENT_STATES]
+
+
 PURE_TASKS: dict[str, dict[str, Any]] = {
     "transition": {"cases": transition.transition_cases()},
     "measurement": {"states": [{"x": x} for x in measurement.MEASUREMENT_STATES]},
@@ -75,114 +59,17 @@ PURE_TASKS: dict[str, dict[str, Any]] = {
         "hx_states": _HX_STATES,
     },
 }
+
+
 # Generous for honest code (the reference needs well under 1 s of CPU a part), short for a hang:
 # a submission that hangs costs at most the combined run plus one limit per part.
 PURE_LIMITS = SandboxLimits(wall_s=6.0, cpu_s=5.0)
+
+
 SCENARIO_LIMITS = SandboxLimits(wall_s=8.0, cpu_s=6.0)
-# The whole of one combined run (each part also has its own wall clock, see run_parts).
-COMBINED_WALL_CAP_S = 30.0
-STUCK = ("timeout", "cpu")
+
+
 GRADER_FAILED = "The grader failed"  # how a note about the grader's own failure begins
-FIGURE_PROCESSES = 2
-
-
-@dataclass(frozen=True)
-class Prepared:
-    """A scenario ready to grade against: what the student sees, and what only we know."""
-
-    scenario: Scenario
-    sensor_events: list[list]  # [utime, key, payload hex]: no truth in it
-    collector: RunCollector  # truth, raw IR and the reference filters on the same flight
-
-
-@dataclass(frozen=True)
-class FlightInputs:
-    """A scenario's flight as the student's filter is fed it, and the reference run on it when
-    the on-disk cache already had one (``events`` is then not needed, and None)."""
-
-    sensors: list[list]  # [utime, key, payload hex]: no truth in it
-    events: tuple[Event, ...] | None
-    collector: RunCollector | None
-
-
-def _cache_name(scenario: Scenario) -> str | None:
-    """The on-disk cache's name for a canned (simulated) flight; None for a recorded one."""
-    if scenario.log:
-        return None
-    return f"{scenario.name}-{scenario.seed}-{scenario.duration:g}-{_code_digest()}"
-
-
-@functools.cache
-def flight_inputs(scenario: Scenario) -> FlightInputs:
-    """The scenario's sensor events: from the on-disk cache (with the reference run) for a
-    canned flight made by the same code, else simulated or read from its log."""
-    name = _cache_name(scenario)
-    if name is not None:
-        cached = scenario_cache.load(name)
-        if cached is not None:
-            return FlightInputs(cached[0], None, cached[1])
-    keys = Keys(DRONE)
-    if scenario.log:
-        events = list(logged_events(Path(scenario.log)))
-    else:
-        events = simulated_events(
-            simulator.SimConfig(scenario.profile, scenario.duration, seed=scenario.seed), DRONE
-        )
-    sensors = [[u, k, p.hex()] for u, k, p in events if k in (keys.range, keys.imu)]
-    return FlightInputs(sensors, tuple(events), None)
-
-
-@functools.cache
-def prepare(scenario: Scenario) -> Prepared:
-    """The scenario's sensor events and the reference filters on it (replayed, and cached on
-    disk, unless :func:`flight_inputs` found them there). Apart from :func:`flight_inputs`
-    so that the references can replay while the submission runs."""
-    found = flight_inputs(scenario)
-    collector = found.collector
-    if collector is None:
-        assert found.events is not None
-        _, collector = replay_events(list(found.events), ["ukf2d", "ema"], REFERENCE_CONFIGS)
-        name = _cache_name(scenario)
-        if name is not None:
-            scenario_cache.store(name, found.sensors, collector)
-    return Prepared(scenario, found.sensors, collector)
-
-
-def clear_caches() -> None:
-    """Forget the flights and reference runs of this process (the disk cache stays)."""
-    flight_inputs.cache_clear()
-    prepare.cache_clear()
-
-
-@functools.cache
-def _code_digest() -> str:
-    """What the canned flights and their reference runs are made of, and how they are set."""
-    from pidrone.grader import scenarios
-    from pidrone.interfaces import codec, eventlog, replay_node
-    from pidrone.services import analytics, ema, estimator_base, ukf2d
-    from pidrone.services.tools import scenario
-
-    modules = [simulator, ukf2d, ema, estimator_base, scenario, analytics, replay_node, codec]
-    modules += [eventlog, scenarios]
-    settings = json.dumps(dataclasses.asdict(REFERENCE_CONFIGS), sort_keys=True)
-    return scenario_cache.source_digest(modules, extra=settings)
-
-
-@functools.cache
-def logged_events(path: Path) -> tuple[Event, ...]:
-    """A log's sensor and truth events on the grader's keys, whichever drone recorded them
-    (``EventLogError`` when it cannot be read). Read once a process: the command checks the
-    log before grading, and the limits and the scenario are made from the same events."""
-    keys = Keys(DRONE)
-    ours = {"sensor/range": keys.range, "sensor/imu": keys.imu, "truth/state": keys.truth}
-    events = []
-    for utime, key, payload in read_events(path):
-        parsed = parse(key)
-        if parsed is not None and parsed.kind in ours:
-            events.append((utime, ours[parsed.kind], payload))
-    if not any(key == keys.range for _, key, _ in events):
-        raise EventLogError(f"{path} has no range readings (pidrone/<drone>/sensor/range)")
-    return tuple(events)
 
 
 def flight_limits(path: Path) -> SandboxLimits:
@@ -197,95 +84,6 @@ def flight_limits(path: Path) -> SandboxLimits:
         cpu_s=SCENARIO_LIMITS.cpu_s + extra_s,
         result_bytes=max(SCENARIO_LIMITS.result_bytes, 200 * len(events)),
     )
-
-
-def _outcome(task: str, status: str, result: Any, detail: str) -> Outcome:
-    """An outcome whose result has been checked against its task's schema: a malformed one is
-    the submission's doing (it runs in the process that answers), graded as ``bad_result``."""
-    if status == "ok":
-        wrong = schemas.problem(task, result)
-        if wrong is not None:
-            detail = f"the result of the {task} check has the wrong shape ({wrong})"
-            return Outcome(status="bad_result", result=None, detail=detail)
-    return Outcome(status=status, result=result, detail=detail)
-
-
-@dataclass(frozen=True)
-class Part:
-    """One harness task of a grade, with the limits of its own run (see :func:`run_parts`).
-    ``rerun``: whether the parts after it still run when it hangs (for a scenario replay, a
-    filter that hangs on one flight hangs on the next: they are not tried)."""
-
-    task: str
-    params: dict[str, Any]
-    limits: SandboxLimits
-    rerun: bool = True
-
-
-def run_parts(
-    submission: Path, parts: dict[str, Part], hide: Iterable[Path] = ()
-) -> dict[str, Outcome]:
-    """Run several harness tasks in one sandboxed process, each on its own wall clock.
-
-    The child reports each part the moment it is done, so when part k hangs, crashes or runs
-    out of memory, the parts before it keep their answers, part k gets the failure (it is the
-    one that caused it) and the parts after it run again in a process of their own. A file that
-    fails before it is imported fails every part the same way.
-    """
-    names = list(parts)
-    hide = tuple(hide)
-    walls = tuple(parts[n].limits.wall_s for n in names)
-    cpus = sum(parts[n].limits.cpu_s for n in names)
-    first = parts[names[0]].limits
-    together = run_task(
-        submission,
-        "batch",
-        {"tasks": [(parts[n].task, parts[n].params) for n in names]},
-        dataclasses.replace(
-            first,
-            wall_s=min(sum(walls), COMBINED_WALL_CAP_S),
-            cpu_s=min(cpus, COMBINED_WALL_CAP_S),
-            result_bytes=max(parts[n].limits.result_bytes for n in names),
-            part_wall_s=walls,
-        ),
-        hide=hide,
-    )
-    answers = together.result if together.status == "ok" else together.parts
-    if not isinstance(answers, list | tuple):
-        answers = ()
-    outcomes: dict[str, Outcome] = {}
-    for name, answer in zip(names, answers, strict=False):
-        if not isinstance(answer, dict):
-            answer = {"status": "bad_result", "detail": "a part's answer is not an object"}
-        detail = answer.get("detail", "")
-        outcomes[name] = _outcome(
-            parts[name].task,
-            str(answer.get("status", "bad_result")),
-            answer.get("result"),
-            detail if isinstance(detail, str) else repr(detail)[:200],
-        )
-    if len(outcomes) == len(names):
-        return outcomes
-    failed = Outcome(together.status, None, together.detail)
-    if not together.loaded:
-        return {**outcomes, **dict.fromkeys(names[len(outcomes) :], failed)}
-    guilty = names[len(outcomes)]
-    outcomes[guilty] = (
-        failed
-        if together.status != "ok"
-        else _outcome(
-            parts[guilty].task, "bad_result", None, "the run ended without this part's answer"
-        )
-    )
-    rest = names[len(outcomes) :]
-    if together.status in STUCK and not parts[guilty].rerun:
-        # the same hang waits in every later part of its kind: not tried again
-        skipped = [n for n in rest if not parts[n].rerun]
-        outcomes |= dict.fromkeys(skipped, failed)
-        rest = [n for n in rest if n not in skipped]
-    if rest:
-        outcomes |= run_parts(submission, {n: parts[n] for n in rest}, hide)
-    return {n: outcomes[n] for n in names}
 
 
 def _student_track(result: dict) -> tuple[Track, tuple[int, ...]]:
@@ -356,61 +154,6 @@ def scenario_runs(
     """Replay ``scenarios`` through the submission in a sandboxed run of their own."""
     answers = run_parts(submission, scenario_parts(scenarios, limits, loop_hz), hide)
     return runs_from([prepare(s) for s in scenarios], answers)
-
-
-_figure_pool: ProcessPoolExecutor | None = None
-
-
-@contextlib.contextmanager
-def drawing_in_processes(workers: int = FIGURE_PROCESSES) -> Iterator[None]:
-    """Draw every figure of the grades inside the block in ``workers`` processes.
-
-    matplotlib holds the GIL for a whole drawing, so the threads of a batch drew their figures
-    one at a time; processes draw beside each other and beside the sandboxed runs. The pool is
-    forked here, before the caller starts its threads, with matplotlib already imported.
-    """
-    global _figure_pool
-    import matplotlib.pyplot  # noqa: F401 - imported once, before the fork
-
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
-    for future in [pool.submit(int) for _ in range(workers)]:
-        future.result()  # every worker forked now, while this process has no other thread
-    _figure_pool = pool
-    try:
-        yield
-    finally:
-        _figure_pool = None
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def scenario_figures(pairs: list[tuple[Prepared, ScenarioRun]]) -> list[Figure]:
-    """Height Readings and UKF Analysis for the student's filter on each scenario, drawn at
-    in the processes of :func:`drawing_in_processes` when there are any, else here."""
-    jobs = []
-    for prepared, run in pairs:
-        collector = RunCollector()
-        collector.truth = prepared.collector.truth
-        collector.ir_raw = prepared.collector.ir_raw
-        collector.estimators["ema"] = prepared.collector.estimators["ema"]
-        collector.estimators[STUDENT_ESTIMATOR] = run.student
-        title = f"Your filter on the {run.scenario.name} scenario"
-        jobs.append((collector, STUDENT_ESTIMATOR, title))
-    pool = _figure_pool
-    try:
-        if pool is None:
-            raise BrokenProcessPool("no drawing processes")
-        pngs = [future.result() for future in [pool.submit(render_png, *job) for job in jobs]]
-    except (OSError, BrokenProcessPool):
-        pngs = [render_png(*job) for job in jobs]
-    return [
-        Figure(
-            f"scenario-{run.scenario.name}.png",
-            png,
-            f"{run.scenario.name}: your estimate with its ±1σ band against ground "
-            "truth (top), and its error against ±1σ (bottom).",
-        )
-        for (_, run), png in zip(pairs, pngs, strict=True)
-    ]
 
 
 def grade_submission(

@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from pidrone.grader import batch, grade
+from pidrone.grader import batch, grade, parts
 from pidrone.grader.batch import BatchConfig
 from pidrone.grader.gitfetch import run_git
 from pidrone.grader.gradebook import BASE_COLUMNS, IDENTITY_COLUMNS, Row
@@ -110,7 +110,7 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Classroom]:
     commits["h-returns-state"] = commit_all(repos / "h-returns-state", AFTER)
 
     hides: list[tuple[Path, ...]] = []
-    real_run_task = grade.run_task
+    real_run_task = parts.run_task
 
     def recording_run_task(*args: object, **kwargs: object) -> object:
         hides.append(tuple(kwargs.get("hide", ())))  # type: ignore[arg-type]
@@ -127,7 +127,7 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Classroom]:
     )
     started = time.monotonic()
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(grade, "run_task", recording_run_task)
+        patch.setattr(parts, "run_task", recording_run_task)
         rows = batch.run_batch(entries, config, Console(file=log, width=120))
     seconds = time.monotonic() - started
     yield Classroom(

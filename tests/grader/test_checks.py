@@ -12,8 +12,9 @@ import pytest
 
 from pidrone.grader import asynchronous, initialization, rubric, scenarios, schemas, whole_filter
 from pidrone.grader.asynchronous import LOOP_STEPS, MeasurementNoise, check_async
-from pidrone.grader.grade import SEE_EVERY_READING_HZ, one_line_per_cause, prepare
+from pidrone.grader.grade import SEE_EVERY_READING_HZ, one_line_per_cause
 from pidrone.grader.measurement import MEASUREMENT_STATES, check_measurement
+from pidrone.grader.references import prepare
 from pidrone.grader.report import write_reports
 from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.task_outcome import Outcome

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader.grade import flight_limits, grade_submission, logged_events
+from pidrone.grader.grade import flight_limits, grade_submission
+from pidrone.grader.references import logged_events
 from pidrone.interfaces.eventlog import EventLogError
 from pidrone.services.tools.classroom import REPO_ROOT
 from pidrone.services.tools.flightlog.scenario import log_events, write_scenario

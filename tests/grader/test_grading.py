@@ -135,16 +135,16 @@ def test_a_missing_file_is_graded_not_crashed(tmp_path: Path) -> None:
 def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from pidrone.grader import grade as grade_module
+    from pidrone.grader import parts
 
     calls: list[str] = []
-    real_run_task = grade_module.run_task
+    real_run_task = parts.run_task
 
     def counted(submission: Path, task: str, *args: object, **kwargs: object) -> object:
         calls.append(task)
         return real_run_task(submission, task, *args, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(grade_module, "run_task", counted)
+    monkeypatch.setattr(parts, "run_task", counted)
     hangs = tmp_path / "hangs"
     (hangs / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
     (hangs / DEFAULT_STUDENT_FILE).write_text("while True:\n    pass\n")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import grade, scenario_cache, scenarios
+from pidrone.grader import references, scenario_cache, scenarios
 from pidrone.services.ema import EmaConfig
 
 SCENARIO = scenarios.Scenario("hover", "hover", 21, 3.0)  # short: the cache, not the flight
@@ -18,17 +18,17 @@ SCENARIO = scenarios.Scenario("hover", "hover", 21, 3.0)  # short: the cache, no
 @pytest.fixture
 def fresh(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     monkeypatch.setenv(scenario_cache.CACHE_ENV, str(tmp_path))
-    grade.clear_caches()
+    references.clear_caches()
     yield tmp_path
-    grade.clear_caches()
+    references.clear_caches()
 
 
 def test_what_comes_back_is_what_was_computed(fresh: Path) -> None:
-    computed = grade.prepare(SCENARIO)
+    computed = references.prepare(SCENARIO)
     files = list(fresh.glob("*.json"))
     assert len(files) == 1 and files[0].name.startswith("hover-21-3-")
-    grade.clear_caches()
-    cached = grade.prepare(SCENARIO)
+    references.clear_caches()
+    cached = references.prepare(SCENARIO)
     assert cached is not computed
     assert cached.sensor_events == computed.sensor_events
     assert cached.collector.summary() == computed.collector.summary()
@@ -39,40 +39,40 @@ def test_what_comes_back_is_what_was_computed(fresh: Path) -> None:
 
 
 def test_a_damaged_file_is_made_again(fresh: Path) -> None:
-    computed = grade.prepare(SCENARIO)
+    computed = references.prepare(SCENARIO)
     (path,) = fresh.glob("*.json")
     path.write_text('{"format": 1, "sensors": [')
-    grade.clear_caches()
-    again = grade.prepare(SCENARIO)
+    references.clear_caches()
+    again = references.prepare(SCENARIO)
     assert again.collector.summary() == computed.collector.summary()
     assert scenario_cache.load(path.stem) is not None, "rewritten whole"
 
 
 def test_other_code_is_another_file(fresh: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    grade.prepare(SCENARIO)
-    grade.clear_caches()
-    monkeypatch.setattr(grade, "_code_digest", lambda: "changed")
-    grade.prepare(SCENARIO)
+    references.prepare(SCENARIO)
+    references.clear_caches()
+    monkeypatch.setattr(references, "_code_digest", lambda: "changed")
+    references.prepare(SCENARIO)
     assert len(list(fresh.glob("*.json"))) == 2
 
 
 def test_another_reference_setting_is_another_key(monkeypatch: pytest.MonkeyPatch) -> None:
-    before = grade._code_digest()
-    other = dataclasses.replace(grade.REFERENCE_CONFIGS, ema=EmaConfig(alpha=0.5))
-    monkeypatch.setattr(grade, "REFERENCE_CONFIGS", other)
-    grade._code_digest.cache_clear()
+    before = references._code_digest()
+    other = dataclasses.replace(references.REFERENCE_CONFIGS, ema=EmaConfig(alpha=0.5))
+    monkeypatch.setattr(references, "REFERENCE_CONFIGS", other)
+    references._code_digest.cache_clear()
     try:
-        assert grade._code_digest() != before
+        assert references._code_digest() != before
     finally:
-        grade._code_digest.cache_clear()  # computed again with the real settings
+        references._code_digest.cache_clear()  # computed again with the real settings
 
 
 def test_an_unwritable_cache_only_costs_the_work(tmp_path: Path, monkeypatch) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     monkeypatch.setenv(scenario_cache.CACHE_ENV, str(blocker / "cache"))
-    grade.clear_caches()
+    references.clear_caches()
     try:
-        assert grade.prepare(SCENARIO).sensor_events
+        assert references.prepare(SCENARIO).sensor_events
     finally:
-        grade.clear_caches()
+        references.clear_caches()

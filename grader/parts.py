@@ -1,0 +1,115 @@
+"""Several harness tasks of one grade in one sandboxed run, each on its own wall clock.
+
+The child reports each part the moment it is done, so when one hangs, crashes or runs out of
+memory it alone takes the failure, the parts before it keep their answers and the parts after
+it run again in a process of their own (:func:`run_parts`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pidrone.grader import (
+    schemas,
+)
+from pidrone.grader.sandbox import SandboxLimits, run_task
+from pidrone.grader.task_outcome import Outcome
+
+# The whole of one combined run (each part also has its own wall clock, see run_parts).
+COMBINED_WALL_CAP_S = 30.0
+
+
+STUCK = ("timeout", "cpu")
+
+
+def _outcome(task: str, status: str, result: Any, detail: str) -> Outcome:
+    """An outcome whose result has been checked against its task's schema: a malformed one is
+    the submission's doing (it runs in the process that answers), graded as ``bad_result``."""
+    if status == "ok":
+        wrong = schemas.problem(task, result)
+        if wrong is not None:
+            detail = f"the result of the {task} check has the wrong shape ({wrong})"
+            return Outcome(status="bad_result", result=None, detail=detail)
+    return Outcome(status=status, result=result, detail=detail)
+
+
+@dataclass(frozen=True)
+class Part:
+    """One harness task of a grade, with the limits of its own run (see :func:`run_parts`).
+    ``rerun``: whether the parts after it still run when it hangs (for a scenario replay, a
+    filter that hangs on one flight hangs on the next: they are not tried)."""
+
+    task: str
+    params: dict[str, Any]
+    limits: SandboxLimits
+    rerun: bool = True
+
+
+def run_parts(
+    submission: Path, parts: dict[str, Part], hide: Iterable[Path] = ()
+) -> dict[str, Outcome]:
+    """Run several harness tasks in one sandboxed process, each on its own wall clock.
+
+    The child reports each part the moment it is done, so when part k hangs, crashes or runs
+    out of memory, the parts before it keep their answers, part k gets the failure (it is the
+    one that caused it) and the parts after it run again in a process of their own. A file that
+    fails before it is imported fails every part the same way.
+    """
+    names = list(parts)
+    hide = tuple(hide)
+    walls = tuple(parts[n].limits.wall_s for n in names)
+    cpus = sum(parts[n].limits.cpu_s for n in names)
+    first = parts[names[0]].limits
+    together = run_task(
+        submission,
+        "batch",
+        {"tasks": [(parts[n].task, parts[n].params) for n in names]},
+        dataclasses.replace(
+            first,
+            wall_s=min(sum(walls), COMBINED_WALL_CAP_S),
+            cpu_s=min(cpus, COMBINED_WALL_CAP_S),
+            result_bytes=max(parts[n].limits.result_bytes for n in names),
+            part_wall_s=walls,
+        ),
+        hide=hide,
+    )
+    answers = together.result if together.status == "ok" else together.parts
+    if not isinstance(answers, list | tuple):
+        answers = ()
+    outcomes: dict[str, Outcome] = {}
+    for name, answer in zip(names, answers, strict=False):
+        if not isinstance(answer, dict):
+            answer = {"status": "bad_result", "detail": "a part's answer is not an object"}
+        detail = answer.get("detail", "")
+        outcomes[name] = _outcome(
+            parts[name].task,
+            str(answer.get("status", "bad_result")),
+            answer.get("result"),
+            detail if isinstance(detail, str) else repr(detail)[:200],
+        )
+    if len(outcomes) == len(names):
+        return outcomes
+    failed = Outcome(together.status, None, together.detail)
+    if not together.loaded:
+        return {**outcomes, **dict.fromkeys(names[len(outcomes) :], failed)}
+    guilty = names[len(outcomes)]
+    outcomes[guilty] = (
+        failed
+        if together.status != "ok"
+        else _outcome(
+            parts[guilty].task, "bad_result", None, "the run ended without this part's answer"
+        )
+    )
+    rest = names[len(outcomes) :]
+    if together.status in STUCK and not parts[guilty].rerun:
+        # the same hang waits in every later part of its kind: not tried again
+        skipped = [n for n in rest if not parts[n].rerun]
+        outcomes |= dict.fromkeys(skipped, failed)
+        rest = [n for n in rest if n not in skipped]
+    if rest:
+        outcomes |= run_parts(submission, {n: parts[n] for n in rest}, hide)
+    return {n: outcomes[n] for n in names}
