@@ -15,6 +15,9 @@ demo: setup
 # sockets, and each test has its own ports, drone name and temporary folders. The 15 slowest
 # tests are printed at the end, so the budget (6 minutes here) stays visible.
 PYTEST := $(PY) -m pytest -q -n 3 --dist loadfile --durations=15
+# The suite starts hundreds of Python processes: where the machine sets PYTHONDONTWRITEBYTECODE,
+# each would compile every pidrone module again. An empty value lets them keep their bytecode.
+test test-heavy: export PYTHONDONTWRITEBYTECODE =
 
 test: setup
 	$(PY) -m ruff check .
