@@ -7,14 +7,14 @@ import socket
 import subprocess
 import sys
 
-from pidrone.services.tools import cli, launcher
+from pidrone.services.tools import cli, launch_plan, launcher, up
 from tests.support.processes import CLI
 
 
 def test_the_dashboard_is_planned_only_when_asked_for() -> None:
     parser = cli.build_parser()
     plain = parser.parse_args(["up", "--others", "simulator"])
-    assert [s.name for s in launcher.plan_services(plain)] == [
+    assert [s.name for s in launch_plan.plan_services(plain)] == [
         "ukf2d",
         "simulator",
         "ema",
@@ -23,7 +23,7 @@ def test_the_dashboard_is_planned_only_when_asked_for() -> None:
     args = parser.parse_args(
         ["up", "--others", "simulator", "--dashboard", "--dashboard-port", "9123"]
     )
-    plan = launcher.plan_services(args)
+    plan = launch_plan.plan_services(args)
     assert [s.name for s in plan] == ["ukf2d", "simulator", "ema", "analytics", "dashboard"]
     command = launcher.Launcher(plan, ["--drone", "vm"]).command(plan[-1])
     assert command == [
@@ -62,7 +62,7 @@ def test_a_headless_pi_serves_the_dashboard_on_every_address() -> None:
     args = cli.build_parser().parse_args(
         ["up", "--others", "simulator", "--dashboard", "--host", "0.0.0.0", "--no-browser"]
     )
-    plan = launcher.plan_services(args)
+    plan = launch_plan.plan_services(args)
     dashboard = plan[-1]
     assert dashboard.name == "dashboard"
     assert dashboard.argv == ["--host", "0.0.0.0", "--no-browser"]
@@ -73,6 +73,6 @@ def test_a_headless_pi_serves_the_dashboard_on_every_address() -> None:
     args = cli.build_parser().parse_args(
         ["up", "--dashboard", "--host", "0.0.0.0", "--dashboard-port", str(port), "--no-browser"]
     )
-    announcer = launcher.check_dashboard(launcher.plan_services(args), open_page=False)
+    announcer = up.check_dashboard(launch_plan.plan_services(args), open_page=False)
     assert announcer is not None and (announcer.host, announcer.port) == ("0.0.0.0", port)
     assert announcer.url == f"http://127.0.0.1:{port}/"  # what this machine opens

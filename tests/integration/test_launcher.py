@@ -17,7 +17,7 @@ import pytest
 from pidrone.interfaces import Keys, state_t
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR
 from pidrone.services.student import DEFAULT_STUDENT_FILE
-from pidrone.services.tools import cli, launcher
+from pidrone.services.tools import cli, launch_plan, launcher
 from pidrone.services.tools.classroom import REPO_ROOT
 from tests.support.bus import Bus
 from tests.support.processes import Processes, children_of, cmdline, exists
@@ -166,7 +166,7 @@ def up_args(*argv: str):
 
 
 def planned(*argv: str) -> dict[str, list[str]]:
-    return {s.name: s.argv for s in launcher.plan_services(up_args(*argv))}
+    return {s.name: s.argv for s in launch_plan.plan_services(up_args(*argv))}
 
 
 def test_the_student_runs_beside_the_reference_and_nothing_starts_twice() -> None:
@@ -190,11 +190,11 @@ def test_the_handout_flags_and_a_launch_file_make_the_same_plan(tmp_path: Path) 
         "[simulator]\nir_var = 0.001\nprofile = 'step'\n"
         "[ema]\n[ukf2d]\nir_var = 0.001\nir-throttled = true\n[analytics]\n"
     )
-    from_flags = launcher.plan_from_args(flags)
-    from_file = launcher.plan_from_args(up_args("--launch", str(launch)))
+    from_flags = launch_plan.plan_from_args(flags)
+    from_file = launch_plan.plan_from_args(up_args("--launch", str(launch)))
     assert from_file.services == {name: from_flags.services[name] for name in from_file.services}
     assert set(from_file.services) == set(from_flags.services)
-    argv = {s.name: s.argv for s in launcher.processes_from_plan(from_flags)}
+    argv = {s.name: s.argv for s in launch_plan.processes_from_plan(from_flags)}
     assert argv["student"] == ["--student", "mine.py", "--ir-throttled", "--hz", "20.0"]
     assert argv["simulator"] == ["--ir-var", "0.001", "--profile", "step"]
     assert argv["ukf2d"] == ["--ir-var", "0.001", "--ir-throttled"]
@@ -402,12 +402,12 @@ def test_every_command_of_the_guides_and_launch_files_parses(monkeypatch) -> Non
                 continue
             pytest.fail(f"{source}: pidrone {shlex.join(argv)} does not parse")
         if argv[0] == "up":
-            services = launcher.plan_services(args)
-            launcher.preflight(services)
+            services = launch_plan.plan_services(args)
+            launch_plan.preflight(services)
             assert len({s.name for s in services}) == len(services)
     drone_plans = [argv for name, argv in commands if name == "drone.toml" and argv[0] == "up"]
     assert drone_plans, "drone.toml says how to start it"
-    services = launcher.plan_services(parser.parse_args(local_paths(drone_plans[0])))
+    services = launch_plan.plan_services(parser.parse_args(local_paths(drone_plans[0])))
     assert [s.name for s in services] == [
         "ir_driver",
         "imu_bridge",

@@ -18,7 +18,8 @@ from pidrone.interfaces.eventlog import Event, EventLogWriter
 from pidrone.interfaces.keys import absolute_key
 from pidrone.services.recorder import parse_remap, play_plan
 from pidrone.services.runner import SERVICES
-from pidrone.services.tools import cli, launcher
+from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools import cli, command_table, launch_plan
 from pidrone.services.tools.topics import Arrivals, topic_table
 
 REPO = Path(__file__).resolve().parents[2]
@@ -129,14 +130,14 @@ def test_handout_spellings_of_the_launcher_flags() -> None:
             "20",
         ]
     )
-    assert args.student == launcher.DEFAULT_STUDENT_FILE
+    assert args.student == DEFAULT_STUDENT_FILE
     assert (args.ir_var, args.ir_throttled, args.imu_throttled, args.hz) == (0.001, True, True, 20)
-    plan = {s.name: s.argv for s in launcher.plan_services(args)}
+    plan = {s.name: s.argv for s in launch_plan.plan_services(args)}
     assert set(plan) == {"student", "simulator", "ema", "analytics"}
     assert "--ir-throttled" in plan["student"] and "20.0" in plan["student"]
     assert plan["simulator"][:2] == ["--ir-var", "0.001"]
     loop = parser.parse_args(["up", "--loop_hz", "45", "--others", "simulator", "ema"])
-    plan = [s.name for s in launcher.plan_services(loop)]
+    plan = [s.name for s in launch_plan.plan_services(loop)]
     assert plan == ["ukf2d", "simulator", "ema", "analytics"]
 
 
@@ -179,9 +180,12 @@ def test_pidrone_help_imports_no_command_and_nothing_heavy() -> None:
     modules = modules_after(["--help"])
     assert not heavy(modules), heavy(modules)
     ours = {m for m in modules if m.startswith("pidrone.")}
-    assert ours == {"pidrone.services", "pidrone.services.tools", "pidrone.services.tools.cli"}, (
-        "no command module: " + str(ours)
-    )
+    assert ours == {
+        "pidrone.services",
+        "pidrone.services.tools",
+        "pidrone.services.tools.cli",
+        "pidrone.services.tools.command_table",
+    }, "no command module: " + str(ours)
 
 
 @pytest.mark.parametrize(
@@ -215,7 +219,7 @@ def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() ->
         "grade gradescope-bundle",
         "grade redteam",
     }
-    assert not any(c.module.startswith("pidrone.grader") for c in cli.COMMANDS)
+    assert not any(c.module.startswith("pidrone.grader") for c in command_table.COMMANDS)
     by_name = {c.name: c for c in cli.commands()}
     assert {ep.name for ep in points} <= set(by_name)
     for command in by_name.values():
@@ -333,9 +337,9 @@ def test_a_key_not_under_pidrone_is_the_drones_own() -> None:
 
 
 def test_the_docs_never_spell_the_host_name_into_a_key() -> None:
-    texts = {"README.md": (REPO / "README.md").read_text(), "cli": cli.EXAMPLES}
+    texts = {"README.md": (REPO / "README.md").read_text(), "cli": command_table.EXAMPLES}
     texts.update({p.name: p.read_text() for p in (REPO / "course_docs").rglob("*.md")})
-    texts.update({c.name: c.epilog for c in cli.COMMANDS})
+    texts.update({c.name: c.epilog for c in command_table.COMMANDS})
     assert not [name for name, text in texts.items() if "$(hostname)" in text]
 
 
