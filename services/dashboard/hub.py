@@ -8,17 +8,11 @@
     each client     a bounded queue of frames, emptied by its own sender task; a client slower
                     than the stream loses its oldest frames (counted), and nobody else does
 
-Rows, by series (times are header times in seconds, values in metres)::
-
-    "range"               [t, z]             readings inside [min_range, max_range]
-    "truth"               [t, z]
-    "state/<estimator>"   [t, z, sigma]      sigma = sqrt(P[0][0]), 0 when the estimator has none
-    "analysis/<estimator>" [t, error, stddev]
-
-A frame carries columns, ``{"range": [[t...], [z...]], ...}``, which is what the page's charts
-take. IMU readings are counted (rates, silence) but not forwarded: no view draws them. A series
-faster than ``MAX_SERIES_HZ`` (a 1 kHz IMU makes the UKF's states and analysis that fast) is
-thinned to that rate for the pages; the counters still see every message.
+The row each message makes, its series and the rate cap on a series are in
+:mod:`pidrone.services.dashboard.series`. A frame carries columns, ``{"range": [[t...], [z...]],
+...}``, which is what the page's charts take. IMU readings are counted (rates, silence) but not
+forwarded: no view draws them. A series thinned to ``MAX_SERIES_HZ`` for the pages still has
+every message counted.
 
 The protocol a page speaks is one message, ``{"subscribe": "<drone>"}``; see
 ``parse_client_message`` and ``Client``.
@@ -30,11 +24,10 @@ import asyncio
 import itertools
 import json
 import logging
-import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pidrone.interfaces import (
@@ -47,23 +40,25 @@ from pidrone.interfaces import (
 )
 from pidrone.interfaces.keys import ANY, Keys, parse, sanitize_chunk
 from pidrone.interfaces.node import ThrottledLog
+from pidrone.services.dashboard.series import (
+    HISTORY_S,
+    Columns,
+    History,
+    RateCap,
+    Row,
+    finite,
+    series_row,
+)
 
 PROTOCOL_VERSION = 1
 FRAME_PERIOD_S = 0.075  # data frames to the pages: ~13 a second
 STATUS_PERIOD_S = 1.0  # rates, silences and counters
-HISTORY_S = 60.0  # what a page gets when it starts watching a drone (the longest window)
 RATE_WINDOW_S = 5.0  # message rates are averaged over this
 STALE_AFTER_S = 2.0  # the page shows "no data for N s" for a key silent longer than this
-CLOCK_RESTART_S = 1.0  # a series whose header time goes back more than this starts over
-MAX_SERIES_HZ = 250.0  # rows per second per series forwarded to pages (token bucket)
-SERIES_BURST = 50
 CLIENT_QUEUE_FRAMES = 16  # ~1.2 s of frames; beyond that the oldest are dropped
 MAX_PENDING_ROWS = 200_000  # rows waiting for the pump; past this (a stalled loop) they drop
 MAX_CLIENT_MESSAGE_CHARS = 1024
 MAX_DRONE_NAME_CHARS = 64
-
-Row = tuple[float, ...]
-Columns = list[list[float]]
 
 log = logging.getLogger("pidrone.dashboard")
 
@@ -188,25 +183,6 @@ class KeyTraffic:
         return {"hz": round(hz, 2), "age_s": round(now - self.last, 2), "count": self.count}
 
 
-class RateCap:
-    """Token bucket: lets ``MAX_SERIES_HZ`` rows a second through, bursts of ``SERIES_BURST``.
-    A stream at the real sensor rates is never thinned; a 1 kHz one is."""
-
-    __slots__ = ("last", "tokens")
-
-    def __init__(self, now: float) -> None:
-        self.tokens = float(SERIES_BURST)
-        self.last = now
-
-    def allow(self, now: float) -> bool:
-        self.tokens = min(float(SERIES_BURST), self.tokens + (now - self.last) * MAX_SERIES_HZ)
-        self.last = now
-        if self.tokens >= 1.0:
-            self.tokens -= 1.0
-            return True
-        return False
-
-
 @dataclass
 class DroneInfo:
     """What the hub knows of one drone beyond its rows."""
@@ -217,44 +193,6 @@ class DroneInfo:
 
     def copy(self) -> DroneInfo:
         return DroneInfo(set(self.estimators), {k: list(v) for k, v in self.coverage.items()})
-
-
-class History:
-    """The last ``HISTORY_S`` seconds of one drone's series (event loop only)."""
-
-    def __init__(self) -> None:
-        self.series: dict[str, deque[Row]] = {}
-        self.newest = -math.inf
-
-    def add(self, series: str, row: Row) -> None:
-        rows = self.series.get(series)
-        if rows is None:
-            rows = self.series[series] = deque(maxlen=int(HISTORY_S * MAX_SERIES_HZ) + SERIES_BURST)
-        elif rows and row[0] < rows[-1][0] - CLOCK_RESTART_S:
-            # The drone's clock started over (a log played again, a restarted simulator with
-            # an offline clock): what came before no longer lines up with the new rows.
-            self.series = {series: rows}
-            rows.clear()
-            self.newest = -math.inf
-        rows.append(row)
-        self.newest = max(self.newest, row[0])
-
-    def trim(self) -> None:
-        cutoff = self.newest - HISTORY_S
-        for rows in self.series.values():
-            while rows and rows[0][0] < cutoff:
-                rows.popleft()
-
-    def columns(self) -> dict[str, Columns]:
-        return {name: to_columns(rows) for name, rows in self.series.items() if rows}
-
-
-def to_columns(rows: Iterable[Row]) -> Columns:
-    return [list(column) for column in zip(*rows, strict=True)]
-
-
-def _finite(row: Row) -> bool:
-    return all(map(math.isfinite, row))
 
 
 class Hub:
@@ -299,7 +237,7 @@ class Hub:
         parsed = parse(key)
         if parsed is None:
             return
-        series, row = _series_row(parsed.kind, parsed.name, msg)
+        series, row = series_row(parsed.kind, parsed.name, msg)
         now = self._clock()
         with self._lock:
             self.messages_received += 1
@@ -314,7 +252,7 @@ class Hub:
                 info.estimators.add(parsed.name)
             if row is None:
                 return
-            if not _finite(row):
+            if not finite(row):
                 self.non_finite += 1
                 return
             if parsed.kind == "analysis" and row[2] > 0:
@@ -499,25 +437,6 @@ class Hub:
             "frame_period_s": FRAME_PERIOD_S,
             "stale_after_s": STALE_AFTER_S,
         }
-
-
-def _series_row(kind: str, name: str, msg: object) -> tuple[str, Row | None]:
-    """The series a message belongs to and its row, None for what no view draws (the key's
-    kind names the message's type)."""
-    if kind == "sensor/range" and isinstance(msg, range_t):
-        ok = msg.min_range <= msg.range <= msg.max_range
-        return "range", (msg.header.utime / 1e6, msg.range) if ok else None
-    if kind == "truth/state" and isinstance(msg, ground_truth_t):
-        return "truth", (msg.header.utime / 1e6, msg.z)
-    if kind == "state" and isinstance(msg, state_t):
-        if msg.n < 1:
-            return f"state/{name}", None
-        var = msg.covariance[0][0]
-        sigma = math.sqrt(var) if var > 0 else 0.0
-        return f"state/{name}", (msg.header.utime / 1e6, msg.mean[0], sigma)
-    if kind == "analysis" and isinstance(msg, ukf_stats_t):
-        return f"analysis/{name}", (msg.header.utime / 1e6, msg.error, msg.stddev)
-    return kind, None  # sensor/imu: counted, not drawn
 
 
 # -- from Zenoh --------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""A simulated flight controller that speaks MAVLink 2 (or 1) over UDP, and a ``.tlog`` writer.
+"""A simulated flight controller that speaks MAVLink 2 (or 1) over UDP.
 
 It behaves as ArduPilot or PX4 do towards a companion computer: a HEARTBEAT at 1 Hz; nothing
 else until asked; a COMMAND_LONG ``MAV_CMD_SET_MESSAGE_INTERVAL`` is answered with a
@@ -26,10 +26,11 @@ For manual use, beside the bridge::
     pidrone sim-fc --udp 127.0.0.1:14551 --record-odometry odometry.jsonl
     pidrone run fc_feed --mavlink udpin:127.0.0.1:14551 --estimator ukf2d
 
-A ``.tlog`` (what QGroundControl and MAVProxy record) is a sequence of records, each an 8-byte
-big-endian receive time in µs since the Unix epoch followed by one MAVLink frame;
-pymavlink's ``mavlink_connection("x.tlog")`` reads it back, with ``msg._timestamp`` the receive
-time in seconds. ``write_tlog`` writes one from frames, ``simulated_tlog`` a whole flight.
+Its length is one job, one flight controller on one socket: its loop, its controls and faults
+and its answers to commands share one state (streams, requests, faults, ODOMETRY received)
+under one lock, and its manual use (``pidrone sim-fc``) only starts it. What it sends is built
+by :mod:`pidrone.services.hardware.mavlink_fc_model`; ``.tlog`` files are written by
+:mod:`pidrone.services.hardware.mavlink_tlog`.
 """
 
 from __future__ import annotations
@@ -41,7 +42,6 @@ import math
 import select
 import signal
 import socket
-import struct
 import sys
 import threading
 import time
@@ -53,143 +53,18 @@ from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
-from pymavlink.dialects.v20 import matrixpilot, test
 
-from pidrone.services.hardware.mavlink_imu import (
-    DEFAULT_RAW_SCALE,
-    GRAVITY,
-    IMU_TYPES,
-    INT16_MAX,
-    INT16_MIN,
-    RawImuScale,
-    rotation_ned_frd,
+from pidrone.services.hardware.mavlink_fc_model import (
+    AUTOPILOTS,
+    STREAMABLE,
+    FcModel,
+    Motion,
+    foreign_frames,
+    pack,
 )
+from pidrone.services.hardware.mavlink_imu import IMU_TYPES
 
-STREAMABLE = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "ATTITUDE", "SYSTEM_TIME")
-AUTOPILOTS = {"ardupilot": apm.MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": apm.MAV_AUTOPILOT_PX4}
 DEFAULT_STREAM_HZ = 10.0  # what an interval of 0 ("the default rate") means here
-HIGHRES_FIELDS_UPDATED = 0b111111  # accelerometer and gyro, x/y/z
-
-
-@dataclass(frozen=True)
-class Motion:
-    """The simulated drone's motion and its accelerometer's errors.
-
-    Angles are MAVLink's (FRD body in NED world, radians). ``accel_up`` is the true vertical
-    acceleration (m/s², up positive): what the bridge must publish on z. ``wobble`` adds a
-    ``wobble_hz`` vertical shake of that amplitude (a drone that is not still).
-    ``accel_bias_frd`` is added to every accelerometer reading (what calibration removes).
-    """
-
-    roll: float = 0.0
-    pitch: float = 0.0
-    yaw: float = 0.0
-    accel_up: float = 0.0
-    wobble: float = 0.0
-    wobble_hz: float = 2.0
-    accel_bias_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    accel_noise: float = 0.0  # m/s², σ per axis
-    gyro_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad/s
-
-    def vertical_accel(self, t: float) -> float:
-        return self.accel_up + self.wobble * math.sin(2 * math.pi * self.wobble_hz * t)
-
-    def specific_force_frd(self, t: float, rng: np.random.Generator) -> np.ndarray:
-        """What the accelerometer reads at boot time ``t`` s: Rᵀ (a − g⃗) in FRD, plus errors."""
-        rotation = rotation_ned_frd(self.roll, self.pitch, self.yaw)
-        accel_minus_gravity_ned = np.array([0.0, 0.0, -self.vertical_accel(t) - GRAVITY])
-        reading = rotation.T @ accel_minus_gravity_ned + np.asarray(self.accel_bias_frd)
-        if self.accel_noise > 0:
-            reading = reading + rng.normal(0.0, self.accel_noise, 3)
-        return reading
-
-
-def _int16(value: float) -> int:
-    return int(min(max(round(value), INT16_MIN), INT16_MAX))
-
-
-class FcModel:
-    """Builds the messages a simulated FC sends at a given boot time (µs)."""
-
-    def __init__(
-        self,
-        motion: Motion,
-        seed: int = 0,
-        raw_scale: RawImuScale = DEFAULT_RAW_SCALE,
-        autopilot: str = "ardupilot",
-    ) -> None:
-        if autopilot not in AUTOPILOTS:
-            choices = ", ".join(AUTOPILOTS)
-            raise ValueError(f"unknown autopilot {autopilot!r}; choose from {choices}")
-        self.motion = motion
-        self.rng = np.random.default_rng(seed)
-        self.raw_scale = raw_scale
-        self.autopilot = AUTOPILOTS[autopilot]
-        self.mav = apm.MAVLink(None)  # an encoder only: *_encode() builds message objects
-
-    def heartbeat(self) -> Any:
-        return self.mav.heartbeat_encode(
-            apm.MAV_TYPE_QUADROTOR,
-            self.autopilot,
-            apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            0,
-            apm.MAV_STATE_STANDBY,
-        )
-
-    def message(self, name: str, boot_us: int, fault: str | None = None) -> Any:
-        """``name`` at ``boot_us``; ``fault`` "nan" or "saturated" spoils an IMU sample."""
-        boot_ms = (boot_us // 1000) & 0xFFFFFFFF
-        motion = self.motion
-        if name == "SYSTEM_TIME":
-            return self.mav.system_time_encode(0, boot_ms)  # 0: no GPS, no Unix time
-        if name == "ATTITUDE":
-            return self.mav.attitude_encode(
-                boot_ms, motion.roll, motion.pitch, motion.yaw, *motion.gyro_frd
-            )
-        accel = motion.specific_force_frd(boot_us / 1e6, self.rng)
-        gyro = np.asarray(motion.gyro_frd, dtype=float)
-        if name == "HIGHRES_IMU":
-            if fault == "nan":
-                accel = np.array([math.nan, accel[1], accel[2]])
-            elif fault == "saturated":
-                accel = np.array([accel[0], accel[1], -30.0 * GRAVITY])
-            return self.mav.highres_imu_encode(
-                boot_us, *accel, *gyro, *[0.0] * 3, 1013.25, 0.0, 0.0, 25.0, HIGHRES_FIELDS_UPDATED
-            )
-        if name == "SCALED_IMU":
-            counts = [_int16(v * 1000.0 / GRAVITY) for v in accel]
-            rates = [_int16(v * 1000.0) for v in gyro]
-        elif name == "RAW_IMU":
-            counts = [_int16(v / self.raw_scale.accel_mps2_per_lsb) for v in accel]
-            rates = [_int16(v / self.raw_scale.gyro_rads_per_lsb) for v in gyro]
-        else:
-            raise ValueError(f"the simulated FC cannot stream {name}; it streams {STREAMABLE}")
-        if fault is not None:  # integers hold no NaN: both faults sit on the ADC rail
-            counts[2] = INT16_MAX
-        if name == "SCALED_IMU":
-            return self.mav.scaled_imu_encode(boot_ms, *counts, *rates, 0, 0, 0, 2500)
-        return self.mav.raw_imu_encode(boot_us, *counts, *rates, 0, 0, 0, 0, 2500)
-
-
-def pack(mav: Any, msg: Any, mavlink1: bool = False) -> bytes:
-    """One frame of ``msg`` with ``mav``'s ids and sequence number (then advanced)."""
-    frame = msg.pack(mav, force_mavlink1=mavlink1)
-    mav.seq = (mav.seq + 1) % 256
-    return frame
-
-
-def foreign_frames() -> list[bytes]:
-    """Frames the ardupilotmega dialect cannot read: matrixpilot's FLEXIFUNCTION_SET reuses id
-    150 (SENSOR_OFFSETS there) with another CRC, and test's TEST_TYPES (id 17000) is unknown."""
-    mp = matrixpilot.MAVLink(None, 1, 1)
-    tt = test.MAVLink(None, 1, 1)
-    scalars = dict.fromkeys(("u8", "u16", "u32", "u64", "s8", "s16", "s32", "s64", "f", "d"), 1)
-    arrays = {f"{name}_array": [0, 0, 0] for name in ("u8", "u16", "u32", "u64")}
-    arrays |= {f"{name}_array": [0, 0, 0] for name in ("s8", "s16", "s32", "s64", "f", "d")}
-    return [
-        pack(mp, mp.flexifunction_set_encode(1, 1)),
-        pack(tt, tt.test_types_encode(c=b"c", s=b"text", **scalars, **arrays)),
-    ]
 
 
 @dataclass(frozen=True)
@@ -498,58 +373,6 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
-
-
-# -- telemetry logs --------------------------------------------------------------------------
-def write_tlog(path: Path, records: Iterable[tuple[int, bytes]]) -> int:
-    """Write a ``.tlog``: each record is (receive time, µs since the epoch; one MAVLink frame).
-    Like pymavlink's logger, the two low bits of the time are cleared (they carry a link id).
-    Returns the number of records."""
-    count = 0
-    with open(path, "wb") as out:
-        for usec, frame in records:
-            out.write(struct.pack(">Q", int(usec) & ~3) + bytes(frame))
-            count += 1
-    return count
-
-
-def simulated_frames(
-    motion: Motion,
-    seconds: float,
-    rate_hz: float = 100.0,
-    imu: str = "HIGHRES_IMU",
-    start_unix_us: int = 1_700_000_000_000_000,
-    boot_ms_start: int = 10_000,
-    delay_us: tuple[int, int] = (500, 3000),
-    seed: int = 0,
-    mavlink1: bool = False,
-) -> list[tuple[int, bytes]]:
-    """A flight as (receive µs, frame) in arrival order: a HEARTBEAT each second, ATTITUDE and
-    ``imu`` at ``rate_hz``, each received a random ``delay_us`` after the FC sampled it."""
-    model = FcModel(motion, seed)
-    mav = apm.MAVLink(None, 1, 1)
-    delays = np.random.default_rng(seed + 1)
-    records: list[tuple[int, bytes]] = []
-
-    def add(boot_us: int, msg: Any) -> None:
-        receive = start_unix_us + boot_us + int(delays.integers(delay_us[0], delay_us[1] + 1))
-        records.append((receive, pack(mav, msg, mavlink1)))
-
-    start_us = boot_ms_start * 1000
-    for k in range(int(seconds)):
-        add(start_us + k * 1_000_000, model.heartbeat())
-    period_us = 1e6 / rate_hz
-    for k in range(round(seconds * rate_hz)):
-        boot_us = start_us + round(k * period_us)
-        add(boot_us, model.message("ATTITUDE", boot_us))
-        add(boot_us, model.message(imu, boot_us))
-    records.sort(key=lambda record: record[0])
-    return records
-
-
-def simulated_tlog(path: Path, motion: Motion, seconds: float, **options: Any) -> int:
-    """Write a simulated flight (see ``simulated_frames``) to a ``.tlog``; returns its records."""
-    return write_tlog(path, simulated_frames(motion, seconds, **options))
 
 
 # -- manual use ------------------------------------------------------------------------------

@@ -28,48 +28,34 @@ from __future__ import annotations
 
 import argparse
 import base64
-import ipaddress
 import json
-import os
 import re
 import secrets
-import shutil
-import subprocess
 import sys
-import tempfile
 from collections.abc import Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import json5
 
-from pidrone.interfaces.keys import ROOT, sanitize_chunk
-from pidrone.interfaces.transport import CLIENT_CONNECT_TIMEOUT_MS, DEFAULT_RENDEZVOUS
-from pidrone.services.password_file import CredentialsError, check_private, read_passwords
+from pidrone.interfaces.transport import DEFAULT_RENDEZVOUS
+from pidrone.services.password_file import CredentialsError, read_passwords
+from pidrone.services.tools.certificates import CLIENTS_DIR, Openssl
+from pidrone.services.tools.classroom_config import (
+    DEFAULT_LISTEN,
+    PASSWORDS_FILE,
+    TLS_DIR,
+    Classroom,
+    Listen,
+    Roster,
+    client_file_name,
+    client_header,
+    validate_name,
+    validate_router_address,
+)
+from pidrone.services.tools.private_files import write_private, write_public
 
 ROUTER_FILE = "router.json5"
-PASSWORDS_FILE = "passwords.txt"
-TLS_DIR = "tls"
-CLIENTS_DIR = "clients"  # under tls/: one NAME.pem and NAME.key per drone and viewer
-DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 DEFAULT_ROUTER_ADDRESS = "pidrone-router.local"
-GRADER = "grader"
-VIEWER_PREFIX = "viewer-"
-_VIEWER = re.compile(rf"^{VIEWER_PREFIX}([1-9][0-9]*)$")
-PRIVATE = 0o600
-CA_DAYS = 3650
-CERT_DAYS = 730
-
-# What a drone does on its own keys: publish, subscribe, hold and look up liveliness tokens.
-DRONE_MESSAGES = [
-    "put",
-    "declare_subscriber",
-    "liveliness_token",
-    "declare_liveliness_subscriber",
-    "liveliness_query",
-]
-VIEWER_REQUESTS = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
-VIEWER_RECEIVES = ["put", "liveliness_token"]
 
 EXAMPLES = """\
 examples:
@@ -85,101 +71,9 @@ then:
 """
 
 
-# -- names and endpoints -------------------------------------------------------------------------
-def validate_name(name: str) -> str:
-    """``name`` if it can be a drone's name: one key chunk (no ``/ * $ # ?``, no spaces), not a
-    viewer's or the grader's name. Raises ``CredentialsError`` naming the value otherwise."""
-    if not name.strip(".") or sanitize_chunk(name) != name:
-        raise CredentialsError(
-            f"drone name {name!r} is not one key chunk: use letters, digits, '_', '-' and '.' "
-            "(no '/', '*', '$', '#', '?', ':' or spaces)"
-        )
-    if name == GRADER or _VIEWER.match(name):
-        raise CredentialsError(f"drone name {name!r} is reserved for a viewer or the grader")
-    return name
-
-
-@dataclass(frozen=True)
-class Listen:
-    """The router's listening endpoint, ``tcp/HOST:PORT`` (``tls/`` with --tls)."""
-
-    host: str
-    port: int
-
-    @classmethod
-    def parse(cls, endpoint: str) -> Listen:
-        match = re.fullmatch(r"(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[^/:\[\]\s]+):([0-9]{1,5})", endpoint)
-        if not match or not 0 < int(match.group(3)) < 65536:
-            raise CredentialsError(
-                f"--listen {endpoint!r} is not tcp/HOST:PORT (e.g. {DEFAULT_LISTEN})"
-            )
-        return cls(match.group(2), int(match.group(3)))
-
-    def endpoint(self, tls: bool) -> str:
-        return f"{'tls' if tls else 'tcp'}/{self.host}:{self.port}"
-
-
-def validate_router_address(host: str) -> str:
-    """A host name or an IP address that clients can connect to."""
-    if not _is_ip(host) and not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?", host):
-        raise CredentialsError(
-            f"--router-address {host!r} is not a host name or an IP address (e.g. 192.168.1.10)"
-        )
-    return host
-
-
-def client_endpoint(router_address: str, port: int, tls: bool) -> str:
-    host = f"[{router_address}]" if ":" in router_address else router_address
-    return f"{'tls' if tls else 'tcp'}/{host}:{port}"
-
-
 # -- files ---------------------------------------------------------------------------------------
-def write_private(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` readable by its owner only, replacing it in one step."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as handle:  # mkstemp makes it 0600
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_public(path: Path, text: str) -> None:
-    write_private(path, text)
-    path.chmod(0o644)
-
-
 def _base64(path: Path) -> str:
     return base64.b64encode(path.read_bytes()).decode("ascii")
-
-
-# -- who is in the classroom ---------------------------------------------------------------------
-@dataclass
-class Roster:
-    """The drones, viewers and grader of a classroom, in the order their files are written."""
-
-    drones: list[str] = field(default_factory=list)
-    viewers: int = 0
-    grader: bool = False
-
-    @property
-    def viewer_names(self) -> list[str]:
-        return [f"{VIEWER_PREFIX}{n}" for n in range(1, self.viewers + 1)]
-
-    @property
-    def users(self) -> list[str]:
-        return [*self.drones, *self.viewer_names, *([GRADER] if self.grader else [])]
-
-    def add(self, user: str) -> None:
-        viewer = _VIEWER.match(user)
-        if viewer:
-            self.viewers = max(self.viewers, int(viewer.group(1)))
-        elif user == GRADER:
-            self.grader = True
-        elif user not in self.drones:
-            self.drones.append(validate_name(user))
 
 
 def existing_users(out: Path) -> list[str]:
@@ -194,241 +88,13 @@ def existing_users(out: Path) -> list[str]:
     return users
 
 
-# -- access control ------------------------------------------------------------------------------
-def _rule(rule_id: str, flows: list[str], messages: list[str], keys: list[str]) -> dict:
-    return {
-        "id": rule_id,
-        "permission": "allow",
-        "flows": flows,
-        "messages": messages,
-        "key_exprs": keys,
-    }
-
-
-def access_control(roster: Roster, identity: str) -> dict:
-    """Zenoh's ``access_control`` section for ``roster``: deny by default; each drone on its own
-    keys; viewers subscribe and look; the grader may drive any drone. ``identity`` is the
-    subject property clients are known by: ``usernames`` or ``cert_common_names``."""
-    everything = [f"{ROOT}/**"]
-    both = ["ingress", "egress"]
-    rules = [
-        _rule(f"own-keys-{d}", both, DRONE_MESSAGES, [f"{ROOT}/{d}/**"]) for d in roster.drones
-    ]
-    # A client's publisher sends only what a subscriber it knows of wants: a drone must learn
-    # of the viewers' subscriptions (pidrone/**, not under its own keys) or it publishes nothing.
-    rules.append(_rule("see-subscribers", ["egress"], ["declare_subscriber"], everything))
-    rules.append(_rule("view", ["ingress"], VIEWER_REQUESTS, everything))
-    rules.append(_rule("receive", ["egress"], VIEWER_RECEIVES, everything))
-    # Subject ids of drones are prefixed: a drone may be called "viewers".
-    subjects = [{"id": f"drone-{d}", identity: [d]} for d in roster.drones]
-    policies = [
-        {
-            "id": f"drone-{d}",
-            "rules": [f"own-keys-{d}", "see-subscribers"],
-            "subjects": [f"drone-{d}"],
-        }
-        for d in roster.drones
-    ]
-    if roster.viewers:
-        subjects.append({"id": "viewers", identity: roster.viewer_names})
-        policies.append({"id": "viewers", "rules": ["view", "receive"], "subjects": ["viewers"]})
-    if roster.grader:
-        rules.append(_rule("drive-any-drone", both, DRONE_MESSAGES, everything))
-        subjects.append({"id": GRADER, identity: [GRADER]})
-        policies.append({"id": GRADER, "rules": ["drive-any-drone"], "subjects": [GRADER]})
-    return {
-        "enabled": True,
-        "default_permission": "deny",
-        "rules": rules,
-        "subjects": subjects,
-        "policies": policies,
-    }
-
-
-# -- certificates (openssl) ----------------------------------------------------------------------
-class Openssl:
-    """A classroom certificate authority in ``tls/``, and the certificates it signs."""
-
-    def __init__(self, tls_dir: Path) -> None:
-        binary = shutil.which("openssl")
-        if binary is None:
-            raise CredentialsError("--tls needs the openssl command, which is not on PATH")
-        self.binary = binary
-        self.dir = tls_dir
-        self.ca_key = tls_dir / "ca.key"
-        self.ca_cert = tls_dir / "ca.pem"
-
-    def _run(self, *args: str, stdin: str | None = None) -> str:
-        result = subprocess.run(
-            [self.binary, *args],
-            input=stdin,
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        if result.returncode != 0:
-            last = (result.stderr.strip().splitlines() or ["no message"])[-1]
-            raise CredentialsError(f"openssl {args[0]} failed: {last}")
-        return result.stdout
-
-    def _new_key(self, path: Path) -> None:
-        write_private(
-            path, self._run("genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256")
-        )
-
-    def ensure_ca(self) -> None:
-        """The classroom's CA: made once, kept, since every certificate hangs off it."""
-        self.dir.mkdir(exist_ok=True, mode=0o700)
-        (self.dir / CLIENTS_DIR).mkdir(exist_ok=True, mode=0o700)
-        if self.ca_key.exists() and self.ca_cert.exists():
-            check_private(self.ca_key)
-            return
-        self._new_key(self.ca_key)
-        self._run(
-            "req", "-x509", "-new", "-key", str(self.ca_key), "-sha256",
-            "-days", str(CA_DAYS), "-subj", "/CN=pidrone classroom CA",
-            "-addext", "basicConstraints=critical,CA:TRUE",
-            "-addext", "keyUsage=critical,keyCertSign,cRLSign",
-            "-out", str(self.ca_cert),
-        )  # fmt: skip
-
-    def issue(self, cert: Path, key: Path, common_name: str, server_names: list[str]) -> None:
-        """A certificate for ``common_name`` signed by the CA: a server certificate valid for
-        ``server_names`` (the router), or a client certificate when that list is empty."""
-        if not key.exists():
-            self._new_key(key)
-        check_private(key)
-        extensions = ["basicConstraints=critical,CA:FALSE", "keyUsage=critical,digitalSignature"]
-        if server_names:
-            alt = [f"IP:{n}" if _is_ip(n) else f"DNS:{n}" for n in dict.fromkeys(server_names)]
-            extensions += ["extendedKeyUsage=serverAuth", f"subjectAltName={','.join(alt)}"]
-        else:
-            extensions.append("extendedKeyUsage=clientAuth")
-        request = self._run("req", "-new", "-key", str(key), "-subj", f"/CN={common_name}")
-        with tempfile.TemporaryDirectory() as scratch:
-            extfile = Path(scratch) / "ext.cnf"
-            extfile.write_text("\n".join(extensions) + "\n")
-            pem = self._run(
-                "x509", "-req", "-CA", str(self.ca_cert), "-CAkey", str(self.ca_key),
-                "-set_serial", str(secrets.randbits(63)), "-days", str(CERT_DAYS),
-                "-sha256", "-extfile", str(extfile),
-                stdin=request,
-            )  # fmt: skip
-        write_public(cert, pem)
-
-    def client(self, name: str) -> tuple[Path, Path]:
-        """(certificate, key) of a drone or viewer, issued on first use and kept after."""
-        cert = self.dir / CLIENTS_DIR / f"{name}.pem"
-        key = self.dir / CLIENTS_DIR / f"{name}.key"
-        if not (cert.exists() and key.exists()):
-            self.issue(cert, key, name, [])
-        return cert, key
-
-
-def _is_ip(host: str) -> bool:
-    try:
-        ipaddress.ip_address(host)
-    except ValueError:
-        return False
-    return True
-
-
-# -- the configs -----------------------------------------------------------------------------------
 def _json5(header: Iterable[str], config: dict) -> str:
     """``config`` as JSON (which is JSON5) under ``//`` comment lines."""
     comments = "".join(f"// {line}".rstrip() + "\n" for line in header)
     return comments + json.dumps(config, indent=2) + "\n"
 
 
-@dataclass(frozen=True)
-class Classroom:
-    """What ``pidrone classroom credentials`` writes, and where clients find the router."""
-
-    out: Path
-    roster: Roster
-    listen: Listen
-    router_address: str
-    tls: bool
-    rendezvous: str = DEFAULT_RENDEZVOUS
-
-    @property
-    def router_endpoint(self) -> str:
-        return client_endpoint(self.router_address, self.listen.port, self.tls)
-
-    def router_config(self) -> dict:
-        config: dict = {
-            "mode": "router",
-            "listen": {"endpoints": [self.listen.endpoint(self.tls)]},
-            "scouting": {"multicast": {"enabled": False}},
-        }
-        if self.tls:
-            # Paths relative to this folder: `pidrone router` and the classroom's zenohd
-            # (docker/classroom.yml) both read them from here.
-            config["transport"] = {
-                "link": {
-                    "tls": {
-                        "root_ca_certificate": f"{TLS_DIR}/ca.pem",
-                        "listen_certificate": f"{TLS_DIR}/router.pem",
-                        "listen_private_key": f"{TLS_DIR}/router.key",
-                        "enable_mtls": True,
-                    }
-                }
-            }
-        else:
-            config["transport"] = {"auth": {"usrpwd": {"dictionary_file": PASSWORDS_FILE}}}
-        identity = "cert_common_names" if self.tls else "usernames"
-        config["access_control"] = access_control(self.roster, identity)
-        return config
-
-    def client_config(self, user: str, secret: dict, uplink: bool) -> dict:
-        connect: dict = {
-            "endpoints": {"client": [self.router_endpoint]},
-            # Wait for the router, then fail with one line; a restart policy starts it again.
-            "timeout_ms": {"client": CLIENT_CONNECT_TIMEOUT_MS},
-        }
-        config: dict = {"mode": "client", "connect": connect}
-        scouting: dict = {"multicast": {"enabled": False}}
-        if uplink:
-            # Run as a router (`pidrone router --config` on the drone), the same file links
-            # the drone's loopback services to the classroom, as docker/drone-uplink.json5 does.
-            connect["endpoints"]["router"] = [self.rendezvous, self.router_endpoint]
-            config["listen"] = {"endpoints": {"router": [self.rendezvous.rsplit(":", 1)[0] + ":0"]}}
-            scouting["gossip"] = {"autoconnect": {"router": ["peer"], "peer": ["router", "peer"]}}
-        config["scouting"] = scouting
-        config["transport"] = secret
-        return config
-
-
-def _role(user: str) -> str:
-    if user == GRADER:
-        return "the grader (may put and subscribe on every drone's keys)"
-    if _VIEWER.match(user):
-        return "a viewer (subscribes to pidrone/**, puts nothing)"
-    return f"drone {user!r} (puts and subscribes under pidrone/{user}/** only)"
-
-
-def _file_name(user: str) -> str:
-    return f"{user}.json5" if user == GRADER or _VIEWER.match(user) else f"drone-{user}.json5"
-
-
-def _client_header(classroom: Classroom, user: str, uplink: bool) -> list[str]:
-    path = classroom.out / _file_name(user)
-    lines = [
-        f"{_role(user)},",
-        f"a client of the classroom router at {classroom.router_endpoint}.",
-        "Written by `pidrone classroom credentials`. It holds a secret: keep it mode 0600 and",
-        "give it to this client only.",
-        "",
-    ]
-    if _VIEWER.match(user) or user == GRADER:
-        lines.append(f"  pidrone doctor --config {path}")
-    else:
-        lines.append(f"  pidrone up --drone {user} --config {path} --others simulator ema")
-        if uplink:
-            lines.append(f"  pidrone router --config {path}    # the drone's uplink")
-    return lines
-
-
+# -- the classroom folder --------------------------------------------------------------------------
 def write_classroom(
     out: Path,
     drones: list[str],
@@ -532,8 +198,8 @@ def _write_passwords(classroom: Classroom) -> list[Path]:
     for user in classroom.roster.users:
         secret = {"auth": {"usrpwd": {"user": user, "password": passwords[user]}}}
         config = classroom.client_config(user, secret, uplink=False)
-        target = classroom.out / _file_name(user)
-        write_private(target, _json5(_client_header(classroom, user, False), config))
+        target = classroom.out / client_file_name(user)
+        write_private(target, _json5(client_header(classroom, user, False), config))
         written.append(target)
     return written
 
@@ -560,8 +226,8 @@ def _write_tls(classroom: Classroom) -> list[Path]:
         }
         uplink = user in classroom.roster.drones
         config = classroom.client_config(user, secret, uplink=uplink)
-        target = classroom.out / _file_name(user)
-        write_private(target, _json5(_client_header(classroom, user, uplink), config))
+        target = classroom.out / client_file_name(user)
+        write_private(target, _json5(client_header(classroom, user, uplink), config))
         written.append(target)
     return written
 

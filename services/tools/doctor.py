@@ -21,7 +21,7 @@ from rich.table import Table
 from pidrone.interfaces.keys import ANY, ROOT, Keys, parse
 from pidrone.interfaces.transport import options_from_args
 from pidrone.services.imu_bridge import FC_DEVICE
-from pidrone.services.ir_driver import AnalogSource, Vl53l0xSource
+from pidrone.services.ir_sources import AnalogSource, Vl53l0xSource
 
 SENSOR_KINDS = ("sensor/range", "sensor/imu")
 

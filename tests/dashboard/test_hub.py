@@ -13,16 +13,14 @@ from hypothesis import strategies as st
 
 from pidrone.interfaces import Keys
 from pidrone.interfaces.keys import sanitize_chunk
-from pidrone.services.dashboard import hub as hub_module
 from pidrone.services.dashboard.hub import (
     CLIENT_QUEUE_FRAMES,
-    HISTORY_S,
-    MAX_SERIES_HZ,
     Client,
     ClientMessageError,
     Hub,
     parse_client_message,
 )
+from pidrone.services.dashboard.series import HISTORY_S, MAX_SERIES_HZ, SERIES_BURST
 from tests.dashboard.support import (
     analysis_msg,
     imu_msg,
@@ -209,7 +207,7 @@ def test_a_1khz_stream_is_thinned_for_the_pages_but_counted_in_full(
     hub.pump()
     got = frames(page)
     rows = series_rows(got, "state/ukf2d")
-    assert 2 * MAX_SERIES_HZ <= len(rows) <= 2 * MAX_SERIES_HZ + hub_module.SERIES_BURST + 1
+    assert 2 * MAX_SERIES_HZ <= len(rows) <= 2 * MAX_SERIES_HZ + SERIES_BURST + 1
     assert len(series_rows(got, "range")) == len(range(0, 2000, 17)), "59 Hz: not thinned"
     health = hub.health()
     assert health["keys"][A.state("ukf2d")]["count"] == 2000

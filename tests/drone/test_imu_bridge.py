@@ -24,6 +24,7 @@ import pytest
 from pidrone.interfaces import ReplayNode, TransportOptions, codec, imu_t
 from pidrone.interfaces.zenoh_node import ZenohNode
 from pidrone.services import imu_bridge
+from pidrone.services.hardware.mavlink_fc_model import Motion
 from pidrone.services.hardware.mavlink_imu import (
     BOOT_MS_WRAP_US,
     FRAME_ID,
@@ -31,12 +32,8 @@ from pidrone.services.hardware.mavlink_imu import (
     imu_is_finite,
     quaternion_enu_flu,
 )
-from pidrone.services.hardware.mavlink_sim_fc import (
-    Motion,
-    SimFlightController,
-    free_udp_port,
-    simulated_tlog,
-)
+from pidrone.services.hardware.mavlink_sim_fc import SimFlightController, free_udp_port
+from pidrone.services.hardware.mavlink_tlog import simulated_tlog
 from tests.support.ports import free_port
 from tests.support.waiting import wait_until
 

@@ -20,17 +20,17 @@ from pidrone.interfaces.eventlog import EventLogWriter
 from pidrone.services import ir_driver
 from pidrone.services.hardware import ads1115, vl53l0x
 from pidrone.services.hardware.fake_i2c import FakeI2CBus, SimulatedADS1115, SimulatedVL53L0X
-from pidrone.services.ir_driver import (
+from pidrone.services.ir_loop import SensorLoop
+from pidrone.services.ir_publisher import (
     FRAME_SENSOR,
     FRAME_VERTICAL,
     NO_RETURN_M,
-    AnalogSource,
+    ORIENTATION_MAX_AGE_S,
     RangePublisher,
     RangeReading,
-    SensorLoop,
     TiltCompensation,
-    Vl53l0xSource,
 )
+from pidrone.services.ir_sources import AnalogSource, Vl53l0xSource
 
 DRONE = "unit"
 KEYS = Keys(DRONE)
@@ -194,9 +194,9 @@ def test_tilt_compensation_applies_once_with_a_fresh_orientation_and_not_with_a_
         t = msg.header.utime
         previous = [u for u in last_imu if u <= t]
         age = (t - previous[-1]) / 1e6 if previous else math.inf
-        if abs(age - ir_driver.ORIENTATION_MAX_AGE_S) < 1e-3:
+        if abs(age - ORIENTATION_MAX_AGE_S) < 1e-3:
             continue  # right on the freshness limit
-        if age < ir_driver.ORIENTATION_MAX_AGE_S:
+        if age < ORIENTATION_MAX_AGE_S:
             compensated += 1
             assert msg.header.frame_id == FRAME_VERTICAL
             assert msg.range == pytest.approx(STATIONARY_Z * expected_factor, abs=1e-12)

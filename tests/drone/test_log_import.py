@@ -19,7 +19,7 @@ from pidrone.services.hardware.mavlink_imu import (
     ImuCalibration,
     quaternion_enu_flu,
 )
-from pidrone.services.hardware.mavlink_sim_fc import write_tlog
+from pidrone.services.hardware.mavlink_tlog import write_tlog
 from pidrone.services.tools import cli, log_import, scenario
 from pidrone.services.tools.flightlog.scenario import (
     ImportOptions,

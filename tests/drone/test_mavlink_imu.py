@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from pidrone.services.hardware.mavlink_fc_model import FcModel, Motion
 from pidrone.services.hardware.mavlink_imu import (
     ENU_FROM_NED,
     FLU_FROM_FRD,
@@ -29,7 +30,6 @@ from pidrone.services.hardware.mavlink_imu import (
     rotation_from_quaternion,
     rotation_ned_frd,
 )
-from pidrone.services.hardware.mavlink_sim_fc import FcModel, Motion
 
 MAV = apm.MAVLink(None)
 ANGLE = st.floats(-math.pi, math.pi)

@@ -15,17 +15,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common
 
+from pidrone.services.hardware.mavlink_fc_model import FcModel, Motion, foreign_frames
 from pidrone.services.hardware.mavlink_imu import GRAVITY
-from pidrone.services.hardware.mavlink_sim_fc import (
-    FcModel,
-    Motion,
-    SimFlightController,
-    foreign_frames,
-    free_udp_port,
-    main,
-    simulated_frames,
-    simulated_tlog,
-)
+from pidrone.services.hardware.mavlink_sim_fc import SimFlightController, free_udp_port, main
+from pidrone.services.hardware.mavlink_tlog import simulated_frames, simulated_tlog
 
 
 def test_specific_force_of_a_tilted_hover_is_one_g_up():

@@ -2,7 +2,7 @@
 of the grader's real flights.
 
 * a ``.tlog`` as a ground station records one: the simulated flight controller's HEARTBEAT,
-  ATTITUDE and IMU frames (``mavlink_sim_fc.simulated_frames``), with DISTANCE_SENSOR,
+  ATTITUDE and IMU frames (``mavlink_tlog.simulated_frames``), with DISTANCE_SENSOR,
   SCALED_PRESSURE and GLOBAL_POSITION_INT (or LOCAL_POSITION_NED) frames packed here;
 * an ArduPilot DataFlash ``.bin`` packed record by record as the flight controller writes one:
   FMT records first, then IMU, ATT, RFND, BARO, XKF1 or POS and PARM records.
@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from pidrone.services.hardware.mavlink_sim_fc import Motion, pack, simulated_frames, write_tlog
+from pidrone.services.hardware.mavlink_fc_model import Motion, pack
+from pidrone.services.hardware.mavlink_tlog import simulated_frames, write_tlog
 
 START_UNIX_US = 1_700_000_000_000_000  # when the ground station received the first frame
 BOOT_MS_START = 10_000  # the flight controller's time at the log's start
