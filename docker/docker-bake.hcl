@@ -30,15 +30,27 @@ target "base" {
   tags = ["pidrone-base:${PIDRONE_TAG}"]
 }
 
+// The base's builder stage: every wheel, and the drone's copy of ours (/wheels/drone).
+target "wheels" {
+  context    = "."
+  dockerfile = "docker/Dockerfile.base"
+  target     = "builder"
+  args = {
+    PIP_EXTRA_INDEX_URL = PIP_EXTRA_INDEX_URL
+  }
+}
+
 target "drone" {
   context    = "."
   dockerfile = "docker/Dockerfile.drone"
   // FROM ${BASE_IMAGE} resolves to the base target built above, not to a registry.
   contexts = {
-    "pidrone-base" = "target:base"
+    "pidrone-base"   = "target:base"
+    "pidrone-wheels" = "target:wheels"
   }
   args = {
-    BASE_IMAGE = "pidrone-base"
+    BASE_IMAGE   = "pidrone-base"
+    WHEELS_IMAGE = "pidrone-wheels"
   }
   tags = ["pidrone-drone:${PIDRONE_TAG}"]
 }

@@ -28,10 +28,11 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 from pidrone.services.tools import credentials
-from pidrone.services.tools.wheel import WheelError, build_wheel, wheel_texts
+from pidrone.services.tools.wheel import WheelError, build_wheel, drone_wheel, wheel_texts
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 _BEGIN = re.compile(r"^\s*(#|%) BEGIN SOLUTION\s*$")
@@ -259,6 +260,20 @@ def write_solution(out_dir: Path, root: Path = REPO_ROOT) -> Path:
     return out_dir
 
 
+def write_wheel(out_dir: Path, drone: bool = False, source: Path | None = None) -> Path:
+    """This project's wheel in ``out_dir``; with ``drone``, the drone's copy (no grader) of
+    ``source`` or of a wheel built from the checkout."""
+    if source is not None and not drone:
+        raise RuntimeError("--from-wheel makes the drone's copy of a wheel: add --drone")
+    if not drone:
+        return build_wheel(REPO_ROOT, out_dir)
+    with tempfile.TemporaryDirectory(prefix="pidrone-full-wheel-") as scratch:
+        full = source if source is not None else build_wheel(REPO_ROOT, Path(scratch))
+        if not full.is_file():
+            raise FileNotFoundError(f"no such wheel: {full}")
+        return drone_wheel(full, out_dir)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     p = sub.add_parser(
@@ -278,6 +293,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="WHEEL",
         help="put this pidrone_ukf wheel in tools/ instead of building one from the checkout",
+    )
+    p = sub.add_parser(
+        "wheel",
+        help="build this project's wheel (with --drone: the drone's, without the grader)",
+        description="Build this project's wheel from the checkout into OUT_DIR. With --drone, "
+        "write the drone's copy instead: the same distribution without the grader's files and "
+        "without the grade commands it adds to the CLI (the drone image installs this one).",
+        epilog="example:\n  pidrone classroom wheel dist --drone",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
+    p.add_argument("--drone", action="store_true", help="leave the grader out")
+    p.add_argument(
+        "--from-wheel",
+        type=Path,
+        metavar="WHEEL",
+        help="make the drone's copy of this wheel instead of building one (with --drone)",
     )
     p = sub.add_parser("solution", help="write the complete reference repo")
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
@@ -301,6 +333,8 @@ def classroom_main(args: argparse.Namespace) -> int:
             out = write_template(args.out_dir, init_git=not args.no_git, wheel=args.wheel)
             print(f"student template written to {out}")
             print("push it to GitHub and mark it as a template repository for the assignment")
+        elif args.action == "wheel":
+            print(f"wrote {write_wheel(args.out_dir, args.drone, args.from_wheel)}")
         elif args.action == "solution":
             print(f"reference solution written to {write_solution(args.out_dir)}")
         elif args.check:

@@ -5,10 +5,17 @@ course repository.
 The wheel holds the packages only (interfaces, services, grader): never ``solutions/``. It is
 built with ``pip wheel . --no-deps`` from a scratch copy of the checkout, so the build leaves
 nothing behind in the tree.
+
+A drone gets the same distribution without the grader (:func:`drone_wheel`): no
+``pidrone/grader/`` files and none of the commands the grader adds to the CLI (its
+``pidrone.commands`` entry points), so nothing of grading is installed where the filter flies
+and ``pidrone --help`` there names no grade command.
 """
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import os
 import shutil
 import subprocess
@@ -16,6 +23,8 @@ import sys
 import tempfile
 import zipfile
 from pathlib import Path
+
+from pidrone.services.tools.cli import ENTRY_POINT_GROUP
 
 WHEEL_TIMEOUT_S = 600.0
 WHEEL_GLOB = "pidrone_ukf-*.whl"
@@ -86,3 +95,48 @@ def wheel_texts(wheel: Path) -> dict[str, str]:
             except UnicodeDecodeError:
                 continue
     return texts
+
+
+GRADER_PACKAGE = "pidrone/grader/"
+
+
+def _without_group(text: str, group: str) -> str:
+    """An entry_points.txt without its ``[group]`` section."""
+    kept, inside = [], False
+    for line in text.splitlines():
+        stripped = line.strip()
+        if stripped.startswith("[") and stripped.endswith("]"):
+            inside = stripped[1:-1].strip() == group
+        if not inside:
+            kept.append(line)
+    return "\n".join(kept).strip() + "\n"
+
+
+def _record_row(name: str, data: bytes) -> str:
+    """A RECORD line: the file, its sha256 (urlsafe base64, no padding) and its size."""
+    digest = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+    return f"{name},sha256={digest},{len(data)}"
+
+
+def drone_wheel(wheel: Path, out_dir: Path) -> Path:
+    """The drone's copy of ``wheel`` in ``out_dir`` (same name): without the grader's files and
+    without the commands it adds, its RECORD written again to match."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / wheel.name
+    if out.resolve() == wheel.resolve():
+        raise WheelError(f"{out} would overwrite the wheel it is made from")
+    with zipfile.ZipFile(wheel) as source, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as slim:
+        records = [n for n in source.namelist() if n.endswith(".dist-info/RECORD")]
+        if len(records) != 1:
+            raise WheelError(f"{wheel} is not a wheel: {len(records)} RECORD files")
+        rows = []
+        for info in source.infolist():
+            if info.filename.startswith(GRADER_PACKAGE) or info.filename == records[0]:
+                continue
+            data = source.read(info)
+            if info.filename.endswith(".dist-info/entry_points.txt"):
+                data = _without_group(data.decode(), ENTRY_POINT_GROUP).encode()
+            slim.writestr(info, data)  # the original entry keeps its permissions
+            rows.append(_record_row(info.filename, data))
+        slim.writestr(records[0], "\n".join([*rows, f"{records[0]},,"]) + "\n")
+    return out
