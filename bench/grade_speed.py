@@ -13,12 +13,14 @@ simulated beforehand, in this process and in this run: the filter's own work, so
 what the sandbox (process start, imports, the copy of the submission), the checks and the
 report add to it.
 
-The batch is the mutation corpus (``tests/grader/corpus.py``: the wrong and the correct
-variants, 40 in all) as git repositories, graded by ``run_batch`` on 2 jobs: clones, grades,
-reports, gradebook and summary. **Baseline:** 40 warm grades of the reference divided by the
-2 jobs, the batch if it scaled perfectly and cost nothing besides grading. Wrong variants cost
-more than the reference (a part that fails in the combined run is run again alone), so the
-ratio includes that.
+The batch is a classroom of 40 hand-ins as git repositories, graded by ``run_batch`` on 2
+jobs (clones, grades, reports, gradebook and summary): in turn, the 8 real-world-shaped filters
+of ``tests/grader/realworld/`` (the handout's loop form, the original course's code, a ROS 2
+port, lists, column vectors, ...; read as files, nothing of the tests is imported), the
+reference solution and the bare stencil. **Baseline:** 40 warm grades of the reference divided
+by the 2 jobs, the batch if it scaled perfectly and cost nothing besides grading. A hand-in
+that fails a check costs more than the reference (more figures; a part that fails in the
+combined run is run again alone), so the ratio includes that.
 
 Times are wall clock: what a person waits for, and most of a grade is spent in child
 processes. Targets: one submission <= 10 s, 40 submissions <= 3 min.
@@ -31,8 +33,8 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -44,8 +46,10 @@ import benchlib
 from benchlib import Figure
 
 from pidrone.grader import batch, grade, references, roster, scenario_cache, scenarios, zygote
+from pidrone.grader.harness import DRONE
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import simulator
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import classroom
 from pidrone.services.tools.scenario import replay_events, simulated_events
 
@@ -115,7 +119,7 @@ class Result:
         ]
         out = [
             f"## grade_speed: the reference (score {self.score:g}), then {self.batch_size} "
-            f"corpus variants on {self.jobs} jobs ({self.graded} graded, "
+            f"classroom hand-ins on {self.jobs} jobs ({self.graded} graded, "
             f"{self.full_marks} at full marks)",
             *[f"  {label:<44}{value}" for label, value in rows],
         ]
@@ -135,12 +139,15 @@ def bare_replay(flights: list[list[Event]]) -> None:
         replay_events(events, ["ukf2d"], references.REFERENCE_CONFIGS)
 
 
-def corpus_repos(root: Path, count: int) -> Path:
-    """``count`` corpus variants (repeated if the corpus is smaller), one git repo each."""
-    sys.path.insert(0, str(benchlib.ROOT))
-    from tests.grader.corpus import CORRECT, WRONG
+# Submissions as students write them: data files of the grader's tests, read, never imported.
+REALWORLD = benchlib.ROOT / "tests" / "grader" / "realworld"
 
-    variants = [*WRONG, *CORRECT]
+
+def classroom_repos(root: Path, count: int) -> Path:
+    """``count`` hand-ins, one git repo each: the real-world shapes, the reference solution
+    and the bare stencil, in turn."""
+    shapes = sorted(p for p in REALWORLD.glob("*.py") if p.name != "__init__.py")
+    kinds = [*(p.stem for p in shapes), "reference", "stencil"]
     repos = root / "repos"
     repos.mkdir()
     env = {
@@ -153,14 +160,19 @@ def corpus_repos(root: Path, count: int) -> Path:
         "GIT_COMMITTER_EMAIL": "bench@example.invalid",
     }
     for i in range(count):
-        variant = variants[i % len(variants)]
-        written = variant.write(root / "staging" / str(i))
-        repo = repos / f"{i:02d}-{variant.name}"
-        written.rename(repo)
+        kind = kinds[i % len(kinds)]
+        repo = repos / f"{i:02d}-{kind}"
+        if kind == "reference":
+            classroom.write_solution(repo)
+        elif kind == "stencil":
+            shutil.copytree(benchlib.ROOT / "stencil", repo)
+        else:
+            (repo / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
+            shutil.copyfile(REALWORLD / f"{kind}.py", repo / DEFAULT_STUDENT_FILE)
         for cmd in (
             ["git", "init", "--quiet", "--initial-branch=main"],
             ["git", "add", "--all"],
-            ["git", "commit", "--quiet", "-m", variant.name],
+            ["git", "commit", "--quiet", "-m", kind],
         ):
             subprocess.run(cmd, cwd=repo, env=env, capture_output=True, timeout=30, check=True)
     return repos
@@ -181,7 +193,7 @@ def run(repeats: int = 3, batch_size: int = 40, jobs: int = 2) -> Result:
 
 def _run(repeats: int, batch_size: int, jobs: int) -> Result:
     flights = [
-        simulated_events(simulator.SimConfig(s.profile, s.duration, seed=s.seed), grade.DRONE)
+        simulated_events(simulator.SimConfig(s.profile, s.duration, seed=s.seed), DRONE)
         for s in scenarios.SCENARIOS
     ]
     with tempfile.TemporaryDirectory(prefix="pidrone-grade-speed-") as scratch:
@@ -198,7 +210,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             cold.append(wall)
             score = graded.score
             warm.append(timed(lambda: grade.grade_submission(reference))[0])
-        repos = corpus_repos(root, batch_size)
+        repos = classroom_repos(root, batch_size)
         entries = roster.entries_from_repos_dir(repos)
         config = batch.BatchConfig(out=root / "out", jobs=jobs, hide=roster.local_folders(entries))
         batch_s, rows = timed(lambda: batch.run_batch(entries, config, progress=False))

@@ -34,10 +34,7 @@ SCRIPT_FOLDERS = ("bench", "docker")
 
 # Known debts: edges that break a rule, in files this change does not own. Each is
 # (file, imported module): line. A new edge fails; so does a debt that is paid and still listed.
-KNOWN_DEBTS: dict[tuple[str, str], int] = {
-    # The grading benchmark grades the mutation corpus that lives with the grader's tests.
-    ("bench/grade_speed.py", "tests.grader.corpus"): 135,
-}
+KNOWN_DEBTS: dict[tuple[str, str], int] = {}
 
 Edge = tuple[str, int, str]  # (file relative to the repository, line, imported module)
 
