@@ -436,7 +436,8 @@ def dockerignore_problems(dockerfile: Path) -> list[str]:
 # -- JSON5 configs ------------------------------------------------------------------------------
 def zenoh_config(path: Path, **options: Any) -> Any:
     """The zenoh.Config the project's transport builds from ``--config path`` plus flags."""
-    from pidrone.interfaces.transport import TransportOptions, build_config
+    from pidrone.interfaces.transport import build_config
+    from pidrone.interfaces.transport_options import TransportOptions
 
     return build_config(TransportOptions(config=path, **options))
 

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from pidrone.interfaces.replay_node import (
         ReplayNode as ReplayNode,
     )
-    from pidrone.interfaces.transport import (
+    from pidrone.interfaces.transport_options import (
         TransportOptions as TransportOptions,
     )
 
@@ -50,7 +50,7 @@ _HOMES = {
     "Publisher": "node",
     "Rate": "node",
     "ReplayNode": "replay_node",
-    "TransportOptions": "transport",
+    "TransportOptions": "transport_options",
 }
 __all__ = sorted(_HOMES)
 

@@ -11,103 +11,16 @@ Classroom: ``--connect tcp/ROUTER:7447`` (client mode to a router), or ``--confi
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import os
 import socket
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import zenoh
 
-DEFAULT_RENDEZVOUS = "tcp/127.0.0.1:7447"
-RENDEZVOUS_ENV = "PIDRONE_RENDEZVOUS"
-MODES = ("peer", "client", "router")
-CLIENT_CONNECT_TIMEOUT_MS = 15_000
-
-
-@dataclass
-class TransportOptions:
-    mode: str | None = None
-    connect: list[str] = field(default_factory=list)
-    listen: list[str] = field(default_factory=list)
-    config: Path | None = None
-    rendezvous: str = field(
-        default_factory=lambda: os.environ.get(RENDEZVOUS_ENV, DEFAULT_RENDEZVOUS)
-    )
-
-    @property
-    def is_default_loopback(self) -> bool:
-        return (
-            self.config is None
-            and not self.connect
-            and not self.listen
-            and self.mode in (None, "peer")
-        )
-
-    def to_argv(self) -> list[str]:
-        """The flags that reproduce these options in a child process."""
-        argv: list[str] = []
-        if self.mode:
-            argv += ["--mode", self.mode]
-        for endpoint in self.connect:
-            argv += ["--connect", endpoint]
-        for endpoint in self.listen:
-            argv += ["--listen", endpoint]
-        if self.config:
-            argv += ["--config", str(self.config)]
-        argv += ["--rendezvous", self.rendezvous]
-        return argv
-
-
-def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group(
-        "transport (Zenoh)",
-        "Default: peer mode on loopback, no multicast, meeting at the rendezvous endpoint.",
-    )
-    group.add_argument(
-        "--mode", choices=MODES, help="Zenoh mode (default: peer; client with --connect)"
-    )
-    group.add_argument(
-        "--connect",
-        "-e",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)",
-    )
-    group.add_argument(
-        "--listen",
-        "-l",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
-    )
-    group.add_argument(
-        "--config",
-        type=Path,
-        metavar="FILE.json5",
-        help="a Zenoh JSON5 config file; the flags above override it",
-    )
-    group.add_argument(
-        "--rendezvous",
-        default=os.environ.get(RENDEZVOUS_ENV, DEFAULT_RENDEZVOUS),
-        metavar="ENDPOINT",
-        help=f"loopback meeting point of local peers (default {DEFAULT_RENDEZVOUS}, "
-        f"or ${RENDEZVOUS_ENV})",
-    )
-
-
-def options_from_args(args: argparse.Namespace) -> TransportOptions:
-    return TransportOptions(
-        mode=args.mode,
-        connect=list(args.connect),
-        listen=list(args.listen),
-        config=args.config,
-        rendezvous=args.rendezvous,
-    )
+from pidrone.interfaces.transport_options import (
+    CLIENT_CONNECT_TIMEOUT_MS,
+    TransportOptions,
+)
 
 
 def _base_config(opts: TransportOptions) -> zenoh.Config:

@@ -20,7 +20,8 @@ import zenoh
 
 from pidrone.interfaces.keys import Keys, default_drone_name
 from pidrone.interfaces.node import Node, Rate, RawCallback
-from pidrone.interfaces.transport import TransportOptions, open_session
+from pidrone.interfaces.transport import open_session
+from pidrone.interfaces.transport_options import TransportOptions
 
 
 class WallRate(Rate):

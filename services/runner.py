@@ -19,7 +19,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING, NamedTuple, Protocol, TypeVar
 
 from pidrone.interfaces.keys import default_drone_name
-from pidrone.interfaces.transport import add_transport_arguments, options_from_args
+from pidrone.interfaces.transport_options import add_transport_arguments, options_from_args
 
 if TYPE_CHECKING:
     from pidrone.interfaces import Node

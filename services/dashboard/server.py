@@ -163,7 +163,7 @@ def run_dashboard(args: argparse.Namespace) -> int:
     """``pidrone dashboard``: serve until Ctrl-C; 2 when the port or Zenoh cannot be had."""
     import uvicorn
 
-    from pidrone.interfaces.transport import options_from_args
+    from pidrone.interfaces.transport_options import options_from_args
     from pidrone.interfaces.zenoh_node import ZenohNode
     from pidrone.services.runner import install_stop_signals, setup_logging
 

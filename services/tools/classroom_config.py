@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pidrone.interfaces.keys import ROOT, sanitize_chunk
-from pidrone.interfaces.transport import CLIENT_CONNECT_TIMEOUT_MS, DEFAULT_RENDEZVOUS
+from pidrone.interfaces.transport_options import CLIENT_CONNECT_TIMEOUT_MS, DEFAULT_RENDEZVOUS
 from pidrone.services.password_file import CredentialsError
 
 PASSWORDS_FILE = "passwords.txt"

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import json5
 
-from pidrone.interfaces.transport import DEFAULT_RENDEZVOUS
+from pidrone.interfaces.transport_options import DEFAULT_RENDEZVOUS
 from pidrone.services.password_file import CredentialsError, read_passwords
 from pidrone.services.tools.certificates import CLIENTS_DIR, Openssl
 from pidrone.services.tools.classroom_config import (

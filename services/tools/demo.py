@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 from rich.console import Console
 from rich.live import Live
 
-from pidrone.interfaces.transport import options_from_args
+from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services import simulator
 from pidrone.services.analytics import RunCollector
 from pidrone.services.recorder import Recorder

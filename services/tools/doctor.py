@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pidrone.interfaces.keys import ANY, ROOT, Keys, parse
-from pidrone.interfaces.transport import options_from_args
+from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.imu_bridge import FC_DEVICE
 from pidrone.services.ir_sources import AnalogSource, Vl53l0xSource
 

@@ -25,7 +25,7 @@ from typing import Self, TextIO
 
 from pidrone.interfaces import Node, codec
 from pidrone.interfaces.keys import ANY, ROOT, absolute_key, sanitize_chunk
-from pidrone.interfaces.transport import options_from_args
+from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.tools.echo import SILENCE_S, alive_by_drone, silence_notice
 
 REPORT_PERIOD_S = 1.0

@@ -51,7 +51,7 @@ import logging
 import time
 from pathlib import Path
 
-from pidrone.interfaces.transport import options_from_args
+from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.dashboard import (
     DEFAULT_HOST,
     DEFAULT_PORT,

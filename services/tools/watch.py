@@ -19,7 +19,7 @@ from rich.live import Live
 from rich.table import Table
 
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR
-from pidrone.interfaces.transport import options_from_args
+from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.analytics import RunCollector, Track
 from pidrone.services.tools.report import plot_run, print_summary, summary_table, write_summary
 

@@ -37,7 +37,8 @@ import pytest
 import zenoh
 
 from pidrone.interfaces.keys import Keys
-from pidrone.interfaces.transport import RouterRefused, TransportOptions, open_session
+from pidrone.interfaces.transport import RouterRefused, open_session
+from pidrone.interfaces.transport_options import TransportOptions
 from pidrone.services import router
 from pidrone.services.tools import cli, credentials
 from tests.support.bus import Bus, Collector

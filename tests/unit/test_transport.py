@@ -13,14 +13,13 @@ import pytest
 import zenoh
 
 from pidrone.interfaces import transport
-from pidrone.interfaces.transport import (
+from pidrone.interfaces.transport import RouterRefused, build_config
+from pidrone.interfaces.transport_options import (
     CLIENT_CONNECT_TIMEOUT_MS,
     DEFAULT_RENDEZVOUS,
     RENDEZVOUS_ENV,
-    RouterRefused,
     TransportOptions,
     add_transport_arguments,
-    build_config,
     options_from_args,
 )
 
