@@ -19,8 +19,8 @@ import numpy as np
 
 from pidrone.interfaces import ReplayNode, codec, imu_t, range_t, state_t
 from pidrone.interfaces.keys import Keys
+from pidrone.services.student import CLASS_NAME
 
-CLASS_NAME = "UKFStateEstimator2D"
 DRONE = "grader"  # the drone of the harness's nodes; the parent's scenarios use its keys
 KEYS = Keys(DRONE)
 MAX_ERRORS = 5

@@ -16,9 +16,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.student import CLASS_NAME, DEFAULT_STUDENT_FILE
 
-CLASS_NAME = "UKFStateEstimator2D"
 WRITTEN = ("ukf2d_written_solutions.tex", "ukf2d_written_solutions.pdf")
 # A loose file larger than this is not read to look for the class (the copy is still bounded
 # by the sandbox's own submission budget).
