@@ -65,6 +65,7 @@ _READY_S = 60.0  # the zygote's own start (imports included)
 _REPORT_S = 10.0  # from a killed worker to the zygote's report of it
 _SETTLE_S = 2.0  # for a run's last processes to be gone
 _RUNS_PER_ZYGOTE = 500  # then it is replaced, so nothing accumulates in one forever
+MAX_IDLE = 4  # idle zygotes kept in all (each holds an interpreter with numpy and scipy)
 _CHILD_CODE = "from pidrone.grader.child import main; main()"
 
 
@@ -84,6 +85,7 @@ class Zygote:
         self.root = Path(tempfile.mkdtemp(prefix="pidrone-zygote-")).resolve()
         self.root.chmod(0o711)  # a run's own uid must cross it to reach its scratch folder
         self.runs = 0
+        self.returned = time.monotonic()  # when it last went back to the pool
         self.alive = True
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 (closed with the zygote)
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
@@ -294,11 +296,26 @@ def borrowed(hidden: list[Path], with_uid: bool) -> Iterator[Zygote | None]:
     try:
         yield zygote
     finally:
+        surplus: list[Zygote] = []
         if zygote.usable():
+            zygote.returned = time.monotonic()
             with _lock:
                 _idle.setdefault(key, []).append(zygote)
+                surplus = _surplus()
         elif zygote.alive:
             zygote.discard()
+        for extra in surplus:
+            extra.discard()
+
+
+def _surplus() -> list[Zygote]:
+    """Idle zygotes beyond ``MAX_IDLE``, taken out of the pool (under ``_lock``): the oldest
+    first, so that sets of covers no longer asked for (an earlier batch's) do not pile up."""
+    idle = sorted((z for pool in _idle.values() for z in pool), key=lambda z: z.returned)
+    extra = idle[: max(0, len(idle) - MAX_IDLE)]
+    for pool in _idle.values():
+        pool[:] = [z for z in pool if z not in extra]
+    return extra
 
 
 def idle_pids() -> set[int]:

@@ -266,6 +266,28 @@ def test_modes_are_chosen_by_parameter_or_environment(
             isolation.choose_isolation("bwrap")
 
 
+@NEEDS_BWRAP
+def test_idle_zygotes_are_bounded_the_oldest_going_first(
+    correct: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each set of covered folders gets its own zygote; beyond MAX_IDLE idle ones, the one idle
+    longest is stopped (an earlier batch's covers are not asked for again)."""
+    if not zygote.enabled("bwrap"):
+        pytest.skip("runs are not forked from a zygote here (Landlock < 6)")
+    monkeypatch.setattr(zygote, "MAX_IDLE", 1)
+    zygote.shutdown()
+    first, second = tmp_path / "batch-1", tmp_path / "batch-2"
+    first.mkdir()
+    second.mkdir()
+    assert run_task(correct, "probe", {}, QUICK, hide=[first]).status == "ok"
+    (old,) = [z for pool in zygote._idle.values() for z in pool]
+    assert run_task(correct, "probe", {}, QUICK, hide=[second]).status == "ok"
+    (kept,) = [z for pool in zygote._idle.values() for z in pool]
+    assert kept is not old and not old.alive and old.proc.poll() is not None
+    zygote.shutdown()
+    assert kept.proc.poll() is not None and not zygote.idle_pids()
+
+
 def test_the_graders_own_mistakes_raise(correct: Path) -> None:
     with pytest.raises(ValueError, match="unknown task"):
         run_task(correct, "no_such_task", {}, QUICK)
