@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -135,9 +136,16 @@ def test_the_page_draws_both_views_switches_drones_and_shows_silence(
         arg=drone,
         timeout=30_000,
     )
-    page.wait_for_timeout(300)  # the next render has drawn them
-    height = page.evaluate(COLOUR_COUNTS, ["height", HEIGHT_COLOURS])
-    analysis = page.evaluate(COLOUR_COUNTS, ["analysis", ANALYSIS_COLOURS])
+    # The band widens as the flight goes on: on a loaded machine the first renders after those
+    # counts may still be short of it, so the pixels are read again until they are there.
+    deadline = time.monotonic() + 15.0
+    while True:
+        page.wait_for_timeout(300)  # the next render has drawn them
+        height = page.evaluate(COLOUR_COUNTS, ["height", HEIGHT_COLOURS])
+        analysis = page.evaluate(COLOUR_COUNTS, ["analysis", ANALYSIS_COLOURS])
+        drawn = min(height.values()) > 50 and analysis["error"] > 100 and analysis["band"] > 2000
+        if drawn or time.monotonic() > deadline:
+            break
     shot = shoot(page, "dashboard-live.png")
     assert min(height.values()) > 50, height
     assert analysis["error"] > 100 and analysis["band"] > 2000, analysis
