@@ -1,10 +1,13 @@
 """Pipeline latency: a sensor ``put`` in this process to the ukf2d estimate it causes arriving
 back here, with ukf2d running as its own process (``pidrone run ukf2d``).
 
-Baseline, in the same run: a bare Zenoh ping-pong of 64 B through an echo process, i.e. what the
-transport and two Python callbacks cost on their own. The difference is what decoding, the
-filter step and encoding add. Requests and responses are matched by header utime, so a lost
-message is counted, never mistaken for a late one.
+Baselines, in the same run: a bare Zenoh ping-pong of 64 B through an echo process, i.e. what
+the transport and two Python callbacks cost on their own (the difference is what decoding, the
+filter step and encoding add); and that ping-pong plus one step of the bare filter (ukf2d's
+``Ukf2d`` called directly, median of ``STEPS`` steps in this process), the floor the goal of at
+most 1.5x is set against: what the service adds beyond the transport and the filter's own work.
+Requests and responses are matched by header utime, so a lost message is counted, never
+mistaken for a late one.
 
     .venv/bin/python bench/latency.py [--samples 2000] [--hz 100]
 """
@@ -27,6 +30,7 @@ PROBE_TIMEOUT_S = 20.0
 DRAIN_S = 1.0
 UTIME_STEP = 10_000  # µs of header time between samples (100 Hz sensor clock)
 UTIME_BASE = 1_000_000_000_000
+STEPS = 2000
 
 # make(i) -> (kind, utime, payload): the kind picks the publisher; extract(reply) -> utime
 MakeFn = Callable[[int], tuple[str, int, bytes]]
@@ -50,11 +54,30 @@ class Run:
         return benchlib.percentile(sorted(values), q)
 
 
+def step_us(steps: int = STEPS) -> float:
+    """Median µs of one bare filter step, a range and an IMU reading in turn at 100 Hz."""
+    from pidrone.services.ukf2d import Ukf2d
+
+    f = Ukf2d()
+    f.on_range(UTIME_BASE, 0.4)
+    times = []
+    for i in range(1, steps + 1):
+        utime = UTIME_BASE + i * UTIME_STEP
+        start = time.perf_counter()
+        if i % 2:
+            f.on_range(utime, 0.4)
+        else:
+            f.on_imu(utime, 0.0)
+        times.append((time.perf_counter() - start) * 1e6)
+    return benchlib.percentile(sorted(times), 50)
+
+
 @dataclass
 class Result:
     echo: Run
     ukf: Run
     hz: float
+    step_us: float = 0.0  # one bare filter step, median
 
     @property
     def figures(self) -> list[Figure]:
@@ -62,9 +85,18 @@ class Result:
             f"{self.ukf.sent} samples at {self.hz:g} Hz; lost: ukf2d {self.ukf.lost}, "
             f"ping-pong {self.echo.lost}"
         )
+        floor = self.echo.p(50) + self.step_us
         return [
             Figure("latency p50", self.ukf.p(50), self.echo.p(50), "µs", "zenoh ping-pong", note),
             Figure("latency p99", self.ukf.p(99), self.echo.p(99), "µs", "zenoh ping-pong", note),
+            Figure(
+                "latency p50 over the floor",
+                self.ukf.p(50),
+                floor,
+                "µs",
+                f"ping-pong p50 + one bare filter step ({self.step_us:.0f} µs)",
+                "goal <= 1.5x",
+            ),
         ]
 
     def lines(self) -> list[str]:
@@ -252,7 +284,7 @@ def run(samples: int = 2000, hz: float = 100.0, warmup: int = 100) -> Result:
         warmup,
         hz,
     )
-    return Result(echo_run, ukf_run, hz)
+    return Result(echo_run, ukf_run, hz, step_us())
 
 
 def main() -> int:
