@@ -60,6 +60,7 @@ from pidrone.services.hardware.mavlink_link import (
     FlightControllerLink,
     LinkError,
     LinkSpec,
+    checked_source_system,
     dialect_module,
     parse_mavlink_url,
 )
@@ -108,8 +109,6 @@ class FcFeedConfig:
         ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{flag} must be a positive number, got {value}")
-        if not 1 <= args.source_system <= 255:
-            raise ValueError(f"--source-system must be in 1..255, got {args.source_system}")
         return cls(
             link=link,
             estimator=args.estimator,
@@ -118,7 +117,7 @@ class FcFeedConfig:
             heartbeat_timeout=args.heartbeat_timeout,
             frame=args.frame,
             dialect=args.dialect,
-            source_system=args.source_system,
+            source_system=checked_source_system(args.source_system),
         )
 
 

@@ -50,6 +50,7 @@ from pidrone.services.hardware.mavlink_link import (
     LinkError,
     LinkSpec,
     StreamRequester,
+    checked_source_system,
     dialect_module,
     parse_mavlink_url,
     serial_capacity,
@@ -91,15 +92,13 @@ class ImuBridgeConfig:
             raise ValueError(f"--speed must be >= 0, got {args.speed}")
         if not (args.raw_accel_scale > 0 and args.raw_gyro_scale > 0):
             raise ValueError("--raw-accel-scale and --raw-gyro-scale must be positive")
-        if not 1 <= args.source_system <= 255:
-            raise ValueError(f"--source-system must be in 1..255, got {args.source_system}")
         return cls(
             link=link,
             dialect=args.dialect,
             rate_hz=args.rate,
             heartbeat_timeout=args.heartbeat_timeout,
             speed=args.speed,
-            source_system=args.source_system,
+            source_system=checked_source_system(args.source_system),
             raw_scale=RawImuScale(args.raw_accel_scale, args.raw_gyro_scale),
             calibration=args.calibration,
         )

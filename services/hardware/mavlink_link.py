@@ -40,6 +40,15 @@ from pidrone.services.hardware.mavlink_imu import ATTITUDE, IMU_TYPES
 DEFAULT_BAUD = 115200
 DEFAULT_DIALECT = "ardupilotmega"
 DEFAULT_SOURCE_SYSTEM = 255  # a ground station's id; the FC answers any
+
+
+def checked_source_system(value: int) -> int:
+    """``--source-system`` as MAVLink allows it (1..255); ValueError naming the flag else."""
+    if not 1 <= value <= 255:
+        raise ValueError(f"--source-system must be in 1..255, got {value}")
+    return value
+
+
 SOURCE_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: a companion computer on the drone
 LOG_SUFFIXES = (".tlog", ".mavlink")
 UDP_TCP_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
