@@ -140,3 +140,14 @@ def test_the_replay_configs_name_exactly_the_replayable_services() -> None:
     for name in REPLAYABLE:
         config = getattr(EstimatorConfigs(), name)
         assert type(config).__name__ == SERVICES[name].config
+
+
+@pytest.mark.parametrize("value", ["0", "256", "-1"])
+def test_both_mavlink_services_refuse_a_source_system_outside_1_to_255(value: str) -> None:
+    bridge = parsed(imu_bridge.add_arguments, "--source-system", value)
+    feed = parsed(
+        fc_feed.add_arguments, "--mavlink", FC_URL, "--estimator", "ukf2d", "--source-system", value
+    )
+    for config, args in ((imu_bridge.ImuBridgeConfig, bridge), (fc_feed.FcFeedConfig, feed)):
+        with pytest.raises(ValueError, match=rf"--source-system must be in 1\.\.255, got {value}"):
+            config.from_args(args)
