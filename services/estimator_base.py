@@ -4,8 +4,9 @@ and publishing a ``state_t`` that is never NaN.
 An estimator subclass only says what to do with a valid range or IMU reading at a given header
 time; this base decides what counts as valid and logs one clear line for everything it refuses:
 
-* non-finite readings (NaN, inf), ranges outside the sensor's [min_range, max_range] or beyond
-  any downward range sensor (``MAX_RANGE_M``), and accelerations beyond an IMU's full scale
+* non-finite readings (NaN, inf), ranges outside the sensor's [min_range, max_range], below
+  zero (a distance; a negative min_range says nothing) or beyond any downward range sensor
+  (``MAX_RANGE_M``), and accelerations beyond an IMU's full scale
   (``MAX_ACCEL``): such a value is a broken sensor or a hostile peer, and one of them would
   overflow the filter's sigma points;
 * a repeat of the previous message of the same sensor (same header time and sequence number);
@@ -19,13 +20,15 @@ from __future__ import annotations
 import math
 import threading
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from pidrone.interfaces import Node, imu_t, range_t, state_t
+from pidrone.interfaces import Node, header_t, imu_t, range_t, state_t
 
 RESTART_BACKWARDS_S = 1.0
 MAX_GAP_S = 2.0
+_MAX_GAP_US = round(MAX_GAP_S * 1e6)
 MAX_RANGE_M = 100.0  # beyond the longest-range lidar a drone carries
 MAX_ACCEL = 16 * 9.80665  # m/s²: the largest full scale of common MEMS accelerometers (±16 g)
 
@@ -33,20 +36,36 @@ MAX_ACCEL = 16 * 9.80665  # m/s²: the largest full scale of common MEMS acceler
 def make_state(utime: int, seq: int, estimator: str, mean: np.ndarray, cov: np.ndarray) -> state_t:
     """A ``state_t`` of an n-D estimate; ``cov`` must be (n, n)."""
     msg = state_t()
-    msg.header.utime = int(utime)
-    msg.header.seq = int(seq) & 0x7FFFFFFF
     msg.header.frame_id = "world_z_up"
     msg.estimator = estimator
-    msg.n = len(mean)
-    msg.mean = np.asarray(mean, dtype=float).ravel().tolist()
-    msg.covariance = np.asarray(cov, dtype=float).reshape(msg.n, msg.n).tolist()
+    fill_state(msg, utime, seq, mean, cov)
     return msg
+
+
+def fill_state(msg: state_t, utime: int, seq: int, mean: np.ndarray, cov: np.ndarray) -> None:
+    """Set the header time, sequence number and estimate of ``msg`` (the rest stays)."""
+    header: header_t = msg.header
+    header.utime = int(utime)
+    header.seq = int(seq) & 0x7FFFFFFF
+    msg.n = n = len(mean)
+    msg.mean = np.asarray(mean, dtype=float).ravel().tolist()
+    msg.covariance = np.asarray(cov, dtype=float).reshape(n, n).tolist()
 
 
 def state_is_finite(msg: state_t) -> bool:
     """No NaN or inf anywhere in the mean or the covariance."""
-    return all(map(math.isfinite, msg.mean)) and all(
-        math.isfinite(v) for row in msg.covariance for v in row
+    return values_are_finite(msg.mean, msg.covariance)
+
+
+def values_are_finite(mean: Sequence[float], covariance: Sequence[Sequence[float]]) -> bool:
+    """No NaN or inf in ``mean`` nor in the rows of ``covariance``.
+
+    A sum of finite values is finite unless it overflows, so one sum (in C) clears the usual
+    case; only a sum that is not finite looks at every value."""
+    if math.isfinite(sum(map(sum, covariance), sum(mean))):
+        return True
+    return all(map(math.isfinite, mean)) and all(
+        math.isfinite(v) for row in covariance for v in row
     )
 
 
@@ -109,8 +128,11 @@ class EstimatorService:
         self._seq = 0
         self._ranges = _SensorTrack()
         self._imus = _SensorTrack()
+        self._range_key, self._imu_key = node.keys.range, node.keys.imu
         self.published = 0
         self.pub = node.publisher(node.keys.state(estimator_name), state_t)
+        # One message refilled for each estimate: what leaves is its bytes, never the object.
+        self._state = make_state(0, 0, estimator_name, np.zeros(0), np.zeros((0, 0)))
         node.subscribe(node.keys.range, range_t, self._on_range_msg)
         if use_imu:
             node.subscribe(node.keys.imu, imu_t, self._on_imu_msg)
@@ -121,23 +143,23 @@ class EstimatorService:
 
     # -- message handlers (Zenoh threads) ----------------------------------------------------
     def _on_range_msg(self, msg: range_t) -> None:
-        key = self.node.keys.range
+        key = self._range_key
         if not math.isfinite(msg.range):  # header times are LCM int64: always finite
             self.node.warn.warning(
                 f"nan:{key}", f"ignored a non-finite range on {key!r}: {msg.range}"
             )
             return
-        if not msg.min_range <= msg.range <= min(msg.max_range, MAX_RANGE_M):
+        if not max(msg.min_range, 0.0) <= msg.range <= min(msg.max_range, MAX_RANGE_M):
             self.node.warn.warning(
                 f"oor:{key}",
                 f"ignored an out-of-range reading on {key!r}: {msg.range:.3f} m outside "
                 f"[{msg.min_range:.3f}, {msg.max_range:.3f}]",
             )
             return
-        self._handle("range", key, msg.header.utime, msg.header.seq, float(msg.range))
+        self._handle(self._ranges, self.filter.on_range, key, msg.header, float(msg.range))
 
     def _on_imu_msg(self, msg: imu_t) -> None:
-        key = self.node.keys.imu
+        key = self._imu_key
         accel_z = msg.linear_acceleration[2]
         if not math.isfinite(accel_z):
             self.node.warn.warning(f"nan:{key}", f"ignored a non-finite acceleration on {key!r}")
@@ -148,21 +170,28 @@ class EstimatorService:
                 f"ignored a saturated acceleration on {key!r}: {accel_z:.4g} m/s² beyond ±16 g",
             )
             return
-        self._handle("imu", key, msg.header.utime, msg.header.seq, float(accel_z))
+        self._handle(self._imus, self.filter.on_imu, key, msg.header, float(accel_z))
 
-    def _handle(self, sensor: str, key: str, utime: int, seq: int, value: float) -> None:
-        track = self._ranges if sensor == "range" else self._imus
+    def _handle(
+        self,
+        track: _SensorTrack,
+        fold_in: Callable[[int, float], bool],
+        key: str,
+        header: header_t,
+        value: float,
+    ) -> None:
+        utime, seq = header.utime, header.seq
         with self._lock:
             if track.is_repeat(utime, seq):
                 self.node.warn.warning(
                     f"dup:{key}", f"dropped a repeated message on {key!r} (seq {seq})"
                 )
                 return
-            utime = self._check_time(key, utime)
+            last = self.filter.last_utime
+            if last is not None and not 0 <= utime - last <= _MAX_GAP_US:
+                utime = self._check_time(key, utime)
             try:
-                publish = (self.filter.on_range if sensor == "range" else self.filter.on_imu)(
-                    utime, value
-                )
+                publish = fold_in(utime, value)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
                 self.log.error(
                     "%s filter failed (%s): starting over at the next range", self.name, exc
@@ -173,7 +202,8 @@ class EstimatorService:
                 self._publish()
 
     def _check_time(self, key: str, utime: int) -> int:
-        """Return the header time to use, restarting the filter on clock jumps."""
+        """Return the header time to use, restarting the filter on clock jumps (``_handle``
+        calls it only for a step back or a gap)."""
         last = self.filter.last_utime
         if last is None:
             return utime
@@ -200,8 +230,9 @@ class EstimatorService:
         utime = self.filter.last_utime
         if utime is None:
             return
-        msg = make_state(utime, self._seq, self.name, *self.filter.estimate())
-        if not state_is_finite(msg):
+        msg = self._state
+        fill_state(msg, utime, self._seq, *self.filter.estimate())
+        if not values_are_finite(msg.mean, msg.covariance):
             self.log.error(
                 "%s produced a non-finite estimate: not published; starting over", self.name
             )

@@ -83,6 +83,21 @@ def test_out_of_range_readings_are_not_heights(caplog: pytest.LogCaptureFixture)
     assert all(abs(s.mean[0] - 0.4) < 0.05 for s in states(node))
 
 
+def test_a_negative_range_is_no_height_even_when_its_message_allows_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A distance is never negative: a min_range below zero (a hostile peer's, found by the
+    fuzz test: -544 m within [-131072, 0]) does not let a negative reading through."""
+    hostile = range_t()
+    hostile.header.utime, hostile.header.seq = 110_000, 50
+    hostile.range, hostile.min_range, hostile.max_range = -544.25, -131072.0, 0.0
+    events = [*steady(0, 5), (110_000, KEYS.range, encode(hostile)), *steady(140_000, 5)]
+    node, _ = run(events)
+    assert "out-of-range reading" in caplog.text and "-544.250 m" in caplog.text
+    assert len(states(node)) == 20
+    assert all(abs(s.mean[0] - 0.4) < 0.05 for s in states(node))
+
+
 def test_implausible_values_never_reach_the_filter(caplog: pytest.LogCaptureFixture) -> None:
     """A finite but absurd reading (beyond ±16 g, a range of kilometres that its own message
     calls valid) is refused at the door: fed to the UKF it would overflow the sigma points."""
