@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import struct
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 from pidrone.interfaces import lcm_struct
@@ -81,27 +82,68 @@ def decode(payload: bytes, msg_type: type[M], key: str = "?") -> M:
     Raises ``DecodeError`` (naming ``key``) for an empty, oversized, foreign, truncated or
     over-long payload, or a state_t whose dimension is out of range.
     """
-    data = bytes(payload)
+    return decoder(msg_type)(payload, key)
+
+
+def decoder(msg_type: type[M]) -> Callable[[bytes, str], M]:
+    """``decode`` for one type, its checks and struct codec bound once: a subscription's
+    per-message path (``decoder(range_t)(payload, key)``)."""
+    made: Callable[[bytes, str], M] | None = _DECODERS.get(msg_type)
+    if made is None:  # two threads may both make one: they are the same function
+        made = _DECODERS[msg_type] = _make_decoder(msg_type)
+    return made
+
+
+_DECODERS: dict[type, Callable[[bytes, str], Any]] = {}
+_ENCODERS: dict[type, Callable[[Any], bytes]] = {}
+
+
+def _make_decoder(msg_type: type) -> Callable[[bytes, str], Any]:
+    if msg_type not in _MESSAGE_TYPE_SET:
+        raise TypeError(f"not a pidrone message type: {msg_type!r}")
+    expected = fingerprint(msg_type)
+    read = lcm_struct.decoder(msg_type)
+    check_dim = msg_type is lcmtypes.state_t
+
+    def decode_one(payload: bytes, key: str = "?") -> Any:
+        data = bytes(payload)  # the same object when it already is bytes
+        if data[:8] != expected or len(data) > MAX_PAYLOAD_BYTES:
+            _refuse_header(data, msg_type, key)
+        if check_dim:
+            _check_state_dim(data, key)
+        try:
+            msg, end = read(data, 8)
+        except (struct.error, UnicodeDecodeError, ValueError, MemoryError, OverflowError) as exc:
+            raise DecodeError(key, msg_type, f"payload is truncated or corrupt ({exc})") from None
+        if end != len(data):
+            raise DecodeError(key, msg_type, f"{len(data) - end} trailing bytes after the message")
+        return msg
+
+    return decode_one
+
+
+def _refuse_header(data: bytes, msg_type: type, key: str) -> None:
+    """Raise the ``DecodeError`` of a payload whose first 8 bytes or size are wrong."""
     if not data:
         raise DecodeError(key, msg_type, "got an empty payload")
     if len(data) > MAX_PAYLOAD_BYTES:
         raise DecodeError(key, msg_type, f"got {len(data)} bytes (limit {MAX_PAYLOAD_BYTES})")
     if len(data) < 8:
         raise DecodeError(key, msg_type, f"got {len(data)} bytes, shorter than a fingerprint")
-    if data[:8] != fingerprint(msg_type):
-        other = identify(data)
-        what = f"got a payload of type {other.__name__}" if other else "got an unknown fingerprint"
-        raise DecodeError(key, msg_type, f"{what} ({data[:8].hex()})")
-    if msg_type is lcmtypes.state_t:
-        _check_state_dim(data, key)
-    try:
-        msg, end = lcm_struct.decode_from(data, msg_type)
-    except (struct.error, UnicodeDecodeError, ValueError, MemoryError, OverflowError) as exc:
-        raise DecodeError(key, msg_type, f"payload is truncated or corrupt ({exc})") from None
-    extra = len(data) - end
-    if extra:
-        raise DecodeError(key, msg_type, f"{extra} trailing bytes after the message")
-    return msg
+    other = identify(data)
+    what = f"got a payload of type {other.__name__}" if other else "got an unknown fingerprint"
+    raise DecodeError(key, msg_type, f"{what} ({data[:8].hex()})")
+
+
+def encoder(msg_type: type[M]) -> Callable[[M], bytes]:
+    """``encode`` for one type (a publisher's), the struct codec bound once; the caller checks
+    that what it encodes is a ``msg_type``."""
+    made: Callable[[M], bytes] | None = _ENCODERS.get(msg_type)
+    if made is None:
+        if msg_type not in _MESSAGE_TYPE_SET:
+            raise TypeError(f"not a pidrone message type: {msg_type!r}")
+        made = _ENCODERS[msg_type] = lcm_struct.registry().codec(msg_type).encode
+    return made
 
 
 def _check_state_dim(data: bytes, key: str) -> None:

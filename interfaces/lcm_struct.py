@@ -175,6 +175,18 @@ def _pack_array(code: str, dims: tuple[int, ...], value: Any) -> bytes:
     return b"".join([packer.pack(*row[:size]) for row in _rows(value, dims[:-1])])
 
 
+def _pack_matrix(code: str, rows: int, cols: int, value: Any) -> bytes:
+    """A 2-D array of numbers sized by fields, in one ``pack`` (state_t's covariance): a short
+    row leaves ``pack`` short of values, which fails, as lcm-gen's row by row packing does."""
+    picked = value[:rows]
+    if rows < 0 or cols < 0 or len(picked) < rows:
+        raise ValueError(f"an array of {len(value)} rows of {cols} where the sizes say {rows}")
+    packer = _array_struct(code, rows * cols)
+    if all(map(cols.__eq__, map(len, picked))):  # the usual case: no row to cut short
+        return packer.pack(*itertools.chain.from_iterable(picked))
+    return packer.pack(*[v for row in picked for v in row[:cols]])
+
+
 def _read_array(
     data: bytes, at: int, code: str, size: int, dims: tuple[int, ...], row: Row | None
 ) -> tuple[Any, int]:
@@ -251,6 +263,7 @@ class _Writer:
             "flatten": _flatten,
             "reshape": _reshape,
             "pack_array": _pack_array,
+            "pack_matrix": _pack_matrix,
             "read_array": _read_array,
             "join_elements": _join_elements,
             "read_elements": _read_elements,
@@ -348,7 +361,7 @@ class _Writer:
         if len(sizes) == 1:
             self.parts.append(f"array({code!r}, {sizes[0]}).pack(*{at}[:{sizes[0]}])")
         else:
-            self.parts.append(f"pack_array({code!r}, ({', '.join(sizes)}), {at})")
+            self.parts.append(f"pack_matrix({code!r}, {', '.join(sizes)}, {at})")
         names = [self.local("n") for _ in sizes]
         negative = " or ".join(f"{n} < 0" for n in names)
         self.dec += [
@@ -481,3 +494,8 @@ def decode_from(data: bytes, cls: type, offset: int = 8) -> tuple[Any, int]:
     The caller checks the fingerprint before ``offset`` and whatever follows the end. A payload
     too short for the fields raises ``struct.error`` or ``ValueError``."""
     return registry().codec(cls).decode(data, offset)
+
+
+def decoder(cls: type) -> Callable[[bytes, int], tuple[Any, int]]:
+    """``decode_from`` for one type, its codec looked up once (a subscription binds it)."""
+    return registry().codec(cls).decode

@@ -107,15 +107,17 @@ class Publisher(Generic[M]):
         self.node = node
         self.key = key
         self.msg_type = msg_type
+        self._encode = codec.encoder(msg_type)
+        self._published = node.stats.published
 
     def publish(self, msg: M) -> None:
-        if not isinstance(msg, self.msg_type):
+        if type(msg) is not self.msg_type:  # lcm-gen's classes have no subclasses
             raise TypeError(
                 f"publisher on {self.key!r} sends {self.msg_type.__name__}, "
                 f"got {type(msg).__name__}"
             )
-        self.node._put(self.key, codec.encode(msg))
-        self.node.stats.published[self.key] += 1
+        self.node._put(self.key, self._encode(msg))
+        self._published[self.key] += 1
 
 
 class Rate(ABC):
@@ -165,10 +167,7 @@ class Node(ABC):
         """Call ``callback(msg)`` for every valid ``msg_type`` payload on ``key`` (may hold
         wildcards). Bad payloads are logged and counted, never passed on;
         ``on_reject(concrete_key)`` is told of each one after it is logged."""
-        run = self._run_callback
-        return self._subscribe(
-            key, self._decoding(msg_type, on_reject, lambda k, msg: run(k, callback, msg))
-        )
+        return self._subscribe(key, self._decoding(msg_type, on_reject, callback, keyed=False))
 
     def subscribe_keyed(
         self,
@@ -180,10 +179,7 @@ class Node(ABC):
     ) -> Subscription:
         """``subscribe``, calling ``callback(concrete_key, msg)``: on a wildcard subscription
         the drone a message came from is only in its key (the dashboard's intake)."""
-        run = self._run_callback
-        return self._subscribe(
-            key, self._decoding(msg_type, on_reject, lambda k, msg: run(k, callback, k, msg))
-        )
+        return self._subscribe(key, self._decoding(msg_type, on_reject, callback, keyed=True))
 
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Put already-encoded bytes on ``key`` (the player republishing a log)."""
@@ -300,24 +296,37 @@ class Node(ABC):
         self,
         msg_type: type[M],
         on_reject: Callable[[str], None] | None,
-        handle: Callable[[str, M], None],
+        callback: Callable[..., object],
+        keyed: bool,
     ) -> RawCallback:
         """The raw delivery of a typed subscription: throttle, decode (a bad payload is logged,
-        counted and reported, never passed on), count, then ``handle(concrete_key, msg)``."""
+        counted and reported, never passed on), count, then ``callback(msg)`` (or
+        ``callback(concrete_key, msg)`` when ``keyed``), its exceptions contained.
+
+        This is every message's path, so it is one function with its lookups bound once."""
+        decode = codec.decoder(msg_type)
+        received = self.stats.received
 
         def deliver(concrete_key: str, payload: bytes) -> None:
             if self._throttle_us and self._throttled(concrete_key):
                 return
             try:
-                msg = codec.decode(payload, msg_type, concrete_key)
+                msg = decode(payload, concrete_key)
             except codec.DecodeError as exc:
                 self.stats.rejected[concrete_key] += 1
                 self.warn.warning(f"reject:{concrete_key}", str(exc))
                 if on_reject is not None:
                     on_reject(concrete_key)
                 return
-            self.stats.received[concrete_key] += 1
-            handle(concrete_key, msg)
+            received[concrete_key] += 1
+            try:
+                if keyed:
+                    callback(concrete_key, msg)
+                else:
+                    callback(msg)
+            except BaseException as exc:
+                if not self._callback_raised(concrete_key, exc):
+                    raise
 
         return deliver
 
@@ -348,11 +357,20 @@ class Node(ABC):
         services down)."""
         try:
             callback(*args)
-        except self.fatal_exceptions as exc:
+        except BaseException as exc:
+            if not self._callback_raised(key, exc):
+                raise
+
+    def _callback_raised(self, key: str, exc: BaseException) -> bool:
+        """Contain a callback's exception, or return False to let it propagate
+        (KeyboardInterrupt, SystemExit): one of ``fatal_exceptions`` stops the node, any other
+        ``Exception`` is counted and logged with its line."""
+        if isinstance(exc, self.fatal_exceptions):
             if self.fatal_error is None:
                 self.fatal_error = exc
             self.shutdown()
-        except Exception as exc:
+            return True
+        if isinstance(exc, Exception):
             self.stats.failed[key] += 1
             frame = traceback.extract_tb(exc.__traceback__)[-1]
             self.warn.warning(
@@ -360,3 +378,5 @@ class Node(ABC):
                 f"callback for {key!r} raised {type(exc).__name__}: {exc} "
                 f"(at {frame.filename}:{frame.lineno}, in {frame.name}: {frame.line})",
             )
+            return True
+        return False

@@ -9,6 +9,10 @@ the events are exhausted and the clock has passed the end.
 What the services publish is kept in ``outputs`` and also delivered, at the current virtual time,
 to this node's own subscribers, so several services can share one replay (an estimator and the
 analytics that watches it).
+
+The events are sorted once and read in order; only those local publications go through a heap.
+A heap of every event would also give the order, but each pop then reads a dozen tuples spread
+over memory, which the filter's own work between two events has pushed out of the caches.
 """
 
 from __future__ import annotations
@@ -55,18 +59,20 @@ class ReplayNode(Node):
         drone: str | None = None,
         end_utime: int | None = None,
     ) -> None:
-        self._queue: list[tuple[int, int, str, bytes]] = [
+        # (utime, order, key, payload); ties of utime keep their input order
+        self._events: list[tuple[int, int, str, bytes]] = sorted(
             (int(utime), order, key, bytes(payload))
             for order, (utime, key, payload) in enumerate(events)
-        ]
-        heapq.heapify(self._queue)
-        self._order = len(self._queue)
+        )
+        self._next = 0  # index of the next event to deliver
+        self._local: list[tuple[int, int, str, bytes]] = []  # heap of local publications
+        self._order = len(self._events)  # after every event's: a tie goes to the event
         if drone is None:
-            parsed = parse(self._queue[0][2]) if self._queue else None
+            parsed = parse(self._events[0][2]) if self._events else None
             drone = parsed.drone if parsed else "replay"
         super().__init__(name, drone)
-        self._now_us: float = float(self._queue[0][0]) if self._queue else 0.0
-        last = max((e[0] for e in self._queue), default=0)
+        self._now_us: float = float(self._events[0][0]) if self._events else 0.0
+        last = self._events[-1][0] if self._events else 0
         self.end_utime = last if end_utime is None else end_utime
         self._subscriptions: list[tuple[zenoh.KeyExpr, RawCallback]] = []
         self._routes: dict[str, list[RawCallback]] = {}
@@ -83,11 +89,11 @@ class ReplayNode(Node):
         return VirtualRate(self, hz)
 
     def ok(self) -> bool:
-        return super().ok() and (bool(self._queue) or self._now_us <= self.end_utime)
+        return super().ok() and (self.pending > 0 or self._now_us <= self.end_utime)
 
     @property
     def pending(self) -> int:
-        return len(self._queue)
+        return len(self._events) - self._next + len(self._local)
 
     # -- delivery --------------------------------------------------------------------------
     def spin(self) -> None:
@@ -104,12 +110,23 @@ class ReplayNode(Node):
         return not self.ok()
 
     def _advance_to(self, target_us: float) -> None:
-        queue = self._queue
-        while queue and queue[0][0] <= target_us and super().ok():
-            utime, _, key, payload = heapq.heappop(queue)
+        events, local, routes = self._events, self._local, self._routes
+        count, stopped = len(events), self._shutdown.is_set
+        while not stopped():
+            if self._next < count and (not local or events[self._next] < local[0]):
+                event = events[self._next]
+                if event[0] > target_us:
+                    break
+                self._next += 1
+            elif local and local[0][0] <= target_us:
+                event = heapq.heappop(local)
+            else:
+                break
+            utime, _, key, payload = event
             if utime > self._now_us:
                 self._now_us = float(utime)
-            for deliver in self._route(key):
+            routed = routes.get(key)
+            for deliver in self._route(key) if routed is None else routed:
                 deliver(key, payload)
         if math.isfinite(target_us):
             self._now_us = max(self._now_us, target_us)
@@ -138,8 +155,9 @@ class ReplayNode(Node):
     def _put(self, key: str, payload: bytes) -> None:
         utime = round(self._now_us)
         self.outputs.append(Output(utime, key, payload))
-        if self._route(key):  # only queued when a local subscriber wants it
-            heapq.heappush(self._queue, (utime, self._order, key, payload))
+        routed = self._routes.get(key)
+        if routed or (routed is None and self._route(key)):  # queued for local subscribers only
+            heapq.heappush(self._local, (utime, self._order, key, payload))
             self._order += 1
 
     def outputs_on(self, key: str) -> list[Output]:

@@ -122,8 +122,15 @@ def outcome(payload: bytes, cls: type) -> tuple[str, Any]:
 
 
 def outcome_before(payload: bytes, cls: type) -> tuple[str, Any]:
-    with mock.patch.object(lcm_struct, "decode_from", lcm_gen_decode_from):
-        return outcome(payload, cls)
+    def lcm_gen_decoder(cls: type) -> Callable[[bytes, int], tuple[Any, int]]:
+        return lambda data, offset: lcm_gen_decode_from(data, cls, offset)
+
+    codec._DECODERS.clear()  # each type's decoder binds lcm_struct's when it is made
+    try:
+        with mock.patch.object(lcm_struct, "decoder", lcm_gen_decoder):
+            return outcome(payload, cls)
+    finally:
+        codec._DECODERS.clear()
 
 
 def frame_id_overruns(payload: bytes) -> bool:
