@@ -17,10 +17,7 @@ from __future__ import annotations
 
 import os
 import re
-from dataclasses import dataclass
-from functools import cached_property
-
-from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
+from typing import NamedTuple
 
 ROOT = "pidrone"
 ANY = "*"
@@ -44,31 +41,23 @@ def default_drone_name() -> str:
     return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or os.uname().nodename.split(".")[0])
 
 
-@dataclass(frozen=True)
 class Keys:
-    """All keys of one drone (or of every drone, with ``Keys(ANY)``); computed once each."""
+    """All keys of one drone (or of every drone, with ``Keys(ANY)``), spelled once when made.
 
-    drone: str
+    A plain class rather than a dataclass: every command builds one, and ``dataclasses``
+    imports ``inspect``, which is a sixth of what ``pidrone echo --help`` costs."""
 
-    def __post_init__(self) -> None:
-        if self.drone != ANY and sanitize_chunk(self.drone) != self.drone:
-            raise ValueError(f"drone name {self.drone!r} is not a safe key chunk")
+    __slots__ = ("drone", "everything", "imu", "prefix", "range", "truth")
 
-    @cached_property
-    def prefix(self) -> str:
-        return f"{ROOT}/{self.drone}"
-
-    @cached_property
-    def range(self) -> str:
-        return f"{self.prefix}/sensor/range"
-
-    @cached_property
-    def imu(self) -> str:
-        return f"{self.prefix}/sensor/imu"
-
-    @cached_property
-    def truth(self) -> str:
-        return f"{self.prefix}/truth/state"
+    def __init__(self, drone: str) -> None:
+        if drone != ANY and sanitize_chunk(drone) != drone:
+            raise ValueError(f"drone name {drone!r} is not a safe key chunk")
+        self.drone = drone
+        self.prefix = f"{ROOT}/{drone}"
+        self.range = f"{self.prefix}/sensor/range"
+        self.imu = f"{self.prefix}/sensor/imu"
+        self.truth = f"{self.prefix}/truth/state"
+        self.everything = f"{self.prefix}/**"
 
     def state(self, estimator: str = ANY) -> str:
         return f"{self.prefix}/state/{estimator}"
@@ -82,9 +71,14 @@ class Keys:
     def device(self, device: str = ANY) -> str:
         return f"{self.prefix}/device/{device}"
 
-    @cached_property
-    def everything(self) -> str:
-        return f"{self.prefix}/**"
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Keys) and other.drone == self.drone
+
+    def __hash__(self) -> int:
+        return hash((Keys, self.drone))
+
+    def __repr__(self) -> str:
+        return f"Keys(drone={self.drone!r})"
 
 
 def absolute_key(key: str, drone: str) -> str:
@@ -107,8 +101,7 @@ def absolute_key(key: str, drone: str) -> str:
     return full
 
 
-@dataclass(frozen=True)
-class ParsedKey:
+class ParsedKey(NamedTuple):
     drone: str
     kind: str  # "sensor/range", "sensor/imu", "truth/state", "state", "analysis", "alive", "device"
     name: str  # estimator or service name; "" for sensors and truth
@@ -127,16 +120,20 @@ def parse(key: str) -> ParsedKey | None:
     return None
 
 
-_TYPE_BY_KIND: dict[str, type] = {
-    "sensor/range": lcmtypes.range_t,
-    "sensor/imu": lcmtypes.imu_t,
-    "truth/state": lcmtypes.ground_truth_t,
-    "state": lcmtypes.state_t,
-    "analysis": lcmtypes.ukf_stats_t,
+_TYPE_NAME_BY_KIND = {
+    "sensor/range": "range_t",
+    "sensor/imu": "imu_t",
+    "truth/state": "ground_truth_t",
+    "state": "state_t",
+    "analysis": "ukf_stats_t",
 }
 
 
 def message_type_for(key: str) -> type | None:
     """The message type the scheme assigns to a concrete key, or None."""
+    # The message classes load here, on first use: a command's --help reads keys, never types.
+    from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
+
     parsed = parse(key)
-    return _TYPE_BY_KIND.get(parsed.kind) if parsed else None
+    name = _TYPE_NAME_BY_KIND.get(parsed.kind) if parsed else None
+    return getattr(lcmtypes, name) if name else None

@@ -14,8 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Self, TextIO
+from typing import TYPE_CHECKING, Any, NamedTuple, Self, TextIO
 
 from pidrone.interfaces.keys import ANY, absolute_key, parse
 
@@ -151,16 +150,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-n", "--count", type=int, metavar="N", help="exit after N messages")
 
 
-@dataclass(frozen=True)
-class EchoConfig:
+class EchoConfig(NamedTuple):
+    """What ``pidrone echo`` prints. A NamedTuple, not a frozen dataclass like the other
+    configurations: ``dataclasses`` imports ``inspect``, a sixth of what ``echo --help`` costs,
+    and echo is typed dozens of times an hour."""
+
     key: str  # relative keys are the node's drone's: resolved in build, where that is known
     field: str | None = None
-    count: int | None = None
+    limit: int | None = None  # --count; `count` is tuple's own method
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Self:
-        return cls(key=args.key, field=args.field, count=args.count)
+        return cls(key=args.key, field=args.field, limit=args.count)
 
 
 def build(node: Node, config: EchoConfig) -> Echo:
-    return Echo(node, absolute_key(config.key, node.drone), field=config.field, count=config.count)
+    return Echo(node, absolute_key(config.key, node.drone), field=config.field, count=config.limit)
