@@ -209,6 +209,13 @@ def test_a_commands_help_imports_its_module_alone(argv: list[str], module: str) 
     )
 
 
+def test_echo_help_imports_neither_zenoh_nor_dataclasses() -> None:
+    """The most typed command's help: no transport, and no ``dataclasses`` (which imports
+    ``inspect``, a sixth of its start-up; see ``EchoConfig``)."""
+    unwanted = {"zenoh", "dataclasses", "inspect"} & modules_after(["echo", "--help"])
+    assert not unwanted, unwanted
+
+
 def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() -> None:
     """The grader's commands come from the entry-point group; each entry point is a command
     its ``register()`` returns, and every row names functions that exist."""
