@@ -158,6 +158,20 @@ def echo_argv(rendezvous: str, ping: str, pong: str, max_seconds: float) -> list
     ]
 
 
+def bare_ukf2d_argv(drone: str, rendezvous: str, max_seconds: float) -> list[str]:
+    """The same filter work as ukf2d in a plain zenoh-python script (a baseline)."""
+    return [
+        PYTHON,
+        str(BENCH_DIR / "bare_ukf2d.py"),
+        "--rendezvous",
+        rendezvous,
+        "--drone",
+        drone,
+        "--max-seconds",
+        str(max_seconds),
+    ]
+
+
 def open_plain_session(rendezvous: str) -> zenoh.Session:
     """A bare Zenoh peer that joins ``rendezvous`` and listens on loopback only (the same way a
     second pidrone process joins the first one)."""

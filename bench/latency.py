@@ -1,11 +1,20 @@
 """Pipeline latency: a sensor ``put`` in this process to the ukf2d estimate it causes arriving
 back here, with ukf2d running as its own process (``pidrone run ukf2d``).
 
-Baselines, in the same run: a bare Zenoh ping-pong of 64 B through an echo process, i.e. what
-the transport and two Python callbacks cost on their own (the difference is what decoding, the
-filter step and encoding add); and that ping-pong plus one step of the bare filter (ukf2d's
-``Ukf2d`` called directly, median of ``STEPS`` steps in this process), the floor the goal of at
-most 1.5x is set against: what the service adds beyond the transport and the filter's own work.
+Baselines, in the same run:
+
+* a bare Zenoh ping-pong of 64 B through an echo process: what the transport and two Python
+  callbacks cost on their own (the difference is what decoding, the filter step and encoding
+  add);
+* the floor the goal of at most 1.5x is set against: that ping-pong plus one step of the bare
+  filter (ukf2d's ``Ukf2d`` called directly in this process), the steps taken at the requests'
+  own pace (a range and an IMU reading in turn, ``1/hz`` apart). Paced, a step costs several
+  times what it costs back to back (both are printed): between two messages the machine runs
+  other work and the filter's code and data leave the caches, for any service at this rate;
+* a bare ukf2d (``bare_ukf2d.py``): the same decoding, filter step and encoding in a plain
+  zenoh-python script, so the ratio against it is what the Node runtime and
+  ``EstimatorService`` (checks, counters, locking, logging) add.
+
 Requests and responses are matched by header utime, so a lost message is counted, never
 mistaken for a late one.
 
@@ -30,7 +39,8 @@ PROBE_TIMEOUT_S = 20.0
 DRAIN_S = 1.0
 UTIME_STEP = 10_000  # µs of header time between samples (100 Hz sensor clock)
 UTIME_BASE = 1_000_000_000_000
-STEPS = 2000
+STEPS = 2000  # back to back
+PACED_STEPS = 400  # at the requests' rate: 4 s at 100 Hz
 
 # make(i) -> (kind, utime, payload): the kind picks the publisher; extract(reply) -> utime
 MakeFn = Callable[[int], tuple[str, int, bytes]]
@@ -54,8 +64,9 @@ class Run:
         return benchlib.percentile(sorted(values), q)
 
 
-def step_us(steps: int = STEPS) -> float:
-    """Median µs of one bare filter step, a range and an IMU reading in turn at 100 Hz."""
+def step_us(steps: int = STEPS, pause_s: float = 0.0) -> float:
+    """Median µs of one bare filter step, a range and an IMU reading in turn (header times
+    10 ms apart), ``pause_s`` of sleep between two steps."""
     from pidrone.services.ukf2d import Ukf2d
 
     f = Ukf2d()
@@ -69,6 +80,8 @@ def step_us(steps: int = STEPS) -> float:
         else:
             f.on_imu(utime, 0.0)
         times.append((time.perf_counter() - start) * 1e6)
+        if pause_s:
+            time.sleep(pause_s)
     return benchlib.percentile(sorted(times), 50)
 
 
@@ -76,8 +89,10 @@ def step_us(steps: int = STEPS) -> float:
 class Result:
     echo: Run
     ukf: Run
+    bare: Run  # the same work in a plain zenoh script
     hz: float
-    step_us: float = 0.0  # one bare filter step, median
+    step_us: float  # one bare filter step at the requests' pace, median
+    back_to_back_step_us: float  # the same, steps back to back
 
     @property
     def figures(self) -> list[Figure]:
@@ -86,6 +101,7 @@ class Result:
             f"ping-pong {self.echo.lost}"
         )
         floor = self.echo.p(50) + self.step_us
+        met = "met" if self.ukf.p(50) <= 1.5 * floor else "NOT met"
         return [
             Figure("latency p50", self.ukf.p(50), self.echo.p(50), "µs", "zenoh ping-pong", note),
             Figure("latency p99", self.ukf.p(99), self.echo.p(99), "µs", "zenoh ping-pong", note),
@@ -94,14 +110,23 @@ class Result:
                 self.ukf.p(50),
                 floor,
                 "µs",
-                f"ping-pong p50 + one bare filter step ({self.step_us:.0f} µs)",
-                "goal <= 1.5x",
+                f"ping-pong p50 + one bare filter step at {self.hz:g} Hz "
+                f"({self.step_us:.0f} µs; {self.back_to_back_step_us:.0f} µs back to back)",
+                f"goal <= 1.5x {met}",
+            ),
+            Figure(
+                "latency p50 over a bare ukf2d",
+                self.ukf.p(50),
+                self.bare.p(50),
+                "µs",
+                "the same work in a plain zenoh script",
+                f"lost: bare {self.bare.lost}",
             ),
         ]
 
     def lines(self) -> list[str]:
         out = [f"## latency: sensor put -> ukf2d state_t back ({self.ukf.sent} samples)"]
-        for run in (self.echo, self.ukf):
+        for run in (self.echo, self.bare, self.ukf):
             out.append(
                 f"  {run.name:<24} p50 {run.p(50):8.1f} µs   p99 {run.p(99):8.1f} µs   "
                 f"max {max(run.latencies_us, default=float('nan')):8.1f} µs   "
@@ -113,7 +138,7 @@ class Result:
                     f"  {'ukf2d, ' + kind + ' only':<24} p50 {self.ukf.p(50, kind):8.1f} µs   "
                     f"p99 {self.ukf.p(99, kind):8.1f} µs"
                 )
-        for run in (self.echo, self.ukf):
+        for run in (self.echo, self.bare, self.ukf):
             if run.lost:
                 out.append(f"  {run.name} lost: {', '.join(run.lost_detail[:10])}")
                 out += [f"    | {line}" for line in run.child_log.splitlines()]
@@ -268,23 +293,30 @@ def run(samples: int = 2000, hz: float = 100.0, warmup: int = 100) -> Result:
         hz,
     )
 
-    port = benchlib.free_port()
-    rendezvous = f"tcp/127.0.0.1:{port}"
-    keys = Keys(benchlib.unique_drone("benchlat"))
-    ukf_run = _measure_against(
-        benchlib.ukf2d_argv(keys.drone, rendezvous),
-        {"PIDRONE_RENDEZVOUS": rendezvous},
-        port,
-        "ukf2d (range_t/imu_t)",
-        {"range": keys.range, "imu": keys.imu},
-        keys.state("ukf2d"),
-        sensor_payload,
-        state_utime,
-        samples,
-        warmup,
-        hz,
+    def filter_run(name: str, argv: Callable[[str, str], list[str]]) -> Run:
+        port = benchlib.free_port()
+        rendezvous = f"tcp/127.0.0.1:{port}"
+        keys = Keys(benchlib.unique_drone("benchlat"))
+        return _measure_against(
+            argv(keys.drone, rendezvous),
+            {"PIDRONE_RENDEZVOUS": rendezvous},
+            port,
+            name,
+            {"range": keys.range, "imu": keys.imu},
+            keys.state("ukf2d"),
+            sensor_payload,
+            state_utime,
+            samples,
+            warmup,
+            hz,
+        )
+
+    bare_run = filter_run(
+        "bare ukf2d (plain zenoh)", lambda d, r: benchlib.bare_ukf2d_argv(d, r, budget)
     )
-    return Result(echo_run, ukf_run, hz, step_us())
+    ukf_run = filter_run("ukf2d (range_t/imu_t)", benchlib.ukf2d_argv)
+    paced = step_us(PACED_STEPS, 1.0 / hz)
+    return Result(echo_run, ukf_run, bare_run, hz, paced, step_us())
 
 
 def main() -> int:

@@ -7,6 +7,11 @@ the same inputs, decoded beforehand and in the same order, straight to ``Ukf2d.o
 ``on_imu``: the FilterPy predict/update calls and nothing else. Both runs must end on the same
 estimate, so the comparison is of the same work.
 
+A third loop is the bare one that also decodes each input from its payload and encodes each
+estimate as a state_t (``codec`` and ``make_state``, as the services do): the least any replay
+that reads and writes messages does. The replay against it is what the runtime itself
+(``ReplayNode``, ``EstimatorService``'s checks and dispatch) adds.
+
 The lower bound is the hand-written linear Kalman filter of the same model
 (``pidrone.services.linear_kf``) over the same inputs: what one step costs in Python with numpy
 and no sigma points. It too must end on the same estimate.
@@ -31,9 +36,10 @@ import benchlib
 import numpy as np
 from benchlib import Figure
 
-from pidrone.interfaces import ReplayNode, decode, imu_t, range_t, state_t
+from pidrone.interfaces import ReplayNode, codec, decode, imu_t, range_t, state_t
 from pidrone.interfaces.keys import Keys
 from pidrone.services import ukf2d
+from pidrone.services.estimator_base import make_state
 from pidrone.services.linear_kf import LinearKalman2D
 from pidrone.services.simulator import SimConfig
 from pidrone.services.tools.scenario import simulated_events
@@ -44,6 +50,7 @@ DRONE = "benchreplay"
 
 Event = tuple[int, str, bytes]
 Input = tuple[bool, int, float]  # (is_range, header utime, range or accel_z)
+Payload = tuple[bool, bytes]  # (is_range, the input's payload)
 
 
 @dataclass
@@ -58,6 +65,7 @@ class Result:
     max_diff: float
     linear_s: float  # CPU seconds of the hand-written linear KF, best of the repeats
     linear_diff: float
+    codec_s: float  # CPU seconds of the bare loop that decodes and encodes, best of the repeats
     profile: list[str] | None = None
 
     @property
@@ -79,6 +87,15 @@ class Result:
                 f" {met})",
             ),
             Figure(
+                "replay over the bare loop with its messages decoded and encoded",
+                self.replay_s,
+                self.codec_s,
+                "s CPU",
+                "bare loop + decode + encode",
+                f"what ReplayNode and EstimatorService add; decoding and encoding alone add "
+                f"{(self.codec_s / self.bare_s - 1) * 100:+.1f} % to the bare loop",
+            ),
+            Figure(
                 "per-step cost, bare FilterPy UKF",
                 self.bare_s / self.inputs * 1e6,
                 self.linear_s / self.inputs * 1e6,
@@ -96,6 +113,8 @@ class Result:
             f"= {DURATION_S / self.replay_s:.0f}x real time   (wall {self.replay_wall_s:.3f} s)",
             f"  bare Ukf2d loop (pre-decoded inputs)      {self.bare_s:.3f} s CPU "
             f"= {DURATION_S / self.bare_s:.0f}x real time   (wall {self.bare_wall_s:.3f} s)",
+            f"  bare loop + decode + encode               {self.codec_s:.3f} s CPU "
+            f"= {DURATION_S / self.codec_s:.0f}x real time",
             f"  hand-written linear KF (same inputs)      {self.linear_s:.3f} s CPU "
             f"= {DURATION_S / self.linear_s:.0f}x real time   "
             f"({self.linear_s / self.inputs * 1e6:.1f} µs a step)",
@@ -119,16 +138,25 @@ def replay_config() -> ukf2d.Ukf2dConfig:
     return ukf2d.Ukf2dConfig.from_args(parser.parse_args([]))
 
 
-def decoded_inputs(events: list[Event]) -> list[Input]:
-    """The sensor inputs in delivery order (timestamp, then input order, as ReplayNode)."""
+def input_payloads(events: list[Event]) -> list[Payload]:
+    """The sensor inputs' payloads in delivery order (timestamp, then input order, as
+    ReplayNode)."""
     keys = Keys(DRONE)
     ordered = sorted(enumerate(events), key=lambda item: (item[1][0], item[0]))
+    sensors = (keys.range, keys.imu)
+    return [(key == keys.range, payload) for _, (_, key, payload) in ordered if key in sensors]
+
+
+def decoded_inputs(events: list[Event]) -> list[Input]:
+    """The sensor inputs in delivery order, decoded."""
     out: list[Input] = []
-    for _, (utime, key, payload) in ordered:
-        if key == keys.range:
-            out.append((True, utime, float(decode(payload, range_t).range)))
-        elif key == keys.imu:
-            out.append((False, utime, float(decode(payload, imu_t).linear_acceleration[2])))
+    for is_range, payload in input_payloads(events):
+        if is_range:
+            msg = decode(payload, range_t)
+            out.append((True, msg.header.utime, float(msg.range)))
+        else:
+            msg = decode(payload, imu_t)
+            out.append((False, msg.header.utime, float(msg.linear_acceleration[2])))
     return out
 
 
@@ -148,6 +176,25 @@ def run_bare(inputs: list[Input], config: ukf2d.Ukf2dConfig) -> ukf2d.Ukf2d:
         else:
             on_imu(utime, value)
     return f
+
+
+def run_codec(payloads: list[Payload], config: ukf2d.Ukf2dConfig) -> list[bytes]:
+    """The bare loop, decoding each input and encoding each estimate."""
+    f = ukf2d.Ukf2d(ir_var=config.ir_var, accel_var=config.accel_var)
+    read_range, read_imu = codec.decoder(range_t), codec.decoder(imu_t)
+    write = codec.encoder(state_t)
+    out: list[bytes] = []
+    for seq, (is_range, payload) in enumerate(payloads):
+        if is_range:
+            msg = read_range(payload, "range")
+            fresh = f.on_range(msg.header.utime, float(msg.range))
+        else:
+            imu = read_imu(payload, "imu")
+            fresh = f.on_imu(imu.header.utime, float(imu.linear_acceleration[2]))
+        if fresh and f.last_utime is not None:
+            state = make_state(f.last_utime, seq, ukf2d.ESTIMATOR_NAME, *f.estimate())
+            out.append(write(state))
+    return out
 
 
 def run_linear(inputs: list[Input], config: ukf2d.Ukf2dConfig) -> LinearKalman2D:
@@ -255,6 +302,7 @@ def run(repeats: int = 7, profile: bool | None = None) -> Result:
     events = scenario()
     config = replay_config()
     inputs = decoded_inputs(events)
+    payloads = input_payloads(events)
     node = run_replay(events, config)  # also the warm-up of both
     bare = run_bare(inputs, config)
     estimates = node.outputs_on(node.keys.state(ukf2d.ESTIMATOR_NAME))
@@ -264,15 +312,19 @@ def run(repeats: int = 7, profile: bool | None = None) -> Result:
     linear = run_linear(inputs, config)
     assert linear.x is not None
     linear_diff = float(np.max(np.abs(linear.x - mean)))
+    by_hand = run_codec(payloads, config)
+    assert decode(by_hand[-1], state_t).mean == last.mean, "the codec loop ends elsewhere"
     # Interleaved, so a burst of load elsewhere on the machine hits both; the best of each is
     # the run least disturbed (cache and frequency effects of load reach CPU time too).
     replay_runs: list[tuple[float, float]] = []
     bare_runs: list[tuple[float, float]] = []
     linear_runs: list[tuple[float, float]] = []
+    codec_runs: list[tuple[float, float]] = []
     for _ in range(repeats):
         replay_runs.append(timed(lambda: run_replay(events, config)))
         bare_runs.append(timed(lambda: run_bare(inputs, config)))
         linear_runs.append(timed(lambda: run_linear(inputs, config)))
+        codec_runs.append(timed(lambda: run_codec(payloads, config)))
     result = Result(
         min(c for c, _ in replay_runs),
         min(c for c, _ in bare_runs),
@@ -284,6 +336,7 @@ def run(repeats: int = 7, profile: bool | None = None) -> Result:
         max_diff,
         min(c for c, _ in linear_runs),
         linear_diff,
+        min(c for c, _ in codec_runs),
     )
     if profile or (profile is None and result.overhead > OVERHEAD_TARGET):
         result.profile = profile_replay(events, config)
