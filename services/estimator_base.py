@@ -23,6 +23,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from pidrone.interfaces import Node, header_t, imu_t, range_t, state_t
 
@@ -33,23 +34,28 @@ MAX_RANGE_M = 100.0  # beyond the longest-range lidar a drone carries
 MAX_ACCEL = 16 * 9.80665  # m/s²: the largest full scale of common MEMS accelerometers (±16 g)
 
 
-def make_state(utime: int, seq: int, estimator: str, mean: np.ndarray, cov: np.ndarray) -> state_t:
-    """A ``state_t`` of an n-D estimate; ``cov`` must be (n, n)."""
+def make_state(
+    utime: int, seq: int, estimator: str, mean: npt.ArrayLike, cov: npt.ArrayLike
+) -> state_t:
+    """A ``state_t`` of an n-D estimate; ``cov`` must hold n × n values."""
     msg = state_t()
     msg.header.frame_id = "world_z_up"
     msg.estimator = estimator
-    fill_state(msg, utime, seq, mean, cov)
+    fill_state(msg, utime, seq, np.asarray(mean, dtype=float), np.asarray(cov, dtype=float))
     return msg
 
 
 def fill_state(msg: state_t, utime: int, seq: int, mean: np.ndarray, cov: np.ndarray) -> None:
-    """Set the header time, sequence number and estimate of ``msg`` (the rest stays)."""
+    """Set the header time, sequence number and estimate of ``msg`` (the rest stays); ``mean``
+    and ``cov`` are float arrays, ``cov`` of n × n values."""
     header: header_t = msg.header
     header.utime = int(utime)
     header.seq = int(seq) & 0x7FFFFFFF
     msg.n = n = len(mean)
-    msg.mean = np.asarray(mean, dtype=float).ravel().tolist()
-    msg.covariance = np.asarray(cov, dtype=float).reshape(n, n).tolist()
+    # A filter's own (n,) and (n, n) arrays go straight to lists: on the publish path of every
+    # estimate, each numpy call counts (bench/replay_speed.py's "decode + encode" loop).
+    msg.mean = (mean if mean.ndim == 1 else mean.ravel()).tolist()
+    msg.covariance = (cov if cov.shape == (n, n) else cov.reshape(n, n)).tolist()
 
 
 def state_is_finite(msg: state_t) -> bool:
