@@ -10,12 +10,14 @@ The zip holds three things:
     has none (the distribution's ``python3.11``, else the deadsnakes PPA), makes a virtualenv
     in ``/autograder/venv`` and installs this project into it from the wheel in the zip; the
     dependencies come from PyPI as binary wheels (lcm's need glibc 2.28: choose Gradescope's
-    Ubuntu 22.04 base image).
+    Ubuntu 22.04 base image). Then ``pidrone grade prepare`` fills ``/autograder/cache`` with
+    the canned flights and the reference filters' runs on them, which every grade needs.
 ``run_autograder``
     Run for every submission (Gradescope copies it to ``/autograder/run_autograder``). It
     grades ``/autograder/submission`` with ``pidrone grade`` into
-    ``/autograder/results/results.json``; the grader finds the student's file in a
-    repository, a zip uploaded with its top folder, or the file uploaded alone. If grading
+    ``/autograder/results/results.json``, with the cache ``setup.sh`` filled; the grader
+    finds the student's file in a repository, a zip uploaded with its top folder, or the file
+    uploaded alone. If grading
     cannot run at all, it still writes a results.json that says so, so the student sees a
     message instead of a bare failure. The root ``/autograder`` can be moved with
     ``AUTOGRADER_ROOT``; the ``pidrone`` used is ``$AUTOGRADER_ROOT/venv/bin/pidrone``, else
@@ -97,6 +99,9 @@ fi
 # The sandbox runs each submission as a fresh uid, which must be able to read the interpreter.
 chmod -R a+rX "$ROOT/venv"
 "$ROOT/venv/bin/pidrone" grade --help >/dev/null
+# The canned flights and the reference filters' runs on them, made once here instead of in
+# every submission's grade (run_autograder grades with this cache).
+PIDRONE_CACHE="$ROOT/cache" "$ROOT/venv/bin/pidrone" grade prepare
 echo "pidrone grader installed in $ROOT/venv"
 """
 
@@ -109,6 +114,8 @@ RESULTS="$ROOT/results/results.json"
 SUBMISSION="$ROOT/submission"
 mkdir -p "$ROOT/results"
 rm -f "$RESULTS"
+# Filled by setup.sh (`pidrone grade prepare`); a grade without it makes the same files itself.
+export PIDRONE_CACHE="${PIDRONE_CACHE:-$ROOT/cache}"
 # The grader finds the file itself: a repository, a zip with its top folder, or the file alone.
 
 if [ -x "$ROOT/venv/bin/pidrone" ]; then

@@ -138,7 +138,8 @@ def register() -> list[Command]:
     runs, and the CLI of the drone's services never imports the grader."""
     grade_epilog = (
         "example: pidrone grade ../student-repo --results results.json --report-dir feedback\n"
-        "see also: pidrone grade batch --help, pidrone grade gradescope-bundle --help"
+        "see also: pidrone grade batch --help, pidrone grade gradescope-bundle --help,\n"
+        "  pidrone grade prepare --help"
     )
     batch_epilog = (
         "examples:\n"
@@ -173,6 +174,15 @@ def register() -> list[Command]:
             "add_arguments",
             "bundle_main",
             "example: pidrone grade gradescope-bundle autograder.zip",
+            on_zenoh=False,
+        ),
+        Command(
+            "grade prepare",
+            "simulate the canned flights and replay the reference filters into the cache, once",
+            "pidrone.grader.prepare",
+            "add_arguments",
+            "prepare_main",
+            "example: PIDRONE_CACHE=/autograder/cache pidrone grade prepare",
             on_zenoh=False,
         ),
         Command(

@@ -56,7 +56,7 @@ class FlightInputs:
     collector: RunCollector | None
 
 
-def _cache_name(scenario: Scenario) -> str | None:
+def cache_name(scenario: Scenario) -> str | None:
     """The on-disk cache's name for a canned (simulated) flight; None for a recorded one."""
     if scenario.log:
         return None
@@ -67,7 +67,7 @@ def _cache_name(scenario: Scenario) -> str | None:
 def flight_inputs(scenario: Scenario) -> FlightInputs:
     """The scenario's sensor events: from the on-disk cache (with the reference run) for a
     canned flight made by the same code, else simulated or read from its log."""
-    name = _cache_name(scenario)
+    name = cache_name(scenario)
     if name is not None:
         cached = scenario_cache.load(name)
         if cached is not None:
@@ -93,7 +93,7 @@ def prepare(scenario: Scenario) -> Prepared:
     if collector is None:
         assert found.events is not None
         _, collector = replay_events(list(found.events), ["ukf2d", "ema"], REFERENCE_CONFIGS)
-        name = _cache_name(scenario)
+        name = cache_name(scenario)
         if name is not None:
             scenario_cache.store(name, found.sensors, collector)
     return Prepared(scenario, found.sensors, collector)

@@ -25,6 +25,7 @@ import pytest
 import yaml
 
 from pidrone.grader import bundle
+from pidrone.grader.scenarios import SCENARIOS
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 from .test_bundle import unpack_like_gradescope
@@ -93,13 +94,27 @@ def _hand_in(root: Path, repo: Path, shape: str) -> None:
         shutil.copy2(repo / DEFAULT_STUDENT_FILE, submission / DEFAULT_STUDENT_FILE.name)
 
 
-def _run_autograder(root: Path) -> dict:
-    env = {"PATH": "/usr/bin:/bin", "AUTOGRADER_ROOT": str(root), "HOME": "/root"}
+def _run_autograder(root: Path, home: Path = Path("/root")) -> dict:
+    env = {"PATH": "/usr/bin:/bin", "AUTOGRADER_ROOT": str(root), "HOME": str(home)}
     done = subprocess.run(
         [str(root / "run_autograder")], env=env, capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr
     return json.loads((root / "results" / "results.json").read_text())
+
+
+def test_setup_prepares_the_cache_that_every_grade_reads(autograder: Path, tmp_path: Path) -> None:
+    """setup.sh runs `pidrone grade prepare` into /autograder/cache; run_autograder grades with
+    it: the files stay as they were and no other cache is made (in a fresh HOME)."""
+    cached = {p.name: p.stat().st_mtime_ns for p in (autograder / "cache").glob("*.json")}
+    assert len(cached) == len(SCENARIOS), sorted(cached)
+    _hand_in(autograder, SOLUTION, "repository")
+    home = tmp_path / "home"
+    home.mkdir()
+    assert _run_autograder(autograder, home)["score"] == pytest.approx(100.0)
+    after = {p.name: p.stat().st_mtime_ns for p in (autograder / "cache").glob("*.json")}
+    assert after == cached
+    assert not (home / ".cache" / "pidrone").exists()
 
 
 @pytest.mark.parametrize("shape", ["repository", "top folder", "single file"])

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import references, scenario_cache, scenarios
+from pidrone.grader import prepare, references, scenario_cache, scenarios
 from pidrone.services.ema import EmaConfig
+from pidrone.services.tools import cli
 
 SCENARIO = scenarios.Scenario("hover", "hover", 21, 3.0)  # short: the cache, not the flight
 
@@ -76,3 +77,32 @@ def test_an_unwritable_cache_only_costs_the_work(tmp_path: Path, monkeypatch) ->
         assert references.prepare(SCENARIO).sensor_events
     finally:
         references.clear_caches()
+
+
+def test_grade_prepare_fills_the_cache_once(
+    fresh: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    short = tuple(dataclasses.replace(s, duration=2.0) for s in scenarios.SCENARIOS)
+    monkeypatch.setattr(prepare, "SCENARIOS", short)  # the command, not the flights' length
+    assert cli.main(["grade", "prepare"]) == 0
+    made = {p.name: p.stat().st_mtime_ns for p in fresh.glob("*.json")}
+    assert len(made) == len(short)
+    references.clear_caches()
+    assert cli.main(["grade", "prepare"]) == 0
+    assert {p.name: p.stat().st_mtime_ns for p in fresh.glob("*.json")} == made
+    assert capsys.readouterr().err.count("already there") == len(short)
+
+
+def test_grade_prepare_says_when_it_cannot_write(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv(scenario_cache.CACHE_ENV, str(blocker / "cache"))
+    monkeypatch.setattr(prepare, "SCENARIOS", (SCENARIO,))
+    references.clear_caches()
+    try:
+        assert cli.main(["grade", "prepare"]) == 1
+    finally:
+        references.clear_caches()
+    assert "not cached: hover" in capsys.readouterr().err

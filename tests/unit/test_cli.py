@@ -224,6 +224,7 @@ def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() ->
         "grade",
         "grade batch",
         "grade gradescope-bundle",
+        "grade prepare",
         "grade redteam",
     }
     assert not any(c.module.startswith("pidrone.grader") for c in command_table.COMMANDS)
