@@ -6,8 +6,10 @@ filter's scheduling and the four scenario replays), the checks and one figure. I
 twice, best of ``--repeats``: *cold*, as in the first ``pidrone grade`` process on a machine:
 the scenario caches emptied, in memory and on disk (the flights are simulated and the reference
 filters replayed on them), and no warm zygote (grader/zygote.py), so the sandbox's interpreter
-starts and imports numpy and FilterPy; and *warm*, with both in place (every grade of a batch
-after the first). **Baseline:** the bare replay of the same four
+starts and imports numpy and FilterPy; *prepared*, the first grade of an image whose cache
+``pidrone grade prepare`` filled (each Gradescope submission: a fresh process, no zygote, the
+cache ``setup.sh`` made); and *warm*, with both in place (every grade of a batch after the
+first). **Baseline:** the bare replay of the same four
 scenarios through the reference estimator, ``replay_events(events, ["ukf2d"], ...)`` on flights
 simulated beforehand, in this process and in this run: the filter's own work, so the ratio is
 what the sandbox (process start, imports, the copy of the submission), the checks and the
@@ -62,6 +64,7 @@ T = TypeVar("T")
 class Result:
     bare_s: float  # the four scenarios replayed through ukf2d, best of the repeats
     cold_s: float  # one grade with the scenario cache cleared, best of the repeats
+    prepared_s: float  # one grade with the disk cache filled, nothing in memory, no zygote
     warm_s: float  # one grade with it filled, best of the repeats
     score: float
     batch_size: int
@@ -89,6 +92,14 @@ class Result:
                 met(self.cold_s, ONE_TARGET_S),
             ),
             Figure(
+                "grade the reference, first of a prepared image",
+                self.prepared_s,
+                self.bare_s,
+                "s",
+                "bare replay of the 4 scenarios",
+                f"a Gradescope submission; {met(self.prepared_s, ONE_TARGET_S)}",
+            ),
+            Figure(
                 "grade the reference, warm",
                 self.warm_s,
                 self.bare_s,
@@ -114,6 +125,7 @@ class Result:
                 f"{self.bare_s:.3f} s",
             ),
             ("grade the reference, cold (cache cleared)", f"{self.cold_s:.2f} s"),
+            ("grade the reference, first of a prepared image", f"{self.prepared_s:.2f} s"),
             ("grade the reference, warm (cache filled)", f"{self.warm_s:.2f} s"),
             (f"batch of {self.batch_size} on {self.jobs} jobs", f"{self.batch_s:.1f} s"),
         ]
@@ -199,7 +211,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
     with tempfile.TemporaryDirectory(prefix="pidrone-grade-speed-") as scratch:
         root = Path(scratch)
         reference = classroom.write_solution(root / "reference")
-        bare, cold, warm = [], [], []
+        bare, cold, prepared, warm = [], [], [], []
         score = 0.0
         for repeat in range(repeats):
             bare.append(timed(lambda: bare_replay(flights))[0])
@@ -209,6 +221,9 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             wall, graded = timed(lambda: grade.grade_submission(reference))
             cold.append(wall)
             score = graded.score
+            references.clear_caches()  # what the disk holds stays: as after `grade prepare`
+            zygote.shutdown()
+            prepared.append(timed(lambda: grade.grade_submission(reference))[0])
             warm.append(timed(lambda: grade.grade_submission(reference))[0])
         repos = classroom_repos(root, batch_size)
         entries = roster.entries_from_repos_dir(repos)
@@ -217,6 +232,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
     return Result(
         bare_s=min(bare),
         cold_s=min(cold),
+        prepared_s=min(prepared),
         warm_s=min(warm),
         score=score,
         batch_size=batch_size,
