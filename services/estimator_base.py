@@ -4,9 +4,10 @@ and publishing a ``state_t`` that is never NaN.
 An estimator subclass only says what to do with a valid range or IMU reading at a given header
 time; this base decides what counts as valid and logs one clear line for everything it refuses:
 
-* non-finite readings (NaN, inf), ranges outside the sensor's [min_range, max_range], below
-  zero (a distance; a negative min_range says nothing) or beyond any downward range sensor
-  (``MAX_RANGE_M``), and accelerations beyond an IMU's full scale
+* non-finite readings (NaN, inf), ranges outside the sensor's [min_range, max_range] or more
+  than ``MAX_RANGE_M`` either way (beyond any downward range sensor; below zero only a
+  barometric altitude relative to its first sample goes, which ``pidrone log import`` makes),
+  and accelerations beyond an IMU's full scale
   (``MAX_ACCEL``): such a value is a broken sensor or a hostile peer, and one of them would
   overflow the filter's sigma points;
 * a repeat of the previous message of the same sensor (same header time and sequence number);
@@ -155,7 +156,7 @@ class EstimatorService:
                 f"nan:{key}", f"ignored a non-finite range on {key!r}: {msg.range}"
             )
             return
-        if not max(msg.min_range, 0.0) <= msg.range <= min(msg.max_range, MAX_RANGE_M):
+        if not max(msg.min_range, -MAX_RANGE_M) <= msg.range <= min(msg.max_range, MAX_RANGE_M):
             self.node.warn.warning(
                 f"oor:{key}",
                 f"ignored an out-of-range reading on {key!r}: {msg.range:.3f} m outside "

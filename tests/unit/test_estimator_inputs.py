@@ -83,11 +83,12 @@ def test_out_of_range_readings_are_not_heights(caplog: pytest.LogCaptureFixture)
     assert all(abs(s.mean[0] - 0.4) < 0.05 for s in states(node))
 
 
-def test_a_negative_range_is_no_height_even_when_its_message_allows_it(
+def test_a_range_far_below_zero_is_no_height_even_when_its_message_allows_it(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    """A distance is never negative: a min_range below zero (a hostile peer's, found by the
-    fuzz test: -544 m within [-131072, 0]) does not let a negative reading through."""
+    """A min_range far below zero (a hostile peer's, found by the fuzz test: -544 m within
+    [-131072, 0]) does not let a reading beyond MAX_RANGE_M below zero through (a barometric
+    altitude relative to its first sample may go a little below zero, and does)."""
     hostile = range_t()
     hostile.header.utime, hostile.header.seq = 110_000, 50
     hostile.range, hostile.min_range, hostile.max_range = -544.25, -131072.0, 0.0
