@@ -73,7 +73,7 @@ def encode(msg: Any) -> bytes:
     """Encode an LCM message; raises ``TypeError`` for anything that is not one of ours."""
     if type(msg) not in _MESSAGE_TYPE_SET:
         raise TypeError(f"not a pidrone LCM message: {type(msg).__name__}")
-    return lcm_struct.encode(msg)  # the same bytes as msg.encode(), in a few struct calls
+    return encoder(type(msg))(msg)  # the same bytes as msg.encode(), in a few struct calls
 
 
 def decode(payload: bytes, msg_type: type[M], key: str = "?") -> M:
