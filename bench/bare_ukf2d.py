@@ -11,7 +11,6 @@ service doing this work by hand. It stops on SIGINT/SIGTERM or after ``--max-sec
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 
 import benchlib
@@ -29,10 +28,7 @@ def main() -> int:
     parser.add_argument("--max-seconds", type=float, default=120.0, metavar="S")
     args = parser.parse_args()
 
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    zenoh.init_log_from_env_or("error")
+    stop = benchlib.child_stop_event()
 
     keys = Keys(args.drone)
     read_range, read_imu = codec.decoder(range_t), codec.decoder(imu_t)

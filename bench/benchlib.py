@@ -17,6 +17,7 @@ import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Iterator, Sequence
@@ -170,6 +171,16 @@ def bare_ukf2d_argv(drone: str, rendezvous: str, max_seconds: float) -> list[str
         "--max-seconds",
         str(max_seconds),
     ]
+
+
+def child_stop_event() -> threading.Event:
+    """For a benchmark's child process: an event set on SIGINT or SIGTERM (how the benchmarks
+    stop their children), with Zenoh's own log kept to errors."""
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    zenoh.init_log_from_env_or("error")
+    return stop
 
 
 def open_plain_session(rendezvous: str) -> zenoh.Session:

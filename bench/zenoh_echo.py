@@ -8,8 +8,6 @@ but no decoding, filtering or encoding. It stops on SIGINT/SIGTERM or after ``--
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 
 import benchlib
 import zenoh
@@ -23,10 +21,7 @@ def main() -> int:
     parser.add_argument("--max-seconds", type=float, default=120.0, metavar="S")
     args = parser.parse_args()
 
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    zenoh.init_log_from_env_or("error")
+    stop = benchlib.child_stop_event()
 
     session = benchlib.open_listening_session(args.rendezvous)
     try:
