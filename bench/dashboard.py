@@ -17,13 +17,19 @@ dashboard's CPU; and the lag from a reading's header time to the frame leaving t
 to the page holding it, against the bare subscriber's own lag (frames leave every 75 ms, so
 the dashboard adds about half of that).
 
+``--busy-cores N`` runs N processes that spin for the whole scenario: the machine as it is when
+a classroom's other work (a batch grade, a build) shares it. The dashboard's own figures are
+then measured against the same bare subscriber, which shares the same loaded machine.
+
     .venv/bin/python bench/dashboard.py [--seconds 8] [--imu-hz 26 100 1000] [--drones 4]
+                                        [--busy-cores 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import os
@@ -232,10 +238,12 @@ class Scenario:
     dashboard_cpu_s: float
     rows_thinned: int
     rows_dropped: int
+    busy_cores: int = 0
 
     @property
     def name(self) -> str:
-        return f"{self.drones} drones, IMU {self.imu_hz:g} Hz"
+        busy = f", {self.busy_cores} core{'s' * (self.busy_cores > 1)} busy" * bool(self.busy_cores)
+        return f"{self.drones} drones, IMU {self.imu_hz:g} Hz{busy}"
 
     @property
     def delivered(self) -> int:
@@ -343,9 +351,22 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
-def run_scenario(seconds: float, imu_hz: float, drones: int) -> Scenario:
+BUSY_LOOP = "while True: pass"
+
+
+def run_scenario(seconds: float, imu_hz: float, drones: int, busy_cores: int = 0) -> Scenario:
     """Fresh children on a rendezvous of their own: the publisher (which holds it), then the
-    dashboard, then the baseline subscriber and the pages in this process."""
+    dashboard, then the baseline subscriber and the pages in this process; ``busy_cores``
+    spinning processes for the whole of it."""
+    with contextlib.ExitStack() as stack:
+        for _ in range(busy_cores):
+            stack.enter_context(benchlib.child([benchlib.PYTHON, "-c", BUSY_LOOP]))
+        scenario = _run_scenario(seconds, imu_hz, drones)
+    scenario.busy_cores = busy_cores
+    return scenario
+
+
+def _run_scenario(seconds: float, imu_hz: float, drones: int) -> Scenario:
     rendezvous = f"tcp/127.0.0.1:{benchlib.free_port()}"
     http_port = benchlib.free_port()
     tag = benchlib.unique_drone("benchdash")
@@ -440,11 +461,18 @@ async def _measure(
 
 
 def run(
-    seconds: float = 8.0, imu_rates: tuple[float, ...] = (26.0, 100.0, 1000.0), drones: int = 4
-):
-    """One scenario per IMU rate, each with fresh processes."""
+    seconds: float = 8.0,
+    imu_rates: tuple[float, ...] = (26.0, 100.0, 1000.0),
+    drones: int = 4,
+    busy_cores: int = 0,
+    loaded_rates: tuple[float, ...] = (),
+) -> Result:
+    """One scenario per IMU rate, each with fresh processes (``busy_cores`` spinning beside
+    them); then one per rate of ``loaded_rates`` with a core busy."""
     benchlib.quiet_zenoh_logs()
-    return Result([run_scenario(seconds, imu_hz, drones) for imu_hz in imu_rates])
+    scenarios = [run_scenario(seconds, hz, drones, busy_cores) for hz in imu_rates]
+    scenarios += [run_scenario(seconds, hz, drones, busy_cores=1) for hz in loaded_rates]
+    return Result(scenarios)
 
 
 def main() -> int:
@@ -463,11 +491,20 @@ def main() -> int:
         "--imu-hz", type=float, nargs="+", default=[26.0, 100.0, 1000.0], help="IMU rates to run"
     )
     parser.add_argument("--drones", type=int, default=4, help="drones (one page each)")
+    parser.add_argument(
+        "--busy-cores",
+        type=int,
+        default=0,
+        metavar="N",
+        help="N spinning processes beside every scenario (a machine shared with other work)",
+    )
     args = parser.parse_args()
     if args.role == "publish":
         return publish(args)
+    if args.busy_cores < 0:
+        parser.error("--busy-cores must be 0 or more")
     print("\n".join(benchlib.machine()), "", sep="\n", flush=True)
-    result = run(args.seconds, tuple(args.imu_hz), args.drones)
+    result = run(args.seconds, tuple(args.imu_hz), args.drones, args.busy_cores)
     print("\n".join(result.lines()))
     return 0
 

@@ -125,7 +125,7 @@ def main() -> int:
         attempt("imu_rate", lambda: imu_rate.run(seconds=args.seconds)),
         attempt("replay_speed", lambda: replay_speed.run(repeats=args.repeats)),
         attempt("grade_speed", grade_speed.run),
-        attempt("dashboard", lambda: dashboard.run(seconds=8.0)),
+        attempt("dashboard", lambda: dashboard.run(seconds=8.0, loaded_rates=(1000.0,))),
     ]
     total_s = time.perf_counter() - t0
     write_results(args.out, outcomes, started, total_s, host)

@@ -176,10 +176,19 @@ class Node(ABC):
         callback: Callable[[str, M], object],
         *,
         on_reject: Callable[[str], None] | None = None,
+        queued: bool = False,
     ) -> Subscription:
         """``subscribe``, calling ``callback(concrete_key, msg)``: on a wildcard subscription
-        the drone a message came from is only in its key (the dashboard's intake)."""
-        return self._subscribe(key, self._decoding(msg_type, on_reject, callback, keyed=True))
+        the drone a message came from is only in its key (the dashboard's intake).
+
+        ``queued=True`` is for an intake of thousands of messages a second that may be a few
+        milliseconds late: the transport queues them and one thread of the node delivers them
+        in batches, at about half the CPU a message of a callback called by the transport. The
+        order is kept per subscription, not between subscriptions."""
+        deliver = self._decoding(msg_type, on_reject, callback, keyed=True)
+        if queued:
+            return Subscription(key, self._subscribe_queued_raw(key, deliver))
+        return self._subscribe(key, deliver)
 
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Put already-encoded bytes on ``key`` (the player republishing a log)."""
@@ -338,6 +347,11 @@ class Node(ABC):
     def _subscribe_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
         """Call ``deliver(concrete_key, payload)`` for every payload on ``key``; return the
         function that stops it (``Subscription.close`` calls it once)."""
+
+    def _subscribe_queued_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
+        """``_subscribe_raw`` for ``queued=True``; a backend without a cheaper queued
+        delivery delivers as it always does."""
+        return self._subscribe_raw(key, deliver)
 
     @abstractmethod
     def _put(self, key: str, payload: bytes) -> None:

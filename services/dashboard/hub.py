@@ -38,7 +38,7 @@ from pidrone.interfaces import (
     state_t,
     ukf_stats_t,
 )
-from pidrone.interfaces.keys import ANY, Keys, parse, sanitize_chunk
+from pidrone.interfaces.keys import ANY, Keys, ParsedKey, parse, sanitize_chunk
 from pidrone.interfaces.node import ThrottledLog
 from pidrone.services.dashboard.series import (
     HISTORY_S,
@@ -183,6 +183,18 @@ class KeyTraffic:
         return {"hz": round(hz, 2), "age_s": round(now - self.last, 2), "count": self.count}
 
 
+class KeyIntake:
+    """What ``Hub.ingest`` looks up once per key rather than once per message."""
+
+    __slots__ = ("cap", "info", "parsed", "traffic")
+
+    def __init__(self, parsed: ParsedKey, traffic: KeyTraffic, info: DroneInfo) -> None:
+        self.parsed = parsed
+        self.traffic = traffic
+        self.info = info
+        self.cap: RateCap | None = None  # its series' cap, from the first row it makes
+
+
 @dataclass
 class DroneInfo:
     """What the hub knows of one drone beyond its rows."""
@@ -219,6 +231,7 @@ class Hub:
         self._traffic: dict[str, KeyTraffic] = {}
         self._drones: dict[str, DroneInfo] = {}  # in the order first heard
         self._caps: dict[tuple[str, str], RateCap] = {}
+        self._intake: dict[str, KeyIntake] = {}  # read without the lock, written under it
         self.messages_received = 0
         self.bad_payloads = 0
         self.rows_thinned = 0
@@ -234,40 +247,51 @@ class Hub:
     # -- Zenoh threads ---------------------------------------------------------------------
     def ingest(self, key: str, msg: object) -> None:
         """Take one decoded message heard on the concrete ``key``."""
-        parsed = parse(key)
-        if parsed is None:
+        intake = self._intake.get(key) or self._first_heard(key)
+        if intake is None:
             return
+        parsed = intake.parsed
         series, row = series_row(parsed.kind, parsed.name, msg)
         now = self._clock()
         with self._lock:
             self.messages_received += 1
-            traffic = self._traffic.get(key)
-            if traffic is None:
-                traffic = self._traffic[key] = KeyTraffic()
-            traffic.add(now)
-            info = self._drones.get(parsed.drone)
-            if info is None:
-                info = self._drones[parsed.drone] = DroneInfo()
-            if parsed.kind in ("state", "analysis"):
-                info.estimators.add(parsed.name)
+            intake.traffic.add(now)
             if row is None:
                 return
             if not finite(row):
                 self.non_finite += 1
                 return
             if parsed.kind == "analysis" and row[2] > 0:
-                tally = info.coverage.setdefault(parsed.name, [0, 0])
+                tally = intake.info.coverage.setdefault(parsed.name, [0, 0])
                 tally[0] += abs(row[1]) <= row[2]
                 tally[1] += 1
-            cap = self._caps.get((parsed.drone, series))
+            cap = intake.cap
             if cap is None:
-                cap = self._caps[(parsed.drone, series)] = RateCap(now)
+                cap = intake.cap = self._caps.setdefault((parsed.drone, series), RateCap(now))
             if not cap.allow(now):
                 self.rows_thinned += 1
             elif len(self._pending) >= MAX_PENDING_ROWS:
                 self.rows_dropped += 1
             else:
                 self._pending.append((parsed.drone, series, row))
+
+    def _first_heard(self, key: str) -> KeyIntake | None:
+        """What ``ingest`` keeps of a key it has not heard before (its drone is registered)."""
+        parsed = parse(key)
+        if parsed is None:
+            return None
+        with self._lock:
+            known = self._intake.get(key)  # another thread was first
+            if known is not None:
+                return known
+            traffic = self._traffic[key] = KeyTraffic()
+            info = self._drones.get(parsed.drone)
+            if info is None:
+                info = self._drones[parsed.drone] = DroneInfo()
+            if parsed.kind in ("state", "analysis"):
+                info.estimators.add(parsed.name)
+            intake = self._intake[key] = KeyIntake(parsed, traffic, info)
+        return intake
 
     def reject(self, key: str) -> None:
         """Count a payload on ``key`` that did not decode (the node has logged it)."""
@@ -453,6 +477,10 @@ def subscribed_keys() -> list[tuple[str, type]]:
 
 
 def feed(node: Node, hub: Hub) -> None:
-    """Subscribe ``hub`` to every drone's sensors, truth, states and analysis on ``node``."""
+    """Subscribe ``hub`` to every drone's sensors, truth, states and analysis on ``node``.
+
+    Queued: a classroom's IMUs at 1 kHz are tens of thousands of messages a second, which a
+    callback per message on the transport's thread could not keep up with on a 2-core machine;
+    the few ms a message waits in the queue are nothing next to the 75 ms frame period."""
     for key_expr, msg_type in subscribed_keys():
-        node.subscribe_keyed(key_expr, msg_type, hub.ingest, on_reject=hub.reject)
+        node.subscribe_keyed(key_expr, msg_type, hub.ingest, on_reject=hub.reject, queued=True)
