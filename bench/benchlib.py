@@ -128,6 +128,12 @@ def child(argv: Sequence[str], env: dict[str, str] | None = None) -> Iterator[Ch
         c.close()
 
 
+def pidrone_argv() -> list[str]:
+    """The installed console script beside this interpreter, else the CLI module."""
+    script = Path(sys.executable).with_name("pidrone")
+    return [str(script)] if script.is_file() else [PYTHON, "-m", "pidrone.services.tools.cli"]
+
+
 def ukf2d_argv(drone: str, rendezvous: str) -> list[str]:
     """The reference UKF run alone, exactly as a user would start it."""
     return [

@@ -22,25 +22,15 @@ import os
 import resource
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import benchlib
 from benchlib import Figure
 
 BASELINE = "python -c 'import zenoh'"
 TARGET_RATIO = 2.0
-
-
-def pidrone_argv() -> list[str]:
-    """The installed console script beside this interpreter, else the CLI module."""
-    script = Path(sys.executable).with_name("pidrone")
-    return (
-        [str(script)] if script.is_file() else [benchlib.PYTHON, "-m", "pidrone.services.tools.cli"]
-    )
 
 
 def measure(argv: list[str], runs: int, env: dict[str, str] | None = None) -> tuple[float, float]:
@@ -85,7 +75,7 @@ class Result:
 
 
 def run(runs: int = 5, as_is: bool = False) -> Result:
-    pidrone = pidrone_argv()
+    pidrone = benchlib.pidrone_argv()
     commands = [
         (BASELINE, [benchlib.PYTHON, "-c", "import zenoh"]),
         ("pidrone --help", [*pidrone, "--help"]),

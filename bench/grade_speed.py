@@ -15,6 +15,13 @@ simulated beforehand, in this process and in this run: the filter's own work, so
 what the sandbox (process start, imports, the copy of the submission), the checks and the
 report add to it.
 
+The same two firsts are timed as people meet them, **a fresh ``pidrone grade`` process** (the
+console script, its output discarded): *command, cold* with an empty cache (``pidrone grade``
+on a TA's machine the first time), *command, prepared* with the cache ``grade prepare`` filled
+(a Gradescope submission: ``run_autograder`` runs exactly this). **Baseline:** a fresh
+interpreter that imports the pipeline, simulates the four flights and replays them through the
+reference estimator: the least a process that replays the scenarios costs from its start.
+
 The batch is a classroom of 40 hand-ins as git repositories, graded by ``run_batch`` on 2
 jobs (clones, grades, reports, gradebook and summary): in turn, the 8 real-world-shaped filters
 of ``tests/grader/realworld/`` (the handout's loop form, the original course's code, a ROS 2
@@ -66,6 +73,9 @@ class Result:
     cold_s: float  # one grade with the scenario cache cleared, best of the repeats
     prepared_s: float  # one grade with the disk cache filled, nothing in memory, no zygote
     warm_s: float  # one grade with it filled, best of the repeats
+    fresh_bare_s: float  # a fresh interpreter simulating and replaying the four scenarios
+    command_cold_s: float  # `pidrone grade` in a fresh process, the cache empty
+    command_prepared_s: float  # `pidrone grade` in a fresh process, the cache prepared
     score: float
     batch_size: int
     jobs: int
@@ -100,6 +110,22 @@ class Result:
                 f"a Gradescope submission; {met(self.prepared_s, ONE_TARGET_S)}",
             ),
             Figure(
+                "pidrone grade, a fresh process, cold",
+                self.command_cold_s,
+                self.fresh_bare_s,
+                "s",
+                "a fresh process replaying the 4 scenarios",
+                f"the cache empty; {met(self.command_cold_s, ONE_TARGET_S)}",
+            ),
+            Figure(
+                "pidrone grade, a fresh process, prepared image",
+                self.command_prepared_s,
+                self.fresh_bare_s,
+                "s",
+                "a fresh process replaying the 4 scenarios",
+                f"a Gradescope submission; {met(self.command_prepared_s, ONE_TARGET_S)}",
+            ),
+            Figure(
                 "grade the reference, warm",
                 self.warm_s,
                 self.bare_s,
@@ -127,13 +153,16 @@ class Result:
             ("grade the reference, cold (cache cleared)", f"{self.cold_s:.2f} s"),
             ("grade the reference, first of a prepared image", f"{self.prepared_s:.2f} s"),
             ("grade the reference, warm (cache filled)", f"{self.warm_s:.2f} s"),
+            ("a fresh process replaying the 4 scenarios", f"{self.fresh_bare_s:.2f} s"),
+            ("pidrone grade, a fresh process, cold", f"{self.command_cold_s:.2f} s"),
+            ("pidrone grade, a fresh process, prepared", f"{self.command_prepared_s:.2f} s"),
             (f"batch of {self.batch_size} on {self.jobs} jobs", f"{self.batch_s:.1f} s"),
         ]
         out = [
             f"## grade_speed: the reference (score {self.score:g}), then {self.batch_size} "
             f"classroom hand-ins on {self.jobs} jobs ({self.graded} graded, "
             f"{self.full_marks} at full marks)",
-            *[f"  {label:<44}{value}" for label, value in rows],
+            *[f"  {label:<50}{value}" for label, value in rows],
         ]
         out += [f"  {f.line()}" for f in self.figures]
         return out
@@ -149,6 +178,25 @@ def timed(fn: Callable[[], T]) -> tuple[float, T]:
 def bare_replay(flights: list[list[Event]]) -> None:
     for events in flights:
         replay_events(events, ["ukf2d"], references.REFERENCE_CONFIGS)
+
+
+FRESH_BARE_REPLAY = """
+from pidrone.grader import references, scenarios
+from pidrone.grader.harness import DRONE
+from pidrone.services import simulator
+from pidrone.services.tools.scenario import replay_events, simulated_events
+for s in scenarios.SCENARIOS:
+    events = simulated_events(simulator.SimConfig(s.profile, s.duration, seed=s.seed), DRONE)
+    replay_events(events, ["ukf2d"], references.REFERENCE_CONFIGS)
+"""
+
+
+def fresh_process(argv: list[str], cache: Path) -> float:
+    """Wall seconds of ``argv`` run to its end, with ``cache`` as the scenario cache."""
+    env = {**os.environ, scenario_cache.CACHE_ENV: str(cache), "PYTHONWARNINGS": "ignore"}
+    t0 = time.perf_counter()
+    subprocess.run(argv, env=env, capture_output=True, timeout=300, check=True)
+    return time.perf_counter() - t0
 
 
 # Submissions as students write them: data files of the grader's tests, read, never imported.
@@ -225,6 +273,13 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             zygote.shutdown()
             prepared.append(timed(lambda: grade.grade_submission(reference))[0])
             warm.append(timed(lambda: grade.grade_submission(reference))[0])
+        fresh_bare, command_cold, command_prepared = [], [], []
+        command = [*benchlib.pidrone_argv(), "grade", str(reference)]
+        for repeat in range(repeats):
+            cache = root / f"command-cache-{repeat}"
+            fresh_bare.append(fresh_process([benchlib.PYTHON, "-c", FRESH_BARE_REPLAY], cache))
+            command_cold.append(fresh_process(command, cache))
+            command_prepared.append(fresh_process(command, cache))
         repos = classroom_repos(root, batch_size)
         entries = roster.entries_from_repos_dir(repos)
         config = batch.BatchConfig(out=root / "out", jobs=jobs, hide=roster.local_folders(entries))
@@ -234,6 +289,9 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
         cold_s=min(cold),
         prepared_s=min(prepared),
         warm_s=min(warm),
+        fresh_bare_s=min(fresh_bare),
+        command_cold_s=min(command_cold),
+        command_prepared_s=min(command_prepared),
         score=score,
         batch_size=batch_size,
         jobs=jobs,

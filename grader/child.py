@@ -62,10 +62,7 @@ from pidrone.grader import sandbox_confine as confine
 TaskFunction = Callable[[ModuleType, dict[str, Any]], Any]
 TASKS: dict[str, TaskFunction] = {}
 
-# Files of this package the sandboxed child may import: bwrap binds these (and nothing else of
-# grader/) into the sandbox and Landlock lets it read only these. A task that needs another
-# child-side module (one with no reference answers in it) adds that file here.
-CHILD_FILES = ("__init__.py", "child.py", "sandbox_confine.py", "harness.py")
+CHILD_FILES = confine.CHILD_FILES  # the files of this package the sandboxed child may read
 
 HANDOUT_NAMES = (
     "initialize_ukf",

@@ -17,17 +17,16 @@ import argparse
 import re
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from pidrone.grader.grade import grade_submission
-from pidrone.grader.references import logged_events
-from pidrone.grader.report import write_reports, write_results
-from pidrone.grader.results import Grade
-from pidrone.interfaces.eventlog import EventLogError
 from pidrone.services.tools.command_table import Command
+
+if TYPE_CHECKING:
+    from pidrone.grader.results import Grade
 
 
 def grade_table(grade: Grade) -> Table:
@@ -75,6 +74,16 @@ def grade_main(args: argparse.Namespace) -> int:
     if not (submission.is_dir() or (submission.is_file() and submission.suffix == ".py")):
         console.print(f"[red]error:[/] {submission} is neither a folder nor a .py file")
         return 2
+    # The sandbox's interpreter imports numpy and FilterPy (a second or more) while this one
+    # imports the grader, which needs them too: started here, the two overlap.
+    from pidrone.grader.sandbox import warm_up
+
+    warm_up()
+    from pidrone.grader.grade import grade_submission
+    from pidrone.grader.references import logged_events
+    from pidrone.grader.report import write_reports, write_results
+    from pidrone.interfaces.eventlog import EventLogError
+
     flights = tuple(path.resolve() for path in args.flight)
     for path in flights:
         try:

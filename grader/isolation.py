@@ -184,7 +184,7 @@ def needed_paths() -> list[Path]:
     """Paths the child reads: interpreter, virtualenv, the pidrone packages it imports."""
     import pidrone.interfaces
     import pidrone.services
-    from pidrone.grader.child import CHILD_FILES
+    from pidrone.grader.sandbox_confine import CHILD_FILES
 
     paths = {Path(p) for p in (sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix)}
     paths.add(Path(sys.executable).resolve().parent)

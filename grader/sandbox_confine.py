@@ -35,6 +35,12 @@ import struct
 from collections.abc import Iterable
 from pathlib import Path
 
+# Files of this package the sandboxed child may import: bwrap binds these (and nothing else of
+# grader/) into the sandbox and Landlock lets it read only these. A task that needs another
+# child-side module (one with no reference answers in it) adds that file here. Kept here, not in
+# child.py, so that the grader reads it without importing the child's tasks (numpy, FilterPy).
+CHILD_FILES = ("__init__.py", "child.py", "sandbox_confine.py", "harness.py")
+
 _libc = ctypes.CDLL(None, use_errno=True)
 _libc.syscall.restype = ctypes.c_long
 _libc.prctl.restype = ctypes.c_int
