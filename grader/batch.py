@@ -54,7 +54,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime as dt
+import functools
 import json
+import os
 import shutil
 import sys
 import time
@@ -199,7 +201,7 @@ def _grade_entry(entry: Entry, config: BatchConfig, row: Row) -> None:
         row.detail = "not a git repository: graded as found, no commit time to judge"
     row.late = is_late(row.commit_time, config.deadline)
     hide = (*config.hide, config.out.resolve())
-    grade_fn = config.grade_fn or _default_grade
+    grade_fn = config.grade_fn or functools.partial(_default_grade, jobs=config.jobs)
     grade = grade_fn(submission, hide=hide)
     grade.notes[:0] = _notes(row, config)
     row.score, row.max_score = grade.score, grade.max_score
@@ -214,8 +216,10 @@ def _grade_entry(entry: Entry, config: BatchConfig, row: Row) -> None:
         partial.replace(folder / "results.json")
 
 
-def _default_grade(submission: Path, hide: tuple[Path, ...]) -> Grade:
-    return grade_submission(submission, figures=True, hide=hide)
+def _default_grade(submission: Path, hide: tuple[Path, ...], jobs: int) -> Grade:
+    # With a student per core already, a grade that used two would only wait for one.
+    split = jobs < (os.cpu_count() or 1)
+    return grade_submission(submission, figures=True, hide=hide, split_runs=split)
 
 
 def resumed_row(entry: Entry, config: BatchConfig) -> Row | None:

@@ -50,6 +50,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import sys
 import traceback
 from collections.abc import Callable
@@ -86,6 +87,7 @@ LOADED = b'{"loaded": true}\n'
 _write, _exit, _dumps, _getpid = os.write, os._exit, json.dumps, os.getpid
 _scratch: Path | None = None
 _result_fd: int | None = None
+_helper: Helper | None = None  # the run's second process, when its batch has one
 
 
 def task(name: str) -> Callable[[TaskFunction], TaskFunction]:
@@ -244,18 +246,136 @@ def batch(module: ModuleType, params: dict[str, Any]) -> dict[str, Any]:
     answer is sent as a line of its own the moment it is done (``{"part": i, ...}``), so that
     when a later part hangs or kills the process, the grader keeps what the earlier ones gave
     and knows which part it was; the envelope then only counts them (``{"streamed": n}``).
+
+    The parts listed in ``params["helper_parts"]`` run in the helper (:class:`Helper`) at the
+    same time, and their answers are passed on in their turn, so the grader still reads one
+    part after another.
     """
+    helper = _helper
     for index, (name, part) in enumerate(params["tasks"]):
-        try:
-            entry: dict[str, Any] = {"status": "ok", "result": TASKS[name](module, part)}
-        except MemoryError:
-            entry = {"status": "memory", "detail": "MemoryError"}
-        except SystemExit as exc:
-            entry = {"status": "exited", "detail": f"SystemExit({exc.code!r})"}
-        except Exception as exc:
-            entry = {"status": "error", "detail": describe(exc)}
-        _stream_part(index, entry)
+        if helper is not None and index in helper.parts:
+            _write_all(_result_fd, helper.answer(index))  # type: ignore[arg-type]
+        else:
+            _stream_part(index, run_part(module, name, part))
+    if helper is not None:
+        helper.reap()
     return {"streamed": len(params["tasks"])}
+
+
+def run_part(module: ModuleType, name: str, params: dict[str, Any]) -> dict[str, Any]:
+    """One part of a batch, guarded: its answer entry, never an exception."""
+    try:
+        return {"status": "ok", "result": TASKS[name](module, params)}
+    except MemoryError:
+        return {"status": "memory", "detail": "MemoryError"}
+    except SystemExit as exc:
+        return {"status": "exited", "detail": f"SystemExit({exc.code!r})"}
+    except Exception as exc:
+        return {"status": "error", "detail": describe(exc)}
+
+
+class Helper:
+    """A second process of the run that takes some of a batch's parts (the scenario replays),
+    so that a grade uses two cores.
+
+    Forked from the worker before either is confined: each then confines itself exactly as a
+    run does (the seccomp filter that forbids new processes where no uid counts them is in force
+    in both) and loads the submission itself. The helper sends its answers, one line per part
+    as ``batch`` does, on a pipe to the worker, which passes each on in its turn. When the
+    helper ends before a part's answer (killed by a limit, a crash, ``os._exit``), the worker
+    ends the same way at that part, so the grader sees the run fail at the part that failed,
+    as it would have in one process; a hang in the helper is the worker's wait on that part,
+    which the part's own wall clock ends.
+    """
+
+    def __init__(self, pid: int, fd: int, parts: set[int]) -> None:
+        self.pid = pid
+        self.fd = fd
+        self.parts = frozenset(parts)
+        self._buffer = bytearray()
+
+    def answer(self, index: int) -> bytes:
+        """Part ``index``'s answer line from the helper (waiting for it), as it is to be sent."""
+        while b"\n" not in self._buffer:
+            chunk = os.read(self.fd, 1 << 16)
+            if not chunk:
+                self._end_as_the_helper_did()
+            self._buffer += chunk
+        cut = self._buffer.index(b"\n") + 1
+        line = bytes(self._buffer[:cut])
+        del self._buffer[:cut]
+        try:
+            said = json.loads(line)
+            if said.get("part") == index:
+                return line
+        except (ValueError, AttributeError, RecursionError):
+            pass
+        detail = "the part's answer from the run's second process is not one"
+        return _dumps({"part": index, "status": "bad_result", "detail": detail}).encode() + b"\n"
+
+    def reap(self) -> None:
+        """Wait for the helper's end (its CPU time then counts in this process's)."""
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(self.pid, 0)
+
+    def _end_as_the_helper_did(self) -> NoReturn:
+        try:
+            _, status = os.waitpid(self.pid, 0)
+        except ChildProcessError:
+            _exit(1)
+        code = os.waitstatus_to_exitcode(status)
+        if code < 0:
+            with contextlib.suppress(OSError, ValueError):  # SIGKILL takes no handler
+                signal.signal(-code, signal.SIG_DFL)
+            os.kill(os.getpid(), -code)
+            _exit(128 - code)  # a signal this process does not die of
+        _exit(code if code > 0 else 1)
+
+
+def _fork_helper(config: dict[str, Any], params: dict[str, Any]) -> Helper | None:
+    """Start the helper of a batch with ``helper_parts`` (before confinement: see ``Helper``);
+    in the helper this never returns. None when there is nothing for it, or no fork."""
+    wanted = params.get("helper_parts") if config.get("task") == "batch" else None
+    if not isinstance(wanted, list) or not wanted:
+        return None
+    tasks = params["tasks"]
+    parts = {i for i in wanted if isinstance(i, int) and 0 <= i < len(tasks)}
+    read_fd, write_fd = os.pipe2(os.O_CLOEXEC)
+    with contextlib.suppress(OSError):  # a bigger pipe: the helper rarely waits on the worker
+        import fcntl
+
+        fcntl.fcntl(write_fd, fcntl.F_SETPIPE_SZ, 1 << 20)
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(read_fd)
+        os.close(write_fd)
+        return None
+    if pid:
+        os.close(write_fd)
+        return Helper(pid, read_fd, parts)
+    os.close(read_fd)
+    _help(config, tasks, sorted(parts), write_fd)
+
+
+def _help(config: dict[str, Any], tasks: list[Any], parts: list[int], answer_fd: int) -> NoReturn:
+    """The helper's life: confine, load the submission, run its parts, answer on its pipe."""
+    global _result_fd
+    with contextlib.suppress(OSError):
+        os.close(int(config["result_fd"]))  # the grader hears the worker alone
+    _result_fd = answer_fd
+    try:
+        _confine(config)
+        from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
+
+        assert _scratch is not None
+        module = load_student_module(_scratch / DEFAULT_STUDENT_FILE)
+    except BaseException:  # the worker fails the same way, and says why
+        _exit(3)
+    for index in parts:
+        name, part = tasks[index]
+        _stream_part(index, run_part(module, name, part))
+    _exit(0)
 
 
 def _stream_part(index: int, entry: dict[str, Any]) -> None:
@@ -443,7 +563,7 @@ def main(argv: list[str] | None = None) -> NoReturn:
 def _work(config: dict[str, Any]) -> NoReturn:
     """Read the parameters, import the framework, confine, load the submission, run the task
     and answer: the whole life of one run (in a process of its own or forked by a zygote)."""
-    global _scratch, _result_fd
+    global _scratch, _result_fd, _helper
     pid = _getpid()
     result_fd = _result_fd = int(config["result_fd"])
     ballast: bytearray | None = bytearray(4 << 20)  # freed to report a MemoryError
@@ -458,6 +578,7 @@ def _work(config: dict[str, Any]) -> NoReturn:
         _preload()
         from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
 
+        _helper = _fork_helper(config, params)
         confinement = _confine(config)
         if config.get("forked"):
             confinement["launch"] = "forked from a warm zygote"

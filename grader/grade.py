@@ -12,6 +12,7 @@ once. Scenarios, ground truth and the reference filters live here, in the parent
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -105,7 +106,11 @@ def scenario_parts(
     """One replay part per scenario, named after it."""
     return {
         sc.name: Part(
-            "replay", {"events": flight_inputs(sc).sensors, "loop_hz": loop_hz}, limits, rerun=False
+            "replay",
+            {"events": flight_inputs(sc).sensors, "loop_hz": loop_hz},
+            limits,
+            rerun=False,
+            parallel=True,
         )
         for sc in scenarios
     }
@@ -166,6 +171,7 @@ def grade_submission(
     scenario_limits: SandboxLimits = SCENARIO_LIMITS,
     flights: tuple[Path, ...] = (),
     written_points: float | None = None,
+    split_runs: bool | None = None,
 ) -> Grade:
     """Every check of one submission; never raises for anything the submission does.
 
@@ -178,7 +184,13 @@ def grade_submission(
     ``hide`` is covered in every sandbox run (bubblewrap mode), so that a batch keeps one
     student's code away from the others' repositories. The limits are per part; a test can
     shorten them so that a submission that hangs costs seconds.
+
+    ``split_runs``: the scenario replays run two at a time, in two processes of the one
+    sandboxed run (default: where there are two cores or more; a batch that already grades as
+    many students at a time as there are cores says False).
     """
+    if split_runs is None:
+        split_runs = (os.cpu_count() or 1) > 1
     started = time.monotonic()
     grade = Grade(submission=str(submission))
     with located(submission) as where:
@@ -200,6 +212,7 @@ def grade_submission(
             pure_limits,
             scenario_limits,
             flights,
+            split_runs,
         )
         grade.checks.append(check_written(where.folder, written_points))
     grade.checks = one_line_per_cause(grade.checks)
@@ -253,6 +266,7 @@ def _grade_into(
     pure_limits: SandboxLimits,
     scenario_limits: SandboxLimits,
     flights: tuple[Path, ...],
+    split_runs: bool,
 ) -> None:
     """The checks of :func:`grade_submission` on a folder laid out as a repository."""
     warm_up(hide)  # the sandbox's imports overlap the flights' simulation below
@@ -271,7 +285,7 @@ def _grade_into(
         # grader only waits on the sandbox meanwhile.
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="references") as pool:
             references = pool.submit(lambda: [prepare(sc) for sc in scenarios])
-            answers = run_parts(submission, parts, hide)
+            answers = run_parts(submission, parts, hide, split_runs)
             prepared = references.result()
         if answers["probe"].status != "ok":
             reason = explain_failure(answers["probe"])

@@ -41,16 +41,24 @@ def _outcome(task: str, status: str, result: Any, detail: str) -> Outcome:
 class Part:
     """One harness task of a grade, with the limits of its own run (see :func:`run_parts`).
     ``rerun``: whether the parts after it still run when it hangs (for a scenario replay, a
-    filter that hangs on one flight hangs on the next: they are not tried)."""
+    filter that hangs on one flight hangs on the next: they are not tried). ``parallel``: a
+    long part that may run beside the others, in the run's second process (a split run)."""
 
     task: str
     params: dict[str, Any]
     limits: SandboxLimits
     rerun: bool = True
+    parallel: bool = False
+
+
+def helper_parts(parts: list[Part]) -> list[int]:
+    """The indices a split run gives its second process: every other parallel part, from the
+    second, so that each process has half of the long parts and the first answers early."""
+    return [i for i, p in enumerate(parts) if p.parallel][1::2]
 
 
 def run_parts(
-    submission: Path, parts: dict[str, Part], hide: Iterable[Path] = ()
+    submission: Path, parts: dict[str, Part], hide: Iterable[Path] = (), split: bool = False
 ) -> dict[str, Outcome]:
     """Run several harness tasks in one sandboxed process, each on its own wall clock.
 
@@ -58,6 +66,9 @@ def run_parts(
     out of memory, the parts before it keep their answers, part k gets the failure (it is the
     one that caused it) and the parts after it run again in a process of their own. A file that
     fails before it is imported fails every part the same way.
+
+    ``split``: half of the parallel parts run at the same time in a second process of the same
+    sandboxed run (``child.Helper``), which answers through the first, in order.
     """
     names = list(parts)
     hide = tuple(hide)
@@ -67,7 +78,10 @@ def run_parts(
     together = run_task(
         submission,
         "batch",
-        {"tasks": [(parts[n].task, parts[n].params) for n in names]},
+        {
+            "tasks": [(parts[n].task, parts[n].params) for n in names],
+            "helper_parts": helper_parts([parts[n] for n in names]) if split else [],
+        },
         dataclasses.replace(
             first,
             wall_s=min(sum(walls), COMBINED_WALL_CAP_S),
@@ -111,5 +125,5 @@ def run_parts(
         outcomes |= dict.fromkeys(skipped, failed)
         rest = [n for n in rest if n not in skipped]
     if rest:
-        outcomes |= run_parts(submission, {n: parts[n] for n in rest}, hide)
+        outcomes |= run_parts(submission, {n: parts[n] for n in rest}, hide, split)
     return {n: outcomes[n] for n in names}
