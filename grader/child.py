@@ -8,7 +8,9 @@ for the answer. The order below is the point of this module:
 1. read the parameters and import the framework (numpy, filterpy, the Node runtime) while the
    process is still trusted, so the limits below measure the submission, not our imports;
 2. apply :mod:`pidrone.grader.sandbox_confine` (limits, uid, capabilities, seccomp, Landlock)
-   and replace socket creation; none of it can be undone afterwards;
+   and replace socket creation; none of it can be undone afterwards (a ``batch`` with
+   ``helper_parts`` forks its :class:`Helper` just before, and the helper confines itself
+   the same way);
 3. import the student's file from the scratch copy and call the task;
 4. send the envelope on the result pipe and leave with ``os._exit`` (no student atexit
    handler, finaliser or thread runs after the answer).

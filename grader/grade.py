@@ -2,7 +2,8 @@
 
 Every part of a grade (the probe that the file imports and defines the class, the pure
 checks, the two traces of the filter's scheduling and the scenario replays) goes to one
-sandboxed run, so numpy and FilterPy are imported once a grade. Each part has its own wall
+sandboxed run, so numpy and FilterPy are imported once a grade (on two cores or more, the
+run's second process replays half of the scenarios beside it). Each part has its own wall
 clock and is reported the moment it is done: when one hangs, crashes or exhausts memory, it
 alone takes the failure, the earlier ones keep their answers and the later ones run again in a
 process of their own (see :func:`run_parts`). A file that cannot even be imported scores 0 at
