@@ -26,7 +26,8 @@ The batch is a classroom of 40 hand-ins as git repositories, graded by ``run_bat
 jobs (clones, grades, reports, gradebook and summary): in turn, the 8 real-world-shaped filters
 of ``tests/grader/realworld/`` (the handout's loop form, the original course's code, a ROS 2
 port, lists, column vectors, ...; read as files, nothing of the tests is imported), the
-reference solution and the bare stencil. **Baseline:** 40 warm grades of the reference divided
+reference solution and the bare stencil. **Baseline:** 40 warm grades of the reference on one
+core each (``split_runs=False``: a batch with a student per core does not split its runs) divided
 by the 2 jobs, the batch if it scaled perfectly and cost nothing besides grading. A hand-in
 that fails a check costs more than the reference (more figures; a part that fails in the
 combined run is run again alone), so the ratio includes that.
@@ -73,6 +74,7 @@ class Result:
     cold_s: float  # one grade with the scenario cache cleared, best of the repeats
     prepared_s: float  # one grade with the disk cache filled, nothing in memory, no zygote
     warm_s: float  # one grade with it filled, best of the repeats
+    warm_one_core_s: float  # the same, its run not split (as a batch of 2 jobs grades)
     fresh_bare_s: float  # a fresh interpreter simulating and replaying the four scenarios
     command_cold_s: float  # `pidrone grade` in a fresh process, the cache empty
     command_prepared_s: float  # `pidrone grade` in a fresh process, the cache prepared
@@ -85,7 +87,7 @@ class Result:
 
     @property
     def ideal_batch_s(self) -> float:
-        return self.batch_size * self.warm_s / self.jobs
+        return self.batch_size * self.warm_one_core_s / self.jobs
 
     @property
     def figures(self) -> list[Figure]:
@@ -134,11 +136,19 @@ class Result:
                 met(self.warm_s, ONE_TARGET_S),
             ),
             Figure(
+                "grade the reference, warm, its run not split",
+                self.warm_one_core_s,
+                self.bare_s,
+                "s",
+                "bare replay of the 4 scenarios",
+                "one core, as a batch with a student per core grades",
+            ),
+            Figure(
                 f"batch of {self.batch_size} on {self.jobs} jobs",
                 self.batch_s,
                 self.ideal_batch_s,
                 "s",
-                f"{self.batch_size} warm grades / {self.jobs}",
+                f"{self.batch_size} warm grades on one core / {self.jobs}",
                 f"{self.batch_s / self.batch_size:.2f} s a submission; "
                 f"{met(self.batch_s, BATCH_TARGET_S)}",
             ),
@@ -153,6 +163,7 @@ class Result:
             ("grade the reference, cold (cache cleared)", f"{self.cold_s:.2f} s"),
             ("grade the reference, first of a prepared image", f"{self.prepared_s:.2f} s"),
             ("grade the reference, warm (cache filled)", f"{self.warm_s:.2f} s"),
+            ("the same, its run not split (one core)", f"{self.warm_one_core_s:.2f} s"),
             ("a fresh process replaying the 4 scenarios", f"{self.fresh_bare_s:.2f} s"),
             ("pidrone grade, a fresh process, cold", f"{self.command_cold_s:.2f} s"),
             ("pidrone grade, a fresh process, prepared", f"{self.command_prepared_s:.2f} s"),
@@ -259,7 +270,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
     with tempfile.TemporaryDirectory(prefix="pidrone-grade-speed-") as scratch:
         root = Path(scratch)
         reference = classroom.write_solution(root / "reference")
-        bare, cold, prepared, warm = [], [], [], []
+        bare, cold, prepared, warm, one_core = [], [], [], [], []
         score = 0.0
         for repeat in range(repeats):
             bare.append(timed(lambda: bare_replay(flights))[0])
@@ -273,6 +284,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             zygote.shutdown()
             prepared.append(timed(lambda: grade.grade_submission(reference))[0])
             warm.append(timed(lambda: grade.grade_submission(reference))[0])
+            one_core.append(timed(lambda: grade.grade_submission(reference, split_runs=False))[0])
         fresh_bare, command_cold, command_prepared = [], [], []
         command = [*benchlib.pidrone_argv(), "grade", str(reference)]
         for repeat in range(repeats):
@@ -289,6 +301,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
         cold_s=min(cold),
         prepared_s=min(prepared),
         warm_s=min(warm),
+        warm_one_core_s=min(one_core),
         fresh_bare_s=min(fresh_bare),
         command_cold_s=min(command_cold),
         command_prepared_s=min(command_prepared),
