@@ -18,8 +18,8 @@ from collections.abc import Callable
 from types import ModuleType
 from typing import TYPE_CHECKING, NamedTuple, Protocol, TypeVar
 
-from pidrone.interfaces.keys import default_drone_name
-from pidrone.interfaces.transport_options import add_transport_arguments, options_from_args
+from pidrone.interfaces.transport_options import options_from_args
+from pidrone.services.arguments import add_common_arguments as add_common_arguments
 
 if TYPE_CHECKING:
     from pidrone.interfaces import Node
@@ -101,16 +101,6 @@ def service_module(name: str) -> ModuleType:
 
 
 REPLAYABLE = tuple(name for name, entry in SERVICES.items() if entry.replayable)
-
-
-def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--drone",
-        default=default_drone_name(),
-        help="drone name in the keys pidrone/<drone>/... (default: $PIDRONE_DRONE or host name)",
-    )
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    add_transport_arguments(parser)
 
 
 def install_stop_signals(stop: threading.Event | None, on_stop: Callable[[], object]) -> None:

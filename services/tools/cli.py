@@ -35,7 +35,25 @@ ARGPARSE_SUGGESTS = sys.version_info >= (3, 14)
 
 
 def _formatter(prog: str) -> argparse.HelpFormatter:
-    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+    # The width given, argparse does not import shutil (and with it bz2, lzma, zlib) for it.
+    return argparse.RawDescriptionHelpFormatter(
+        prog, max_help_position=32, width=terminal_columns() - 2
+    )
+
+
+def terminal_columns() -> int:
+    """The terminal's width as shutil.get_terminal_size gives it: $COLUMNS, else the size of
+    standard output's terminal, else 80."""
+    try:
+        columns = int(os.environ.get("COLUMNS", "0"))
+    except ValueError:
+        columns = 0
+    if columns <= 0:
+        try:
+            columns = os.get_terminal_size(sys.__stdout__.fileno()).columns  # type: ignore[union-attr]
+        except (AttributeError, ValueError, OSError):
+            columns = 0
+    return columns or 80
 
 
 def _suggesting() -> dict[str, Any]:
@@ -92,9 +110,12 @@ def _add(
 def _service_runner(
     name: str, build: Callable, from_args: Callable[[argparse.Namespace], object]
 ) -> Callable[[argparse.Namespace], int]:
-    from pidrone.services.runner import run_service
+    def run(args: argparse.Namespace) -> int:
+        from pidrone.services.runner import run_service  # on the run, not for --help
 
-    return lambda args: run_service(name, build, from_args, args)
+        return run_service(name, build, from_args, args)
+
+    return run
 
 
 def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.ArgumentParser:
@@ -103,7 +124,7 @@ def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.Arg
     p = _add(sub, command.name, command.help, module.__doc__ or "", command.epilog)
     getattr(module, command.add_arguments)(p)
     if command.on_zenoh:
-        from pidrone.services.runner import add_common_arguments
+        from pidrone.services.arguments import add_common_arguments
 
         add_common_arguments(p)
     run = getattr(module, command.run)

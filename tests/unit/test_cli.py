@@ -210,10 +210,23 @@ def test_a_commands_help_imports_its_module_alone(argv: list[str], module: str) 
 
 
 def test_echo_help_imports_neither_zenoh_nor_dataclasses() -> None:
-    """The most typed command's help: no transport, and no ``dataclasses`` (which imports
-    ``inspect``, a sixth of its start-up; see ``EchoConfig``)."""
-    unwanted = {"zenoh", "dataclasses", "inspect"} & modules_after(["echo", "--help"])
+    """The most typed command's help: no transport, no ``dataclasses`` (which imports
+    ``inspect``, a sixth of its start-up; see ``EchoConfig``), no runner (its ``logging``)
+    and no ``shutil`` (argparse's own way to the terminal's width, with bz2 and lzma)."""
+    modules = modules_after(["echo", "--help"])
+    unwanted = {"zenoh", "dataclasses", "inspect", "logging", "shutil"} & modules
     assert not unwanted, unwanted
+    assert "pidrone.services.runner" not in modules
+
+
+def test_help_is_as_wide_as_the_terminal_says(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The width given to argparse is shutil's: $COLUMNS first, else the terminal, else 80."""
+    monkeypatch.setenv("COLUMNS", "57")
+    assert cli.terminal_columns() == 57
+    text = cli._formatter("pidrone echo")
+    assert text._width == 55  # type: ignore[attr-defined]  # argparse's own attribute
+    monkeypatch.setenv("COLUMNS", "not a number")
+    assert cli.terminal_columns() > 0
 
 
 def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() -> None:
