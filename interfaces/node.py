@@ -3,6 +3,7 @@ against, with two backends (``ZenohNode`` for real sessions, ``ReplayNode`` for 
 
     node.subscribe(key, range_t, callback)     # callback(msg) with a decoded, typed message
     node.subscribe_keyed(key, range_t, cb)     # cb(concrete_key, msg): who sent it, on wildcards
+    node.subscribe_keyed(..., queued=True)     # thousands a second, delivered in batches
     pub = node.publisher(key, state_t); pub.publish(msg)
     rate = node.rate(30.0); while node.ok(): ...; rate.sleep()
     node.sleep(0.5)                            # on the node's clock; True once it has stopped
