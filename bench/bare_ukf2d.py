@@ -63,11 +63,9 @@ def main() -> int:
             session.declare_subscriber(key, zenoh.handlers.Callback(handle, indirect=False))
             for key, handle in ((keys.range, on_range), (keys.imu, on_imu))
         ]
-        print("bare ukf2d ready", flush=True)
-        stop.wait(args.max_seconds)
-        for subscriber in subscribers:
-            subscriber.undeclare()
-        publisher.undeclare()
+        benchlib.serve_until_stopped(
+            stop, args.max_seconds, "bare ukf2d", [*subscribers, publisher]
+        )
     finally:
         session.close()
     return 0

@@ -189,6 +189,21 @@ def child_stop_event() -> threading.Event:
     return stop
 
 
+def serve_until_stopped(
+    stop: threading.Event,
+    max_seconds: float,
+    name: str,
+    entities: Sequence[zenoh.Subscriber | zenoh.Publisher],
+) -> None:
+    """A benchmark child's life once it has declared ``entities``: it says "``name`` ready"
+    (what its parent waits for), serves until ``stop`` or ``max_seconds``, then undeclares
+    them (the caller closes the session)."""
+    print(f"{name} ready", flush=True)
+    stop.wait(max_seconds)
+    for entity in entities:
+        entity.undeclare()
+
+
 def open_plain_session(rendezvous: str) -> zenoh.Session:
     """A bare Zenoh peer that joins ``rendezvous`` and listens on loopback only (the same way a
     second pidrone process joins the first one)."""

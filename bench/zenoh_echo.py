@@ -31,10 +31,7 @@ def main() -> int:
             publisher.put(sample.payload)
 
         subscriber = session.declare_subscriber(args.ping, on_sample)
-        print("echo ready", flush=True)
-        stop.wait(args.max_seconds)
-        subscriber.undeclare()
-        publisher.undeclare()
+        benchlib.serve_until_stopped(stop, args.max_seconds, "echo", [subscriber, publisher])
     finally:
         session.close()
     return 0
