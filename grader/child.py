@@ -342,6 +342,8 @@ def _fork_helper(config: dict[str, Any], params: dict[str, Any]) -> Helper | Non
         return None
     tasks = params["tasks"]
     parts = {i for i in wanted if isinstance(i, int) and 0 <= i < len(tasks)}
+    if not parts:
+        return None
     read_fd, write_fd = os.pipe2(os.O_CLOEXEC)
     with contextlib.suppress(OSError):  # a bigger pipe: the helper rarely waits on the worker
         import fcntl
