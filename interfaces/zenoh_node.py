@@ -148,7 +148,10 @@ class ZenohNode(Node):
     def _deliver_queued(self, sub: zenoh.Subscriber, deliver: RawCallback) -> int:
         """Up to ``QUEUE_BATCH`` samples of ``sub``'s queue to ``deliver``; how many there were."""
         for taken in range(QUEUE_BATCH):
-            sample = sub.try_recv()
+            try:
+                sample = sub.try_recv()
+            except zenoh.ZError:  # a callback cancelled this subscription: nothing more comes
+                return taken
             if sample is None:
                 return taken
             key = str(sample.key_expr)

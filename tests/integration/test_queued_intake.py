@@ -122,3 +122,29 @@ def test_cancelling_stops_deliveries_and_closing_stops_the_thread(
     assert len(ours) == 1
     node.close()
     assert not any(t.is_alive() for t in ours)
+
+
+def test_a_callback_may_cancel_its_own_subscription(node: ZenohNode, bus: Bus) -> None:
+    """The drain thread survives a subscription closed from inside its own callback, and goes
+    on delivering the node's other queued subscriptions."""
+    got: list[int] = []
+    kept: list[int] = []
+    subscription = None
+
+    def once(_key: str, msg: range_t) -> None:
+        got.append(msg.header.seq)
+        assert subscription is not None
+        subscription.close()
+
+    subscription = node.subscribe_keyed(node.keys.range, range_t, once, queued=True)
+    node.subscribe_keyed(
+        node.keys.range, range_t, lambda _k, m: kept.append(m.header.seq), queued=True
+    )
+    bus.wait_subscribed(node.keys.range)
+    for seq in range(5):
+        bus.put(node.keys.range, range_payload(seq))
+    assert wait_until(lambda: kept == list(range(5)))
+    assert got == [0]
+    bus.put(node.keys.range, range_payload(5))
+    assert wait_until(lambda: kept == list(range(6)))
+    assert got == [0]
