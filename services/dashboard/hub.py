@@ -184,15 +184,16 @@ class KeyTraffic:
 
 
 class KeyIntake:
-    """What ``Hub.ingest`` looks up once per key rather than once per message."""
+    """What ``Hub.ingest`` looks up once per key rather than once per message: its parts, its
+    traffic, its drone, and the rate cap of the one series its rows go to (from its first row)."""
 
     __slots__ = ("cap", "info", "parsed", "traffic")
 
-    def __init__(self, parsed: ParsedKey, traffic: KeyTraffic, info: DroneInfo) -> None:
+    def __init__(self, parsed: ParsedKey, info: DroneInfo) -> None:
         self.parsed = parsed
-        self.traffic = traffic
+        self.traffic = KeyTraffic()
         self.info = info
-        self.cap: RateCap | None = None  # its series' cap, from the first row it makes
+        self.cap: RateCap | None = None
 
 
 @dataclass
@@ -228,9 +229,7 @@ class Hub:
         # Shared with Zenoh's threads, under _lock:
         self._lock = threading.Lock()
         self._pending: list[tuple[str, str, Row]] = []
-        self._traffic: dict[str, KeyTraffic] = {}
         self._drones: dict[str, DroneInfo] = {}  # in the order first heard
-        self._caps: dict[tuple[str, str], RateCap] = {}
         self._intake: dict[str, KeyIntake] = {}  # read without the lock, written under it
         self.messages_received = 0
         self.bad_payloads = 0
@@ -267,7 +266,7 @@ class Hub:
                 tally[1] += 1
             cap = intake.cap
             if cap is None:
-                cap = intake.cap = self._caps.setdefault((parsed.drone, series), RateCap(now))
+                cap = intake.cap = RateCap(now)
             if not cap.allow(now):
                 self.rows_thinned += 1
             elif len(self._pending) >= MAX_PENDING_ROWS:
@@ -284,13 +283,12 @@ class Hub:
             known = self._intake.get(key)  # another thread was first
             if known is not None:
                 return known
-            traffic = self._traffic[key] = KeyTraffic()
             info = self._drones.get(parsed.drone)
             if info is None:
                 info = self._drones[parsed.drone] = DroneInfo()
             if parsed.kind in ("state", "analysis"):
                 info.estimators.add(parsed.name)
-            intake = self._intake[key] = KeyIntake(parsed, traffic, info)
+            intake = self._intake[key] = KeyIntake(parsed, info)
         return intake
 
     def reject(self, key: str) -> None:
@@ -406,7 +404,7 @@ class Hub:
     def _snapshot(self) -> tuple[dict[str, dict], dict[str, DroneInfo], dict[str, int]]:
         now = self._clock()
         with self._lock:
-            keys = {key: t.summary(now) for key, t in sorted(self._traffic.items())}
+            keys = {key: i.traffic.summary(now) for key, i in sorted(self._intake.items())}
             drones = {name: info.copy() for name, info in self._drones.items()}
             counters = {
                 "messages_received": self.messages_received,
