@@ -186,10 +186,9 @@ class Node(ABC):
         milliseconds late: the transport queues them and one thread of the node delivers them
         in batches, at about half the CPU a message of a callback called by the transport. The
         order is kept per subscription, not between subscriptions."""
-        deliver = self._decoding(msg_type, on_reject, callback, keyed=True)
-        if queued:
-            return Subscription(key, self._subscribe_queued_raw(key, deliver))
-        return self._subscribe(key, deliver)
+        return self._subscribe(
+            key, self._decoding(msg_type, on_reject, callback, keyed=True), queued
+        )
 
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Put already-encoded bytes on ``key`` (the player republishing a log)."""
@@ -340,8 +339,9 @@ class Node(ABC):
 
         return deliver
 
-    def _subscribe(self, key: str, deliver: RawCallback) -> Subscription:
-        return Subscription(key, self._subscribe_raw(key, deliver))
+    def _subscribe(self, key: str, deliver: RawCallback, queued: bool = False) -> Subscription:
+        backend = self._subscribe_queued_raw if queued else self._subscribe_raw
+        return Subscription(key, backend(key, deliver))
 
     # -- for the backends ------------------------------------------------------------------
     @abstractmethod

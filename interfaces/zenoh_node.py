@@ -101,13 +101,19 @@ class ZenohNode(Node):
 
         def cancel() -> None:
             with self._lock:
-                # not listed once close() has taken it: undeclared there, with the session
-                if not any(s is sub for s in self._subscribers):
-                    return
-                self._subscribers = [s for s in self._subscribers if s is not sub]
-            sub.undeclare()
+                listed = self._forget(sub)
+            if listed:
+                sub.undeclare()
 
         return cancel
+
+    def _forget(self, sub: zenoh.Subscriber) -> bool:
+        """Take ``sub`` off the list (under ``_lock``); False when it was not on it: close() has
+        taken it, and undeclared it there, with the session."""
+        if not any(s is sub for s in self._subscribers):
+            return False
+        self._subscribers = [s for s in self._subscribers if s is not sub]
+        return True
 
     def _subscribe_queued_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
         sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(QUEUE_SAMPLES))
@@ -124,10 +130,9 @@ class ZenohNode(Node):
         def cancel() -> None:
             with self._drain_lock, self._lock:
                 self._queued = tuple(e for e in self._queued if e is not entry)
-                if not any(s is sub for s in self._subscribers):
-                    return  # close() has undeclared it
-                self._subscribers = [s for s in self._subscribers if s is not sub]
-            sub.undeclare()
+                listed = self._forget(sub)
+            if listed:
+                sub.undeclare()
 
         return cancel
 
