@@ -56,7 +56,6 @@ import contextlib
 import datetime as dt
 import functools
 import json
-import os
 import shutil
 import sys
 import time
@@ -72,6 +71,7 @@ from pidrone.grader.figures import drawing_in_processes
 from pidrone.grader.gitfetch import CLONE_TIMEOUT_S, clone, last_commit
 from pidrone.grader.grade import GRADER_FAILED, grade_submission
 from pidrone.grader.gradebook import Row, write_gradebook, write_gradescope_csv
+from pidrone.grader.parts import splitting_helps
 from pidrone.grader.progress import Reporter
 from pidrone.grader.references import prepare
 from pidrone.grader.report import write_reports, write_results
@@ -218,7 +218,7 @@ def _grade_entry(entry: Entry, config: BatchConfig, row: Row) -> None:
 
 def _default_grade(submission: Path, hide: tuple[Path, ...], jobs: int) -> Grade:
     # With a student per core already, a grade that used two would only wait for one.
-    split = jobs < (os.cpu_count() or 1)
+    split = splitting_helps(jobs)
     return grade_submission(submission, figures=True, hide=hide, split_runs=split)
 
 

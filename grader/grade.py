@@ -13,7 +13,6 @@ once. Scenarios, ground truth and the reference filters live here, in the parent
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -29,7 +28,7 @@ from pidrone.grader import (
     whole_filter,
 )
 from pidrone.grader.figures import scenario_figures
-from pidrone.grader.parts import Part, run_parts
+from pidrone.grader.parts import Part, run_parts, splitting_helps
 from pidrone.grader.references import Prepared, flight_inputs, logged_events, prepare
 from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.sandbox import SandboxLimits, warm_up
@@ -191,7 +190,7 @@ def grade_submission(
     many students at a time as there are cores says False).
     """
     if split_runs is None:
-        split_runs = (os.cpu_count() or 1) > 1
+        split_runs = splitting_helps()
     started = time.monotonic()
     grade = Grade(submission=str(submission))
     with located(submission) as where:

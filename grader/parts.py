@@ -8,6 +8,7 @@ it run again in a process of their own (:func:`run_parts`).
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,6 +50,11 @@ class Part:
     limits: SandboxLimits
     rerun: bool = True
     parallel: bool = False
+
+
+def splitting_helps(grades_at_once: int = 1) -> bool:
+    """Whether a split run gains anything: only with a core free beside each grade's run."""
+    return grades_at_once < (os.cpu_count() or 1)
 
 
 def helper_parts(parts: list[Part]) -> list[int]:
