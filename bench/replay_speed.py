@@ -226,21 +226,21 @@ _PROFILE_PARTS = (
     (("services/ukf2d.py", "on_range"), "filter: Ukf2d.on_range (FilterPy predict+update)"),
     (("services/ukf2d.py", "on_imu"), "filter: Ukf2d.on_imu (FilterPy predict)"),
     (("services/estimator_base.py", "_publish"), "EstimatorService._publish, of which:"),
-    (("services/estimator_base.py", "make_state"), "  make_state (numpy -> state_t)"),
-    (("services/estimator_base.py", "state_is_finite"), "  state_is_finite"),
-    (("numpy/_core/fromnumeric.py", "all"), "  np.all(np.isfinite(...))"),
-    (("interfaces/node.py", "publish"), "  Publisher.publish, of which:"),
-    (("lcmtypes/pidrone/state_t.py", "encode"), "    state_t.encode (LCM generated)"),
-    (("interfaces/codec.py", "encode"), "    codec.encode"),
-    (("interfaces/replay_node.py", "_put"), "    ReplayNode._put (Output, heap push)"),
-    (("interfaces/codec.py", "decode"), "codec.decode (range_t / imu_t)"),
+    (("services/estimator_base.py", "fill_state"), "  fill_state (numpy -> state_t)"),
+    (("services/estimator_base.py", "values_are_finite"), "  values_are_finite"),
+    (("interfaces/node.py", "hand_over"), "  Publisher.hand_over"),
+    (("interfaces/replay_node.py", "_prepare_window"), "ReplayNode._prepare_window, of which:"),
+    (("interfaces/replay_node.py", "_deliveries"), "  decoding a window ahead"),
+    (("interfaces/replay_node.py", "_encode_outputs"), "ReplayNode._encode_outputs (batches)"),
 )
 _PUBLISH = "EstimatorService._publish, of which:"
-_DECODE = "codec.decode (range_t / imu_t)"
+_DECODE = "  decoding a window ahead"
+_ENCODE = "ReplayNode._encode_outputs (batches)"
 
 
 def profile_replay(events: list[Event], config: ukf2d.Ukf2dConfig, top: int = 12) -> list[str]:
-    """Where one replay spends its time: the filter, the publish path, decoding, the rest.
+    """Where one replay spends its time: the filter, the publish path, the batches of decoding
+    and encoding, the rest.
 
     Shares are under cProfile, which inflates code made of many small Python calls; they say
     where to look, the ablations in the README say what a change saves."""
@@ -267,11 +267,11 @@ def profile_replay(events: list[Event], config: ukf2d.Ukf2dConfig, top: int = 12
         seconds = cumulative[label]
         out.append(f"      {label:<52} {seconds:6.3f} s  {seconds / total * 100:5.1f} %")
     filt = sum(v for k, v in cumulative.items() if k.startswith("filter"))
-    publish = cumulative.get(_PUBLISH, 0.0)
-    decode_s = cumulative.get(_DECODE, 0.0)
-    rest = total - filt - publish - decode_s - advance_self
+    # _prepare_window encodes the last batch before decoding the next: count each part once
+    batches = cumulative.get(_DECODE, 0.0) + cumulative.get(_ENCODE, 0.0)
+    rest = total - filt - cumulative.get(_PUBLISH, 0.0) - batches - advance_self
     out.append(
-        f"      {'ReplayNode._advance_to itself (heap pops, routing)':<52} {advance_self:6.3f} s"
+        f"      {'ReplayNode._advance_to itself (the event loop)':<52} {advance_self:6.3f} s"
         f"  {advance_self / total * 100:5.1f} %"
     )
     out.append(

@@ -152,8 +152,8 @@ class TracingReplayNode(ReplayNode):
         finally:
             self.delivering = False
 
-    def _put(self, key: str, payload: bytes) -> None:
-        super()._put(key, payload)
+    def _put_message(self, key: str, item: Any, encode: Callable[[Any], bytes] | None) -> None:
+        super()._put_message(key, item, encode)
         self.published.append({"tick": self.tick, "in_callback": self.delivering})
 
 

@@ -94,7 +94,25 @@ def decoder(msg_type: type[M]) -> Callable[[bytes, str], M]:
     return made
 
 
+def try_decoder(msg_type: type[M]) -> Callable[[bytes, str], M | DecodeError]:
+    """``decoder(msg_type)`` that returns the ``DecodeError`` instead of raising it: a replay
+    decodes the payloads ahead of their delivery, and a refusal is delivered in its turn."""
+    made: Callable[[bytes, str], Any] | None = _TRY_DECODERS.get(msg_type)
+    if made is None:
+        decode = decoder(msg_type)
+
+        def attempt(payload: bytes, key: str = "?") -> Any:
+            try:
+                return decode(payload, key)
+            except DecodeError as exc:
+                return exc
+
+        made = _TRY_DECODERS[msg_type] = attempt
+    return made
+
+
 _DECODERS: dict[type, Callable[[bytes, str], Any]] = {}
+_TRY_DECODERS: dict[type, Callable[[bytes, str], Any]] = {}
 _ENCODERS: dict[type, Callable[[Any], bytes]] = {}
 
 

@@ -181,10 +181,10 @@ def _pack_matrix(code: str, rows: int, cols: int, value: Any) -> bytes:
     picked = value[:rows]
     if rows < 0 or cols < 0 or len(picked) < rows:
         raise ValueError(f"an array of {len(value)} rows of {cols} where the sizes say {rows}")
-    packer = _array_struct(code, rows * cols)
-    if all(map(cols.__eq__, map(len, picked))):  # the usual case: no row to cut short
-        return packer.pack(*itertools.chain.from_iterable(picked))
-    return packer.pack(*[v for row in picked for v in row[:cols]])
+    flat: list[Any] = []
+    for row in picked:  # a plain loop: for a few short rows, cheaper than any iterator chain
+        flat += row if len(row) == cols else row[:cols]
+    return _array_struct(code, rows * cols).pack(*flat)
 
 
 def _read_array(

@@ -5,6 +5,7 @@ against, with two backends (``ZenohNode`` for real sessions, ``ReplayNode`` for 
     node.subscribe_keyed(key, range_t, cb)     # cb(concrete_key, msg): who sent it, on wildcards
     node.subscribe_keyed(..., queued=True)     # thousands a second, delivered in batches
     pub = node.publisher(key, state_t); pub.publish(msg)
+    pub.hand_over(msg)                         # publish, and never touch msg again
     rate = node.rate(30.0); while node.ok(): ...; rate.sleep()
     node.sleep(0.5)                            # on the node's clock; True once it has stopped
     node.now()                                 # seconds on the node's clock
@@ -32,6 +33,8 @@ from pidrone.interfaces.keys import Keys
 
 M = TypeVar("M")
 RawCallback = Callable[[str, bytes], None]
+# A typed subscription's delivery: (concrete key, the decoded message or its DecodeError).
+TypedCallback = Callable[[str, Any], None]
 
 
 class ThrottledLog:
@@ -112,13 +115,25 @@ class Publisher(Generic[M]):
         self._published = node.stats.published
 
     def publish(self, msg: M) -> None:
+        """Send ``msg`` (encoded now: it may be changed and published again afterwards)."""
         if type(msg) is not self.msg_type:  # lcm-gen's classes have no subclasses
-            raise TypeError(
-                f"publisher on {self.key!r} sends {self.msg_type.__name__}, "
-                f"got {type(msg).__name__}"
-            )
+            self._refuse(msg)
         self.node._put(self.key, self._encode(msg))
         self._published[self.key] += 1
+
+    def hand_over(self, msg: M) -> None:
+        """Send ``msg`` and give it up: neither it nor anything it holds may change afterwards
+        (rospy's rule for a publisher with a queue). A replay encodes what it is handed in
+        batches, away from the filter steps; a live node encodes it at once."""
+        if type(msg) is not self.msg_type:
+            self._refuse(msg)
+        self.node._put_message(self.key, msg, self._encode)
+        self._published[self.key] += 1
+
+    def _refuse(self, msg: object) -> None:
+        raise TypeError(
+            f"publisher on {self.key!r} sends {self.msg_type.__name__}, got {type(msg).__name__}"
+        )
 
 
 class Rate(ABC):
@@ -168,7 +183,9 @@ class Node(ABC):
         """Call ``callback(msg)`` for every valid ``msg_type`` payload on ``key`` (may hold
         wildcards). Bad payloads are logged and counted, never passed on;
         ``on_reject(concrete_key)`` is told of each one after it is logged."""
-        return self._subscribe(key, self._decoding(msg_type, on_reject, callback, keyed=False))
+        return self._subscribe_typed(
+            key, msg_type, self._typed_delivery(on_reject, callback, keyed=False)
+        )
 
     def subscribe_keyed(
         self,
@@ -186,8 +203,8 @@ class Node(ABC):
         milliseconds late: the transport queues them and one thread of the node delivers them
         in batches, at about half the CPU a message of a callback called by the transport. The
         order is kept per subscription, not between subscriptions."""
-        return self._subscribe(
-            key, self._decoding(msg_type, on_reject, callback, keyed=True), queued
+        return self._subscribe_typed(
+            key, msg_type, self._typed_delivery(on_reject, callback, keyed=True), queued
         )
 
     def publish_raw(self, key: str, payload: bytes) -> None:
@@ -301,29 +318,27 @@ class Node(ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _decoding(
+    def _typed_delivery(
         self,
-        msg_type: type[M],
         on_reject: Callable[[str], None] | None,
         callback: Callable[..., object],
         keyed: bool,
-    ) -> RawCallback:
-        """The raw delivery of a typed subscription: throttle, decode (a bad payload is logged,
-        counted and reported, never passed on), count, then ``callback(msg)`` (or
+    ) -> TypedCallback:
+        """The delivery of a typed subscription, given the decoded message or the
+        ``DecodeError`` of its payload: throttle, refuse the error (logged, counted and
+        reported, never passed on), count, then ``callback(msg)`` (or
         ``callback(concrete_key, msg)`` when ``keyed``), its exceptions contained.
 
         This is every message's path, so it is one function with its lookups bound once."""
-        decode = codec.decoder(msg_type)
         received = self.stats.received
+        refused = codec.DecodeError
 
-        def deliver(concrete_key: str, payload: bytes) -> None:
+        def deliver(concrete_key: str, msg: Any) -> None:
             if self._throttle_us and self._throttled(concrete_key):
                 return
-            try:
-                msg = decode(payload, concrete_key)
-            except codec.DecodeError as exc:
+            if type(msg) is refused:
                 self.stats.rejected[concrete_key] += 1
-                self.warn.warning(f"reject:{concrete_key}", str(exc))
+                self.warn.warning(f"reject:{concrete_key}", str(msg))
                 if on_reject is not None:
                     on_reject(concrete_key)
                 return
@@ -338,6 +353,18 @@ class Node(ABC):
                     raise
 
         return deliver
+
+    def _subscribe_typed(
+        self, key: str, msg_type: type, deliver: TypedCallback, queued: bool = False
+    ) -> Subscription:
+        """Decode each payload as it comes and hand it to ``deliver``. A backend that has its
+        payloads in advance (the replay) overrides this to decode them in batches."""
+        attempt = codec.try_decoder(msg_type)
+
+        def decode_and_deliver(concrete_key: str, payload: bytes) -> None:
+            deliver(concrete_key, attempt(payload, concrete_key))
+
+        return self._subscribe(key, decode_and_deliver, queued)
 
     def _subscribe(self, key: str, deliver: RawCallback, queued: bool = False) -> Subscription:
         backend = self._subscribe_queued_raw if queued else self._subscribe_raw
@@ -356,9 +383,13 @@ class Node(ABC):
 
     @abstractmethod
     def _put(self, key: str, payload: bytes) -> None:
-        """Send already-encoded ``payload`` on ``key``: the one publishing hook of a backend,
-        called by ``Publisher.publish`` and ``publish_raw`` after their checks. Subclasses may
-        extend it (the grader's tracing node notes where each publication happened)."""
+        """Send already-encoded ``payload`` on ``key``: the publishing hook of a backend,
+        called by ``Publisher.publish`` and ``publish_raw`` after their checks (and by
+        ``_put_message`` unless the backend overrides that)."""
+
+    def _put_message(self, key: str, msg: Any, encode: Callable[[Any], bytes]) -> None:
+        """Send ``msg``, handed over (``Publisher.hand_over``): a backend may encode it later."""
+        self._put(key, encode(msg))
 
     def _device_changed(self, device: str, online: bool) -> None:  # noqa: B027 (optional hook)
         """Backends that can announce a device's liveliness do it here."""

@@ -13,19 +13,32 @@ analytics that watches it).
 The events are sorted once and read in order; only those local publications go through a heap.
 A heap of every event would also give the order, but each pop then reads a dozen tuples spread
 over memory, which the filter's own work between two events has pushed out of the caches.
+
+For the same reason the codec runs in batches, not between two filter steps: the events'
+payloads are decoded ``WINDOW`` at a time for the typed subscriptions that will receive them
+(each subscription its own message, as on a live node), and what is handed over
+(``Publisher.hand_over``, the estimators' states) is encoded when the next window is prepared,
+or when ``outputs`` is read. A payload that does not decode is refused at its delivery, in its
+turn, as on a live node. ``bench/replay_speed.py`` measures what this saves.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Callable, Iterable
-from typing import NamedTuple
+import struct
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, NamedTuple
 
 import zenoh
 
+from pidrone.interfaces import codec
 from pidrone.interfaces.keys import parse
-from pidrone.interfaces.node import Node, Rate, RawCallback
+from pidrone.interfaces.node import Node, Rate, RawCallback, Subscription, TypedCallback
+
+WINDOW = 256  # events decoded at a time, ahead of their delivery
+# A route: who receives a key's payloads, and how each is decoded for it (None: raw bytes).
+Route = tuple[Callable[[str, Any], None], Callable[[bytes, str], Any] | None]
 
 
 class Output(NamedTuple):
@@ -60,10 +73,11 @@ class ReplayNode(Node):
         end_utime: int | None = None,
     ) -> None:
         # (utime, order, key, payload); ties of utime keep their input order
-        self._events: list[tuple[int, int, str, bytes]] = sorted(
+        self._events: list[tuple[int, int, str, bytes]] = [
             (int(utime), order, key, bytes(payload))
             for order, (utime, key, payload) in enumerate(events)
-        )
+        ]
+        self._events.sort()
         self._next = 0  # index of the next event to deliver
         self._local: list[tuple[int, int, str, bytes]] = []  # heap of local publications
         self._order = len(self._events)  # after every event's: a tie goes to the event
@@ -74,9 +88,20 @@ class ReplayNode(Node):
         self._now_us: float = float(self._events[0][0]) if self._events else 0.0
         last = self._events[-1][0] if self._events else 0
         self.end_utime = last if end_utime is None else end_utime
-        self._subscriptions: list[tuple[zenoh.KeyExpr, RawCallback]] = []
-        self._routes: dict[str, list[RawCallback]] = {}
-        self.outputs: list[Output] = []
+        self._subscriptions: list[tuple[zenoh.KeyExpr, Route]] = []
+        self._routes: dict[str, list[Route]] = {}
+        # The deliveries of events [_window_start, _window_end): (receiver, what it receives).
+        self._window: list[Sequence[tuple[Callable[[str, Any], None], Any]]] = []
+        self._window_start = self._window_end = 0
+        self._outputs: list[Output] = []
+        # Publications not yet in _outputs: (utime, key, payload or message, its encoder or None)
+        self._unencoded: list[tuple[int, str, Any, Callable[[Any], bytes] | None]] = []
+
+    @property
+    def outputs(self) -> list[Output]:
+        """Everything published so far, in order."""
+        self._encode_outputs()
+        return self._outputs
 
     # -- clock -----------------------------------------------------------------------------
     def now(self) -> float:
@@ -110,55 +135,117 @@ class ReplayNode(Node):
         return not self.ok()
 
     def _advance_to(self, target_us: float) -> None:
-        events, local, routes = self._events, self._local, self._routes
+        events, local = self._events, self._local
         count, stopped = len(events), self._shutdown.is_set
         while not stopped():
-            if self._next < count and (not local or events[self._next] < local[0]):
-                event = events[self._next]
+            at = self._next
+            if at < count and (not local or events[at] < local[0]):
+                event = events[at]
                 if event[0] > target_us:
                     break
-                self._next += 1
+                if at >= self._window_end:
+                    self._prepare_window()
+                deliveries = self._window[at - self._window_start]
+                self._next = at + 1
             elif local and local[0][0] <= target_us:
                 event = heapq.heappop(local)
+                deliveries = self._deliveries(event[2], event[3])
             else:
                 break
-            utime, _, key, payload = event
+            utime, _, key, _ = event
             if utime > self._now_us:
                 self._now_us = float(utime)
-            routed = routes.get(key)
-            for deliver in self._route(key) if routed is None else routed:
-                deliver(key, payload)
+            for deliver, item in deliveries:
+                deliver(key, item)
+        self._encode_outputs()
         if math.isfinite(target_us):
             self._now_us = max(self._now_us, target_us)
         else:
             self._now_us = max(self._now_us, float(self.end_utime)) + 1.0
 
-    def _route(self, key: str) -> list[RawCallback]:
+    def _prepare_window(self) -> None:
+        """Decode the next ``WINDOW`` events for their subscribers (and, first, encode what was
+        handed over meanwhile): the codec's work in one batch."""
+        self._encode_outputs()
+        start = self._next
+        end = min(start + WINDOW, len(self._events))
+        deliveries = self._deliveries
+        self._window = [deliveries(key, payload) for _, _, key, payload in self._events[start:end]]
+        self._window_start, self._window_end = start, end
+
+    def _deliveries(self, key: str, payload: bytes) -> list[tuple[TypedCallback, Any]]:
+        return [
+            (deliver, payload if attempt is None else attempt(payload, key))
+            for deliver, attempt in self._route(key)
+        ]
+
+    def _route(self, key: str) -> list[Route]:
         routed = self._routes.get(key)
         if routed is None:
             concrete = zenoh.KeyExpr(key)
-            routed = [d for expr, d in self._subscriptions if expr.intersects(concrete)]
+            routed = [r for expr, r in self._subscriptions if expr.intersects(concrete)]
             self._routes[key] = routed
         return routed
 
     def _subscribe_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
-        entry = (zenoh.KeyExpr(key), deliver)
+        return self._add_route(key, (deliver, None))
+
+    def _subscribe_typed(
+        self, key: str, msg_type: type, deliver: TypedCallback, queued: bool = False
+    ) -> Subscription:
+        return Subscription(key, self._add_route(key, (deliver, codec.try_decoder(msg_type))))
+
+    def _add_route(self, key: str, route: Route) -> Callable[[], None]:
+        entry = (zenoh.KeyExpr(key), route)
         self._subscriptions.append(entry)
-        self._routes.clear()
+        self._routes_changed()
 
         def cancel() -> None:
             self._subscriptions = [s for s in self._subscriptions if s is not entry]
-            self._routes.clear()  # rebuilt on the next event without it
+            self._routes_changed()
 
         return cancel
 
+    def _routes_changed(self) -> None:
+        """Routes are rebuilt on the next event, and the events decoded ahead for the old ones
+        are decoded again (a callback may subscribe or cancel mid-window)."""
+        self._routes.clear()
+        self._window_end = min(self._window_end, self._next)
+
     def _put(self, key: str, payload: bytes) -> None:
+        self._put_message(key, payload, None)
+
+    def _put_message(self, key: str, item: Any, encode: Callable[[Any], bytes] | None) -> None:
+        """Every publication of this node passes here once, when it is made (``item`` is the
+        payload when ``encode`` is None): kept for ``outputs`` (a handed-over message unencoded
+        until the next batch) and, when this node subscribes to ``key`` itself, queued for
+        delivery at the current virtual time."""
         utime = round(self._now_us)
-        self.outputs.append(Output(utime, key, payload))
         routed = self._routes.get(key)
-        if routed or (routed is None and self._route(key)):  # queued for local subscribers only
-            heapq.heappush(self._local, (utime, self._order, key, payload))
+        if routed or (routed is None and self._route(key)):  # local subscribers need bytes now
+            if encode is not None:
+                item, encode = encode(item), None
+            heapq.heappush(self._local, (utime, self._order, key, item))
             self._order += 1
+        self._unencoded.append((utime, key, item, encode))
+
+    def _encode_outputs(self) -> None:
+        """Encode what was handed over since the last batch, into ``outputs`` in order. A
+        message that does not encode (a field of the wrong type) is logged and left out."""
+        unencoded = self._unencoded
+        if not unencoded:
+            return
+        keep = self._outputs.append
+        for utime, key, item, encode in unencoded:
+            if encode is not None:
+                try:
+                    item = encode(item)
+                except (TypeError, ValueError, OverflowError, struct.error) as exc:
+                    self.stats.failed[key] += 1
+                    self.log.error("a message handed over on %r did not encode: %s", key, exc)
+                    continue
+            keep(Output(utime, key, item))
+        unencoded.clear()
 
     def outputs_on(self, key: str) -> list[Output]:
         return [o for o in self.outputs if o.key == key]

@@ -39,11 +39,24 @@ def make_state(
     utime: int, seq: int, estimator: str, mean: npt.ArrayLike, cov: npt.ArrayLike
 ) -> state_t:
     """A ``state_t`` of an n-D estimate; ``cov`` must hold n × n values."""
-    msg = state_t()
-    msg.header.frame_id = "world_z_up"
-    msg.estimator = estimator
+    msg = blank_state(estimator)
     fill_state(msg, utime, seq, np.asarray(mean, dtype=float), np.asarray(cov, dtype=float))
     return msg
+
+
+def blank_state(estimator: str) -> state_t:
+    """A ``state_t`` of ``estimator`` in the world frame, for ``fill_state`` to fill (its
+    header time, sequence number and estimate are unset until then)."""
+    # Not lcm-gen's __init__, which sets every field to a default only for fill_state to set
+    # it again: two frames fewer on every estimate's path.
+    msg = _blank(state_t)
+    header = msg.header = _blank(header_t)
+    header.frame_id = "world_z_up"
+    msg.estimator = estimator
+    return msg
+
+
+_blank = object.__new__
 
 
 def fill_state(msg: state_t, utime: int, seq: int, mean: np.ndarray, cov: np.ndarray) -> None:
@@ -105,16 +118,13 @@ class AltitudeEstimator(ABC):
 
 
 class _SensorTrack:
-    """Last header seen on one sensor, to spot repeats."""
+    """Last header seen on one sensor, to spot repeats (``EstimatorService._handle``)."""
+
+    __slots__ = ("seq", "utime")
 
     def __init__(self) -> None:
         self.utime: int | None = None
         self.seq: int | None = None
-
-    def is_repeat(self, utime: int, seq: int) -> bool:
-        repeat = utime == self.utime and seq == self.seq
-        self.utime, self.seq = utime, seq
-        return repeat
 
 
 class EstimatorService:
@@ -138,8 +148,6 @@ class EstimatorService:
         self._range_key, self._imu_key = node.keys.range, node.keys.imu
         self.published = 0
         self.pub = node.publisher(node.keys.state(estimator_name), state_t)
-        # One message refilled for each estimate: what leaves is its bytes, never the object.
-        self._state = make_state(0, 0, estimator_name, np.zeros(0), np.zeros((0, 0)))
         node.subscribe(node.keys.range, range_t, self._on_range_msg)
         if use_imu:
             node.subscribe(node.keys.imu, imu_t, self._on_imu_msg)
@@ -189,7 +197,9 @@ class EstimatorService:
     ) -> None:
         utime, seq = header.utime, header.seq
         with self._lock:
-            if track.is_repeat(utime, seq):
+            repeat = utime == track.utime and seq == track.seq
+            track.utime, track.seq = utime, seq
+            if repeat:
                 self.node.warn.warning(
                     f"dup:{key}", f"dropped a repeated message on {key!r} (seq {seq})"
                 )
@@ -237,7 +247,7 @@ class EstimatorService:
         utime = self.filter.last_utime
         if utime is None:
             return
-        msg = self._state
+        msg = blank_state(self.name)  # a new one each time: handed over, encoded when the node will
         fill_state(msg, utime, self._seq, *self.filter.estimate())
         if not values_are_finite(msg.mean, msg.covariance):
             self.log.error(
@@ -245,6 +255,6 @@ class EstimatorService:
             )
             self.filter.reset()
             return
-        self.pub.publish(msg)
+        self.pub.hand_over(msg)
         self._seq += 1
         self.published += 1

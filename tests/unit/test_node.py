@@ -171,14 +171,22 @@ def test_a_publisher_refuses_other_types() -> None:
 
 
 def test_every_publication_goes_through_the_backend_hook() -> None:
-    """``Publisher.publish`` and ``publish_raw`` both end in ``_put``: a backend that extends
-    it (as the grader's tracing node does) sees every one."""
+    """``Publisher.publish``, ``hand_over`` and ``publish_raw`` all end in ``_put`` on a
+    backend that does not defer encoding: it sees every one, encoded at once."""
     node = WallNode()
     msg = state_msg(5, 0.1)
-    node.publisher(KEYS.state("unit"), state_t).publish(msg)
+    pub = node.publisher(KEYS.state("unit"), state_t)
+    pub.publish(msg)
     node.publish_raw(KEYS.range, b"raw bytes")
-    assert node.sent == [(KEYS.state("unit"), encode(msg)), (KEYS.range, b"raw bytes")]
-    assert node.stats.published == {KEYS.state("unit"): 1, KEYS.range: 1}
+    pub.hand_over(state_msg(6, 0.2))
+    assert node.sent == [
+        (KEYS.state("unit"), encode(msg)),
+        (KEYS.range, b"raw bytes"),
+        (KEYS.state("unit"), encode(state_msg(6, 0.2))),
+    ]
+    assert node.stats.published == {KEYS.state("unit"): 2, KEYS.range: 1}
+    with pytest.raises(TypeError, match="sends state_t, got range_t"):
+        pub.hand_over(range_t())  # type: ignore[arg-type]  # the mistake under test
 
 
 # -- bad payloads ------------------------------------------------------------------------------

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
-from pidrone.interfaces import Keys, ReplayNode, encode, range_t, state_t
+import logging
+
+import pytest
+
+from pidrone.interfaces import Keys, ReplayNode, decode, encode, range_t, replay_node, state_t
+from pidrone.interfaces.node import Subscription
 
 KEYS = Keys("unit")
 
@@ -140,3 +145,124 @@ def test_fatal_exceptions_stop_the_node() -> None:
     node.spin()
     assert calls == [1] and isinstance(node.fatal_error, NotImplementedError)
     assert not node.ok()
+
+
+# -- decoding ahead, encoding in batches --------------------------------------------------------
+def state_of(utime: int, z: float) -> state_t:
+    out = state_t()
+    out.header.utime = utime
+    out.n, out.mean, out.covariance = 1, [z], [[0.0]]
+    return out
+
+
+def test_subscribing_and_cancelling_inside_a_window_takes_effect_at_the_next_event() -> None:
+    # far fewer events than a window: all of them are decoded before the first is delivered
+    count = replay_node.WINDOW // 4
+    node = ReplayNode([range_event(u) for u in range(1, count + 1)])
+    first: list[int] = []
+    late: list[int] = []
+    handles: dict[str, Subscription] = {}
+
+    def on_first(msg: range_t) -> None:
+        first.append(msg.header.utime)
+        if msg.header.utime == 3:
+            handles["late"] = node.subscribe(
+                KEYS.range, range_t, lambda m: late.append(m.header.utime)
+            )
+        if msg.header.utime == 5:
+            handles["first"].close()
+
+    handles["first"] = node.subscribe(KEYS.range, range_t, on_first)
+    node.spin()
+    assert first == [1, 2, 3, 4, 5]
+    assert late == list(range(4, count + 1))
+
+
+def test_each_subscription_gets_its_own_message_as_on_a_live_node() -> None:
+    node = ReplayNode([range_event(1, 0.5)])
+    seen: list[range_t] = []
+
+    def clobber(msg: range_t) -> None:
+        seen.append(msg)
+        msg.range = -1.0  # a careless subscriber must not change what the next one reads
+
+    node.subscribe(KEYS.range, range_t, clobber)
+    node.subscribe(KEYS.range, range_t, seen.append)
+    node.spin()
+    assert seen[0] is not seen[1] and seen[1].range == 0.5
+
+
+def test_a_bad_payload_is_refused_in_its_turn_across_windows() -> None:
+    window = replay_node.WINDOW
+    events = [range_event(u) for u in range(1, 2 * window + 10)]
+    bad = window + 3  # in the second window
+    events[bad - 1] = (bad, KEYS.range, b"garbage")
+    node = ReplayNode(events)
+    order: list[object] = []
+    node.subscribe(
+        KEYS.range, range_t, lambda m: order.append(m.header.utime), on_reject=order.append
+    )
+    node.spin()
+    assert order[bad - 1] == KEYS.range  # the refusal between utime bad-1 and bad+1
+    assert order[: bad - 1] == list(range(1, bad)) and order[bad] == bad + 1
+    assert len(order) == len(events)
+
+
+def test_handed_over_messages_are_outputs_in_order_and_readable_mid_run() -> None:
+    window = replay_node.WINDOW
+    events = [range_event(u, 0.001 * u) for u in range(1, window + 50)]
+    node = ReplayNode(events)
+    handed = node.publisher(KEYS.state("handed"), state_t)
+    sent = node.publisher(KEYS.state("sent"), state_t)
+    mid_run: list[int] = []
+
+    def both(msg: range_t) -> None:
+        handed.hand_over(state_of(msg.header.utime, msg.range))
+        sent.publish(state_of(msg.header.utime, -msg.range))
+        if msg.header.utime == 100:
+            mid_run.append(len(node.outputs))  # what is read mid-run is complete so far
+
+    node.subscribe(KEYS.range, range_t, both)
+    node.spin()
+    assert mid_run == [200]
+    outputs = node.outputs
+    assert [o.key for o in outputs] == [KEYS.state("handed"), KEYS.state("sent")] * len(events)
+    assert [o.utime for o in outputs[::2]] == [u for u, _, _ in events]
+    assert [decode(o.payload, state_t).mean[0] for o in outputs[:4]] == [
+        0.001,
+        -0.001,
+        0.002,
+        -0.002,
+    ]
+    assert node.stats.published[KEYS.state("handed")] == len(events)
+
+
+def test_a_handed_over_message_reaches_local_subscribers_at_once() -> None:
+    node = ReplayNode([range_event(1_000)])
+    pub = node.publisher(KEYS.state("echo"), state_t)
+    node.subscribe(KEYS.range, range_t, lambda m: pub.hand_over(state_of(m.header.utime, 2.0)))
+    got: list[tuple[float, int]] = []
+    node.subscribe(KEYS.state(), state_t, lambda m: got.append((m.mean[0], node.now_utime())))
+    node.spin()
+    assert got == [(2.0, 1_000)]
+    assert [o.utime for o in node.outputs] == [1_000]
+
+
+def test_a_handed_over_message_that_does_not_encode_is_logged_and_left_out(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    node = ReplayNode([range_event(u) for u in (1, 2, 3)])
+    pub = node.publisher(KEYS.state("odd"), state_t)
+
+    def hand_over(msg: range_t) -> None:
+        out = state_of(msg.header.utime, 1.0)
+        if msg.header.utime == 2:
+            out.header.seq = 1 << 40  # does not fit LCM's int32
+        pub.hand_over(out)
+
+    node.subscribe(KEYS.range, range_t, hand_over)
+    with caplog.at_level(logging.ERROR):
+        node.spin()
+    assert [o.utime for o in node.outputs] == [1, 3]
+    assert node.stats.failed[KEYS.state("odd")] == 1
+    assert "did not encode" in caplog.text and KEYS.state("odd") in caplog.text
