@@ -86,6 +86,7 @@ class ReplayNode(Node):
             drone = parsed.drone if parsed else "replay"
         super().__init__(name, drone)
         self._now_us: float = float(self._events[0][0]) if self._events else 0.0
+        self._stopped = False  # shutdown() called: a plain flag, read before every event
         last = self._events[-1][0] if self._events else 0
         self.end_utime = last if end_utime is None else end_utime
         self._subscriptions: list[tuple[zenoh.KeyExpr, Route]] = []
@@ -120,6 +121,10 @@ class ReplayNode(Node):
     def pending(self) -> int:
         return len(self._events) - self._next + len(self._local)
 
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._stopped = True
+
     # -- delivery --------------------------------------------------------------------------
     def spin(self) -> None:
         """Deliver every remaining event (callback-driven services)."""
@@ -136,8 +141,8 @@ class ReplayNode(Node):
 
     def _advance_to(self, target_us: float) -> None:
         events, local = self._events, self._local
-        count, stopped = len(events), self._shutdown.is_set
-        while not stopped():
+        count = len(events)
+        while not self._stopped:
             at = self._next
             if at < count and (not local or events[at] < local[0]):
                 event = events[at]
