@@ -176,15 +176,26 @@ def _pack_array(code: str, dims: tuple[int, ...], value: Any) -> bytes:
 
 
 def _pack_matrix(code: str, rows: int, cols: int, value: Any) -> bytes:
-    """A 2-D array of numbers sized by fields, in one ``pack`` (state_t's covariance): a short
-    row leaves ``pack`` short of values, which fails, as lcm-gen's row by row packing does."""
+    """A 2-D array of numbers sized by fields, in one ``pack``."""
+    return _array_struct(code, rows * cols).pack(*_matrix_values(rows, cols, value))
+
+
+def _matrix_values(rows: int, cols: int, value: Any) -> list[Any]:
+    """A 2-D array's values, row-major, sized by fields (state_t's covariance): a short row
+    leaves ``pack`` short of values, which fails, as lcm-gen's row by row packing does."""
     picked = value[:rows]
     if rows < 0 or cols < 0 or len(picked) < rows:
         raise ValueError(f"an array of {len(value)} rows of {cols} where the sizes say {rows}")
     flat: list[Any] = []
     for row in picked:  # a plain loop: for a few short rows, cheaper than any iterator chain
         flat += row if len(row) == cols else row[:cols]
-    return _array_struct(code, rows * cols).pack(*flat)
+    return flat
+
+
+# One-pack encoders keep a Struct for each set of sizes they meet; a type seldom meets more
+# than a few (its strings and dimensions are a service's constants), so past this many the
+# cache starts again rather than grow.
+_SIZED_STRUCTS = 64
 
 
 def _read_array(
@@ -264,6 +275,7 @@ class _Writer:
             "reshape": _reshape,
             "pack_array": _pack_array,
             "pack_matrix": _pack_matrix,
+            "matrix_values": _matrix_values,
             "read_array": _read_array,
             "join_elements": _join_elements,
             "read_elements": _read_elements,
@@ -408,11 +420,107 @@ class _Writer:
         self.dec.append("m0 = new(C)")
         self.fields(fields, "m0")
         self.flush()
-        encode = [*self.enc, f"return b''.join((FP, {', '.join(self.parts)}))"]
+        encode = _OnePack(self).encode(fields) or [
+            *self.enc,
+            f"return b''.join((FP, {', '.join(self.parts)}))",
+        ]
         decode = [*self.dec, "if o > len(data): no_room('a string', ())", "return m0, o"]
         source = _function("encode(m0)", encode) + "\n" + _function("decode(data, o)", decode)
         exec(compile(source, f"<lcm_struct {cls.__name__}>", "exec"), self.env)
         return StructCodec(cls, fingerprint, self.env["encode"], self.env["decode"], source)
+
+
+class _OnePack:
+    """Writes an ``encode`` that packs the whole message in one ``Struct`` call, for a struct
+    whose fields (nested ones inlined) are numbers, strings and numeric arrays of at most two
+    dimensions: each string's length, and each array's size taken from its fields, become part
+    of a key, and a ``Struct`` is made (and kept) for each key met. A string is its length, its
+    bytes and a pad byte for the NUL. Anything else (arrays of strings, structs, booleans or
+    bytes sized by a field; more dimensions) keeps the run-by-run ``encode`` of ``_Writer``."""
+
+    def __init__(self, writer: _Writer) -> None:
+        self.writer = writer
+        self.pre: list[str] = []  # statements before the pack
+        self.fmt = ">8s"  # the fingerprint first; "{i}" stands for the key's i-th size
+        self.args = ["FP"]
+        self.key: list[str] = []
+
+    def encode(self, fields: Sequence[Field]) -> list[str] | None:
+        if not self.fields(fields, "m0"):
+            return None
+        if not self.key:  # every size fixed: one Struct
+            packer = self.writer.const("S", struct.Struct(self.fmt))
+            return [*self.pre, f"return {packer}.pack({', '.join(self.args)})"]
+        cache: dict[tuple[int, ...], struct.Struct] = {}
+        cache_name = self.writer.const("K", cache)
+        template, limit = self.fmt, _SIZED_STRUCTS
+
+        def sized(key: tuple[int, ...]) -> struct.Struct:
+            if len(cache) >= limit:
+                cache.clear()
+            # Made before it is kept: sizes struct refuses (a negative one) are never kept.
+            made = struct.Struct(template.format(*key))
+            cache[key] = made
+            return made
+
+        make = self.writer.const("sized", sized)
+        packer = self.writer.local("S")
+        return [
+            *self.pre,
+            f"k = ({', '.join(self.key)},)",
+            f"{packer} = {cache_name}.get(k) or {make}(k)",
+            f"return {packer}.pack({', '.join(self.args)})",
+        ]
+
+    def size(self, expression: str) -> str:
+        """``{i}`` in the format for a size known at encode time."""
+        self.key.append(expression)
+        return "{" + str(len(self.key) - 1) + "}"
+
+    def fields(self, fields: Sequence[Field], var: str) -> bool:
+        for field in fields:
+            at = f"{var}.{field.name}"
+            if field.fixed:
+                code, dims = _CODES[field.type], tuple(int(d) for d in field.dims)
+                self.fmt += f"{math.prod(dims)}{code}" if dims else code
+                if not dims:
+                    self.args.append(at)
+                elif len(dims) == 1:
+                    self.args.append(f"*{at}[:{dims[0]}]")
+                else:
+                    self.args.append(f"*flatten({at}, {dims})")
+            elif field.type == "string" and not field.dims:
+                raw = self.writer.local("s")
+                self.pre.append(f"{raw} = {at}.encode('utf-8')")
+                self.fmt += "I" + self.size(f"len({raw})") + "sx"
+                self.args += [f"len({raw}) + 1", raw]
+            elif field.type in _CODES and field.type not in _ROWS and len(field.dims) <= 2:
+                self.numbers(field, at, var)
+            elif field.type in self.writer.registry.structs and not field.dims:
+                cls = self.writer.registry.cls(field.type)
+                nested, cls_name = self.writer.local("m"), self.writer.const("C", cls)
+                check = f"wrong_type({field.name!r}, {cls_name}, {nested})"
+                self.pre += [f"{nested} = {at}", f"if type({nested}) is not {cls_name}: {check}"]
+                if not self.fields(self.writer.registry.structs[field.type], nested):
+                    return False
+            else:
+                return False
+        return True
+
+    def numbers(self, field: Field, at: str, var: str) -> None:
+        """A numeric array with a size from a field: its values join the one pack."""
+        code = _CODES[field.type]
+        sizes = [str(d) if isinstance(d, int) else f"{var}.{d}" for d in field.dims]
+        names = [self.writer.local("n") for _ in sizes]
+        self.pre.append(f"{', '.join(names)} = {', '.join(sizes)}")
+        if len(names) == 1:
+            self.fmt += self.size(names[0]) + code
+            self.args.append(f"*{at}[:{names[0]}]")
+            return
+        values = self.writer.local("f")
+        self.pre.append(f"{values} = matrix_values({', '.join(names)}, {at})")
+        self.fmt += self.size(f"{names[0]} * {names[1]}") + code
+        self.args.append(f"*{values}")
 
 
 def _function(signature: str, body: list[str]) -> str:

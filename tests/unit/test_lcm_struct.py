@@ -474,3 +474,17 @@ def test_unknown_types_are_refused() -> None:
     _, structs = lcm_struct.parse("package odd; struct odd_t { other_t x; }")
     with pytest.raises(ValueError, match="unknown LCM type 'other_t'"):
         lcm_struct.Registry(structs, classes).codec(odd_t)
+
+
+def test_one_pack_encoders_stay_right_past_their_struct_cache() -> None:
+    """state_t is packed in one call, with a Struct for each set of sizes it meets; more sizes
+    than the cache keeps (it starts again) still give lcm-gen's bytes."""
+    made = lcm_struct.registry().codec(state_t)
+    assert "sized" in made.source and "join" not in made.source.split("def decode")[0]
+    for n in range(0, 2 * lcm_struct._SIZED_STRUCTS + 3):
+        msg = sample(state_t)
+        msg.n = n
+        msg.mean = [0.5 * i for i in range(n)]
+        msg.covariance = [[float(i * n + j) for j in range(n)] for i in range(n)]
+        msg.estimator = "e" * (n % 5)
+        assert made.encode(msg) == msg.encode()
