@@ -258,6 +258,16 @@ class StructCodec:
     source: str  # of both functions
 
 
+def _size_expressions(field: Field, var: str) -> list[str]:
+    """Source for each of ``field``'s sizes: a number, or the field of ``var`` that holds it."""
+    return [str(d) if isinstance(d, int) else f"{var}.{d}" for d in field.dims]
+
+
+def _fixed_values(at: str, dims: tuple[int, ...]) -> str:
+    """Source for the values of a fixed-size array, as ``pack`` arguments."""
+    return f"*{at}[:{dims[0]}]" if len(dims) == 1 else f"*flatten({at}, {dims})"
+
+
 class _Writer:
     """Writes the source of one struct's ``encode`` and ``decode``, nested structs inlined.
 
@@ -320,7 +330,7 @@ class _Writer:
                 self.string(at)
             elif field.type in _CODES or field.dims:
                 self.flush()
-                sizes = [str(d) if isinstance(d, int) else f"{var}.{d}" for d in field.dims]
+                sizes = _size_expressions(field, var)
                 if field.type in _CODES and field.type not in _ROWS and len(sizes) <= 2:
                     self.numbers(field, at, sizes)
                 else:
@@ -341,7 +351,7 @@ class _Writer:
         count = math.prod(dims)
         self.fmt += f"{count}{code}"
         self.count += count
-        self.args.append(f"*{at}[:{dims[0]}]" if len(dims) == 1 else f"*flatten({at}, {dims})")
+        self.args.append(_fixed_values(at, dims))
         values = f"v[{first}:{first + count}]"
         if len(dims) == 1 and field.type not in _ROWS:
             self.sets.append(f"{at} = {values}")
@@ -360,12 +370,17 @@ class _Writer:
         self.dec += ["e = o + v[-1]", f"{at} = data[o : e - 1].decode('utf-8', 'replace')", "o = e"]
 
     def nested(self, field: Field, at: str) -> None:
-        cls = self.registry.cls(field.type)
-        var, cls_name = self.local("m"), self.const("C", cls)
-        check = f"wrong_type({field.name!r}, {cls_name}, {var})"
-        self.enc += [f"{var} = {at}", f"if type({var}) is not {cls_name}: {check}"]
+        var, cls_name, check = self.checked_nested(field, at)
+        self.enc += check
         self.dec += [f"{var} = new({cls_name})", f"{at} = {var}"]
         self.fields(self.registry.structs[field.type], var)
+
+    def checked_nested(self, field: Field, at: str) -> tuple[str, str, list[str]]:
+        """(variable, class name, statements) that take a nested struct into a variable and
+        refuse another type there, as lcm-gen asserts."""
+        var, cls_name = self.local("m"), self.const("C", self.registry.cls(field.type))
+        refuse = f"wrong_type({field.name!r}, {cls_name}, {var})"
+        return var, cls_name, [f"{var} = {at}", f"if type({var}) is not {cls_name}: {refuse}"]
 
     def numbers(self, field: Field, at: str, sizes: list[str]) -> None:
         """A vector or matrix of numbers, sized by earlier fields: one Struct a size, cached."""
@@ -483,12 +498,7 @@ class _OnePack:
             if field.fixed:
                 code, dims = _CODES[field.type], tuple(int(d) for d in field.dims)
                 self.fmt += f"{math.prod(dims)}{code}" if dims else code
-                if not dims:
-                    self.args.append(at)
-                elif len(dims) == 1:
-                    self.args.append(f"*{at}[:{dims[0]}]")
-                else:
-                    self.args.append(f"*flatten({at}, {dims})")
+                self.args.append(_fixed_values(at, dims) if dims else at)
             elif field.type == "string" and not field.dims:
                 raw = self.writer.local("s")
                 self.pre.append(f"{raw} = {at}.encode('utf-8')")
@@ -497,10 +507,8 @@ class _OnePack:
             elif field.type in _CODES and field.type not in _ROWS and len(field.dims) <= 2:
                 self.numbers(field, at, var)
             elif field.type in self.writer.registry.structs and not field.dims:
-                cls = self.writer.registry.cls(field.type)
-                nested, cls_name = self.writer.local("m"), self.writer.const("C", cls)
-                check = f"wrong_type({field.name!r}, {cls_name}, {nested})"
-                self.pre += [f"{nested} = {at}", f"if type({nested}) is not {cls_name}: {check}"]
+                nested, _, check = self.writer.checked_nested(field, at)
+                self.pre += check
                 if not self.fields(self.writer.registry.structs[field.type], nested):
                     return False
             else:
@@ -510,7 +518,7 @@ class _OnePack:
     def numbers(self, field: Field, at: str, var: str) -> None:
         """A numeric array with a size from a field: its values join the one pack."""
         code = _CODES[field.type]
-        sizes = [str(d) if isinstance(d, int) else f"{var}.{d}" for d in field.dims]
+        sizes = _size_expressions(field, var)
         names = [self.writer.local("n") for _ in sizes]
         self.pre.append(f"{', '.join(names)} = {', '.join(sizes)}")
         if len(names) == 1:
