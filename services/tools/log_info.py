@@ -2,8 +2,14 @@
 
 The path and size, when it starts and ends and how long it lasts (from the events'
 timestamps: arrival times for a recording, the simulated clock for ``pidrone simulate``), how
-many messages of which LCM types, and for each key its messages, rate and type. ``--json`` for
-scripts. A log that is missing, corrupt or no LCM log at all is named in one line, exit code 2.
+many messages of which LCM types, and for each key its messages, rate, type and the messages
+lost on the way. ``--json`` for scripts. A log that is missing, corrupt or no LCM log at all is
+named in one line, exit code 2.
+
+Losses come from each message's ``header.seq`` (every pidrone type opens with its header), by
+the rules of ``pidrone.interfaces.seq_gaps``: a publisher that starts over, a duplicate and a
+late message are no loss. A log keeps no publisher's id, so a key's messages are one stream. A
+payload that does not decode is counted on its key as ``undecoded``, not as a loss.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from pathlib import Path
 
 from pidrone.interfaces import codec
 from pidrone.interfaces.eventlog import Event, EventLogError, iter_events
+from pidrone.interfaces.seq_gaps import GapCounter
 
 # Timestamps above this (2001-09-09 in µs since 1970) are wall-clock times, worth a date.
 EPOCH_UTIME = 10**15
@@ -30,6 +37,9 @@ class KeySummary:
     messages: int = 0
     first_utime: int = 0
     last_utime: int = 0
+    lost: int = 0  # by header.seq (seq_gaps' rules)
+    restarts: int = 0  # a publisher started over
+    undecoded: int = 0  # payloads whose header could not be read
 
     @property
     def rate_hz(self) -> float:
@@ -56,6 +66,10 @@ class LogSummary:
         return max((k.last_utime for k in self.keys.values()), default=0)
 
     @property
+    def lost(self) -> int:
+        return sum(k.lost for k in self.keys.values())
+
+    @property
     def duration_s(self) -> float:
         return (self.end_utime - self.start_utime) / 1e6
 
@@ -74,6 +88,7 @@ class LogSummary:
             "end_utime": self.end_utime,
             "duration_s": self.duration_s,
             "messages": self.messages,
+            "lost": self.lost,
             "types": self.types(),
             "keys": [
                 {**asdict(k), "rate_hz": round(k.rate_hz, 3)}
@@ -84,6 +99,7 @@ class LogSummary:
 
 def summarize(path: Path, events: Iterable[Event]) -> LogSummary:
     keys: dict[str, KeySummary] = {}
+    gaps = GapCounter()
     for utime, key, payload in events:
         entry = keys.get(key)
         if entry is None:
@@ -93,6 +109,11 @@ def summarize(path: Path, events: Iterable[Event]) -> LogSummary:
         entry.messages += 1
         entry.first_utime = min(entry.first_utime, utime)
         entry.last_utime = max(entry.last_utime, utime)
+        gaps.add_payload(key, payload)
+    for key, entry in keys.items():
+        entry.lost = gaps[key].lost
+        entry.restarts = gaps[key].restarts
+        entry.undecoded = gaps[key].undecoded
     return LogSummary(str(path), path.stat().st_size, keys)  # read first: it names a bad path
 
 
@@ -122,6 +143,7 @@ def info_text(summary: LogSummary) -> str:
         f"end:       {when(summary.end_utime)}",
         f"duration:  {summary.duration_s:.3f} s",
         f"messages:  {summary.messages}",
+        f"lost:      {summary.lost} (by header.seq)",
     ]
     types = summary.types()
     width = max(map(len, types))
@@ -129,9 +151,12 @@ def info_text(summary: LogSummary) -> str:
         lines.append(f"{'types:' if i == 0 else '':<11}{name:<{width}}  {count:>7} msgs")
     width = max(len(k) for k in summary.keys)
     for i, entry in enumerate(sorted(summary.keys.values(), key=lambda k: k.key)):
+        notes = [f"{entry.restarts} restarts"] if entry.restarts else []
+        notes += [f"{entry.undecoded} undecoded"] if entry.undecoded else []
         lines.append(
             f"{'keys:' if i == 0 else '':<11}{entry.key:<{width}}  {entry.messages:>7} msgs  "
-            f"{entry.rate_hz:>8.2f} Hz  {entry.type}"
+            f"{entry.rate_hz:>8.2f} Hz  {entry.lost:>6} lost  {entry.type}"
+            + (f"  ({', '.join(notes)})" if notes else "")
         )
     return "\n".join(lines)
 
