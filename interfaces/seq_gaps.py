@@ -203,8 +203,8 @@ def loss_text(key: str, gaps: KeyGaps) -> str:
 
 class LossLog:
     """Logs ``lost N of M on KEY`` when a key loses messages, at most once per ``period_s``
-    seconds of ``clock`` per key; ``pending()`` names the keys whose last losses were not
-    logged yet (a summary at exit says them)."""
+    seconds of ``clock`` per key (a link that drops one message in ten would otherwise write a
+    line for every tenth message); a summary at exit says the final counts."""
 
     def __init__(
         self,
@@ -216,7 +216,6 @@ class LossLog:
         self._period_s = period_s
         self._clock = clock
         self._last: dict[str, float] = {}
-        self._pending: set[str] = set()
 
     def changed(self, key: str, gaps: KeyGaps) -> bool:
         """``key`` lost messages or restarted: log it unless it was logged within the period;
@@ -224,12 +223,7 @@ class LossLog:
         now = self._clock()
         last = self._last.get(key)
         if last is not None and now - last < self._period_s:
-            self._pending.add(key)
             return False
         self._last[key] = now
-        self._pending.discard(key)
         self._log.warning("%s", loss_text(key, gaps))
         return True
-
-    def pending(self) -> set[str]:
-        return set(self._pending)

@@ -5,6 +5,12 @@ and its timestamp the arrival time (µs). Callbacks only queue; one writer threa
 so a slow disk never stalls Zenoh. A recording is a scenario: ``pidrone replay`` and the grader
 read it as they read a simulated one.
 
+The writer thread also reads each message's ``header.seq`` and counts, per key, what was lost
+on the way (``pidrone.interfaces.seq_gaps``: a publisher that starts over, a duplicate or a late
+message is no loss): ``lost N of M on KEY`` is logged when it happens, at most once per key
+every ``LOSS_LOG_PERIOD_S`` seconds, and every key that lost anything is named again when the
+recording ends.
+
 Keys that do not begin with ``pidrone/`` are the drone's own (``sensor/*`` is
 ``pidrone/<drone>/sensor/*``, ``--drone`` picks the drone). ``play`` publishes a log's events on
 their own keys, or, with ``--drone``, ``--remap`` and ``--keys``, a chosen part of them on other
@@ -17,6 +23,7 @@ import argparse
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Self
@@ -26,12 +33,14 @@ import zenoh
 from pidrone.interfaces import Node
 from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
 from pidrone.interfaces.keys import ANY, ROOT, absolute_key
+from pidrone.interfaces.seq_gaps import LOSS_LOG_PERIOD_S, Arrival, GapCounter, LossLog, loss_text
 
 Remap = tuple[str, str]  # (FROM, TO) of --remap
 
 
 class Recorder:
-    """Writes every message on ``key_exprs`` to ``path`` until the node stops."""
+    """Writes every message on ``key_exprs`` to ``path`` until the node stops, counting what
+    was lost on the way (``gaps``). ``clock`` paces the loss lines (seconds, monotonic)."""
 
     def __init__(
         self,
@@ -40,10 +49,13 @@ class Recorder:
         path: Path,
         overwrite: bool = False,
         duration: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.node = node
         self.duration = duration
         self.writer = EventLogWriter(path, overwrite=overwrite)
+        self.gaps = GapCounter()  # the writer thread's until close() has joined it
+        self._loss_log = LossLog(node.log, LOSS_LOG_PERIOD_S, clock)
         self._queue: queue.SimpleQueue[tuple[int, str, bytes] | None] = queue.SimpleQueue()
         self._thread = threading.Thread(
             target=self._write_loop, name="recorder-writer", daemon=True
@@ -56,8 +68,12 @@ class Recorder:
         self._queue.put((time.time_ns() // 1000, key, payload))
 
     def _write_loop(self) -> None:
+        gaps, changed = self.gaps, self._loss_log.changed
         while (item := self._queue.get()) is not None:
             self.writer.write(*item)
+            _, key, payload = item
+            if gaps.add_payload(key, payload) in (Arrival.GAP, Arrival.RESTART):
+                changed(key, gaps[key])
 
     def run(self) -> None:
         deadline = None if self.duration is None else time.monotonic() + self.duration
@@ -70,6 +86,19 @@ class Recorder:
         self._thread.join()
         self.writer.close()
         self.node.log.info("recorded %d messages to %s", self.writer.count, self.writer.path)
+        for line in self.summary():
+            self.node.log.warning("%s", line)
+        if self.writer.count and not self.gaps.lost:
+            self.node.log.info("none lost on the way (by header.seq)")
+
+    def summary(self) -> list[str]:
+        """A line for each key that lost messages, had a publisher start over or carried
+        payloads that did not decode (empty when none did)."""
+        return [
+            loss_text(key, gaps)
+            for key, gaps in self.gaps.items()
+            if gaps.lost or gaps.restarts or gaps.undecoded
+        ]
 
 
 def parse_remap(text: str) -> Remap:

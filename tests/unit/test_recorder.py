@@ -4,13 +4,17 @@ project's log reader, and what the player publishes is what the log and its flag
 from __future__ import annotations
 
 import argparse
+import itertools
+import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from pidrone.interfaces import Keys, ReplayNode, decode, encode, imu_t, range_t
 from pidrone.interfaces.eventlog import Event, EventLogWriter, read_events
+from pidrone.interfaces.seq_gaps import LOSS_LOG_PERIOD_S
 from pidrone.services.recorder import Player, Recorder, parse_remap, play_plan
 
 KEYS = Keys("unit")
@@ -87,6 +91,80 @@ def test_the_recorder_refuses_to_overwrite_unless_asked(tmp_path: Path) -> None:
     node.spin()
     recorder.close()
     assert [payload for _, _, payload in read_events(path)] == [range_event(5, 0.5)[2]]
+
+
+def sequence(count: int, missing: set[int], make: Callable[[int, float], Event]) -> list[Event]:
+    """Readings of seq 0..count-1 every 10 ms, but for the ``missing`` seqs."""
+    events = []
+    for seq in range(count):
+        utime, key, _ = make(10_000 * (seq + 1), 0.5)
+        msg = range_t() if key.endswith("range") else imu_t()
+        msg.header.utime, msg.header.seq = utime, seq
+        if seq not in missing:
+            events.append((utime, key, encode(msg)))
+    return events
+
+
+def record(tmp_path: Path, events: list[Event], clock: Callable[[], float]) -> Recorder:
+    node = ReplayNode(events, drone="unit")
+    recorder = Recorder(node, ["pidrone/unit/**"], tmp_path / "lossy.lcmlog", clock=clock)
+    node.spin()
+    recorder.close()
+    return recorder
+
+
+def test_the_recorder_says_what_was_lost_as_it_happens_and_at_the_end(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO)
+    events = sorted(sequence(20, set(), range_event) + sequence(20, {5, 12, 13}, imu_event))
+    recorder = record(tmp_path, events, clock=lambda: 0.0)  # the clock stands still
+    assert len(read_events(tmp_path / "lossy.lcmlog")) == 37  # everything that came is kept
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert lines == [
+        f"lost 1 of 7 on {KEYS.imu}",  # when seq 6 came after 4; 12 and 13 within the period
+        f"lost 3 of 20 on {KEYS.imu}",  # the summary
+    ]
+    assert recorder.summary() == [f"lost 3 of 20 on {KEYS.imu}"]
+    assert (recorder.gaps[KEYS.imu].lost, recorder.gaps[KEYS.range].lost) == (3, 0)
+    assert "none lost" not in caplog.text
+
+
+def test_the_recorders_loss_lines_are_one_per_key_a_period(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    ticks = itertools.count(0.0, LOSS_LOG_PERIOD_S)  # each look at the clock: a period later
+    events = sequence(30, {5, 12, 13, 20}, imu_event) + sequence(30, {3}, range_event)
+    record(tmp_path, sorted(events), clock=lambda: next(ticks))
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert lines == [
+        f"lost 1 of 5 on {KEYS.range}",
+        f"lost 1 of 7 on {KEYS.imu}",
+        f"lost 3 of 15 on {KEYS.imu}",
+        f"lost 4 of 22 on {KEYS.imu}",
+        f"lost 4 of 30 on {KEYS.imu}",  # the summary, keys in order
+        f"lost 1 of 30 on {KEYS.range}",
+    ]
+
+
+def test_a_recording_without_losses_says_so(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO)
+    recorder = record(tmp_path, sequence(10, set(), range_event), clock=lambda: 0.0)
+    assert recorder.summary() == []
+    assert "none lost on the way (by header.seq)" in caplog.text
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+def test_a_publisher_that_starts_over_is_no_loss_in_the_recording(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    first = sequence(10, set(), range_event)
+    again = [(u + 200_000, k, p) for u, k, p in sequence(10, set(), range_event)]
+    recorder = record(tmp_path, first + again, clock=lambda: 0.0)
+    assert recorder.gaps[KEYS.range].lost == 0 and recorder.gaps[KEYS.range].restarts == 1
+    assert recorder.summary() == [f"lost 0 of 20 on {KEYS.range} (1 publisher restart)"]
 
 
 # -- playing -----------------------------------------------------------------------------------

@@ -162,9 +162,7 @@ def test_loss_log_says_a_key_at_most_once_a_period(caplog: pytest.LogCaptureFixt
     now[0] = 4.9
     assert not loss_log.changed(KEY, counter[KEY])
     assert loss_log.changed(OTHER, counter[KEY])  # another key has its own period
-    assert loss_log.pending() == {KEY}
     now[0] = 5.0
     assert loss_log.changed(KEY, counter[KEY])
-    assert loss_log.pending() == set()
     lines = [r.getMessage() for r in caplog.records]
     assert lines == [f"lost 1 of 3 on {KEY}", f"lost 2 of 5 on {OTHER}", f"lost 2 of 5 on {KEY}"]
