@@ -3,8 +3,10 @@
 Run it when a sensor seems silent: it lists the liveliness tokens of every drone it can reach
 (``pidrone/*/alive/*`` for services, ``pidrone/*/device/*`` for the devices that answer their
 driver), listens to ``pidrone/**`` for ``--seconds``, and prints each key's
-message rate and the time since its last message. A drone with live services but no range or
-IMU data is named, with what to check next.
+message rate, the time since its last message and the messages lost while it listened (from
+``header.seq``, by the rules of ``pidrone.interfaces.seq_gaps``: a publisher that starts over is
+no loss). A drone with live services but no range or IMU data is named, with what to check next,
+and so is a key that lost messages.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pidrone.interfaces.keys import ANY, ROOT, Keys, parse
+from pidrone.interfaces.seq_gaps import GapCounter, loss_text
 from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.imu_bridge import FC_DEVICE
 from pidrone.services.ir_sources import AnalogSource, Vl53l0xSource
@@ -27,12 +30,13 @@ SENSOR_KINDS = ("sensor/range", "sensor/imu")
 
 
 class Traffic:
-    """Message counts and arrival times per key."""
+    """Message counts, arrival times and losses (``gaps``) per key."""
 
     def __init__(self) -> None:
         self.count: dict[str, int] = defaultdict(int)
         self.first: dict[str, float] = {}
         self.last: dict[str, float] = {}
+        self.gaps = GapCounter()
         self.lock = threading.Lock()
 
     def add(self, key: str, payload: bytes) -> None:
@@ -41,6 +45,7 @@ class Traffic:
             self.count[key] += 1
             self.first.setdefault(key, now)
             self.last[key] = now
+            self.gaps.add_payload(key, payload)
 
     def rate(self, key: str) -> float:
         span = self.last[key] - self.first[key]
@@ -75,7 +80,7 @@ def device_advice(alive: list[str], devices: list[str]) -> list[str]:
 def report(alive: list[str], traffic: Traffic, seconds: float) -> tuple[Table, list[str]]:
     """The table of keys, and advice for drones whose sensors are silent."""
     table = Table(title=f"pidrone keys heard in {seconds:g} s", title_justify="left")
-    for column in ("key", "messages", "Hz", "last (s ago)"):
+    for column in ("key", "messages", "Hz", "last (s ago)", "lost"):
         table.add_column(column, justify="left" if column == "key" else "right")
     now = time.monotonic()
     for key in sorted(traffic.count):
@@ -84,8 +89,14 @@ def report(alive: list[str], traffic: Traffic, seconds: float) -> tuple[Table, l
             str(traffic.count[key]),
             f"{traffic.rate(key):.1f}",
             f"{now - traffic.last[key]:.1f}",
+            str(traffic.gaps[key].lost),
         )
-    advice = []
+    advice = [
+        f"{loss_text(key, gaps)} while listening: is the link or the publisher's CPU saturated? "
+        f"`pidrone hz {key}`"
+        for key, gaps in traffic.gaps.items()
+        if gaps.lost
+    ]
     drones = sorted({p.drone for p in map(parse, alive) if p is not None})
     for drone in drones:
         keys = Keys(drone)
