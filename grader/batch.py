@@ -53,9 +53,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import datetime as dt
 import functools
 import json
+import math
 import shutil
 import sys
 import time
@@ -66,11 +68,23 @@ from pathlib import Path
 
 from rich.console import Console
 
-from pidrone.grader import scenarios
+from pidrone.grader import rubric, scenarios
 from pidrone.grader.figures import drawing_in_processes
-from pidrone.grader.gitfetch import CLONE_TIMEOUT_S, clone, last_commit
+from pidrone.grader.gitfetch import (
+    CLONE_TIMEOUT_S,
+    checkout,
+    clone,
+    last_commit,
+    last_commit_before,
+)
 from pidrone.grader.grade import GRADER_FAILED, grade_submission
-from pidrone.grader.gradebook import Row, write_gradebook, write_gradescope_csv
+from pidrone.grader.gradebook import (
+    NO_COMMIT_BEFORE_DEADLINE,
+    Row,
+    number,
+    write_gradebook,
+    write_gradescope_csv,
+)
 from pidrone.grader.parts import splitting_helps
 from pidrone.grader.progress import Reporter
 from pidrone.grader.references import prepare
@@ -105,14 +119,83 @@ def parse_deadline(text: str) -> dt.datetime:
 
 def is_late(commit_time: str, deadline: dt.datetime | None) -> str:
     """``yes``/``no``, or empty when there is no deadline or no commit time to judge."""
-    if deadline is None or not commit_time:
+    when = _commit_time(commit_time)
+    if deadline is None or when is None:
         return ""
-    try:
-        when = dt.datetime.fromisoformat(commit_time)
-    except ValueError:
-        return ""
-    when = when if when.tzinfo else when.astimezone()
     return "yes" if when > deadline else "no"
+
+
+def days_late(commit_time: str, deadline: dt.datetime | None) -> int | None:
+    """The started days from ``deadline`` to ``commit_time``, rounded up: a second late is
+    one day, exactly 24 h late is one day, 24 h and a second is two; 0 when it is not late;
+    None when there is nothing to judge."""
+    when = _commit_time(commit_time)
+    if deadline is None or when is None:
+        return None
+    seconds = (when - deadline).total_seconds()
+    return max(0, math.ceil(seconds / 86400.0))
+
+
+def _commit_time(text: str) -> dt.datetime | None:
+    try:
+        when = dt.datetime.fromisoformat(text)
+    except ValueError:
+        return None
+    return when if when.tzinfo else when.astimezone()
+
+
+@dataclass(frozen=True)
+class LatePolicy:
+    """Which commit of a late repository is graded, and what its lateness costs.
+
+    ``last-before`` (the default, GitHub Classroom's convention)
+        grade the last commit at or before the deadline (see
+        :func:`pidrone.grader.gitfetch.last_commit_before`); later commits are not graded.
+        A repository with no commit at or before the deadline scores 0, with the status
+        ``no-commit-before-deadline``.
+    ``latest``
+        grade the last commit, whenever it was made, and mark it late: no points are taken.
+    ``penalty:PCT``
+        grade the last commit and take PCT % of its score per started day late (rounded
+        up: a minute late costs a whole day), down to 0: ``penalty:10`` turns 80 points two
+        days and an hour late into 80 x (1 - 0.3) = 56.
+    """
+
+    kind: str = "last-before"
+    percent_per_day: float = 0.0
+
+    def __str__(self) -> str:
+        return f"penalty:{self.percent_per_day:g}" if self.kind == "penalty" else self.kind
+
+    @property
+    def grades_latest(self) -> bool:
+        return self.kind != "last-before"
+
+    def final_score(self, score: float, late_days: int | None) -> float:
+        """The score a commit ``late_days`` started days late keeps under this policy."""
+        if self.kind != "penalty" or not late_days:
+            return score
+        kept = max(0.0, 1.0 - self.percent_per_day / 100.0 * late_days)
+        return round(score * kept, 4)
+
+
+def parse_late_policy(text: str) -> LatePolicy:
+    """``last-before``, ``latest`` or ``penalty:PCT`` (0 < PCT <= 100, % per started day)."""
+    word = text.strip().lower()
+    if word in ("last-before", "latest"):
+        return LatePolicy(word)
+    kind, sep, pct = word.partition(":")
+    if kind == "penalty" and sep:
+        try:
+            percent = float(pct)
+        except ValueError:
+            percent = math.nan
+        if 0 < percent <= 100:
+            return LatePolicy("penalty", percent)
+    raise argparse.ArgumentTypeError(
+        f"not a late policy: {text!r} (last-before, latest, or penalty:PCT with PCT the "
+        "percent of the score taken per started day late, e.g. penalty:10)"
+    )
 
 
 # -- one student ---------------------------------------------------------------------------
@@ -123,6 +206,7 @@ class BatchConfig:
     out: Path
     jobs: int = 2
     deadline: dt.datetime | None = None
+    late_policy: LatePolicy = LatePolicy()  # used only with a deadline
     resume: bool = False
     clone_timeout: float = CLONE_TIMEOUT_S
     hide: tuple[Path, ...] = ()  # covered in every sandbox run, besides out/
@@ -136,20 +220,76 @@ class BatchConfig:
     def students_dir(self) -> Path:
         return self.out / "students"
 
+    @property
+    def policy_name(self) -> str:
+        """The policy as the gradebook writes it: empty without a deadline."""
+        return str(self.late_policy) if self.deadline is not None else ""
+
+
+def _short(sha: str) -> str:
+    return sha[:12]
+
+
+def _days(n: int | None) -> str:
+    return "a day" if n == 1 else f"{n} days"
+
 
 def _notes(row: Row, config: BatchConfig) -> list[str]:
-    """What the student's report says about what was graded and when."""
-    notes = []
-    if row.commit:
-        notes.append(f"Graded commit {row.commit[:12]} (committed {row.commit_time}).")
-    elif row.status == "graded" and row.detail:
-        notes.append(row.detail)
-    if row.late == "yes" and config.deadline is not None:
-        notes.append(
-            f"Your last commit is after the deadline ({config.deadline.isoformat()}): it was "
-            "graded as it is, and is marked late in the gradebook."
-        )
-    return notes
+    """What the student's report says about which commit was graded, and why."""
+    if not row.commit:
+        return [row.detail] if row.status == "graded" and row.detail else []
+    graded = f"Graded commit {_short(row.commit)} (committed {row.commit_time})"
+    if config.deadline is None or row.late == "":
+        return [f"{graded}."]
+    deadline = config.deadline.isoformat()
+    if row.late == "no":
+        return [f"{graded}, your last commit, made before the deadline ({deadline})."]
+    later = (
+        f"{_short(row.latest_commit)} (committed {row.latest_commit_time}, "
+        f"{_days(row.days_late)} after the deadline, counting started days)"
+    )
+    policy = config.late_policy
+    if policy.kind == "last-before":
+        return [
+            f"{graded}, your last commit before the deadline ({deadline}); your later commit "
+            f"{later} was not graded."
+        ]
+    if policy.kind == "latest":
+        return [
+            f"{graded}, your last commit, which is after the deadline ({deadline}) by "
+            f"{_days(row.days_late)} (counting started days): it was graded as it is, and is "
+            "marked late in the gradebook."
+        ]
+    return [
+        f"{graded}, your last commit, which is after the deadline ({deadline}) by "
+        f"{_days(row.days_late)} (counting started days). The late policy takes "
+        f"{policy.percent_per_day:g} % of the score per started day: the score below is "
+        f"reduced to {row.final_score:g} in the gradebook."
+    ]
+
+
+def _no_commit_grade(row: Row, config: BatchConfig) -> Grade:
+    """The report of a repository with no commit at or before the deadline: every check 0."""
+    assert config.deadline is not None
+    reason = (
+        f"No commit at or before the deadline ({config.deadline.isoformat()}): your last "
+        f"commit {_short(row.latest_commit)} (committed {row.latest_commit_time}) is after it "
+        "and was not graded, so every check scores 0."
+    )
+    said = ["Not graded: no commit at or before the deadline."]
+    checks = [dataclasses.replace(item.result(), feedback=said) for item in rubric.RUBRIC]
+    return Grade(row.repo or row.student, checks=checks, notes=[reason])
+
+
+def _final_score(row: Row, config: BatchConfig) -> float | None:
+    """The score the late policy gives: what gradescope.csv carries."""
+    if row.score is None:
+        return None
+    if row.status == NO_COMMIT_BEFORE_DEADLINE:
+        return 0.0
+    if config.deadline is None or row.late != "yes":
+        return row.score
+    return config.late_policy.final_score(row.score, row.days_late)
 
 
 def grade_entry(entry: Entry, config: BatchConfig) -> Row:
@@ -182,38 +322,82 @@ def _grade_entry(entry: Entry, config: BatchConfig, row: Row) -> None:
     if entry.missing:
         row.status, row.detail = "unreachable", entry.missing
         return
+    row.deadline = config.deadline.isoformat() if config.deadline is not None else ""
+    row.late_policy = config.policy_name
     if entry.clone:
         submission = config.repos_dir / entry.student
         if _within(submission.resolve(), Path(entry.clone).resolve()) or _within(
             Path(entry.clone).resolve(), submission.resolve()
         ):
             raise ValueError(f"{entry.clone} is where its clone would go: move it out of --out")
-        error = clone(entry.clone, submission, config.clone_timeout)
+        history = config.deadline is not None and not config.late_policy.grades_latest
+        error = clone(entry.clone, submission, config.clone_timeout, history=history)
         if error:
             row.status, row.detail = "unreachable", error
             return
         row.commit, row.commit_time = last_commit(submission)
+        row.latest_commit, row.latest_commit_time = row.commit, row.commit_time
         if not row.commit:
             row.detail = "the repository has no commits: nothing to grade"
+        row.late = is_late(row.commit_time, config.deadline)
+        row.days_late = days_late(row.commit_time, config.deadline)
+        if row.late == "yes" and not config.late_policy.grades_latest:
+            assert config.deadline is not None
+            if not _select_commit_before(submission, config.deadline, row):
+                _write_no_commit(row, config, folder)
+                return
     else:
         assert entry.folder is not None
         submission = entry.folder
         row.detail = "not a git repository: graded as found, no commit time to judge"
-    row.late = is_late(row.commit_time, config.deadline)
     hide = (*config.hide, config.out.resolve())
     grade_fn = config.grade_fn or functools.partial(_default_grade, jobs=config.jobs)
     grade = grade_fn(submission, hide=hide)
-    grade.notes[:0] = _notes(row, config)
     row.score, row.max_score = grade.score, grade.max_score
+    row.final_score = _final_score(row, config)
+    grade.notes[:0] = _notes(row, config)
     row.checks = {c.name: [round(c.score, 4), c.max_score] for c in grade.checks}
     if any(note.startswith(GRADER_FAILED) for note in grade.notes):
         row.status = "error"
         row.detail = next(n for n in grade.notes if n.startswith(GRADER_FAILED))
     write_reports(grade, folder)
-    if row.status == "graded":  # results.json last: its presence means "done" to --resume
-        partial = folder / "results.json.partial"
-        write_results(grade, partial)
-        partial.replace(folder / "results.json")
+    if row.status == "graded":
+        _write_results(grade, folder)
+
+
+def _select_commit_before(submission: Path, deadline: dt.datetime, row: Row) -> bool:
+    """Check out the last commit before the deadline and make it the row's graded commit;
+    False when there is none."""
+    before = last_commit_before(submission, deadline)
+    if before is None:
+        return False
+    error = checkout(submission, before.sha)
+    if error:
+        raise RuntimeError(
+            f"cannot check out {before.sha}, the last commit before the deadline: {error}"
+        )
+    row.commit, row.commit_time = before.sha, before.time
+    return True
+
+
+def _write_no_commit(row: Row, config: BatchConfig, folder: Path) -> None:
+    """A repository whose every commit is after the deadline: a row and a report, score 0."""
+    grade = _no_commit_grade(row, config)
+    row.status = NO_COMMIT_BEFORE_DEADLINE
+    row.commit = row.commit_time = ""
+    row.score, row.max_score = grade.score, grade.max_score
+    row.final_score = _final_score(row, config)
+    row.checks = {c.name: [c.score, c.max_score] for c in grade.checks}
+    row.detail = grade.notes[0]
+    write_reports(grade, folder)
+    _write_results(grade, folder)
+
+
+def _write_results(grade: Grade, folder: Path) -> None:
+    """results.json, written last: its presence means "done" to --resume."""
+    partial = folder / "results.json.partial"
+    write_results(grade, partial)
+    partial.replace(folder / "results.json")
 
 
 def _default_grade(submission: Path, hide: tuple[Path, ...], jobs: int) -> Grade:
@@ -223,7 +407,11 @@ def _default_grade(submission: Path, hide: tuple[Path, ...], jobs: int) -> Grade
 
 
 def resumed_row(entry: Entry, config: BatchConfig) -> Row | None:
-    """The row of a student graded by an earlier run, or None when they must be graded."""
+    """The row of a student graded by an earlier run, or None when they must be graded.
+
+    A row is taken again only when it was graded against the same deadline and late policy:
+    both decide which commit is graded and what the report says about it. Its roster
+    identity is this run's (a roster may have been corrected since)."""
     folder = config.students_dir / entry.student
     results = folder / "results.json"
     if not results.is_file():
@@ -232,15 +420,37 @@ def resumed_row(entry: Entry, config: BatchConfig) -> Row | None:
     with contextlib.suppress(OSError, ValueError, TypeError):
         row = Row.from_json(json.loads((folder / "row.json").read_text()))
     if row is None:  # results.json without row.json: what Gradescope's format tells
+        if config.deadline is not None:
+            return None  # no commit, no lateness: grade it again
         row = Row(entry.student, entry.repo)
         with contextlib.suppress(OSError, ValueError, TypeError, KeyError):
             data = json.loads(results.read_text())
             row.checks = {t["name"]: [t["score"], t["max_score"]] for t in data["tests"]}
             row.score = data["score"]
             row.max_score = round(sum(m for _, m in row.checks.values()), 6)
-    row.late = is_late(row.commit_time, config.deadline)  # the deadline may have changed
+    elif not _graded_alike(row, config):
+        return None
+    if row.commit and not row.latest_commit:  # a row of a batch before deadlines had policies
+        row.latest_commit, row.latest_commit_time = row.commit, row.commit_time
+    row.github_username, row.identifier = entry.github_username, entry.identifier
+    row.late = is_late(row.latest_commit_time, config.deadline)
+    row.days_late = days_late(row.latest_commit_time, config.deadline)
+    row.final_score = _final_score(row, config)
     row.resumed = True
     return row
+
+
+def _graded_alike(row: Row, config: BatchConfig) -> bool:
+    """Whether ``row`` was graded against this run's deadline and late policy. A row written
+    before rows recorded them has neither: it is taken again only by a run without a
+    deadline."""
+    if config.deadline is None or not row.deadline:
+        return config.deadline is None and not row.deadline
+    try:
+        same_deadline = parse_deadline(row.deadline) == config.deadline
+    except argparse.ArgumentTypeError:
+        return False
+    return same_deadline and row.late_policy == config.policy_name
 
 
 # -- the batch -----------------------------------------------------------------------------
@@ -305,7 +515,13 @@ def run_batch(
             pool.shutdown(wait=True, cancel_futures=True)
     ordered = [rows[e.student] for e in entries if e.student in rows]
     write_gradebook(ordered, config.out / "gradebook.csv")
-    write_summary(ordered, config.out, config.deadline, interrupted=interrupted)
+    write_summary(
+        ordered,
+        config.out,
+        config.deadline,
+        interrupted=interrupted,
+        late_policy=config.policy_name,
+    )
     if interrupted:
         raise KeyboardInterrupt
     return ordered
@@ -329,8 +545,9 @@ def _row_of(future: Future[Row], entry: Entry) -> Row:
 # -- the command ---------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.usage = (
-        "%(prog)s REPOS_DIR|--roster roster.csv [--deadline ISO8601] [--jobs N] [--resume]\n"
-        "       [--clone-timeout S] --out DIR"
+        "%(prog)s REPOS_DIR|--roster roster.csv [--deadline ISO8601]\n"
+        "       [--late-policy last-before|latest|penalty:PCT] [--jobs N] [--resume]\n"
+        "       [--clone-timeout S] [--gradescope-csv PATH] --out DIR"
     )
     parser.add_argument(
         "repos_dir",
@@ -352,7 +569,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--deadline",
         type=parse_deadline,
         metavar="ISO8601",
-        help="mark repos whose last commit is later as late (no offset: local time)",
+        help="the deadline (no offset: this machine's local time), judged by committer date; "
+        "what a later commit gets is --late-policy's",
+    )
+    parser.add_argument(
+        "--late-policy",
+        type=parse_late_policy,
+        metavar="POLICY",
+        help="with --deadline: last-before (default) grades the last commit at or before it, "
+        "and a repository with none scores 0; latest grades the last commit and marks it "
+        "late; penalty:PCT grades the last commit and takes PCT %% of its score per started "
+        "day late (a minute late is a day)",
     )
     parser.add_argument(
         "--jobs", type=int, default=2, metavar="N", help="students graded at a time (default 2)"
@@ -360,7 +587,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume",
         action="store_true",
-        help="skip students whose DIR/students/<student>/results.json exists",
+        help="skip students whose DIR/students/<student>/results.json exists and who were "
+        "graded against the same --deadline and --late-policy",
     )
     parser.add_argument(
         "--clone-timeout",
@@ -374,7 +602,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="PATH",
         help="also write the scores as the CSV Gradescope's Import Scores takes (Name, Email, "
-        "SID, Score; matched on the roster identifier)",
+        "SID, Score under the late policy, Late; matched on the roster identifier). Students "
+        "with no roster identifier are left out of it and listed, and the exit status is 1",
     )
 
 
@@ -402,12 +631,16 @@ def batch_main(args: argparse.Namespace) -> int:
     except (RosterError, OSError) as exc:
         console.print(f"[red]error:[/] {exc}")
         return 2
+    if args.late_policy is not None and args.deadline is None:
+        console.print("[red]error:[/] --late-policy needs a --deadline")
+        return 2
     if not entries:
         console.print("[yellow]nothing to grade:[/] no students found")
     config = BatchConfig(
         out=out,
         jobs=args.jobs,
         deadline=args.deadline,
+        late_policy=args.late_policy or LatePolicy(),
         resume=args.resume,
         clone_timeout=args.clone_timeout,
         hide=local_folders(entries),
@@ -415,14 +648,35 @@ def batch_main(args: argparse.Namespace) -> int:
     started = time.monotonic()
     rows = run_batch(entries, config, console)
     s = summarize(rows)
+    no_commit = f", {s.no_commit} with no commit before the deadline" if s.no_commit else ""
     print(
-        f"{s.students} students: {s.graded} graded ({s.late} late), {s.unreachable} "
-        f"unreachable, {s.errors} grader errors; mean {one_decimal(s.mean)}, "
+        f"{s.students} students: {s.graded} graded ({s.late} late){no_commit}, "
+        f"{s.unreachable} unreachable, {s.errors} grader errors; mean {one_decimal(s.mean)}, "
         f"median {one_decimal(s.median)}; {time.monotonic() - started:.0f} s",
         file=sys.stdout,
     )
     print(f"gradebook: {out / 'gradebook.csv'}\nsummary:   {out / 'summary.html'}")
     if args.gradescope_csv:
-        write_gradescope_csv(rows, args.gradescope_csv)
-        print(f"gradescope: {args.gradescope_csv}")
+        return _gradescope_csv(rows, args.gradescope_csv, console)
     return 0
+
+
+def _gradescope_csv(rows: list[Row], path: Path, console: Console) -> int:
+    """Write gradescope.csv; 1 when students had to be left out of it because Gradescope
+    could not match them (no roster identifier), after naming each of them."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    refused = write_gradescope_csv(rows, path)
+    print(f"gradescope: {path}")
+    if not refused:
+        return 0
+    console.print(
+        f"[red]error:[/] {len(refused)} student(s) left out of {path}: the roster gives them "
+        "no roster_identifier (e-mail or student ID), so Gradescope cannot match them. Add "
+        "it to the roster and run again with --resume, or enter these scores by hand:",
+        soft_wrap=True,
+    )
+    for r in refused:
+        who = f"{r.student} (github {r.github_username})" if r.github_username else r.student
+        line = f"  {who}: {number(r.final_score)}"
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
+    return 1

@@ -1,5 +1,5 @@
 """The gradebook: one ``Row`` per student, written as ``gradebook.csv`` and, for Gradescope's
-"Import Scores", as a CSV of the graded students' scores."""
+"Import Scores", as a CSV of the students' scores under the batch's late policy."""
 
 from __future__ import annotations
 
@@ -22,8 +22,28 @@ BASE_COLUMNS = (
 )
 # Added after the rest, so that tools reading the columns by position keep working.
 IDENTITY_COLUMNS = ("github_username", "roster_identifier")
-STATUSES = ("graded", "unreachable", "error")
-GRADESCOPE_COLUMNS = ("Name", "Email", "SID", "Score")
+# The deadline's columns, after those: ``commit`` and ``commit_time`` above are the commit that
+# was graded; these say which was the last one, how late it was, and the score the late policy
+# gives (what gradescope.csv carries).
+DEADLINE_COLUMNS = (
+    "final_score",
+    "late_policy",
+    "days_late",
+    "latest_commit",
+    "latest_commit_time",
+)
+# A repository whose every commit is after the deadline, under the policy "last-before": no
+# commit is graded and the score is 0.
+NO_COMMIT_BEFORE_DEADLINE = "no-commit-before-deadline"
+STATUSES = ("graded", "unreachable", "error", NO_COMMIT_BEFORE_DEADLINE)
+# Gradescope's Manage Scores > Import Scores reads a CSV with a header line; the person
+# importing picks which column identifies the student (Email or SID) and which holds the
+# score, and the other columns are not imported. Gradescope's help pages describe that column
+# matching for roster uploads; for score imports no page we could find lists what it
+# tolerates, so the four columns it is known to take come first, in this order, and ``Late``
+# (yes/no, or empty without a deadline) is the last column: a reader that took the columns by
+# position still finds Name, Email, SID and Score where they were.
+GRADESCOPE_COLUMNS = ("Name", "Email", "SID", "Score", "Late")
 
 
 @dataclass
@@ -44,6 +64,17 @@ class Row:
     resumed: bool = False
     github_username: str = ""
     identifier: str = ""
+    latest_commit: str = ""  # HEAD of the cloned branch; ``commit`` is the one graded
+    latest_commit_time: str = ""
+    late_policy: str = ""  # empty without a deadline
+    deadline: str = ""  # ISO 8601, the one this row was graded against (for --resume)
+    days_late: int | None = None  # started days between the deadline and the latest commit
+    final_score: float | None = None  # the score under the late policy
+
+    @property
+    def exported(self) -> bool:
+        """Whether the row has a score for Gradescope: graded, or 0 for no commit in time."""
+        return self.status in ("graded", NO_COMMIT_BEFORE_DEADLINE) and self.final_score is not None
 
     @classmethod
     def from_json(cls, data: dict) -> Row:
@@ -76,7 +107,9 @@ def write_gradebook(rows: list[Row], path: Path) -> Path:
     names = check_names(rows)
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow([*BASE_COLUMNS, *names, "seconds", "detail", *IDENTITY_COLUMNS])
+        writer.writerow(
+            [*BASE_COLUMNS, *names, "seconds", "detail", *IDENTITY_COLUMNS, *DEADLINE_COLUMNS]
+        )
         for r in rows:
             scores = [number(r.checks[n][0]) if n in r.checks else "" for n in names]
             writer.writerow(
@@ -94,23 +127,42 @@ def write_gradebook(rows: list[Row], path: Path) -> Path:
                     r.detail.replace("\n", " | "),
                     r.github_username,
                     r.identifier,
+                    number(r.final_score),
+                    r.late_policy,
+                    "" if r.days_late is None else str(r.days_late),
+                    r.latest_commit,
+                    r.latest_commit_time,
                 ]
             )
     return path
 
 
-def write_gradescope_csv(rows: list[Row], path: Path) -> Path:
-    """The CSV Gradescope's "Import Scores" takes: one line per graded student, matched on
-    Email (the roster identifier when it is an address) or else SID (the identifier as it is),
-    the score in points. Students with no score (unreachable, grader errors) are left out, so
-    that an import never overwrites a score with nothing."""
+def unmatchable(rows: Iterable[Row]) -> list[Row]:
+    """The rows gradescope.csv would carry that Gradescope cannot match to a student: no
+    roster identifier, so neither an Email nor an SID (Gradescope does not match on Name)."""
+    return [r for r in rows if r.exported and not r.identifier.strip()]
+
+
+def write_gradescope_csv(rows: list[Row], path: Path) -> list[Row]:
+    """The CSV Gradescope's "Import Scores" takes: one line per student with a score, matched
+    on Email (the roster identifier when it is an address) or else SID (the identifier as it
+    is); Score is the late policy's score in points, Late says whether the last commit is
+    after the deadline.
+
+    Students with no score (unreachable, grader errors) are left out, so that an import never
+    overwrites a score with nothing. Students Gradescope cannot match (see ``unmatchable``)
+    are left out too and returned: the caller says who they are. The file is written even
+    when nobody is left, so that a CSV of an earlier run is never mistaken for this one's."""
+    refused = unmatchable(rows)
+    left_out = {id(r) for r in refused}
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(GRADESCOPE_COLUMNS)
         for r in rows:
-            if r.status != "graded" or r.score is None:
+            if not r.exported or id(r) in left_out:
                 continue
             email = r.identifier if "@" in r.identifier else ""
             sid = "" if email else r.identifier
-            writer.writerow([r.github_username or r.student, email, sid, number(r.score)])
-    return path
+            name = r.github_username or r.student
+            writer.writerow([name, email, sid, number(r.final_score), r.late])
+    return refused

@@ -10,7 +10,7 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
-from pidrone.grader.gradebook import Row, check_names, headline, number
+from pidrone.grader.gradebook import NO_COMMIT_BEFORE_DEADLINE, Row, check_names, headline, number
 
 # The student reports' environment: one loader, autoescape and ``b64`` filter for every page.
 from pidrone.grader.report import TEMPLATES
@@ -29,6 +29,7 @@ class Summary:
     median: float | None
     max_score: float | None
     failed: list[tuple[str, int]]  # (check, students who did not pass it), most failed first
+    no_commit: int = 0  # repositories with no commit at or before the deadline (score 0)
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,7 @@ def summarize(rows: list[Row]) -> Summary:
         median=statistics.median(scores) if scores else None,
         max_score=max((float(r.max_score or 0) for r in graded), default=None),
         failed=sorted(failed.items(), key=lambda item: (-item[1], order.index(item[0]))),
+        no_commit=sum(1 for r in rows if r.status == NO_COMMIT_BEFORE_DEADLINE),
     )
 
 
@@ -92,6 +94,13 @@ def histogram_png(scores: list[float], max_score: float) -> bytes:
     return buffer.getvalue()
 
 
+POLICY_WORDS = {
+    "last-before": "the last commit at or before the deadline is graded; later ones are not",
+    "latest": "the last commit is graded, late or not, and marked late",
+    "penalty": "the last commit is graded, and its final_score loses a share per started day late",
+}
+
+
 def one_decimal(value: float | None) -> str:
     """A mean or median as the summary shows it: a dash when there is none."""
     return "–" if value is None else f"{value:.1f}"
@@ -110,9 +119,16 @@ def student_line(row: Row) -> StudentLine:
 
 
 def write_summary(
-    rows: list[Row], out: Path, deadline: dt.datetime | None, interrupted: bool = False
+    rows: list[Row],
+    out: Path,
+    deadline: dt.datetime | None,
+    interrupted: bool = False,
+    late_policy: str = "",
 ) -> Path:
-    """summary.html (self-contained: the histogram inline) and summary.md (histogram.png)."""
+    """summary.html (self-contained: the histogram inline) and summary.md (histogram.png).
+
+    The histogram, mean and median are of the grader's scores of the graded commits; under a
+    penalty policy the gradebook's final_score (and gradescope.csv) carry the reduced ones."""
     s = summarize(rows)
     scores = [float(r.score) for r in rows if r.status == "graded" and r.score is not None]
     png = histogram_png(scores, s.max_score or 100.0)
@@ -122,6 +138,7 @@ def write_summary(
         ("students", s.students),
         ("graded", s.graded),
         ("late", s.late),
+        *([("no commit before the deadline", s.no_commit)] if deadline else []),
         ("unreachable", s.unreachable),
         ("grader errors", s.errors),
     ]
@@ -132,6 +149,10 @@ def write_summary(
             "The batch was interrupted: some students are missing. Run it again with --resume."
         )
     notes.append(f"Deadline: {when}. Lateness is judged by the committer date of the last commit.")
+    if deadline and late_policy:
+        notes.append(
+            f"Late policy: {late_policy} ({POLICY_WORDS.get(late_policy.split(':')[0], '')})."
+        )
     lines = [student_line(r) for r in rows]
 
     md = ["# Grading summary", "", *[f"{n}" for n in notes], ""]

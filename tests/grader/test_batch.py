@@ -1,7 +1,8 @@
 """``pidrone grade batch`` over a small classroom of real git repositories: the reference, the
-bare stencil, two wrong variants (one committed after the deadline), one that hangs in
-start_loop, and an empty folder; then --resume, a roster with a file:// URL and repositories
-that cannot be reached, and the command line.
+bare stencil, two wrong variants (one committed after the deadline, graded under the late
+policy ``latest``), one that hangs in start_loop, and an empty folder; then --resume, a roster
+with a file:// URL and repositories that cannot be reached, and the command line. The other
+late policies are tested in test_deadlines.py.
 
 The classroom is graded once (module fixture) with short scenario limits, so the hanging
 submission costs seconds instead of the production limits' minute.
@@ -27,7 +28,7 @@ from rich.console import Console
 from pidrone.grader import batch, grade, parts
 from pidrone.grader.batch import BatchConfig
 from pidrone.grader.gitfetch import run_git
-from pidrone.grader.gradebook import BASE_COLUMNS, IDENTITY_COLUMNS, Row
+from pidrone.grader.gradebook import BASE_COLUMNS, DEADLINE_COLUMNS, IDENTITY_COLUMNS, Row
 from pidrone.grader.roster import (
     CLASSROOM_COLUMNS,
     entries_from_repos_dir,
@@ -122,6 +123,7 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Classroom]:
         out=out,
         jobs=2,
         deadline=batch.parse_deadline(DEADLINE),
+        late_policy=batch.parse_late_policy("latest"),
         hide=local_folders(entries),
         grade_fn=partial(grade.grade_submission, scenario_limits=QUICK_SCENARIOS),
     )
@@ -164,7 +166,12 @@ def test_commits_are_recorded_and_late_is_marked(graded: Classroom) -> None:
         assert rows[name].commit == commit
     assert rows["alice"].commit_time == ON_TIME
     assert rows["h-returns-state"].late == "yes"
+    late = rows["h-returns-state"]
+    assert late.latest_commit == late.commit, "the policy latest grades the last commit"
+    assert late.days_late == 1 and late.late_policy == "latest"
+    assert late.final_score == late.score, "latest takes no points"
     assert {rows[n].late for n in ("alice", "bob", "sign-of-u", "eve")} == {"no"}
+    assert {rows[n].days_late for n in ("alice", "bob", "sign-of-u", "eve")} == {0}
     assert rows["frank"].late == "" and rows["frank"].commit == ""
     late_report = graded.out / "students" / "h-returns-state" / "report.md"
     assert "after the deadline" in late_report.read_text()
@@ -175,7 +182,14 @@ def test_commits_are_recorded_and_late_is_marked(graded: Classroom) -> None:
 def test_gradebook_reports_and_summary(graded: Classroom) -> None:
     columns, book = read_gradebook(graded.out / "gradebook.csv")
     checks = [name for name, _ in grade.CHECK_MAX] + ["Written solutions (not scored)"]
-    assert columns == [*BASE_COLUMNS, *checks, "seconds", "detail", *IDENTITY_COLUMNS]
+    assert columns == [
+        *BASE_COLUMNS,
+        *checks,
+        "seconds",
+        "detail",
+        *IDENTITY_COLUMNS,
+        *DEADLINE_COLUMNS,
+    ]
     assert book["alice"]["score"] == "100" and book["alice"]["status"] == "graded"
     assert book["h-returns-state"]["late"] == "yes"
     assert book["eve"]["Whole filter on scenarios"] == "0"
@@ -214,7 +228,7 @@ def test_resume_skips_the_graded_students(graded: Classroom, tmp_path: Path) -> 
     (out / "students" / "frank" / "results.json").unlink()
     before = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("students/*/results.json")}
     argv = ["grade", "batch", str(graded.repos), "--out", str(out), "--resume", "--jobs", "2"]
-    assert cli.main([*argv, "--deadline", DEADLINE]) == 0
+    assert cli.main([*argv, "--deadline", DEADLINE, "--late-policy", "latest"]) == 0
     after = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("students/*/results.json")}
     assert set(after) == set(graded.rows)
     assert {name: after[name] for name in before} == before, "graded students were skipped"
@@ -249,7 +263,9 @@ def test_roster_with_file_urls_and_unreachable_repos(graded: Classroom, tmp_path
     with gradescope.open(newline="") as f:
         imported = list(csv.DictReader(f))
     # only graded students: an import never overwrites a score with nothing
-    assert imported == [{"Name": "alice", "Email": "alice@uni.edu", "SID": "", "Score": "100"}]
+    assert imported == [
+        {"Name": "alice", "Email": "alice@uni.edu", "SID": "", "Score": "100", "Late": ""}
+    ]
     assert book["alice"]["commit"] == graded.commits["alice"]
     assert (out / "repos" / "alice" / DEFAULT_STUDENT_FILE).is_file()
     assert book["ghost"]["status"] == "unreachable"
