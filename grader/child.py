@@ -80,6 +80,10 @@ HANDOUT_NAMES = (
     "start_loop",
 )
 DETAIL_CHARS = 2000
+GRADER_DIR = Path(__file__).resolve().parent
+# How a description of an error raised in the grader's own code ends (no file or line of
+# ours is ever shown to a student): the parent reports it as the grader's failure.
+INSIDE_GRADER = "(inside the grader, not in your code)"
 # Written once the submission's file has been imported: a run that fails without it failed
 # while loading the file, so running its parts again one by one cannot help. Student code can
 # write it too; all it decides is whether the grader spends more time on reruns.
@@ -111,9 +115,11 @@ def student_line(exc: BaseException) -> str:
     A student needs the line of their own code, not the library frame where numpy finally
     complained; when no frame is theirs (an error at the task's own level) the innermost
     frame is given, and a SyntaxError gives the offending line of the file it could not
-    compile.
+    compile. Frames of frozen or generated code (``<frozen importlib._bootstrap>``) are never
+    chosen, and neither is a frame of the grader's own files: that error is the grader's
+    (:data:`INSIDE_GRADER`), and a student has nothing to look up there.
     """
-    frames = traceback.extract_tb(exc.__traceback__)
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if _is_file(f.filename)]
     chosen = None
     for frame in reversed(frames):
         if _scratch is not None and _is_within(Path(frame.filename), _scratch):
@@ -124,13 +130,15 @@ def student_line(exc: BaseException) -> str:
         return f"{_shown_path(exc.filename)}:{exc.lineno}: {text}"
     if chosen is None and frames:
         chosen = frames[-1]
-    if chosen is None:
+    if chosen is None or _is_within(Path(chosen.filename), GRADER_DIR):
         return ""
     return f"{_shown_path(chosen.filename)}:{chosen.lineno}, in {chosen.name}: {chosen.line}"
 
 
 def describe(exc: BaseException) -> str:
-    """One line for an exception: type, message (shortened) and the student's line."""
+    """One line for an exception: type, message (shortened) and the student's line; an error
+    raised in the grader's own code, with no frame of the submission's, ends with
+    :data:`INSIDE_GRADER` instead of a line."""
     try:
         message = str(exc)
     except Exception:  # a student's __str__ may raise too
@@ -139,7 +147,24 @@ def describe(exc: BaseException) -> str:
         message = message[:500] + "..."
     text = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
     line = student_line(exc)
-    return f"{text} (at {line})" if line else text
+    if line:
+        return f"{text} (at {line})"
+    frames = traceback.extract_tb(exc.__traceback__)
+    ours = frames and _is_within(Path(frames[-1].filename), GRADER_DIR)
+    if ours and not isinstance(exc, SyntaxError | HandoutNameMissing):
+        return f"{text} {INSIDE_GRADER}"
+    return text
+
+
+class HandoutNameMissing(AttributeError):
+    """The student's class lacks a name the handout fixes (``self.ukf``, a callback): raised by
+    the grader's code, but the submission's to fix, so it is described as theirs."""
+
+
+def _is_file(filename: str) -> bool:
+    """Whether a frame's file is a real one (not ``<frozen ...>``, ``<string>``): a relative
+    name like that would resolve into the working directory, the scratch copy."""
+    return bool(filename) and not filename.startswith("<")
 
 
 def _is_within(path: Path, folder: Path) -> bool:

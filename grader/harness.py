@@ -9,8 +9,10 @@ this process cannot raise its score.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
+import threading
 from collections.abc import Callable
 from types import ModuleType
 from typing import Any
@@ -31,6 +33,19 @@ def describe(exc: BaseException) -> str:
     from pidrone.grader.child import describe as child_describe  # late: child imports us
 
     return child_describe(exc)
+
+
+def handout_attribute(estimator: Any, name: str, what: str) -> Any:
+    """``estimator.<name>``, a name the handout fixes; its absence is the submission's to fix
+    (said so), not an error of the grader's."""
+    from pidrone.grader.child import HandoutNameMissing  # late: child imports us
+
+    try:
+        return getattr(estimator, name)
+    except AttributeError as exc:
+        raise HandoutNameMissing(
+            f"your {CLASS_NAME} has no attribute {name!r} ({what}): {exc}"
+        ) from None
 
 
 def as_list(value: Any) -> Any:
@@ -166,10 +181,12 @@ class CallRecorder:
     def __init__(self, estimator: Any, node: ReplayNode, states: list[list[float]]) -> None:
         self.calls: list[dict] = []
         self.hx_outputs: list[dict] | None = None
+        self.tag = _StepTag()  # the scripted step being delivered on this thread, if any
+        self.on_first_call: Callable[[], None] | None = None  # run once, inside the next call
         self._node = node
         self._states = states
         self._measurement = getattr(type(estimator), "measurement_function", None)
-        ukf = estimator.ukf
+        ukf = handout_attribute(estimator, "ukf", "the handout's FilterPy filter, self.ukf")
         self._wrap(
             ukf,
             "predict",
@@ -180,7 +197,9 @@ class CallRecorder:
             },
         )
         self._wrap(ukf, "update", self._describe_update)
-        self._wrap(estimator, "initialize_input_time", lambda kw, a: {})
+        if callable(getattr(estimator, "initialize_input_time", None)):
+            # the handout's helper, recorded where it exists: a student may inline it
+            self._wrap(estimator, "initialize_input_time", lambda kw, a: {})
         self._ukf = ukf
 
     def _describe_update(self, kwargs: dict, args: tuple) -> dict:
@@ -210,7 +229,14 @@ class CallRecorder:
             entry = {"call": name, **describe_args(kwargs, args)}
             entry["tick"] = getattr(node, "tick", 0)
             entry["in_callback"] = bool(getattr(node, "delivering", True))
+            if self.tag.step is not None:
+                entry["step"] = self.tag.step
             self.calls.append(entry)
+            hook, self.on_first_call = self.on_first_call, None
+            if hook is not None and name != "initialize_input_time":
+                hook()  # another callback starts while this one is inside the filter
+            elif hook is not None:
+                self.on_first_call = hook
             result = original(*args, **kwargs)
             entry["x_shape"] = list(np.shape(self._ukf.x))
             return result
@@ -231,7 +257,7 @@ def initialization(module: ModuleType, params: dict) -> dict:
     """The filter's matrices after construction and after its first range reading."""
     node = ReplayNode([], drone=DRONE)
     estimator = build(module, node)
-    ukf = estimator.ukf
+    ukf = handout_attribute(estimator, "ukf", "the handout's FilterPy filter, self.ukf")
     before = {
         "dim_x": getattr(ukf, "_dim_x", None),
         "dim_z": getattr(ukf, "_dim_z", None),
@@ -252,42 +278,131 @@ def initialization(module: ModuleType, params: dict) -> dict:
         "calls": recorder.calls,
         "ready_to_filter": bool(getattr(estimator, "ready_to_filter", False)),
     }
-    return {"before": before, "after": after, "error": errors, "published": len(node.outputs)}
+    return {
+        "before": before,
+        "after": after,
+        "error": errors,
+        "published": len(node.outputs),
+        "published_stamps": _state_stamps(node),
+    }
+
+
+def _state_stamps(node: ReplayNode) -> list[int]:
+    """The header times of the estimates published on ``node`` (the filter's clock, as its
+    publish_current_state() stamps it)."""
+    stamps = []
+    for out in node.outputs:
+        if "/state/" in out.key:
+            try:
+                stamps.append(int(codec.decode(out.payload, state_t, out.key).header.utime))
+            except codec.DecodeError:
+                continue
+    return stamps
+
+
+# How long a message delivered during another callback may take before it counts as waiting
+# for that callback to end (a lock): an honest early return takes microseconds.
+CONCURRENT_WAIT_S = 0.5
+# How long a waiting callback may then take once the other one has ended.
+AFTERWARDS_WAIT_S = 3.0
+
+
+class _StepTag(threading.local):
+    step: int | None = None
+
+
+class StepTracingNode(ReplayNode):
+    """A replay node that files every publication under the scripted step whose callback made
+    it (per thread: a second callback runs on a thread of its own)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.tag = _StepTag()
+        self.published_by: dict[int, int] = {}
+
+    def _put_message(self, key: str, item: Any, encode: Callable[[Any], bytes] | None) -> None:
+        super()._put_message(key, item, encode)
+        step = self.tag.step
+        if step is not None and "/state/" in key:
+            self.published_by[step] = self.published_by.get(step, 0) + 1
 
 
 def async_trace(module: ModuleType, params: dict) -> dict:
     """Deliver a scripted sequence of range and IMU messages straight to the callbacks and
-    record every predict/update call and every publication. Steps with ``"blocked": true`` are
-    delivered while ``in_callback`` is set, as if another callback were running."""
-    node = ReplayNode([], drone=DRONE)
+    record every predict/update call and every publication, each filed under the step whose
+    callback made it.
+
+    A step with ``"blocked": true`` is delivered while another callback is running, as the
+    transport's threads do: on a thread of its own, during the first predict or update of the
+    next step that is not blocked. Whatever the filter does about it (the handout's
+    ``in_callback`` flag under any name, a lock, nothing) shows in where its calls land:
+    ``"during"`` says, per blocked step, whether it returned while the other callback was
+    still running (``"returned"``), waited for it (``"waited"``) or never ended (``"hung"``).
+    """
+    steps_in = params["steps"]
+    node = StepTracingNode([], drone=DRONE)
     estimator = build(module, node)
     recorder = CallRecorder(estimator, node, params.get("hx_states", []))
-    steps = []
-    for seq, step in enumerate(params["steps"]):
-        start_calls, start_published = len(recorder.calls), len(node.outputs)
-        msg: range_t | imu_t
-        if step["kind"] == "range":
-            msg, callback = range_msg(step["utime"], step["value"], seq), estimator.ir_data_callback
-        else:
-            msg, callback = imu_msg(step["utime"], step["value"], seq), estimator.imu_data_callback
-        error = ""
-        if step.get("blocked"):
-            estimator.in_callback = True
+    callbacks = {
+        "range": handout_attribute(estimator, "ir_data_callback", "the range callback"),
+        "imu": handout_attribute(estimator, "imu_data_callback", "the IMU callback"),
+    }
+    errors: dict[int, str] = {}
+    during: dict[int, str] = {}
+    waiting: list[tuple[int, threading.Thread]] = []
+
+    def deliver(index: int) -> None:
+        step = steps_in[index]
+        node.tag.step = recorder.tag.step = index
+        make = range_msg if step["kind"] == "range" else imu_msg
         try:
-            callback(msg)
+            callbacks[step["kind"]](make(step["utime"], step["value"], index))
         except Exception as exc:
-            error = describe(exc)
+            errors[index] = describe(exc)
         finally:
-            if step.get("blocked"):
-                estimator.in_callback = False
-        steps.append(
-            {
-                "calls": recorder.calls[start_calls:],
-                "published": len(node.outputs) - start_published,
-                "error": error,
-            }
-        )
-    return {"steps": steps, "hx_outputs": recorder.hx_outputs}
+            node.tag.step = recorder.tag.step = None
+
+    def start_blocked(pending: list[int]) -> None:
+        for index in pending:
+            thread = threading.Thread(target=deliver, args=(index,), daemon=True)
+            thread.start()
+            thread.join(CONCURRENT_WAIT_S)
+            during[index] = "waited" if thread.is_alive() else "returned"
+            if thread.is_alive():
+                waiting.append((index, thread))
+
+    pending: list[int] = []
+    for index, step in enumerate(steps_in):
+        if step.get("blocked"):
+            pending.append(index)
+            continue
+        if pending:
+            recorder.on_first_call = functools.partial(start_blocked, list(pending))
+        deliver(index)
+        if recorder.on_first_call is not None:  # the host never filtered: deliver them after
+            recorder.on_first_call = None
+            start_blocked(pending)
+        pending = []
+        for blocked_index, thread in waiting:
+            thread.join(AFTERWARDS_WAIT_S)
+            if thread.is_alive():
+                during[blocked_index] = "hung"
+        waiting = []
+    steps = [
+        {
+            "calls": [c for c in recorder.calls if c.get("step") == i],
+            "published": node.published_by.get(i, 0),
+            "error": errors.get(i, ""),
+        }
+        for i in range(len(steps_in))
+    ]
+    order = [c.get("step") for c in recorder.calls]
+    return {
+        "steps": steps,
+        "hx_outputs": recorder.hx_outputs,
+        "order": [i if isinstance(i, int) else -1 for i in order],
+        "during": {str(i): how for i, how in during.items()},
+    }
 
 
 def loop_trace(module: ModuleType, params: dict) -> dict:

@@ -141,12 +141,15 @@ def check_initialization(
         )
     calls = [c["call"] for c in after["calls"]]
     starts = calls.count("initialize_input_time")
-    if starts == 1 or (starts == 0 and clock_started):
+    # The clock is started when the first estimate is stamped with the reading's time, or the
+    # first prediction runs from it, whether or not the handout's helper does it.
+    stamped = FIRST_RANGE["utime"] in raw.get("published_stamps", [])
+    if starts == 1 or (starts == 0 and (clock_started or stamped)):
         got += points["time"]
     elif starts == 0:
         check.say(
-            "The filter's clock is not started on the first range reading (call "
-            "initialize_input_time() there), so the first prediction has no start time."
+            "The filter's clock is not started on the first range reading (the handout's "
+            "initialize_input_time()), so the first prediction has no start time."
         )
     else:
         check.say(

@@ -51,6 +51,8 @@ CALL = {
     "properties": {
         "call": {"enum": ["predict", "update", "initialize_input_time"]},
         "dt": ARGUMENT,
+        "dt_default": ARGUMENT,
+        "step": INT,
         "u": ARGUMENT,
         "z": ARGUMENT,
         "R": ARGUMENT,
@@ -85,14 +87,23 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         after=_object(x=ARRAY, P=ARRAY, R=ARRAY, calls=CALLS, ready_to_filter=FLAG),
         error=TEXT,
         published=INT,
+        published_stamps={"type": "array", "items": INT},
     ),
-    "async": _object(
-        steps={
-            "type": "array",
-            "items": _object(calls=CALLS, published=INT, error=TEXT),
+    # "order" (the step of each call, in the order they were made) and "during" (how each
+    # message delivered during another callback ended) are optional: hand-made outcomes omit them
+    "async": {
+        "type": "object",
+        "properties": {
+            "steps": {"type": "array", "items": _object(calls=CALLS, published=INT, error=TEXT)},
+            "hx_outputs": HX_OUTPUTS,
+            "order": {"type": "array", "items": INT},
+            "during": {
+                "type": "object",
+                "additionalProperties": {"enum": ["returned", "waited", "hung"]},
+            },
         },
-        hx_outputs=HX_OUTPUTS,
-    ),
+        "required": ["steps", "hx_outputs"],
+    },
     "loop": _object(
         calls=CALLS,
         published={"type": "array", "items": _object(tick=INT, in_callback=FLAG)},

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from pidrone.grader.child import INSIDE_GRADER
 from pidrone.grader.results import CheckResult
 
 TOL = 1e-7
@@ -62,6 +63,12 @@ def porting_hint(detail: str) -> str:
 
 def explain_failure(outcome: Outcome) -> str:
     detail = outcome.detail.strip()
+    if INSIDE_GRADER in detail:
+        what = detail.replace(INSIDE_GRADER, "").strip()
+        return (
+            f"The grader itself failed on this check ({what}): not a fault of your code. "
+            "Please tell the course staff."
+        )
     todo = unfinished(detail)
     if todo:
         return f"Your code stops at an unfinished TODO: {todo}. Fill it in first."

@@ -40,6 +40,7 @@ def init_outcome(r: dict, p00: float = 5e-4, calls: tuple[str, ...] = ("initiali
         },
         "error": "",
         "published": 1,
+        "published_stamps": [],
     }
     assert schemas.problem("initialization", result) is None
     return Outcome("ok", result)
