@@ -148,7 +148,7 @@ def register() -> list[Command]:
     grade_epilog = (
         "example: pidrone grade ../student-repo --results results.json --report-dir feedback\n"
         "see also: pidrone grade batch --help, pidrone grade gradescope-bundle --help,\n"
-        "  pidrone grade prepare --help"
+        "  pidrone grade prepare --help, pidrone grade history --help"
     )
     batch_epilog = (
         "examples:\n"
@@ -156,6 +156,17 @@ def register() -> list[Command]:
         "  pidrone grade batch --roster classroom_roster.csv --deadline "
         "2026-03-01T23:59-05:00 --out grades\n"
         "  pidrone grade batch --roster classroom_roster.csv --out grades --resume"
+    )
+    history_epilog = (
+        "Each commit is exported (git archive) and graded in the sandbox; the student's\n"
+        "working tree is never touched. DIR gets history.csv (a row per commit: score, each\n"
+        "check, jump), history.png and commits/<index>-<hash>/report.html for each commit.\n"
+        "A change of 40 points or more from the commit before is marked as a jump, for a TA\n"
+        "to look at.\n"
+        "examples:\n"
+        "  pidrone grade history grades/repos/ana --out history/ana\n"
+        "  pidrone grade history ../ana-ukf2d --since 2026-02-10 --every day --jobs 2 "
+        "--out history/ana"
     )
     return [
         Command(
@@ -174,6 +185,15 @@ def register() -> list[Command]:
             "add_arguments",
             "batch_main",
             batch_epilog,
+            on_zenoh=False,
+        ),
+        Command(
+            "grade history",
+            "grade every commit of one student's repository: history.csv, history.png, jumps",
+            "pidrone.grader.history",
+            "add_arguments",
+            "history_main",
+            history_epilog,
             on_zenoh=False,
         ),
         Command(
