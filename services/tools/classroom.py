@@ -201,7 +201,10 @@ def write_template(
     wheel in ``tools/`` (built from ``root``, or the given ``wheel``), so that the template
     installs and grades itself with no access to the course repository. Refuses, and leaves
     nothing behind, when an answer line from ``solutions/`` is in any of its files or in the
-    wheel outside the reference estimators."""
+    wheel outside the reference estimators. Relative paths are relative to the working
+    directory."""
+    out_dir, root = out_dir.resolve(), root.resolve()
+    wheel = wheel.resolve() if wheel is not None else None
     _require_checkout(root)
     stale = stale_stencil_files(root)
     if stale:
@@ -252,6 +255,7 @@ def write_template(
 
 def write_solution(out_dir: Path, root: Path = REPO_ROOT) -> Path:
     """The complete reference repo: the stencil overlaid with solutions/ (answers, figures)."""
+    out_dir, root = out_dir.resolve(), root.resolve()
     _require_checkout(root)
     _fresh_dir(out_dir)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
@@ -265,6 +269,8 @@ def write_wheel(out_dir: Path, drone: bool = False, source: Path | None = None) 
     ``source`` or of a wheel built from the checkout."""
     if source is not None and not drone:
         raise RuntimeError("--from-wheel makes the drone's copy of a wheel: add --drone")
+    out_dir = out_dir.resolve()
+    source = source.resolve() if source is not None else None
     if not drone:
         return build_wheel(REPO_ROOT, out_dir)
     with tempfile.TemporaryDirectory(prefix="pidrone-full-wheel-") as scratch:

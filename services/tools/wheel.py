@@ -52,7 +52,9 @@ class WheelError(RuntimeError):
 
 def build_wheel(root: Path, wheel_dir: Path, timeout: float = WHEEL_TIMEOUT_S) -> Path:
     """Build this project's wheel from a scratch copy of ``root`` into ``wheel_dir``; return
-    its path."""
+    its path. Either may be relative to the working directory: pip runs in the scratch copy,
+    so both are made absolute first."""
+    root, wheel_dir = root.resolve(), wheel_dir.resolve()
     if not (root / "pyproject.toml").is_file():
         raise WheelError(
             f"no pyproject.toml under {root}: run this from a checkout of the course repo"
@@ -121,6 +123,7 @@ def _record_row(name: str, data: bytes) -> str:
 def drone_wheel(wheel: Path, out_dir: Path) -> Path:
     """The drone's copy of ``wheel`` in ``out_dir`` (same name): without the grader's files and
     without the commands it adds, its RECORD written again to match."""
+    wheel, out_dir = wheel.resolve(), out_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / wheel.name
     if out.resolve() == wheel.resolve():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -123,3 +124,31 @@ def test_the_classroom_workflow_runs_commands_that_exist() -> None:
     for command in commands:
         args = parser.parse_args(command.split()[1:])
         assert args.func is not None
+
+
+def test_template_and_wheel_take_paths_relative_to_the_working_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The TA guide's first command, from a folder that is not the checkout: pip builds the
+    wheel in a scratch copy, so a relative OUT_DIR must not be read from there."""
+    from pidrone.services.tools import cli
+
+    work = tmp_path / "course"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    assert cli.main(["classroom", "template", "../ukf2d-template"]) == 0, capsys.readouterr()
+    template = tmp_path / "ukf2d-template"
+    wheels = list((template / "tools").glob("pidrone_ukf-*.whl"))
+    assert len(wheels) == 1 and (template / DEFAULT_STUDENT_FILE).is_file()
+    assert str(template) in capsys.readouterr().out, "says where it went, as an absolute path"
+    log = subprocess.run(["git", "log", "--oneline"], cwd=template, capture_output=True, text=True)
+    assert len(log.stdout.splitlines()) == 1
+
+    assert cli.main(["classroom", "wheel", "dist"]) == 0, capsys.readouterr()
+    built = list((work / "dist").glob("pidrone_ukf-*.whl"))
+    assert len(built) == 1 and any(n.startswith("pidrone/grader/") for n in wheel_texts(built[0]))
+    relative = os.path.relpath(built[0], work)
+    argv = ["classroom", "wheel", "drone", "--drone", "--from-wheel", relative]
+    assert cli.main(argv) == 0, capsys.readouterr()
+    (drone,) = (work / "drone").glob("pidrone_ukf-*.whl")
+    assert not any(n.startswith("pidrone/grader/") for n in wheel_texts(drone))
