@@ -36,6 +36,7 @@ from pidrone.grader.async_script import (
     expected_callbacks,
 )
 from pidrone.grader.callback_form import callback_rules
+from pidrone.grader.judgements import control_sentence, dt_none_sentence, vector_control
 from pidrone.grader.results import CheckResult
 from pidrone.grader.rubric import ASYNC
 from pidrone.grader.task_outcome import Outcome, blocked
@@ -235,7 +236,7 @@ class LoopAnalysis:
         return sum(1 for f in self.fused if f.reading is not None and f.reading.value == value)
 
 
-def _loop_rules(check: CheckResult, result: dict) -> float:
+def _loop_rules(check: CheckResult, result: dict, axis_read: int | None = None) -> float:
     """Score the loop form on 20 points' worth of rules; say what is wrong."""
     points = {"fuse": 6, "time": 5, "control": 2, "publish": 3, "order": 2, "callbacks": 2}
     got = 0.0
@@ -248,6 +249,8 @@ def _loop_rules(check: CheckResult, result: dict) -> float:
     )
     for sentence in never.values():
         check.say(sentence)
+    if fallback := dt_none_sentence(result.get("calls", [])):
+        check.say(fallback)
     # Each new reading fused once.
     refused = {v: n for v in readings if (n := analysis.times_fused(v)) > 1}
     missed = [v for v in MUST_FUSE if analysis.times_fused(v) == 0]
@@ -322,7 +325,10 @@ def _loop_rules(check: CheckResult, result: dict) -> float:
         value = first_number(u) if u is not None else 0.0
         if value is None or not any(abs(value - a) < 1e-9 for a in (0.0, *held)):
             wrong_u.append((tick, u, held))
-    if wrong_u:
+    vector = next((u for t, u, h in wrong_u if vector_control(u, h) is not None), None)
+    if vector is not None:
+        check.say(control_sentence(vector, axis_read))
+    elif wrong_u:
         _, u, held = wrong_u[0]
         value = first_number(u)
         gravity = value is not None and any(
@@ -385,9 +391,15 @@ def _loop_rules(check: CheckResult, result: dict) -> float:
 
 
 def check_async(
-    async_outcome: Outcome, loop_outcome: Outcome | None = None, max_score: float = ASYNC.points
+    async_outcome: Outcome,
+    loop_outcome: Outcome | None = None,
+    max_score: float = ASYNC.points,
+    axis_read: int | None = None,
 ) -> CheckResult:
-    """Asynchronous inputs, by the rules of the form the filter has (see the module doc)."""
+    """Asynchronous inputs, by the rules of the form the filter has (see the module doc).
+
+    ``axis_read``: which entry of a three-entry u the transition function reads (named when
+    the predictions hold the IMU's whole acceleration vector)."""
     check = ASYNC.result(max_score)
     form = filter_form(async_outcome, loop_outcome)
     if form == LOOP:
@@ -401,7 +413,7 @@ def check_async(
         check.say(
             f"Your filter {does} in start_loop(): graded by the loop form's rules (Tune and Test)."
         )
-        share = _loop_rules(check, loop_outcome.result)
+        share = _loop_rules(check, loop_outcome.result, axis_read)
         if share >= 1.0:
             check.say(
                 "Correct: each new reading fused once, predictions to its header time with the "
@@ -426,7 +438,7 @@ def check_async(
             )
             check.score = 0.0
             return check
-        share = callback_rules(check, async_outcome.result)
+        share = callback_rules(check, async_outcome.result, axis_read)
         if share >= 1.0:
             check.say(
                 "Correct: predictions on both callbacks with dt from header times, updates "

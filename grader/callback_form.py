@@ -11,6 +11,7 @@ time.
 from __future__ import annotations
 
 from pidrone.grader.async_script import ASYNC_STEPS, Expected, expected_callbacks
+from pidrone.grader.judgements import control_sentence, dt_none_sentence, vector_control
 from pidrone.grader.results import CheckResult
 from pidrone.grader.trace_reading import (
     GRAVITY,
@@ -45,9 +46,9 @@ def _regular(script: list[Expected]) -> list[Expected]:
     return out
 
 
-def callback_rules(check: CheckResult, result: dict) -> float:
+def callback_rules(check: CheckResult, result: dict, axis_read: int | None = None) -> float:
     """Score the callback form on ``result`` (the ``async`` trace); say what is wrong.
-    Returns the share of the points earned."""
+    Returns the share of the points earned. ``axis_read``: see ``judgements.control_sentence``."""
     steps = result["steps"]
     script = expected_callbacks(ASYNC_STEPS)
     for e, step in [(e, s) for e, s in zip(script, steps, strict=True) if s["error"]][:2]:
@@ -60,6 +61,8 @@ def callback_rules(check: CheckResult, result: dict) -> float:
     never = never_does("Your callbacks", calls, later_publications)
     for sentence in never.values():
         check.say(sentence)
+    if fallback := dt_none_sentence(calls):
+        check.say(fallback)
     got = 0.0
     all_dts = [dt_of(c) for c in calls if c["call"] == "predict"]
     if any(d is not None and (d > 1e6 or 0 < d < 1e-4) for d in all_dts):
@@ -72,7 +75,7 @@ def callback_rules(check: CheckResult, result: dict) -> float:
         got += POINTS["imu"]
     if "time" not in never and "fuse" not in never and _range_rule(check, steps, script):
         got += POINTS["range"]
-    got += POINTS["control"] * _control_rule(check, steps, regular)
+    got += POINTS["control"] * _control_rule(check, steps, regular, axis_read)
     if "publish" not in never and _publish_rule(check, steps, script):
         got += POINTS["publish"]
     if _order_rule(check, steps, script, all_dts):
@@ -155,7 +158,9 @@ def _range_rule(check: CheckResult, steps: list[dict], script: list[Expected]) -
     return ok
 
 
-def _control_rule(check: CheckResult, steps: list[dict], regular: list[Expected]) -> float:
+def _control_rule(
+    check: CheckResult, steps: list[dict], regular: list[Expected], axis_read: int | None
+) -> float:
     """The range predictions hold the last IMU value (or none at all): 1, else 0 (and said);
     0 without such predictions."""
     held = [(e, p.get("u")) for e in regular if e.role == "fuse" for p in _predicts(steps[e.index])]
@@ -164,6 +169,11 @@ def _control_rule(check: CheckResult, steps: list[dict], regular: list[Expected]
     wrong = [(e, u) for e, u in held if control_value(u) not in (e.control, 0.0)]
     if not wrong:
         return 1.0
+    imu_values = [e.value for e in regular if e.kind == "imu"]
+    vector = next((u for _, u in wrong if vector_control(u, imu_values) is not None), None)
+    if vector is not None:
+        check.say(control_sentence(vector, axis_read))
+        return 0.0
     e, u = wrong[0]
     value = first_number(u)
     gravity = value is not None and any(abs(abs(value - e.control) - g) < 1e-6 for g in GRAVITY)

@@ -22,6 +22,7 @@ from typing import Any
 from pidrone.grader import (
     asynchronous,
     initialization,
+    judgements,
     measurement,
     rubric,
     transition,
@@ -49,7 +50,7 @@ _HX_STATES = [list(x) for x in measurement.MEASUREMENT_STATES]
 
 
 PURE_TASKS: dict[str, dict[str, Any]] = {
-    "transition": {"cases": transition.transition_cases()},
+    "transition": {"cases": transition.transition_cases(), "axis_cases": transition.AXIS_CASES},
     "measurement": {"states": [{"x": x} for x in measurement.MEASUREMENT_STATES]},
     "initialization": dict(initialization.FIRST_RANGE),
     "async": {"steps": asynchronous.ASYNC_STEPS, "hx_states": _HX_STATES},
@@ -293,22 +294,42 @@ def _grade_into(
             return
         traces = (answers["async"], answers["loop"])
         form = asynchronous.filter_form(*traces)
-        grade.checks += [
+        noise = asynchronous.measurement_noise(*traces)
+        # R is judged once, against the flights' own readings, and quoted by every check
+        flights = judgements.flights_ir_variance(
+            {n: row["rmse"] for n, row in p.collector.summary()["estimators"].items()}
+            for p in prepared
+            if p.scenario.name in STEADY
+        )
+        r_judgement = judgements.judge_noise(
+            initialization.filter_r(answers["initialization"], noise), flights
+        )
+        model = [
             transition.check_transition(answers["transition"]),
             measurement.check_measurement(
                 answers["measurement"], used_hx=asynchronous.hx_outputs(*traces)
             ),
+        ]
+        grade.checks += [
+            *model,
             initialization.check_initialization(
                 answers["initialization"],
-                noise=asynchronous.measurement_noise(*traces),
+                noise=noise,
                 clock_started=asynchronous.first_prediction_timed(*traces),
                 predicted_q=asynchronous.first_prediction_q(*traces),
+                r_judgement=r_judgement,
             ),
-            asynchronous.check_async(*traces),
+            asynchronous.check_async(*traces, axis_read=_axis_read(answers["transition"])),
         ]
         runs = runs_from(prepared, answers)
+        wrong_model = next((c.name for c in model if not c.passed), "")
         whole = whole_filter.check_scenarios(
-            runs, SEE_EVERY_READING_HZ, noise=asynchronous.measurement_noise(*traces), form=form
+            runs,
+            SEE_EVERY_READING_HZ,
+            noise=noise,
+            form=form,
+            r_judgement=r_judgement,
+            explained_by=f"The error named under {wrong_model} above" if wrong_model else "",
         )
         if figures:
             drawn = [
@@ -329,6 +350,19 @@ def _grade_into(
         grade.checks += [
             c for c in _all_zero("Not graded: the grader failed.") if c.name not in names
         ]
+
+
+STEADY = ("hover", "up-down")  # the flights whose readings measure the IR variance
+
+
+def _axis_read(outcome: Outcome) -> int | None:
+    """Which entry of a three-entry u the transition function reads (see judgements)."""
+    if outcome.status != "ok" or not isinstance(outcome.result, dict):
+        return None
+    outputs = outcome.result.get("axis_outputs") or []
+    if len(outputs) != len(transition.AXIS_CASES):
+        return None
+    return judgements.read_axis(outputs, transition.AXIS_CASES)
 
 
 def flight_check(

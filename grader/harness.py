@@ -127,7 +127,10 @@ def transition_outputs(module: ModuleType, params: dict) -> dict:
 
     cases = params["cases"]
     owner = _method_owner(module, lambda o: call(o, cases[0]))
-    return {"outputs": _each(cases, lambda c: call(owner, c))}
+    return {
+        "outputs": _each(cases, lambda c: call(owner, c)),
+        "axis_outputs": _each(params.get("axis_cases", []), lambda c: call(owner, c)),
+    }
 
 
 def measurement_outputs(module: ModuleType, params: dict) -> dict:
@@ -192,6 +195,8 @@ class CallRecorder:
             "predict",
             lambda kw, a: {
                 "dt": _plain(kw.get("dt", a[0] if a else None)),
+                # what FilterPy predicts over when dt is None: the constructor's dt
+                "dt_default": _plain(getattr(ukf, "_dt", None)),
                 "u": _plain(kw.get("u")),
                 "Q": _matrix(getattr(ukf, "Q", None)),  # the noise this prediction adds
             },

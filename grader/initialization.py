@@ -11,14 +11,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pidrone.grader import rubric
+from pidrone.grader.judgements import NoiseJudgement, judge_noise
 from pidrone.grader.results import CheckResult
 from pidrone.grader.task_outcome import Outcome, blocked, close
 
 if TYPE_CHECKING:
     from pidrone.grader.asynchronous import MeasurementNoise
 
-# A plausible IR/ToF range variance: σ between 1 mm and about 6 cm.
-PLAUSIBLE_R = (1e-6, 4e-3)
 FIRST_RANGE = {"utime": 2_000_000, "range": 0.42}
 
 
@@ -37,20 +36,39 @@ def _size_one(item: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _held_r(raw: dict) -> float | None:
+    """self.ukf.R after the first reading (else as constructed), when it holds one number."""
+    after, before = raw["after"], raw["before"]
+    held = _size_one(after["R"]) if _array(after["R"]) is not None else _size_one(before["R"])
+    return held if held is not None else _size_one(before["R"])
+
+
+def filter_r(outcome: Outcome, noise: MeasurementNoise | None) -> float | None:
+    """The R the filter fuses with: the one it passes to ``update(R=...)``, else the one it
+    holds in ``self.ukf.R``."""
+    if noise is not None and noise.passed and noise.value is not None:
+        return noise.value
+    if outcome.status != "ok" or not isinstance(outcome.result, dict):
+        return noise.value if noise is not None else None
+    return _held_r(outcome.result)
+
+
 def check_initialization(
     outcome: Outcome,
     max_score: float = rubric.INITIALIZATION.points,
     noise: MeasurementNoise | None = None,
     clock_started: bool = False,
     predicted_q: dict | None = None,
+    r_judgement: NoiseJudgement | None = None,
 ) -> CheckResult:
     """The filter's set-up and its first range reading.
 
     ``noise`` is the R the filter's updates used (passed to ``update(R=...)`` or held in
     ``self.ukf.R``), from the traces; ``clock_started`` whether its first prediction ran from
     the first reading's time; ``predicted_q`` the Q its first prediction added (for a filter
-    that sets Q before each prediction). All judge behaviour, whatever the attributes are
-    called.
+    that sets Q before each prediction); ``r_judgement`` the one judgement of R the whole report
+    quotes (:mod:`pidrone.grader.judgements`; without it, R is judged on its own). All judge
+    behaviour, whatever the attributes are called.
     """
     check = rubric.INITIALIZATION.result(max_score)
     if blocked(check, outcome):
@@ -82,13 +100,9 @@ def check_initialization(
         )
     else:
         got += points["Q"]
-    held = _size_one(after["R"]) if _array(after["R"]) is not None else _size_one(before["R"])
-    if held is None:
-        held = _size_one(before["R"])
-    r_value = held
+    r_value = filter_r(outcome, noise)
     if noise is not None and noise.passed and noise.value is not None:
-        # The filter fuses with the R it passes to update(): that is its measurement noise.
-        r_value = noise.value
+        held = _held_r(raw)
         if held is None or abs(held - noise.value) > 1e-12 * (1 + abs(noise.value)):
             check.say(
                 f"Your updates pass R = {noise.value:.3g} to update() and use it, but "
@@ -96,25 +110,17 @@ def check_initialization(
                 "measurement noise): set self.ukf.R in initialize_ukf_matrices()."
             )
             got -= 1
-    shown_r = _array(after["R"]) if _array(after["R"]) is not None else _array(before["R"])
-    if r_value is None:
+    judged = r_judgement or judge_noise(r_value, None)
+    if judged.verdict == "missing":
+        shown_r = _array(after["R"]) if _array(after["R"]) is not None else _array(before["R"])
         shape = None if shown_r is None else shown_r.shape
         check.say(f"R must hold one number (the IR variance); it is {shape}.")
-    elif not r_value > 0:
-        check.say(f"R = {r_value:g}: a variance must be positive.")
-    elif not PLAUSIBLE_R[0] <= r_value <= PLAUSIBLE_R[1]:
-        if PLAUSIBLE_R[0] <= r_value**2 <= PLAUSIBLE_R[1]:
-            check.say(
-                f"R = {r_value:.4g} looks like a standard deviation: R is the variance "
-                f"σ², here {r_value**2:.3g} m²."
-            )
-        else:
-            check.say(
-                f"R = {r_value:.4g} m² is not a plausible IR variance (expect "
-                f"{PLAUSIBLE_R[0]:g} to {PLAUSIBLE_R[1]:g} m²): use your sample variance."
-            )
-    else:
+    elif judged.scores:
         got += points["R"]
+        if judged.sentence:
+            check.say(judged.sentence)
+    else:
+        check.say(judged.sentence)
     if raw.get("error"):
         check.say(f"ir_data_callback raised on the first range reading: {raw['error']}.")
     x = _array(after["x"])

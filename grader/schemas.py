@@ -75,7 +75,10 @@ def _object(**properties: Any) -> dict[str, Any]:
 
 SCHEMAS: dict[str, dict[str, Any]] = {
     "probe": _object(names={"type": "object", "additionalProperties": FLAG}),
-    "transition": _object(outputs=OUTPUTS),
+    "transition": {
+        **_object(outputs=OUTPUTS),
+        "properties": {"outputs": OUTPUTS, "axis_outputs": OUTPUTS},
+    },
     "measurement": _object(outputs=OUTPUTS),
     "initialization": _object(
         before=_object(

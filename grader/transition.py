@@ -26,6 +26,14 @@ def transition_cases() -> list[dict]:
     ]
 
 
+# Inputs with the IMU's whole acceleration [ax, ay, az] as u, each axis its own value: not
+# scored here, they tell which entry a filter that keeps the whole vector reads (judgements).
+AXIS_CASES = [
+    {"x": [0.5, 0.2], "dt": 0.1, "u": [0.7, -1.3, 2.9]},
+    {"x": [1.0, -0.4], "dt": 0.05, "u": [-2.1, 0.6, 1.7]},
+]
+
+
 def handout_form(x: list[float], dt: float, u: list[float]) -> list[float]:
     """The simplified kinematics some handouts use: u·dt on velocity, nothing on position."""
     return [x[0] + x[1] * dt, x[1] + u[0] * dt]

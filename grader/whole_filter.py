@@ -6,12 +6,12 @@ and the unscored report on recorded flights.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pidrone.grader import rubric
+from pidrone.grader.judgements import NoiseJudgement, flights_ir_variance, judge_noise
 from pidrone.grader.results import CheckResult
 from pidrone.grader.scenarios import ScenarioRun
 
@@ -40,41 +40,24 @@ def _finite(run: ScenarioRun) -> bool:
     )
 
 
-def _ir_variance(runs: Iterable[ScenarioRun]) -> float | None:
-    """The variance of the raw range readings about the truth, pooled over ``runs``."""
-    squares = [ir**2 for r in runs if (ir := r.reference.get("ir_raw"))]
-    return float(np.mean(squares)) if squares else None
-
-
-def _noise_against_flights(noise: MeasurementNoise | None, runs: list[ScenarioRun]) -> str:
-    """A sentence comparing the filter's R with the readings' variance, when they are far
-    apart (a factor of 3 or more); else empty."""
-    measured = _ir_variance(runs)
-    if noise is None or noise.value is None or noise.value <= 0 or not measured:
-        return ""
-    ratio = noise.value / measured
-    if 1 / 3 < ratio < 3:
-        return ""
-    how = f"{1 / ratio:.0f}x smaller" if ratio < 1 else f"{ratio:.0f}x larger"
-    return (
-        f"R = {noise.value:.2g} is {how} than the IR variance of these flights, "
-        f"{measured:.1e}: use the variance of your own sensor's readings."
-    )
-
-
 def check_scenarios(
     runs: list[ScenarioRun],
     loop_hz: float = 30.0,
     max_score: float = rubric.SCENARIOS.points,
     noise: MeasurementNoise | None = None,
     form: str = "callbacks",
+    r_judgement: NoiseJudgement | None = None,
+    explained_by: str = "",
 ) -> CheckResult:
     """The whole filter: accuracy, honest σ, NEES, against the EMA, steps and dropouts.
 
     ``form`` is the filter's structure (see :mod:`pidrone.grader.asynchronous`); a loop-form
     filter's scenarios ran its loop at ``loop_hz``, fast enough to see every reading, so that
-    it is compared with references that fuse every reading. ``noise`` is the R its updates
-    used, named when the σ it reports is dishonest.
+    it is compared with references that fuse every reading. ``r_judgement`` is the report's
+    one judgement of R (else R is judged here from ``noise``, the R its updates used, against
+    these flights), named when the σ it reports is dishonest. ``explained_by`` names a cause
+    an earlier check found (a wrong model) that explains a dishonest σ: it is said instead of
+    advice of this check's own.
     """
     check = rubric.SCENARIOS.result(max_score)
     if form == "loop":
@@ -133,7 +116,11 @@ def check_scenarios(
         sig = np.concatenate([r.residuals[2] for r in steady])
         coverage = float(np.mean(np.abs(err) <= sig)) if err.size else 0.0
         nees = float(np.mean((err / sig) ** 2)) if err.size else math.inf
-        cause = _noise_against_flights(noise, steady)
+        if r_judgement is None and noise is not None:
+            r_judgement = judge_noise(noise.value, flights_ir_variance(r.reference for r in steady))
+        cause = f"{explained_by} explains it." if explained_by else ""
+        if not cause and r_judgement is not None and r_judgement.verdict != "right":
+            cause = r_judgement.sentence
         if COVERAGE_BAND[0] <= coverage <= COVERAGE_BAND[1]:
             got += points["coverage"]
             check.say(f"{coverage * 100:.1f} % of errors inside ±1σ (target about 68 %).")

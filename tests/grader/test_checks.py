@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pidrone.grader import asynchronous, initialization, rubric, scenarios, schemas, whole_filter
+from pidrone.grader import (
+    asynchronous,
+    initialization,
+    judgements,
+    rubric,
+    scenarios,
+    schemas,
+)
 from pidrone.grader.asynchronous import LOOP_STEPS, MeasurementNoise, check_async
 from pidrone.grader.grade import SEE_EVERY_READING_HZ, one_line_per_cause
 from pidrone.grader.measurement import MEASUREMENT_STATES, check_measurement
@@ -191,10 +198,24 @@ def test_the_loop_script_has_a_tick_for_each_reading_it_must_fuse() -> None:
 
 # -- scenarios --------------------------------------------------------------------------------
 def test_r_far_from_the_flights_is_said_with_both_numbers() -> None:
-    run = scenarios.ScenarioRun(scenarios.SCENARIOS[0], None, None, {"ir_raw": 0.0224})
-    text = whole_filter._noise_against_flights(MeasurementNoise(2.2e-5, False, 2.2e-5), [run])
-    assert text.startswith("R = 2.2e-05 is 23x smaller than the IR variance of these flights")
-    assert whole_filter._noise_against_flights(MeasurementNoise(5e-4, False, 5e-4), [run]) == ""
+    flights = judgements.flights_ir_variance([{"ir_raw": 0.0224}])
+    text = judgements.judge_noise(2.2e-5, flights).sentence
+    assert text.startswith("R = 2.2e-05 m² is 23x smaller than the variance of these flights'")
+    assert judgements.judge_noise(5e-4, flights).verdict == "right"
+
+
+def test_r_of_a_noisier_sensor_is_judged_once_and_never_as_a_standard_deviation() -> None:
+    """R = 0.01 against flights of variance 4.9e-4 (σ 0.022): 20x too large, no one's σ."""
+    flights = 4.9e-4
+    judged = judgements.judge_noise(0.01, flights)
+    assert judged.verdict == "implausible" and "20x larger" in judged.sentence
+    assert "standard deviation" not in judged.sentence
+    assert judgements.judge_noise(0.022, flights).verdict == "sigma"
+    init = initialization.check_initialization(
+        init_outcome(array([0.01], [1, 1]), p00=0.01), r_judgement=judged
+    )
+    said = " ".join(init.feedback)
+    assert "20x larger" in said and "standard deviation" not in said
 
 
 # -- schemas ----------------------------------------------------------------------------------
