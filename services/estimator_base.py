@@ -13,7 +13,34 @@ time; this base decides what counts as valid and logs one clear line for everyth
 * a repeat of the previous message of the same sensor (same header time and sequence number);
 * header time going backwards: by a little (reordering) the step is clamped to dt = 0; by more
   than ``RESTART_BACKWARDS_S`` the sensor clock was restarted and the filter starts over;
-* a silence longer than ``MAX_GAP_S`` on every input: the filter starts over at the next range.
+* a silence longer than ``MAX_GAP_S`` on every input: the filter starts over at the next range;
+* a reading stamped far from the sensor clock, judged against the node's clock (below).
+
+**Clock sanity.** Before the rules on header time above, a reading's header time is compared
+with the node's clock (``node.now()``: the wall clock live, the log's time in a replay) through
+their difference, ``offset = stamp - now``. The offset of honest readings stays put whatever the
+two clocks read: it moves by the delivery latency (milliseconds; seconds in a stalled process)
+and the sensor clock's drift (ppm). A reading whose offset is more than ``MAX_CLOCK_STEP_S``
+from the last accepted reading's is refused with one rate-limited line and the filter goes on
+as if it had never come: one reading stamped 31 years ahead would otherwise make the filter
+start over twice (the gap forward, then the jump back with the next honest reading). When
+``CLOCK_CHANGE_READINGS`` readings in a row (of either sensor: the filter has one clock) are
+refused and agree with each other within the bound, the sensor clock did change (a flight
+controller rebooted after hours, an NTP step on one side of the link): the new clock is taken,
+with one line, and the rules above apply to it (it starts the filter over). The first reading
+sets the offset: a wrong first stamp is taken, and the honest ones after it are taken over after
+``CLOCK_CHANGE_READINGS`` of them, with one start over.
+
+Why not bound ``|stamp - now|`` itself: header times are the sensor's clock, which need not be
+the node's. A drone without network time, a flight controller's boot clock mapped by
+``imu_bridge``, a test's own clock, and every replay of a recording (its events' times are the
+recorder's arrival times on the wall clock, the headers the sensor's, possibly since 1970 or
+since boot) would be refused whole. The offset's steps are the same live and in replay, so a
+replay refuses exactly what the live run refused, and a simulated scenario (log time = header
+time, offset 0) or an honest recording never has a reading refused. Why 60 s: far beyond any
+latency of a service that is still running (a stall that long has lost the readings anyway),
+and small enough that a stamp a minute or more off is stopped before it costs a start over;
+smaller jumps (a sensor clock restarted after 30 s) are left to the rules above.
 """
 
 from __future__ import annotations
@@ -31,8 +58,20 @@ from pidrone.interfaces import Node, header_t, imu_t, range_t, state_t
 RESTART_BACKWARDS_S = 1.0
 MAX_GAP_S = 2.0
 _MAX_GAP_US = round(MAX_GAP_S * 1e6)
+MAX_CLOCK_STEP_S = 60.0  # a stamp this far from where the sensor clock is: refused
+_MAX_CLOCK_STEP_US = round(MAX_CLOCK_STEP_S * 1e6)
+CLOCK_CHANGE_READINGS = 5  # refused readings in a row that agree: the sensor clock changed
 MAX_RANGE_M = 100.0  # beyond the longest-range lidar a drone carries
 MAX_ACCEL = 16 * 9.80665  # m/s²: the largest full scale of common MEMS accelerometers (±16 g)
+
+
+def _duration_text(seconds: float) -> str:
+    """``12.5 s``, or the days or years too when it is that long."""
+    if seconds >= 365.25 * 86400:
+        return f"{seconds:.0f} s ({seconds / (365.25 * 86400):.1f} years)"
+    if seconds >= 86400:
+        return f"{seconds:.0f} s ({seconds / 86400:.1f} days)"
+    return f"{seconds:.1f} s"
 
 
 def make_state(
@@ -146,6 +185,12 @@ class EstimatorService:
         self._ranges = _SensorTrack()
         self._imus = _SensorTrack()
         self._range_key, self._imu_key = node.keys.range, node.keys.imu
+        self._node_utime = node.now_utime
+        # Clock sanity (module docstring): stamp - node clock of the last accepted reading, and
+        # of the refused readings in a row that agree with each other.
+        self._clock_offset: int | None = None
+        self._stray_offset = 0
+        self._strays = 0
         self.published = 0
         self.pub = node.publisher(node.keys.state(estimator_name), state_t)
         node.subscribe(node.keys.range, range_t, self._on_range_msg)
@@ -204,6 +249,12 @@ class EstimatorService:
                     f"dup:{key}", f"dropped a repeated message on {key!r} (seq {seq})"
                 )
                 return
+            offset = utime - self._node_utime()
+            known = self._clock_offset
+            if known is None or -_MAX_CLOCK_STEP_US <= offset - known <= _MAX_CLOCK_STEP_US:
+                self._clock_offset, self._strays = offset, 0
+            elif not self._clock_changed(key, offset, offset - known):
+                return
             last = self.filter.last_utime
             if last is not None and not 0 <= utime - last <= _MAX_GAP_US:
                 utime = self._check_time(key, utime)
@@ -217,6 +268,35 @@ class EstimatorService:
                 return
             if publish:
                 self._publish()
+
+    def _clock_changed(self, key: str, offset: int, step_us: int) -> bool:
+        """A reading stamped ``step_us`` from where the sensor clock is (``_handle`` calls it
+        when that is beyond ``MAX_CLOCK_STEP_S``): refuse it (False), or, when it is the last
+        of ``CLOCK_CHANGE_READINGS`` in a row that agree, take its clock as the sensor's and
+        return True."""
+        if self._strays and abs(offset - self._stray_offset) <= _MAX_CLOCK_STEP_US:
+            self._strays += 1
+        else:
+            self._stray_offset, self._strays = offset, 1
+        where = f"{_duration_text(abs(step_us) / 1e6)} {'ahead of' if step_us > 0 else 'behind'}"
+        if self._strays >= CLOCK_CHANGE_READINGS:
+            self.log.warning(
+                "%s: header times on %r have been %s the sensor clock for %d readings in a "
+                "row: taking it as the sensor's new clock",
+                self.name,
+                key,
+                where,
+                self._strays,
+            )
+            self._clock_offset, self._strays = offset, 0
+            return True
+        self.node.warn.warning(
+            f"clock:{self.name}:{key}",  # one line per estimator, when a replay runs several
+            f"{self.name} refused a reading on {key!r} stamped {where} the sensor clock "
+            f"(judged against this node's clock; the limit is {MAX_CLOCK_STEP_S:g} s): the "
+            "filter goes on without it",
+        )
+        return False
 
     def _check_time(self, key: str, utime: int) -> int:
         """Return the header time to use, restarting the filter on clock jumps (``_handle``

@@ -11,6 +11,7 @@ import pytest
 
 from pidrone.interfaces import Keys, ReplayNode, decode, encode, imu_t, range_t, state_t
 from pidrone.services.estimator_base import (
+    CLOCK_CHANGE_READINGS,
     MAX_ACCEL,
     MAX_GAP_S,
     RESTART_BACKWARDS_S,
@@ -254,3 +255,75 @@ def test_without_imu_only_ranges_reach_the_filter() -> None:
     node, _, scripted = run([rng(10_000), imu(20_000), rng(30_000)], use_imu=False)
     assert [kind for kind, _, _ in scripted.inputs] == ["range", "range"]
     assert node.stats.received[KEYS.imu] == 0
+
+
+# -- clock sanity: header time against the node's clock ----------------------------------------
+YEARS_31_US = round(31 * 365.25 * 86400 * 1e6)
+
+
+def refusals(caplog: pytest.LogCaptureFixture) -> list[str]:
+    return [r.getMessage() for r in caplog.records if "refused a reading" in r.getMessage()]
+
+
+@pytest.mark.parametrize("direction", [1, -1], ids=["ahead", "behind"])
+def test_a_reading_stamped_31_years_off_is_refused_once_and_the_filter_goes_on(
+    direction: int, caplog: pytest.LogCaptureFixture
+) -> None:
+    stray = rng(30_000 + direction * YEARS_31_US, 0.9, seq=3, at=30_000)
+    events = [rng(10_000), imu(20_000), stray, imu(35_000, seq=4), rng(40_000)]
+    node, _, scripted = run(events)
+    assert [(kind, utime) for kind, utime, _ in scripted.inputs] == [
+        ("range", 10_000),
+        ("imu", 20_000),
+        ("imu", 35_000),
+        ("range", 40_000),
+    ]
+    assert scripted.resets == 0
+    assert "starting over" not in caplog.text and "no input for" not in caplog.text
+    (line,) = refusals(caplog)
+    side = "ahead of" if direction > 0 else "behind"
+    assert f"stamped {YEARS_31_US // 10**6} s (31.0 years) {side} the sensor clock" in line
+    assert [s.header.utime for s in published(node)] == [10_000, 20_000, 35_000, 40_000]
+    assert all(state_is_finite(s) for s in published(node))
+
+
+def test_stray_stamps_that_disagree_are_each_refused_under_one_line(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    strays = [rng(20_000 + k * YEARS_31_US, seq=k, at=20_000 + k) for k in (1, -1, 2, -2, 3, -3)]
+    node, _, scripted = run([rng(10_000), *strays, rng(30_000)])
+    assert [utime for _, utime, _ in scripted.inputs] == [10_000, 30_000]
+    assert scripted.resets == 0 and len(refusals(caplog)) == 1  # the others: rate-limited
+    assert len(published(node)) == 2
+
+
+def test_a_sensor_clock_that_really_changed_is_taken_after_a_few_readings(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A flight controller that rebooted after an hour: its stamps stay an hour behind, and
+    after CLOCK_CHANGE_READINGS of them the filter takes the new clock (and starts over)."""
+    hour_us = 3_600_000_000
+    before = [rng(hour_us + u) for u in range(0, 200_000, 20_000)]
+    after = [rng(u, seq=u // 1000, at=hour_us + 200_000 + u) for u in range(0, 200_000, 20_000)]
+    node, _, scripted = run([*before, *after])
+    taken = [utime for _, utime, _ in scripted.inputs if utime < hour_us]
+    assert taken == list(range(0, 200_000, 20_000))[CLOCK_CHANGE_READINGS - 1 :]
+    assert scripted.resets == 1 and "jumped back" in caplog.text
+    assert "taking it as the sensor's new clock" in caplog.text
+    assert len(refusals(caplog)) == 1
+    assert all(state_is_finite(s) for s in published(node))
+
+
+def test_a_recordings_arrival_times_on_another_clock_refuse_nothing(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A recording's events are stamped with the recorder's wall clock, its headers with the
+    sensor's (since boot here): the filter sees exactly what it sees when both are one clock."""
+    stamps = list(range(10_000, 5_000_000, 10_000))
+    own = [rng(u) if i % 2 else imu(u) for i, u in enumerate(stamps)]
+    wall_us = 1_700_000_000_000_000  # 2023, on the recorder's clock
+    recorded = [(wall_us + u + (u * 7919) % 3000, k, p) for u, k, p in own]  # ms of latency
+    _, _, on_one_clock = run(own)
+    _, _, on_two_clocks = run(recorded)
+    assert on_two_clocks.inputs == on_one_clock.inputs
+    assert not refusals(caplog) and on_two_clocks.resets == 0

@@ -182,3 +182,44 @@ def test_ema_follows_the_handout_formula() -> None:
     assert f.estimate()[0][0] == pytest.approx(0.25 * 2.0 + 0.75 * 1.0)
     with pytest.raises(ValueError):
         ema.Ema(alpha=0.0)
+
+
+YEARS_31_US = round(31 * 365.25 * 86400 * 1e6)
+
+
+@pytest.mark.parametrize("direction", [1, -1], ids=["ahead", "behind"])
+def test_a_reading_stamped_31_years_off_makes_no_filter_start_over(
+    direction: int, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Without the clock check, ukf2d and ema started over twice on one such reading (the gap
+    forward, then the jump back): now it is refused with one line and both go on."""
+    stray = rng_msg(210_000 + direction * YEARS_31_US, 0.9, seq=100)
+    events = [*steady(0, 10), (210_000, stray[1], stray[2]), *steady(220_000, 10)]
+    node, _ = run(events)
+    assert_all_finite(node)
+    refused = [r for r in caplog.records if "refused a reading" in r.getMessage()]
+    assert sorted(r.getMessage().split()[0] for r in refused) == ["ema", "ukf2d"], caplog.text
+    for phrase in ("starting over", "no input for", "jumped back", "new clock"):
+        assert phrase not in caplog.text
+    assert len(states(node)) == 40 and len(states(node, "ema")) == 20
+    assert all(abs(s.mean[0] - 0.4) < 0.05 for s in states(node) + states(node, "ema"))
+    utimes = [s.header.utime for s in states(node)]
+    assert utimes == sorted(utimes) and max(utimes) < 1_000_000
+
+
+def test_a_recorded_scenario_replays_as_the_simulated_one(
+    up_down_events: list, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The same readings with log times on a recorder's wall clock (as ``pidrone record``
+    writes them) and headers on the sensor's: no reading refused, the very same estimates."""
+    wall_us = 1_700_000_000_000_000
+    recorded = [(wall_us + u, k, p) for u, k, p in up_down_events]
+    simulated_node, _ = run(list(up_down_events))
+    recorded_node, _ = run(recorded)
+    assert "refused a reading" not in caplog.text
+    for name in ("ukf2d", "ema"):
+        ours, theirs = states(recorded_node, name), states(simulated_node, name)
+        assert len(ours) == len(theirs) > 500
+        assert [(s.header.utime, s.mean, s.covariance) for s in ours] == [
+            (s.header.utime, s.mean, s.covariance) for s in theirs
+        ]
