@@ -1,16 +1,17 @@
 """``pidrone grade batch``: grade a whole classroom into a gradebook, a report per student and
 a summary page.
 
-    pidrone grade batch REPOS_DIR|--roster roster.csv [--deadline ISO8601] [--jobs N] [--resume]
-                        --out DIR
+    pidrone grade batch REPOS_DIR|--roster roster.csv [--deadline ISO8601]
+                        [--late-policy last-before|latest|penalty:PCT] [--jobs N] [--resume]
+                        [--gradescope-csv PATH] --out DIR
 
 Where the repositories come from
 --------------------------------
 ``REPOS_DIR``
     Each sub-folder is a student's repository, named after the student (as GitHub Classroom
     Assistant downloads them). A git checkout is cloned into ``DIR/repos/<student>`` first, so
-    exactly its last commit is graded, not whatever the working tree holds; a plain folder
-    (no ``.git``) is graded as it is, with no commit to record.
+    exactly a commit is graded, not whatever the working tree holds; a plain folder (no
+    ``.git``) is graded as it is, with no commit to record.
 ``--roster``
     A CSV as GitHub Classroom exports it (``github_username``, ``student_repository_url``, ...)
     or a minimal one with the columns ``student,repo``, where ``repo`` is a URL or a local
@@ -18,17 +19,43 @@ Where the repositories come from
     ``git clone`` into ``DIR/repos/<student>``; a clone that fails or takes longer than
     ``--clone-timeout`` is a gradebook row with status ``unreachable`` and git's message, never
     the end of the batch. git never prompts (``GIT_TERMINAL_PROMPT=0``, ssh in batch mode), so
-    private repositories need a credential helper or an ssh key set up beforehand.
+    private repositories need a credential helper or an ssh key set up beforehand. A URL is
+    cloned shallow, except under ``last-before`` with a deadline, which needs the history.
+
+Which commit is graded: the deadline and the late policy
+--------------------------------------------------------
+Without ``--deadline``, the last commit of the cloned branch (its HEAD). With it, lateness is
+judged by committer dates, which whoever made the commit can set to anything (the push time
+GitHub records is not in a clone); a commit at the deadline is on time. ``late`` is ``yes``
+when the last commit is after the deadline, whichever commit the policy grades, and
+``days_late`` counts the started days from the deadline to it (a second late is a day, 24 h
+late is a day, 24 h and a second two). ``--late-policy``:
+
+``last-before`` (the default: GitHub Classroom's convention)
+    Grade the last commit at or before the deadline: HEAD when it is on time, else the commit
+    reachable from HEAD with the latest committer date at or before the deadline (checked out
+    in ``DIR/repos/<student>``). Later commits are not graded. A repository with no commit at
+    or before the deadline is not graded at all: status ``no-commit-before-deadline``, score 0
+    of 100, and a report that says so.
+``latest``
+    Grade the last commit and mark it late; no points are taken.
+``penalty:PCT``
+    Grade the last commit and take PCT % of its score per started day late, down to 0:
+    ``final_score = score x max(0, 1 - PCT/100 x days_late)``.
+
+The student's report begins with which commit was graded and why (and, under
+``last-before``, which later commit was not).
 
 What is written in DIR
 ----------------------
 ``gradebook.csv``
-    One row per student: student, repo, commit, commit_time, late, status (``graded``,
-    ``unreachable``, or ``error`` when the grader itself failed), score, max_score, one column
-    per check's score, seconds, detail, and the roster's github_username and
-    roster_identifier (e-mail) when the roster has them. ``--gradescope-csv PATH`` also writes
-    the scores of the graded students as Gradescope's "Import Scores" takes them (Name, Email,
-    SID, Score).
+    One row per student: student, repo, commit and commit_time (the graded commit), late,
+    status (``graded``, ``unreachable``, ``no-commit-before-deadline``, or ``error`` when the
+    grader itself failed), score (the grader's, of the graded commit), max_score, one column
+    per check's score, seconds, detail, the roster's github_username and roster_identifier
+    (e-mail or student ID) when the roster has them, then final_score (the late policy's
+    score), late_policy, days_late, latest_commit and latest_commit_time (HEAD of the cloned
+    branch).
 ``students/<student>/``
     ``results.json`` (Gradescope's format), ``report.html``, ``report.md``, the figures and
     ``row.json`` (the student's gradebook row, for ``--resume``).
@@ -36,17 +63,25 @@ What is written in DIR
     Counts, mean and median score, the score histogram, and how many students failed each
     check, most failed first.
 
-Lateness is judged by the committer date of the last commit, which whoever made the commit
-can set to anything; the push time that GitHub records is not in a clone. A late repository
-is graded as it is; the gradebook and the student's report say that it was late.
+``--gradescope-csv PATH``
+    The scores as Gradescope's "Import Scores" takes them: ``Name,Email,SID,Score,Late``, one
+    line per graded (or no-commit-before-deadline) student, Score being final_score. A student
+    is matched on the roster identifier: as Email when it holds an ``@``, else as SID.
+    Unreachable students and grader errors are left out (an import never overwrites a score
+    with nothing). Students with no roster identifier cannot be matched: they are left out of
+    the file too, the command names each of them with their score on stderr, and it exits
+    with status 1 (the gradebook, the reports and the rest of the CSV are written all the
+    same). The file is always written, so that an earlier run's CSV is never left at PATH.
 
 Every sandbox run covers the repositories folder and DIR (bubblewrap mode), so one student's
 code cannot read another's repository or report. Students are graded ``--jobs`` at a time on
 threads; each grade runs its sandboxes as processes, and nothing a submission does (crash,
 hang, memory or fork bomb) stops the batch: the sandbox bounds every run in time.
-``--resume`` skips every student whose ``students/<student>/results.json`` exists, so an
-interrupted batch can be continued; students that were unreachable or hit a grader failure
-have no ``results.json`` and are tried again.
+``--resume`` skips every student whose ``students/<student>/results.json`` exists and whose
+row was graded against the same deadline and late policy (both decide the graded commit and
+the report's words); the others are graded again. Unreachable students and grader failures
+have no ``results.json`` and are tried again. A resumed row takes this run's roster identity,
+so a roster_identifier added to the roster reaches gradescope.csv.
 """
 
 from __future__ import annotations
