@@ -51,7 +51,7 @@ SEQ_MODULUS = 1 << 31
 _HALF = SEQ_MODULUS >> 1
 REORDER_WINDOW = 128  # seqs remembered behind the newest: a step back within it is no restart
 MAX_FORWARD = 1 << 20  # a step forward beyond it is a new publisher, not a million lost
-_WINDOW_MASK = (1 << REORDER_WINDOW) - 1
+_WINDOW_MASK = (1 << (REORDER_WINDOW + 1)) - 1  # the newest seq and the REORDER_WINDOW before it
 LOSS_LOG_PERIOD_S = 5.0  # LossLog: at most one line per key this often
 
 
@@ -144,10 +144,10 @@ class GapCounter:
             gaps.lost += step - 1
             stream.last = seq
             stream.seen = ((stream.seen << step) | 1) & _WINDOW_MASK
-            stream.span = min(stream.span + step, REORDER_WINDOW)
+            stream.span = min(stream.span + step, REORDER_WINDOW + 1)
             return Arrival.NEXT if step == 1 else Arrival.GAP
         back = -step
-        if step == 0 or (0 < back < REORDER_WINDOW and seq != 0):
+        if step == 0 or (0 < back <= REORDER_WINDOW and seq != 0):
             bit = 1 << back
             if stream.seen & bit:
                 gaps.duplicates += 1

@@ -84,9 +84,9 @@ def test_a_step_back_beyond_the_window_is_a_restart() -> None:
     assert arrivals[3] is Arrival.RESTART  # 5 is far behind the new stream's seq too
     assert counter[KEY].lost == 0 and counter[KEY].restarts == 2
     # a step back just inside the window is a late arrival instead
-    inside, arrivals = fed([start, start + REORDER_WINDOW, start + 1])
+    inside, arrivals = fed([start, start + 1 + REORDER_WINDOW, start + 1])
     assert arrivals[2] is Arrival.LATE and inside[KEY].restarts == 0
-    assert inside[KEY].lost == REORDER_WINDOW - 2
+    assert inside[KEY].lost == REORDER_WINDOW - 1
 
 
 def test_a_huge_step_forward_is_a_new_publisher_not_a_million_lost() -> None:
