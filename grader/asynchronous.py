@@ -47,6 +47,7 @@ from pidrone.grader.trace_reading import (
     filter_calls,
     first_number,
     never_does,
+    shown_argument,
 )
 
 __all__ = ["ASYNC_STEPS", "LOOP_END_UTIME", "LOOP_STEPS", "LOOP_TRACE_HZ"]  # the traces' scripts
@@ -143,6 +144,14 @@ def hx_outputs(async_outcome: Outcome | None, loop_outcome: Outcome | None) -> l
         if _ok(outcome) and outcome.result.get("hx_outputs"):
             return outcome.result["hx_outputs"]
     return None
+
+
+def refuses_stale(loop_outcome: Outcome | None) -> bool:
+    """Whether the loop fuses a reading again on later ticks (a stale update)."""
+    if not _ok(loop_outcome):
+        return False
+    analysis = LoopAnalysis.of(loop_outcome.result)
+    return any(analysis.times_fused(r.value) > 1 for r in _readings())
 
 
 def first_prediction_q(async_outcome: Outcome | None, loop_outcome: Outcome | None) -> dict | None:
@@ -336,7 +345,7 @@ def _loop_rules(check: CheckResult, result: dict, axis_read: int | None = None) 
         )
         check.say(
             f"Predictions should hold the last IMU acceleration (or use none); one used u = "
-            f"{u}"
+            f"{shown_argument(u)}"
             + (
                 ": gravity was added, but the IMU's vertical acceleration already has it removed."
                 if gravity

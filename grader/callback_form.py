@@ -22,6 +22,7 @@ from pidrone.grader.trace_reading import (
     first_number,
     never_does,
     shown,
+    shown_argument,
 )
 
 POINTS = {"imu": 5, "range": 5, "control": 2, "publish": 3, "order": 2, "blocking": 3}
@@ -153,7 +154,7 @@ def _range_rule(check: CheckResult, steps: list[dict], script: list[Expected]) -
             ok = False
             check.say(
                 f"{e.name.capitalize()}: update should get the range [{e.value:g}], got "
-                f"{_updates(step)[0].get('z')}."
+                f"{shown_argument(_updates(step)[0].get('z'))}."
             )
     return ok
 
@@ -179,7 +180,7 @@ def _control_rule(
     gravity = value is not None and any(abs(abs(value - e.control) - g) < 1e-6 for g in GRAVITY)
     check.say(
         f"Predictions on range readings should hold the last IMU control input "
-        f"([{e.control:g}]) (or use none); {e.name} used {u}"
+        f"([{e.control:g}]) (or use none); {e.name} used {shown_argument(u)}"
         + (
             ": gravity was added, but the IMU's vertical acceleration already has it removed."
             if gravity

@@ -13,6 +13,7 @@ once. Scenarios, ground truth and the reference filters live here, in the parent
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -241,6 +242,10 @@ def one_line_per_cause(results: list[CheckResult]) -> list[CheckResult]:
         repeated_from = ""
         for line in check.feedback:
             prefix, cause = _cause(line)
+            if cause.startswith("Not graded:"):
+                lines.append(cause)  # says itself where its cause is
+                prefixes[cause] = []
+                continue
             if first_said.get(cause, check.name) != check.name:
                 repeated_from = repeated_from or first_said[cause]
                 continue
@@ -289,8 +294,7 @@ def _grade_into(
             answers = run_parts(submission, parts, hide, split_runs)
             prepared = references.result()
         if answers["probe"].status != "ok":
-            reason = explain_failure(answers["probe"])
-            grade.checks = _all_zero(f"Your file could not be loaded: {reason}")
+            _not_loaded(grade, submission, explain_failure(answers["probe"]))
             return
         traces = (answers["async"], answers["loop"])
         form = asynchronous.filter_form(*traces)
@@ -330,6 +334,7 @@ def _grade_into(
             form=form,
             r_judgement=r_judgement,
             explained_by=f"The error named under {wrong_model} above" if wrong_model else "",
+            refuses=asynchronous.refuses_stale(answers["loop"]),
         )
         if figures:
             drawn = [
@@ -350,6 +355,58 @@ def _grade_into(
         grade.checks += [
             c for c in _all_zero("Not graded: the grader failed.") if c.name not in names
         ]
+
+
+# The check that a function's code belongs to, for an error that stops the file's import there.
+FUNCTION_CHECK = {
+    "state_transition_function": rubric.TRANSITION,
+    "measurement_function": rubric.MEASUREMENT,
+    "__init__": rubric.INITIALIZATION,
+    "initialize_ukf": rubric.INITIALIZATION,
+    "initialize_ukf_matrices": rubric.INITIALIZATION,
+    "initialize_input_time": rubric.INITIALIZATION,
+    "ir_data_callback": rubric.ASYNC,
+    "imu_data_callback": rubric.ASYNC,
+    "update_input_time": rubric.ASYNC,
+    "start_loop": rubric.ASYNC,
+    "publish_current_state": rubric.SCENARIOS,
+}
+_LINE = re.compile(r"\.py:(\d+)")
+_DEF = re.compile(r"^\s*def\s+(\w+)\s*\(")
+
+
+def _not_loaded(grade: Grade, folder: Path, reason: str) -> None:
+    """A file that cannot be imported: its error is the submission's, said once as a note
+    (with its file:line) and in the check whose function holds the line; every other check
+    says it was not graded."""
+    grade.notes.append(f"Your file could not be loaded: {reason}")
+    owner = _owning_check(folder / DEFAULT_STUDENT_FILE, reason)
+    grade.checks = [
+        dataclasses.replace(
+            item.result(),
+            feedback=[
+                f"Your file could not be loaded: {reason}"
+                if item is owner
+                else "Not graded: your file could not be loaded (see the note above)."
+            ],
+        )
+        for item in rubric.RUBRIC
+    ]
+
+
+def _owning_check(path: Path, reason: str) -> rubric.RubricItem | None:
+    """The rubric item of the handout function whose body holds the line ``reason`` names."""
+    found = _LINE.search(reason)
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    if found is None or not 0 < int(found.group(1)) <= len(lines):
+        return None
+    for line in reversed(lines[: int(found.group(1))]):
+        if match := _DEF.match(line):
+            return FUNCTION_CHECK.get(match.group(1))
+    return None
 
 
 STEADY = ("hover", "up-down")  # the flights whose readings measure the IR variance

@@ -14,6 +14,7 @@ from pidrone.grader import rubric
 from pidrone.grader.judgements import NoiseJudgement, judge_noise
 from pidrone.grader.results import CheckResult
 from pidrone.grader.task_outcome import Outcome, blocked, close
+from pidrone.grader.trace_reading import shown
 
 if TYPE_CHECKING:
     from pidrone.grader.asynchronous import MeasurementNoise
@@ -82,7 +83,7 @@ def check_initialization(
         got += points["dims"]
     else:
         check.say(
-            f"The UKF has dim_x = {before['dim_x']}, dim_z = {before['dim_z']}; "
+            f"The UKF has dim_x = {shown(before['dim_x'])}, dim_z = {shown(before['dim_z'])}; "
             "the state [z, ż] has 2 entries and the measurement [range] 1."
         )
     q = _array(before["Q"])
@@ -105,7 +106,7 @@ def check_initialization(
         held = _held_r(raw)
         if held is None or abs(held - noise.value) > 1e-12 * (1 + abs(noise.value)):
             check.say(
-                f"Your updates pass R = {noise.value:.3g} to update() and use it, but "
+                f"Your updates pass R = {shown(noise.value)} to update() and use it, but "
                 "self.ukf.R is not set to it as the handout asks (Process noise and "
                 "measurement noise): set self.ukf.R in initialize_ukf_matrices()."
             )
@@ -128,9 +129,14 @@ def check_initialization(
     if x is not None and x.size == 2 and close(x.ravel(), [first, 0.0], 1e-9):
         got += points["x"]
     else:
-        shown = None if x is None else np.round(x.ravel(), 6).tolist()
+        if x is None:
+            held = "not set"
+        elif not np.all(np.isfinite(x)):
+            held = "not a finite number (a division by zero, or an unset value?)"
+        else:
+            held = str(np.round(x.ravel(), 6).tolist())
         check.say(
-            f"After the first range reading ({first} m) x should be [{first}, 0]; it is {shown}."
+            f"After the first range reading ({first} m) x should be [{first}, 0]; it is {held}."
         )
     p = _array(after["P"])
     if p is None or p.shape != (2, 2):
@@ -138,12 +144,10 @@ def check_initialization(
     elif r_value is not None and abs(p[0, 0] - r_value) <= 1e-12 + 1e-9 * abs(r_value):
         got += points["P"]
     else:
+        r_shown = f" R = {shown(r_value)}" if r_value is not None and math.isfinite(r_value) else ""
         check.say(
-            f"After the first range reading P[0, 0] should be the IR variance R = "
-            f"{r_value:.4g}; it is {p[0, 0]:.6g}."
-            if r_value is not None
-            else f"After the first range reading P[0, 0] should be the IR variance; it is "
-            f"{p[0, 0]:.6g}."
+            f"After the first range reading P[0, 0] should be the IR variance{r_shown}; it is "
+            f"{shown(float(p[0, 0]))}."
         )
     calls = [c["call"] for c in after["calls"]]
     starts = calls.count("initialize_input_time")

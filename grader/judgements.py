@@ -16,7 +16,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from pidrone.grader.trace_reading import first_number
+from pidrone.grader.trace_reading import first_number, shown_argument
 
 # A plausible IR/ToF range variance: σ between 1 mm and about 6 cm.
 PLAUSIBLE_R = (1e-6, 4e-3)
@@ -64,7 +64,7 @@ def judge_noise(value: float | None, flights: float | None) -> NoiseJudgement:
             value, flights, "not_positive", f"R = {value:g}: a variance must be positive."
         )
     plausible = PLAUSIBLE_R[0] <= value <= PLAUSIBLE_R[1]
-    if flights is None or flights <= 0:
+    if flights is None or not math.isfinite(flights) or flights <= 0:
         if plausible:
             return NoiseJudgement(value, flights, "right", "")
         if PLAUSIBLE_R[0] <= value**2 <= PLAUSIBLE_R[1]:
@@ -153,8 +153,8 @@ def control_sentence(u: list, axis_read: int | None) -> str:
         else ""
     )
     return (
-        f"Your predictions pass u with three entries, [ax, ay, az] = {u}{read}: the model's "
-        "control input is the vertical acceleration alone; keep u = "
+        f"Your predictions pass u with three entries, [ax, ay, az] = {shown_argument(u)}"
+        f"{read}: the model's control input is the vertical acceleration alone; keep u = "
         "np.array([data.linear_acceleration[2]])."
     )
 

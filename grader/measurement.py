@@ -66,7 +66,7 @@ def check_measurement(
                 "It returns the velocity ż: H should pick the altitude, H = [1, 0], not [0, 1]."
             )
         elif not np.all(np.isfinite(flat)):
-            check.say(f"{name} returns NaN or inf; it should return [z].")
+            check.say(f"{name} returns values that are not finite numbers; it should return [z].")
         else:
             a = np.array([[s[0], s[1], 1.0] for s in states])
             coef, *_ = np.linalg.lstsq(a, flat, rcond=None)

@@ -26,10 +26,19 @@ class CheckResult:
     link: str = ""  # where that section is: the handout's file and the heading's anchor
     figures: list[Figure] = field(default_factory=list)
     visibility: str = "visible"
+    missing: bool = False  # nothing was handed in for it (the written part, never added)
+    incomplete: bool = False  # handed in, with parts left to do (an unscored check too)
 
     @property
     def passed(self) -> bool:
-        return self.score >= self.max_score - 1e-9
+        return self.score >= self.max_score - 1e-9 and not (self.missing or self.incomplete)
+
+    @property
+    def label(self) -> str:
+        """The check's row in a report: ``missing``, ``passed`` or ``to fix``."""
+        if self.missing:
+            return "missing"
+        return "passed" if self.passed else "to fix"
 
     def say(self, text: str) -> None:
         self.feedback.append(text)

@@ -5,6 +5,7 @@ form's rules."""
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable
 
 TIME_TOL_S = 1e-6
@@ -33,8 +34,11 @@ def control_value(u: object) -> float | None:
 
 
 def shown(value: float | None) -> str:
-    """A number as a sentence shows it; a missing one as "none", never "None" or "nan"."""
-    return "none" if value is None or not math.isfinite(value) else f"{value:g}"
+    """A number as a sentence shows it; a missing or non-finite one in words, never as
+    "None", "nan" or "inf"."""
+    if value is None:
+        return "none"
+    return f"{value:.4g}" if math.isfinite(value) else "not a finite number"
 
 
 def filter_calls(calls: Iterable[dict]) -> list[dict]:
@@ -68,3 +72,14 @@ def never_does(where: str, calls: list[dict], published: int) -> dict[str, str]:
             "no estimate reaches the drone or the dashboard."
         )
     return said
+
+
+def shown_argument(value: object) -> str:
+    """An argument as the recorder saw it (numbers, None, or a repr), for a sentence: a
+    non-finite or missing entry in words, never as "nan", "inf" or "None"."""
+    numbers = isinstance(value, list) and all(isinstance(v, int | float) for v in value)
+    if numbers and all(math.isfinite(v) for v in value):  # type: ignore[union-attr]
+        return "[" + ", ".join(f"{v:g}" for v in value) + "]"  # type: ignore[union-attr]
+    if isinstance(value, str) and not re.search(r"\b(nan|inf|None)\b", value):
+        return value  # the repr of something that is not an array
+    return "a value that is not a finite number"

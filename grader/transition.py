@@ -165,6 +165,12 @@ def check_transition(outcome: Outcome, max_score: float = rubric.TRANSITION.poin
             f"arrays of shape {sorted(shapes)}."
         )
         return check
+    if not all(np.all(np.isfinite(v)) for v in values):
+        check.say(
+            "state_transition_function returns values that are not finite numbers (NaN or "
+            "infinite) on ordinary inputs: a division by dt or by zero?"
+        )
+        return check
     exact = all(
         close(v, ukf2d.transition(np.array(c["x"]), c["dt"], np.array(c["u"])))
         for v, c in zip(values, cases, strict=True)

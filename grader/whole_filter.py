@@ -48,6 +48,7 @@ def check_scenarios(
     form: str = "callbacks",
     r_judgement: NoiseJudgement | None = None,
     explained_by: str = "",
+    refuses: bool = False,
 ) -> CheckResult:
     """The whole filter: accuracy, honest σ, NEES, against the EMA, steps and dropouts.
 
@@ -57,7 +58,8 @@ def check_scenarios(
     one judgement of R (else R is judged here from ``noise``, the R its updates used, against
     these flights), named when the σ it reports is dishonest. ``explained_by`` names a cause
     an earlier check found (a wrong model) that explains a dishonest σ: it is said instead of
-    advice of this check's own.
+    advice of this check's own. ``refuses``: the loop fuses its last reading again on every
+    tick (from the loop trace), the cause of what the dropouts show.
     """
     check = rubric.SCENARIOS.result(max_score)
     if form == "loop":
@@ -174,7 +176,7 @@ def check_scenarios(
     # Through an IR dropout: σ grows, the estimate coasts, and recovers when readings return.
     flight = by_name.get("ir-dropout")
     if flight and flight not in broken:
-        got += points["dropout"] * _dropouts_ok(flight, check, form)
+        got += points["dropout"] * _dropouts_ok(flight, check, form, refuses)
     check.score = round(got * max_score / sum(points.values()), 6)
     if form != "loop":
         _publish_rate(runs, check)
@@ -207,12 +209,16 @@ def _mm(rmse: float | None) -> str:
     return "–" if rmse is None or not math.isfinite(rmse) else f"{rmse * 1e3:.1f} mm"
 
 
-def _growth_across(t: np.ndarray, sig: np.ndarray, start: float, end: float) -> str:
+def _growth_across(
+    t: np.ndarray, sig: np.ndarray, start: float, end: float, err: np.ndarray | None = None
+) -> str:
     """ ", σ hardly grew across the gap (...)" when the first estimate after a gap is barely
     less certain than the last one before it: a Q that does not grow with dt."""
     before, after = sig[t < start], sig[t >= end]
     if not before.size or not after.size or after[0] > 1.5 * before[-1]:
         return ""
+    if err is not None and abs(err[t >= end][0]) <= after[0]:
+        return ""  # its σ covered the stale estimate's error: it did not trust it too much
     return (
         f": σ hardly grew across the {end - start:g} s gap ({before[-1] * 1e3:.1f} to "
         f"{after[0] * 1e3:.1f} mm), so the filter trusted its stale estimate; Q should grow "
@@ -220,11 +226,14 @@ def _growth_across(t: np.ndarray, sig: np.ndarray, start: float, end: float) -> 
     )
 
 
-def _dropouts_ok(run: ScenarioRun, check: CheckResult, form: str = "callbacks") -> float:
+def _dropouts_ok(
+    run: ScenarioRun, check: CheckResult, form: str = "callbacks", refuses: bool = False
+) -> float:
     """The share of the dropouts the filter came through: σ grew while it coasted on the IMU,
     it drifted little, and it recovered once readings returned. A loop-form filter that, as
     the handout's loop does, predicts only before updates does not coast at all: it is judged
-    on its recovery, and told what a drone flying on it would see."""
+    on its recovery, and told what a drone flying on it would see. One that ``refuses`` (fuses
+    its last reading again on every tick, as the loop trace showed) is told that cause once."""
     from pidrone.services.simulator import SimConfig
 
     windows = SimConfig(profile="ir-dropout", duration=run.scenario.duration).dropout_windows()
@@ -255,7 +264,7 @@ def _dropouts_ok(run: ScenarioRun, check: CheckResult, form: str = "callbacks") 
                 check.say(
                     f"ir-dropout: {DROPOUT_RECOVERY_S:g} s after readings came back at "
                     f"{end:g} s the error is still over {DROPOUT_RECOVERED_M * 100:g} cm"
-                    + _growth_across(t, sig, start, end)
+                    + _growth_across(t, sig, start, end, err)
                     + "."
                 )
             good += 1 if frozen and recovered else 0
@@ -265,6 +274,8 @@ def _dropouts_ok(run: ScenarioRun, check: CheckResult, form: str = "callbacks") 
         if grew and coasted and recovered:
             good += 1
             continue
+        if refuses:
+            continue  # one sentence below names the cause of every window
         if not grew:
             check.say(
                 f"ir-dropout {start:g}–{end:g} s: σ did not grow without range readings; "
@@ -285,6 +296,13 @@ def _dropouts_ok(run: ScenarioRun, check: CheckResult, form: str = "callbacks") 
             f"ir-dropout {', '.join(still)}: your loop predicts only before updates, so "
             "without readings the estimate stood still (a drone flying on it sees a frozen "
             "altitude); judged on the recovery only."
+        )
+    if refuses and judged:
+        check.say(
+            f"ir-dropout: your loop fuses its last reading again on every tick, so through "
+            f"each gap in the readings ({', '.join(f'{a:g}–{b:g} s' for a, b in judged)}) the "
+            "estimate was pinned to the last reading instead of coasting on the IMU: fuse a "
+            "reading once, when it is new."
         )
     return good / max(1, len(judged))
 

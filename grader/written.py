@@ -86,7 +86,8 @@ def check_written(folder: Path, points: float | None = None) -> CheckResult:
             check.score = points
             check.say(f"{PDF} is handed in ({TEX} is not, so its sections were not checked).")
         else:
-            check.say(f"Neither {TEX} nor {PDF} is in your repository.")
+            check.missing = True
+            check.say(f"Missing: neither {TEX} nor {PDF} is in your repository.")
         return check
     with tex.open("rb") as f:
         text = f.read(MAX_BYTES).decode("utf-8", errors="replace")
@@ -96,7 +97,13 @@ def check_written(folder: Path, points: float | None = None) -> CheckResult:
     ]
     done = len(SECTIONS) - len(left)
     check.score = round(points * done / len(SECTIONS), 6)
-    if left:
+    check.incomplete = bool(left or missing_figures)
+    if left and not done:
+        check.say(
+            f"Every section of {TEX} is still blank, as in the stencil: the written part is "
+            "not started."
+        )
+    elif left:
         check.say(
             f"Sections still to answer in {TEX}: {', '.join(left)} (the stencil's blank "
             "\\answer{} or its \\; ? \\; placeholders are still there)."

@@ -298,8 +298,16 @@ def test_the_stencils_tex_has_every_section_still_to_answer(tmp_path: Path) -> N
     shutil.copy2(ROOT / "stencil" / written.TEX, tmp_path / written.TEX)
     check = written.check_written(tmp_path, points=6)
     assert check.score == 0
-    assert "1.2.2, 1.3.2, 1.3.3, 2.1, 2.2, 2.3" in check.feedback[0]
+    assert "Every section of ukf2d_written_solutions.tex is still blank" in check.feedback[0]
+    assert check.incomplete and check.label == "to fix"
     assert "ir_histogram.png (1.3.3)" in " ".join(check.feedback)
+
+
+def test_a_written_part_never_handed_in_is_missing_not_passed(tmp_path: Path) -> None:
+    from pidrone.grader import written
+
+    check = written.check_written(tmp_path, points=0)
+    assert check.missing and not check.passed and check.label == "missing"
 
 
 def test_the_solutions_tex_is_complete_and_unscored_by_default(
