@@ -164,7 +164,8 @@ def register() -> list[Command]:
         "A change of 40 points or more from the commit before is marked as a jump, for a TA\n"
         "to look at.\n"
         "examples:\n"
-        "  pidrone grade history grades/repos/ana --out history/ana\n"
+        "  git clone git@github.com:ORG/ukf2d-ana.git ana  # a full clone, not a shallow one\n"
+        "  pidrone grade history ana --out history/ana\n"
         "  pidrone grade history ../ana-ukf2d --since 2026-02-10 --every day --jobs 2 "
         "--out history/ana"
     )

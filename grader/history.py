@@ -383,7 +383,7 @@ def history_main(args: argparse.Namespace) -> int:
             raise HistoryError(f"no commits to grade in {args.repo}{since}")
         _writable(out)
     except HistoryError as exc:
-        console.print(f"[red]error:[/] {exc}")
+        console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         return 2
     started = time.monotonic()
     history = grade_history(repo, commits, out, args.jobs, console=console)

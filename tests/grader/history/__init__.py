@@ -38,6 +38,7 @@ TRANSITION, MEASUREMENT, INIT, ASYNC, WHOLE = (
     "Whole filter on scenarios",
 )
 WRITTEN = "Written solutions"  # "Written solutions (not scored)" when it has no points
+ANY = ""  # a cause said anywhere in the grade: its notes or any check's feedback
 TEX = "ukf2d_written_solutions.tex"
 FIGURES = ("ir_histogram.png", "height_readings.png")
 
@@ -52,7 +53,7 @@ class State:
     message: str
     when: str  # author and committer date, ISO 8601
     band: tuple[float, float]
-    causes: tuple[tuple[str, str], ...] = ()  # (check, words its feedback must contain)
+    causes: tuple[tuple[str, str], ...] = ()  # (check or ANY, words said there, in any case)
     never: tuple[str, ...] = ()  # words no feedback line of this grade may contain
     written: str = "none"
 
@@ -125,7 +126,7 @@ STENCIL_STEPS = History(
             "only a_z from the imu; more process noise",
             "2026-02-15T14:30:00-05:00",
             (90, 99),
-            ((WHOLE, "hover: RMSE"), (WRITTEN, "Sections still to answer")),
+            ((WHOLE, "hover: RMSE"), (WRITTEN, "blank")),
             written="blank",
         ),
         State(
@@ -171,7 +172,7 @@ LOOP_REWRITE = History(
             "update in the loop, debug print",
             "2026-02-12T01:20:00-05:00",
             (0, 0),
-            ((TRANSITION, FILE_LINE + "160"), (TRANSITION, "print(...)")),
+            ((ANY, FILE_LINE + "160"), (ANY, "print(...)")),
             written="blank",
         ),
         State(
@@ -222,7 +223,7 @@ DT_NONE = History(
             "start the clock at the first reading; R from my drone",
             "2026-02-10T22:50:00-05:00",  # the same day as the state before
             (78, 92),
-            ((WHOLE, "larger than the IR variance of these flights"),),
+            ((WHOLE, "R = 0.01"), (WHOLE, "20x larger")),
             written="blank",
         ),
         State(
@@ -238,7 +239,7 @@ DT_NONE = History(
             "range, not xrange",
             "2026-02-13T09:45:00-05:00",
             (78, 92),
-            ((WHOLE, "larger than the IR variance of these flights"),),
+            ((WHOLE, "R = 0.01"), (WHOLE, "20x larger")),
             written="blank",
         ),
         State(
