@@ -165,6 +165,7 @@ def grade_commit(
     repo: Path, commit: Commit, out: Path, grade_fn: GradeFn, hide: tuple[Path, ...]
 ) -> Graded:
     """Export, grade and write one commit's feedback; never raises for what the commit holds."""
+    from pidrone.grader.grade import GRADER_FAILED
     from pidrone.grader.report import write_reports, write_results
 
     started = time.monotonic()
@@ -180,6 +181,7 @@ def grade_commit(
         grade.notes.insert(0, f"Graded commit {commit.sha[:12]} ({commit.date}): {commit.subject}")
         graded.score, graded.max_score = grade.score, grade.max_score
         graded.checks = {c.name: round(c.score, 4) for c in grade.checks}
+        graded.error = next((n for n in grade.notes if n.startswith(GRADER_FAILED)), "")
         write_reports(grade, folder)
         write_results(grade, folder / "results.json")
     except Exception as exc:  # one commit's trouble must not end the history
@@ -326,7 +328,7 @@ def history_table(history: list[Graded]) -> Table:
     table.add_column("subject", no_wrap=True, overflow="ellipsis", max_width=32)
     for g in history:
         change = "" if g.score is None or g.previous is None else f"{g.score - g.previous:+g}"
-        score = _number(g.score) if not g.error else "[red]error[/]"
+        score = _number(g.score) + (" [red](grader failed)[/]" if g.error else "")
         jump = "[bold red]yes[/]" if g.jump else ""
         when = g.commit.date[:16].replace("T", " ")
         row = (str(g.commit.index), g.commit.short, when, score, change, jump)
