@@ -4,21 +4,17 @@
 
 Each commit (with ``--every day``, each day's last commit, the day as the committer's clock
 had it) is exported with ``git archive`` into a scratch folder under DIR and graded there in
-the sandbox, as ``pidrone grade`` grades a repository; the student's working tree and branches
-are never touched. What is written in DIR:
+the sandbox, ``--jobs`` at a time on threads as the batch grades students; the student's
+working tree and branches are never touched. What is written in DIR:
 
 ``history.csv``
     A row per graded commit, oldest first: commit, date (committer date, ISO 8601), score, one
-    column per check's score, and ``jump`` (``yes`` where the total moved by
-    :data:`JUMP_POINTS` or more from the commit graded before).
+    column per check's score, and ``jump``: ``yes`` where the total moved by
+    :data:`JUMP_POINTS` or more from the commit graded before, for a TA to look at.
 ``history.png``
     Each check's score and the total over the commits, the jumps marked.
 ``commits/<index>-<shorthash>/``
     That commit's ``report.md``, ``report.html`` (with their figures) and ``results.json``.
-
-A jump is where a TA should look: a copied solution, a rewrite, or a file that stopped
-loading. The commits are graded ``--jobs`` at a time on threads, as ``pidrone grade batch``
-grades students.
 """
 
 from __future__ import annotations
@@ -54,7 +50,7 @@ GradeFn = Callable[..., "Grade"]  # called as grade_fn(folder, hide=(...))
 
 
 class HistoryError(Exception):
-    """Something about REPO or DIR that stops the command before any grading."""
+    """Something about REPO that stops the command before any grading."""
 
 
 @dataclass(frozen=True)
@@ -108,7 +104,7 @@ def git_repository(repo: Path) -> Path:
     """The top folder of the git repository at ``repo``; raises HistoryError when it is not
     one (a folder inside a repository is not taken for the repository)."""
     if not repo.is_dir():
-        raise HistoryError(f"{repo} is not a folder")
+        raise HistoryError(f"{repo} is not a git repository (not even a folder)")
     code, out = run_git(["rev-parse", "--show-toplevel"], GIT_TIMEOUT_S, cwd=repo)
     top = Path(out.splitlines()[-1]).resolve() if code == 0 and out else None
     if top is None or top != repo.resolve():
@@ -198,9 +194,8 @@ def default_grade(jobs: int) -> GradeFn:
     from pidrone.grader.grade import grade_submission
     from pidrone.grader.parts import splitting_helps
 
-    split = splitting_helps(jobs)
-
     def grade(folder: Path, hide: tuple[Path, ...]) -> Grade:
+        split = splitting_helps(jobs)
         return grade_submission(folder, figures=True, hide=hide, split_runs=split)
 
     return grade
@@ -321,18 +316,28 @@ def history_png(history: list[Graded]) -> bytes:
     return buffer.getvalue()
 
 
-def history_table(history: list[Graded]) -> Table:
-    table = Table(title="grade history, oldest first", title_justify="left")
-    for column in ("#", "commit", "date", "score", "change", "jump"):
-        table.add_column(column, justify="right" if column in ("#", "score", "change") else "left")
-    table.add_column("subject", no_wrap=True, overflow="ellipsis", max_width=32)
+def history_table(history: list[Graded], width: int = 100) -> Table:
+    """A row per commit; the subject is cut to what ``width`` leaves of the line."""
+    rows = []
     for g in history:
         change = "" if g.score is None or g.previous is None else f"{g.score - g.previous:+g}"
-        score = _number(g.score) + (" [red](grader failed)[/]" if g.error else "")
-        jump = "[bold red]yes[/]" if g.jump else ""
+        score = _number(g.score) + (" !" if g.error else "")
         when = g.commit.date[:16].replace("T", " ")
-        row = (str(g.commit.index), g.commit.short, when, score, change, jump)
-        table.add_row(*row, escape(g.commit.subject))
+        jump = "yes" if g.jump else ""
+        rows.append((str(g.commit.index), g.commit.short, when, score, change, jump))
+    failed = "; !: the grader failed, see its report" if any(g.error for g in history) else ""
+    table = Table(title=f"grade history, oldest first{failed}", title_justify="left")
+    used = 1
+    for k, column in enumerate(("#", "commit", "date", "score", "change", "jump")):
+        size = max(len(column), *(len(row[k]) for row in rows))
+        used += size + 3
+        right = column in ("#", "score", "change")
+        table.add_column(column, justify="right" if right else "left", min_width=size)
+    room = max(8, width - used - 3)
+    table.add_column("subject", no_wrap=True, overflow="ellipsis", max_width=room)
+    for row, g in zip(rows, history, strict=True):
+        style = "bold red" if g.jump else None
+        table.add_row(*row, escape(g.commit.subject), style=style)
     return table
 
 
@@ -355,18 +360,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--since", type=parse_since, metavar="DATE", help=since_help)
     every_help = "grade every commit (default) or only each day's last commit"
     parser.add_argument("--every", choices=EVERY, default="commit", help=every_help)
-    parser.add_argument(
-        "--jobs", type=int, default=2, metavar="N", help="commits graded at a time (default 2)"
-    )
-
-
-def _writable(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
-            pass
-    except OSError as exc:
-        raise HistoryError(f"cannot write in {out}: {exc.strerror or exc}") from exc
+    jobs_help = "commits graded at a time (default 2)"
+    parser.add_argument("--jobs", type=int, default=2, metavar="N", help=jobs_help)
 
 
 def history_main(args: argparse.Namespace) -> int:
@@ -383,7 +378,11 @@ def history_main(args: argparse.Namespace) -> int:
         if not commits:
             since = f" since {args.since.isoformat()}" if args.since else ""
             raise HistoryError(f"no commits to grade in {args.repo}{since}")
-        _writable(out)
+        out.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=out).close()  # DIR is writable
+    except OSError as exc:
+        console.print(f"[red]error:[/] cannot write in {out}: {exc.strerror}", soft_wrap=True)
+        return 2
     except HistoryError as exc:
         console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         return 2
@@ -391,9 +390,10 @@ def history_main(args: argparse.Namespace) -> int:
     history = grade_history(repo, commits, out, args.jobs, console=console)
     write_csv(history, out / "history.csv")
     (out / "history.png").write_bytes(history_png(history))
-    Console().print(history_table(history))
+    stdout = Console()
+    stdout.print(history_table(history, stdout.width))
     print(jump_line(history))
     print(f"{len(history)} commits graded in {time.monotonic() - started:.0f} s")
     print(f"history: {out / 'history.csv'}\nplot:    {out / 'history.png'}")
-    print(f"reports: {out / 'commits'}/<index>-<commit>/report.html")
+    print(f"reports: {out / 'commits'}/<index>-<commit>/report.html", flush=True)
     return 0

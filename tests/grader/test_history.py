@@ -261,6 +261,8 @@ def test_grade_history_writes_the_table_the_plot_the_reports_and_the_jumps(
         assert results["score"] == pytest.approx(scores[index - 1])
         assert sha[:12] in (folder / "report.md").read_text()
         assert not GRADER_PATH.search((folder / "report.md").read_text())
+    assert "grade history, oldest first" in done.stdout  # the table
+    assert f"[{len(hashes)}/{len(hashes)}]" in done.stderr  # a progress line per commit
     ta_line = next(line for line in done.stdout.splitlines() if "for a TA to look at" in line)
     assert f"04-{hashes[3][:8]}" in ta_line
     assert not (out / "scratch").exists()
