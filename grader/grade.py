@@ -300,13 +300,13 @@ def _grade_into(
         form = asynchronous.filter_form(*traces)
         noise = asynchronous.measurement_noise(*traces)
         # R is judged once, against the flights' own readings, and quoted by every check
-        flights = judgements.flights_ir_variance(
+        ir_variance = judgements.flights_ir_variance(
             {n: row["rmse"] for n, row in p.collector.summary()["estimators"].items()}
             for p in prepared
             if p.scenario.name in STEADY
         )
         r_judgement = judgements.judge_noise(
-            initialization.filter_r(answers["initialization"], noise), flights
+            initialization.filter_r(answers["initialization"], noise), ir_variance
         )
         model = [
             transition.check_transition(answers["transition"]),

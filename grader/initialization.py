@@ -130,13 +130,13 @@ def check_initialization(
         got += points["x"]
     else:
         if x is None:
-            held = "not set"
+            x_shown = "not set"
         elif not np.all(np.isfinite(x)):
-            held = "not a finite number (a division by zero, or an unset value?)"
+            x_shown = "not a finite number (a division by zero, or an unset value?)"
         else:
-            held = str(np.round(x.ravel(), 6).tolist())
+            x_shown = str(np.round(x.ravel(), 6).tolist())
         check.say(
-            f"After the first range reading ({first} m) x should be [{first}, 0]; it is {held}."
+            f"After the first range reading ({first} m) x should be [{first}, 0]; it is {x_shown}."
         )
     p = _array(after["P"])
     if p is None or p.shape != (2, 2):

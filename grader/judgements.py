@@ -24,7 +24,7 @@ R_FACTOR = 3.0  # R within this factor of the flights' variance is right
 SIGMA_FACTOR = 1.5  # R within this factor of the flights' σ reads as a standard deviation
 
 
-def flights_ir_variance(references: Iterable[Mapping[str, float]]) -> float | None:
+def flights_ir_variance(references: Iterable[Mapping[str, float | None]]) -> float | None:
     """The variance of the raw range readings about the truth, pooled over flights, from each
     flight's ``ir_raw`` RMSE (the reference summaries' ``{estimator: rmse}``)."""
     squares = [ir**2 for r in references if (ir := r.get("ir_raw")) and math.isfinite(ir)]

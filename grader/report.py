@@ -48,7 +48,7 @@ def gradescope_results(grade: Grade) -> dict:
                 "name": check.name,
                 "score": round(check.score, 4),
                 "max_score": check.max_score,
-                "status": "passed" if check.passed else "failed",
+                "status": "passed" if check.label == "passed" else "failed",
                 "output": output,
                 "visibility": check.visibility,
             }

@@ -31,14 +31,16 @@ class CheckResult:
 
     @property
     def passed(self) -> bool:
-        return self.score >= self.max_score - 1e-9 and not (self.missing or self.incomplete)
+        """Whether it lost no points (an unscored check loses none)."""
+        return self.score >= self.max_score - 1e-9
 
     @property
     def label(self) -> str:
-        """The check's row in a report: ``missing``, ``passed`` or ``to fix``."""
+        """The check's row in a report: ``missing`` (nothing handed in), ``passed``, or ``to
+        fix`` (points lost, or an unscored part left unfinished)."""
         if self.missing:
             return "missing"
-        return "passed" if self.passed else "to fix"
+        return "passed" if self.passed and not self.incomplete else "to fix"
 
     def say(self, text: str) -> None:
         self.feedback.append(text)

@@ -77,9 +77,10 @@ def never_does(where: str, calls: list[dict], published: int) -> dict[str, str]:
 def shown_argument(value: object) -> str:
     """An argument as the recorder saw it (numbers, None, or a repr), for a sentence: a
     non-finite or missing entry in words, never as "nan", "inf" or "None"."""
-    numbers = isinstance(value, list) and all(isinstance(v, int | float) for v in value)
-    if numbers and all(math.isfinite(v) for v in value):  # type: ignore[union-attr]
-        return "[" + ", ".join(f"{v:g}" for v in value) + "]"  # type: ignore[union-attr]
+    if isinstance(value, list) and all(
+        isinstance(v, int | float) and math.isfinite(v) for v in value
+    ):
+        return "[" + ", ".join(f"{v:g}" for v in value) + "]"
     if isinstance(value, str) and not re.search(r"\b(nan|inf|None)\b", value):
         return value  # the repr of something that is not an array
     return "a value that is not a finite number"

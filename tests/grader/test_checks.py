@@ -307,7 +307,7 @@ def test_a_written_part_never_handed_in_is_missing_not_passed(tmp_path: Path) ->
     from pidrone.grader import written
 
     check = written.check_written(tmp_path, points=0)
-    assert check.missing and not check.passed and check.label == "missing"
+    assert check.missing and check.label == "missing"
 
 
 def test_the_solutions_tex_is_complete_and_unscored_by_default(

@@ -152,9 +152,11 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     grade = grade_submission(hangs, figures=False, pure_limits=short, scenario_limits=short)
     assert grade.score == 0 and len(grade.checks) == 6  # the five, and the written part
     assert calls == ["batch"], "a file that never finishes importing is not run part by part"
-    assert "could not be loaded" in grade.checks[0].feedback[0]
+    # said once, as the submission's (no check's own): every check points to the note
+    assert grade.notes[0].startswith("Your file could not be loaded")
+    assert all("see the note above" in c.feedback[0] for c in grade.checks[:5])
     # the import has the first part's own wall clock, not the whole run's
-    assert grade.checks[0].feedback[0].endswith("never ends?): wall-clock limit of 1 s reached.")
+    assert grade.notes[0].endswith("never ends?): wall-clock limit of 1 s reached.")
 
 
 def test_the_grade_command_takes_the_students_file_alone(tmp_path: Path) -> None:
