@@ -50,10 +50,11 @@ _LOCATION = re.compile(r"\(at ([^()]*?\.py:\d+(?:, in [^:()]+)?)")
 
 
 def error_locations(grade: Grade) -> list[str]:
-    """Every ``file.py:line, in function`` the feedback names, once each, in order."""
+    """Every ``file.py:line, in function`` the notes and the feedback name, once each, in
+    order."""
     found: list[str] = []
-    for check in grade.checks:
-        for line in check.feedback:
+    for lines in (grade.notes, *(check.feedback for check in grade.checks)):
+        for line in lines:
             for where in _LOCATION.findall(line):
                 if where not in found:
                     found.append(where)
@@ -61,9 +62,12 @@ def error_locations(grade: Grade) -> list[str]:
 
 
 def print_grade(grade: Grade, out: Console) -> None:
-    """The table of checks, then each error's file and line on a line of its own, never
-    wrapped or cut, so that an editor or a terminal can jump to it."""
+    """The table of checks, the grade's notes (a file that could not be loaded says why
+    there), then each error's file and line on a line of its own, never wrapped or cut, so
+    that an editor or a terminal can jump to it."""
     out.print(grade_table(grade))
+    for note in grade.notes:
+        out.print(escape(note), soft_wrap=True, highlight=False)
     for where in error_locations(grade):
         out.print(f"error at {escape(where)}", soft_wrap=True, highlight=False)
 
