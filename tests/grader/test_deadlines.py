@@ -15,6 +15,7 @@ import datetime as dt
 import io
 import json
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -241,6 +242,40 @@ def test_a_student_gradescope_cannot_match_is_refused_with_a_list(
     assert "dave (github dave): 0" in listed
     assert "carol" not in listed and "erin" not in listed
     assert run.book["dave"]["status"] == NO_COMMIT_BEFORE_DEADLINE, "the gradebook has them all"
+
+
+def test_a_corrected_roster_and_resume_complete_gradescope_csv(
+    classroom: Classroom,
+    last_before: tuple[Run, str],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    run, _ = last_before
+    out = tmp_path / "out"
+    shutil.copytree(run.out, out)
+    before = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("students/*/results.json")}
+    assert set(before) == {"carol", "dave", "erin"}, "a no-commit row is done, too"
+    repos = classroom.root / "repos"
+    roster = write_roster(
+        tmp_path / "roster.csv",
+        [
+            ("carol", "carol@uni.edu", repos / "carol"),
+            ("dave", "dave@uni.edu", repos / "dave"),  # added after the refusal
+            ("erin", "s1234", repos / "erin"),
+        ],
+    )
+    argv = ["--roster", str(roster), "--deadline", DEADLINE, "--resume"]
+    again = run_cli([*argv, "--gradescope-csv", str(out / "gradescope.csv")], out, capsys)
+    after = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("students/*/results.json")}
+    assert after == before, "nobody graded again"
+    assert again.code == 0 and "left out" not in again.stderr
+    assert [(r["Name"], r["Email"], r["SID"], r["Score"], r["Late"]) for r in again.gradescope] == [
+        ("carol", "carol@uni.edu", "", "0", "yes"),
+        ("dave", "dave@uni.edu", "", "0", "yes"),
+        ("erin", "", "s1234", "0", "yes"),
+    ]
+    assert again.book["dave"]["roster_identifier"] == "dave@uni.edu"
+    assert again.book["carol"]["commit"] == classroom.carol[0]
 
 
 # -- latest and penalty: the last commit ---------------------------------------------------
