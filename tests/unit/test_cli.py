@@ -237,6 +237,7 @@ def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() ->
         "grade",
         "grade batch",
         "grade gradescope-bundle",
+        "grade history",
         "grade prepare",
         "grade redteam",
     }

@@ -171,7 +171,7 @@ MISTAKES = (
         "self.ukf.R = np.array([5.0e-04])",
         "self.ukf.R = np.array([2.2221e-05])",
         WHOLE,
-        "smaller than the IR variance of these flights",
+        "smaller than the variance of these flights' IR readings",
     ),
     _mistake(
         "course-filterpy-argument",
