@@ -11,6 +11,7 @@ expectations with it and never silently a score.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -63,11 +64,41 @@ LOOP_STEPS: list[dict] = [
     {"kind": "range", "utime": _s(2.240), "value": 0.48},  # tick 8
 ]
 LOOP_END_UTIME = _s(2.300)
-# Readings that are the newest at the end of their tick: each must be fused exactly once (the
-# first initialised the filter, 0.45 m was superseded in its tick, 0.455 m came late: those may
-# be fused or not).
-MUST_FUSE = (0.43, 0.44, 0.46, 0.47, 0.48)
-LATE = 0.455
+
+
+def tick_end_s(tick: int, steps: list[dict] = LOOP_STEPS, hz: float = LOOP_TRACE_HZ) -> float:
+    """When loop tick ``tick`` ends: the replay's clock starts at the first message."""
+    return steps[0]["utime"] / 1e6 + tick / hz
+
+
+def tick_of(step: dict, steps: list[dict] = LOOP_STEPS, hz: float = LOOP_TRACE_HZ) -> int:
+    """The loop tick a message is delivered in (tick k ends at :func:`tick_end_s`)."""
+    return math.ceil(round((step["utime"] / 1e6 - steps[0]["utime"] / 1e6) * hz, 9)) or 1
+
+
+def late_readings(steps: list[dict] = LOOP_STEPS) -> tuple[float, ...]:
+    """Readings delivered after their header time: they arrived out of order, and a filter
+    may fuse them or not."""
+    return tuple(
+        s["value"]
+        for s in steps
+        if s["kind"] == "range" and s.get("stamp", s["utime"]) < s["utime"]
+    )
+
+
+def must_fuse(steps: list[dict] = LOOP_STEPS, hz: float = LOOP_TRACE_HZ) -> tuple[float, ...]:
+    """Readings that are the newest at the end of their tick: each must be fused exactly once
+    (the first initialised the filter; a reading superseded in its tick, or one that came
+    late, may be fused or not)."""
+    ranges = [s for s in steps if s["kind"] == "range"]
+    newest: dict[int, dict] = {}
+    for step in ranges[1:]:
+        newest[tick_of(step, steps, hz)] = step
+    late = late_readings(steps)
+    return tuple(s["value"] for s in newest.values() if s["value"] not in late)
+
+
+MUST_FUSE = must_fuse()
 
 
 @dataclass(frozen=True)

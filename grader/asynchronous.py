@@ -28,12 +28,13 @@ from typing import TypeGuard
 from pidrone.grader.async_script import (
     ASYNC_STEPS,
     FIRST_RANGE_S,
-    LATE,
     LOOP_END_UTIME,
     LOOP_STEPS,
     LOOP_TRACE_HZ,
     MUST_FUSE,
     expected_callbacks,
+    late_readings,
+    tick_end_s,
 )
 from pidrone.grader.callback_form import callback_rules
 from pidrone.grader.judgements import control_sentence, dt_none_sentence, vector_control
@@ -53,6 +54,7 @@ from pidrone.grader.trace_reading import (
 __all__ = ["ASYNC_STEPS", "LOOP_END_UTIME", "LOOP_STEPS", "LOOP_TRACE_HZ"]  # the traces' scripts
 
 CALLBACKS, LOOP, NEITHER = "callbacks", "loop", "neither"
+LATE_READINGS = late_readings()  # may be fused or not; their clock is not judged
 
 
 @dataclass(frozen=True)
@@ -70,12 +72,8 @@ def _readings() -> list[Reading]:
     ]
 
 
-def _tick_end_s(tick: int) -> float:
-    return LOOP_STEPS[0]["utime"] / 1e6 + tick / LOOP_TRACE_HZ
-
-
 def _imu_delivered_by(tick: int) -> list[float]:
-    end = _tick_end_s(tick) + 1e-9
+    end = tick_end_s(tick) + 1e-9
     return [s["value"] for s in LOOP_STEPS if s["kind"] == "imu" and s["utime"] / 1e6 <= end]
 
 
@@ -197,7 +195,7 @@ class Fusion:
 
     @property
     def clock_ok(self) -> bool:
-        if self.reading is None or self.reading.value == LATE:
+        if self.reading is None or self.reading.value in LATE_READINGS:
             return True
         return abs(self.clock_s - self.reading.stamp_s) <= TIME_TOL_S
 
@@ -290,7 +288,9 @@ def _loop_rules(check: CheckResult, result: dict, axis_read: int | None = None) 
     if not refused and not missed and not strangers:
         got += points["fuse"]
     # Predictions go to the fused reading's header time.
-    timed = [f for f in analysis.fused if f.reading is not None and f.reading.value != LATE]
+    timed = [
+        f for f in analysis.fused if f.reading is not None and f.reading.value not in LATE_READINGS
+    ]
     untimed = [f for f in timed if not f.clock_ok]
     no_predict = [
         f.reading
@@ -309,7 +309,7 @@ def _loop_rules(check: CheckResult, result: dict, axis_read: int | None = None) 
         first = untimed[0]
         assert first.reading is not None
         ahead = first.clock_s - first.reading.stamp_s
-        tick_end = _tick_end_s(first.tick)
+        tick_end = tick_end_s(first.tick)
         if math.isfinite(first.clock_s) and abs(first.clock_s - tick_end) <= 1e-4:
             cause = (
                 "the predictions follow the loop's clock (node.now() or the tick), not the "

@@ -47,15 +47,19 @@ def _regular(script: list[Expected]) -> list[Expected]:
     return out
 
 
-def callback_rules(check: CheckResult, result: dict, axis_read: int | None = None) -> float:
+def callback_rules(
+    check: CheckResult,
+    result: dict,
+    axis_read: int | None = None,
+    steps_in: list[dict] = ASYNC_STEPS,
+) -> float:
     """Score the callback form on ``result`` (the ``async`` trace); say what is wrong.
-    Returns the share of the points earned. ``axis_read``: see ``judgements.control_sentence``."""
+    Returns the share of the points earned. ``axis_read``: see ``judgements.control_sentence``;
+    ``steps_in``: the script the trace was made from."""
     steps = result["steps"]
-    script = expected_callbacks(ASYNC_STEPS)
+    script = expected_callbacks(steps_in)
     for e, step in [(e, s) for e, s in zip(script, steps, strict=True) if s["error"]][:2]:
-        check.say(
-            f"On {e.name} ({ASYNC_STEPS[e.index]['why']}) a callback raised: {step['error']}."
-        )
+        check.say(f"On {e.name} ({steps_in[e.index]['why']}) a callback raised: {step['error']}.")
     calls = [c for s in steps for c in filter_calls(s["calls"])]
     first = next((e.index for e in script if e.role == "first"), 0)
     later_publications = sum(s["published"] for s in steps[first + 1 :])

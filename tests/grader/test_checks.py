@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pidrone.grader import (
+    async_script,
     asynchronous,
     initialization,
     judgements,
@@ -161,7 +162,7 @@ def test_re_fusing_a_stale_reading_is_named_with_its_count() -> None:
 
 def test_predicting_on_the_loop_clock_is_named() -> None:
     calls, published = good_loop()
-    calls[0]["dt"] = [asynchronous._tick_end_s(2) - asynchronous.FIRST_RANGE_S]
+    calls[0]["dt"] = [async_script.tick_end_s(2) - asynchronous.FIRST_RANGE_S]
     check = check_async(Outcome("ok", {"steps": []}), loop_outcome(calls, published))
     assert "loop's clock" in " ".join(check.feedback)
 

@@ -14,10 +14,25 @@ import types
 
 import pytest
 
-from pidrone.grader import asynchronous, harness, initialization, judgements, transition
-from pidrone.grader.async_script import ASYNC_STEPS, LOOP_END_UTIME, LOOP_STEPS, LOOP_TRACE_HZ
+from pidrone.grader import (
+    async_script,
+    asynchronous,
+    callback_form,
+    harness,
+    initialization,
+    judgements,
+    transition,
+)
+from pidrone.grader.async_script import (
+    ASYNC_STEPS,
+    LOOP_END_UTIME,
+    LOOP_STEPS,
+    LOOP_TRACE_HZ,
+    expected_callbacks,
+)
 from pidrone.grader.child import INSIDE_GRADER, describe
 from pidrone.grader.measurement import check_measurement
+from pidrone.grader.results import CheckResult
 from pidrone.grader.task_outcome import Outcome, explain_failure
 from pidrone.services.tools.classroom import REPO_ROOT
 
@@ -276,3 +291,46 @@ def test_no_sentence_carries_nan_inf_or_none_as_a_number() -> None:
     assert len(sentences) > 100
     wrong = sorted({s for s in sentences if NOT_A_NUMBER.search(s)})
     assert not wrong, wrong[:5]
+
+
+# -- the rules follow the script --------------------------------------------------------------
+def test_the_callback_rules_follow_an_edited_script() -> None:
+    """Shift every message by 0.7 s and drop an IMU message: the solution still earns every
+    point, and a filter that predicts by the last range interval still loses them, because
+    every expected dt comes from the script it was given."""
+    script = [dict(s, utime=s["utime"] + 700_000) for s in ASYNC_STEPS if s["utime"] != 2_050_000]
+    solution = module_of(SOLUTION)
+    result = harness.async_trace(solution, {"steps": script, "hx_states": [[0.5, 0.1]]})
+    check = CheckResult("async", 20.0)
+    assert callback_form.callback_rules(check, result, steps_in=script) == 1.0, check.feedback
+    by_interval = module_of(
+        edited(
+            (
+                """                self.update_input_time(data)
+                self.ukf.predict(dt=self.dt, u=self.last_control_input)
+                self.ukf.update(self.last_measurement_vector)
+""",
+                """                now = data.header.utime / 1e6
+                dt = now - getattr(self, "last_ir", self.last_time)
+                self.last_ir = self.last_time = now
+                self.ukf.predict(dt=dt, u=self.last_control_input)
+                self.ukf.update(self.last_measurement_vector)
+""",
+            ),
+        )
+    )
+    result = harness.async_trace(by_interval, {"steps": script, "hx_states": [[0.5, 0.1]]})
+    check = CheckResult("async", 20.0)
+    assert callback_form.callback_rules(check, result, steps_in=script) < 1.0
+    expected = {round(e.t, 3): e.dt for e in expected_callbacks(script) if e.dt is not None}
+    assert expected[2.761] == pytest.approx(0.049)  # since the IMU message at 2.712 s
+    assert expected[2.83] == pytest.approx(0.010)  # since the IMU message at 2.820 s
+    said = " ".join(check.feedback)
+    assert "The range reading at 2.830 s: predict dt should be 0.01 s" in said
+
+
+def test_the_loop_readings_to_fuse_come_from_the_script() -> None:
+    assert async_script.MUST_FUSE == (0.43, 0.44, 0.46, 0.47, 0.48)
+    extra = [*LOOP_STEPS, {"kind": "range", "utime": 2_290_000, "value": 0.49}]
+    assert async_script.must_fuse(extra)[-1] == 0.49
+    assert async_script.late_readings() == (0.455,)
