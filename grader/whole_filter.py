@@ -168,8 +168,12 @@ def check_scenarios(
             check.say(
                 f"step: {STEP_SETTLE_S:g} s after the steps at t = "
                 f"{', '.join(f'{s:g}' for s in late)} s the error is still over "
-                f"{STEP_TOLERANCE_M * 100:g} cm: the filter converges too slowly "
-                "(Q too small?) or not at all."
+                f"{STEP_TOLERANCE_M * 100:g} cm"
+                + (
+                    f": {explained_by[0].lower()}{explained_by[1:]} explains it."
+                    if explained_by
+                    else ": the filter converges too slowly (Q too small?) or not at all."
+                )
             )
         else:
             got += points["step"]

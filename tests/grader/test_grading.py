@@ -84,6 +84,10 @@ def test_feedback_names_the_cause(graded: dict[str, Grade]) -> None:
         return " ".join(next(c for c in graded[name].checks if c.name == check).feedback)
 
     assert "wrong sign" in feedback("sign-of-u", "Transition function")
+    # the symptoms of a named cause get no advice of their own
+    whole = feedback("sign-of-u", "Whole filter on scenarios")
+    assert "The error named under Transition function above explains it" in whole
+    assert "Raise Q" not in whole and "Q too small" not in whole
     assert "½" in feedback("missing-half", "Transition function")
     assert "velocity ż" in feedback("h-measures-velocity", "Measurement function")
     assert "standard deviation" in feedback("r-is-std", "Initialization")
