@@ -15,7 +15,6 @@ import csv
 import io
 import os
 import shutil
-import subprocess
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -39,6 +38,7 @@ from pidrone.grader.sandbox import SandboxLimits
 from pidrone.grader.summary import summarize
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import classroom, cli
+from tests.support.git_repos import git as student_git
 
 from .corpus import SOLUTION, WRONG
 
@@ -55,21 +55,7 @@ LOOP = "        while self.node.ok():\n            rate.sleep()\n"
 
 
 def git(*args: str, cwd: Path, date: str = ON_TIME) -> str:
-    env = {
-        **os.environ,
-        "GIT_CONFIG_GLOBAL": os.devnull,
-        "GIT_CONFIG_NOSYSTEM": "1",
-        "GIT_AUTHOR_NAME": "student",
-        "GIT_AUTHOR_EMAIL": "student@example.invalid",
-        "GIT_COMMITTER_NAME": "student",
-        "GIT_COMMITTER_EMAIL": "student@example.invalid",
-        "GIT_AUTHOR_DATE": date,
-        "GIT_COMMITTER_DATE": date,
-    }
-    done = subprocess.run(
-        ["git", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=30, check=True
-    )
-    return done.stdout.strip()
+    return student_git(*args, cwd=cwd, date=date)
 
 
 def commit_all(repo: Path, date: str = ON_TIME) -> str:

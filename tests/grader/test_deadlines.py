@@ -14,9 +14,7 @@ import csv
 import datetime as dt
 import io
 import json
-import os
 import shutil
-import subprocess
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -38,6 +36,7 @@ from pidrone.grader.roster import CLASSROOM_COLUMNS, entries_from_roster
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import cli
 from pidrone.services.tools.classroom import REPO_ROOT
+from tests.support.git_repos import git as student_git
 
 from .corpus import SOLUTION
 
@@ -50,21 +49,7 @@ pytestmark = pytest.mark.timeout(400)
 
 
 def git(*args: str, cwd: Path, date: str = ON_TIME) -> str:
-    env = {
-        **os.environ,
-        "GIT_CONFIG_GLOBAL": os.devnull,
-        "GIT_CONFIG_NOSYSTEM": "1",
-        "GIT_AUTHOR_NAME": "student",
-        "GIT_AUTHOR_EMAIL": "student@example.invalid",
-        "GIT_COMMITTER_NAME": "student",
-        "GIT_COMMITTER_EMAIL": "student@example.invalid",
-        "GIT_AUTHOR_DATE": date,
-        "GIT_COMMITTER_DATE": date,
-    }
-    done = subprocess.run(
-        ["git", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=30, check=True
-    )
-    return done.stdout.strip()
+    return student_git(*args, cwd=cwd, date=date)
 
 
 def make_repo(repo: Path, versions: list[tuple[Path, str]]) -> list[str]:
