@@ -42,7 +42,9 @@ class RubricItem:
 
     @property
     def link(self) -> str:
-        return f"{HANDOUT_DOC}#{self.anchor}"
+        """Where the section is in the student's repository (the template carries the handout
+        as ``docs/handout.md``), as a path from its root, with the heading's anchor."""
+        return f"docs/handout.md#{self.anchor}"
 
     def result(self, max_score: float | None = None) -> CheckResult:
         """An empty result of this check, to be scored and said."""

@@ -15,10 +15,15 @@ the committed stencil is exactly what the solutions generate, so the two never d
 nothing fenced ever reaches a template.
 
     pidrone classroom stencil [--check]     regenerate stencil/ from solutions/
-    pidrone classroom template OUT_DIR      the GitHub Classroom template repo (git-initialised)
+    pidrone classroom template OUT_DIR      the GitHub Classroom template repo (git-initialised):
+                                            the stencil, what a student reads (docs/, launch/)
+                                            and the course tools' wheel (tools/)
     pidrone classroom solution OUT_DIR      the complete reference repo (stencil + answers)
     pidrone classroom credentials --drones NAME... --out DIR
                                             a classroom router only its drones and viewers join
+
+Each works on the course checkout it is run from (the working directory, or the nearest folder
+above it that is a checkout), and on the one this module is installed from otherwise.
 """
 
 from __future__ import annotations
@@ -40,6 +45,39 @@ _END = re.compile(r"^\s*(#|%) END SOLUTION\s*$")
 _STENCIL = re.compile(r"^(\s*)(#|%) STENCIL: ?(.*)$")
 MARKER_WORDS = ("BEGIN SOLUTION", "END SOLUTION", "STENCIL:")
 TEXT_SUFFIXES = {".py", ".tex", ".md", ".yml", ".yaml", ".txt", ".cfg", ".toml"}
+
+
+# What a student reads, copied into the template: the handout and the tuning guide under docs/
+# (links between them are relative, so they work in both repositories), the launch files under
+# launch/. The grader's reports point to docs/handout.md (grader/rubric.py).
+STUDENT_DOCS = {
+    "docs/handout.md": "course_docs/handout.md",
+    "docs/tuning.md": "course_docs/tuning.md",
+}
+LAUNCH_SOURCE = "course_docs/launch"
+LAUNCH_DIR = "launch"
+
+
+def is_checkout(folder: Path) -> bool:
+    return all((folder / part).exists() for part in ("pyproject.toml", "stencil", "solutions"))
+
+
+def course_root(start: Path | None = None) -> Path:
+    """The course checkout the classroom commands work on: ``start`` (the working directory)
+    or the nearest folder above it that is a checkout, else the one this module is in."""
+    here = (start or Path.cwd()).resolve()
+    for folder in (here, *here.parents):
+        if is_checkout(folder):
+            return folder
+    return REPO_ROOT
+
+
+def student_files(root: Path) -> dict[str, Path]:
+    """The files a student reads, by their path in the template, from the checkout ``root``."""
+    files = {target: root / source for target, source in STUDENT_DOCS.items()}
+    for launch in sorted((root / LAUNCH_SOURCE).glob("*.toml")):
+        files[f"{LAUNCH_DIR}/{launch.name}"] = launch
+    return files
 
 
 class MarkerError(ValueError):
@@ -197,7 +235,8 @@ TOOLS_DIR = "tools"
 def write_template(
     out_dir: Path, root: Path = REPO_ROOT, init_git: bool = True, wheel: Path | None = None
 ) -> Path:
-    """The student template repo: stencil/, checked to be current, with the course tools'
+    """The student template repo: stencil/, checked to be current, the handout, the tuning
+    guide and the launch files (``docs/``, ``launch/``), with the course tools'
     wheel in ``tools/`` (built from ``root``, or the given ``wheel``), so that the template
     installs and grades itself with no access to the course repository. Refuses, and leaves
     nothing behind, when an answer line from ``solutions/`` is in any of its files or in the
@@ -220,6 +259,9 @@ def write_template(
             ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
         )
         (out_dir / ".gitignore").write_text(GITIGNORE)
+        for target, source in student_files(root).items():
+            (out_dir / target).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, out_dir / target)
         tools = out_dir / TOOLS_DIR
         if wheel is None:
             wheel = build_wheel(root, tools)
@@ -264,17 +306,19 @@ def write_solution(out_dir: Path, root: Path = REPO_ROOT) -> Path:
     return out_dir
 
 
-def write_wheel(out_dir: Path, drone: bool = False, source: Path | None = None) -> Path:
+def write_wheel(
+    out_dir: Path, drone: bool = False, source: Path | None = None, root: Path = REPO_ROOT
+) -> Path:
     """This project's wheel in ``out_dir``; with ``drone``, the drone's copy (no grader) of
-    ``source`` or of a wheel built from the checkout."""
+    ``source`` or of a wheel built from the checkout ``root``."""
     if source is not None and not drone:
         raise RuntimeError("--from-wheel makes the drone's copy of a wheel: add --drone")
     out_dir = out_dir.resolve()
     source = source.resolve() if source is not None else None
     if not drone:
-        return build_wheel(REPO_ROOT, out_dir)
+        return build_wheel(root, out_dir)
     with tempfile.TemporaryDirectory(prefix="pidrone-full-wheel-") as scratch:
-        full = source if source is not None else build_wheel(REPO_ROOT, Path(scratch))
+        full = source if source is not None else build_wheel(root, Path(scratch))
         if not full.is_file():
             raise FileNotFoundError(f"no such wheel: {full}")
         return drone_wheel(full, out_dir)
@@ -285,9 +329,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser(
         "template",
         help="write the student template repo (git-initialised), with the course tools' wheel",
-        description="Write the GitHub Classroom template: the stencil, a .gitignore, and this "
+        description="Write the GitHub Classroom template: the stencil, a .gitignore, the "
+        "handout and the tuning guide in docs/, the launch files in launch/, and this "
         "project's wheel in tools/, which its README and workflow install (no access to the "
-        "course repository needed). Refuses if any answer line would reach it.",
+        "course repository needed). Refuses if any answer line would reach it. Run it from "
+        "a checkout of the course repository: it exports that checkout.",
         epilog="example:\n  pidrone classroom template ../ukf2d-template\n"
         "  cd ../ukf2d-template && git remote add origin git@github.com:COURSE/ukf2d-template",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -334,23 +380,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def classroom_main(args: argparse.Namespace) -> int:
     if args.action == "credentials":
         return credentials.credentials_main(args)
+    root = course_root()
     try:
         if args.action == "template":
-            out = write_template(args.out_dir, init_git=not args.no_git, wheel=args.wheel)
+            out = write_template(args.out_dir, root, init_git=not args.no_git, wheel=args.wheel)
             print(f"student template written to {out}")
             print("push it to GitHub and mark it as a template repository for the assignment")
         elif args.action == "wheel":
-            print(f"wrote {write_wheel(args.out_dir, args.drone, args.from_wheel)}")
+            print(f"wrote {write_wheel(args.out_dir, args.drone, args.from_wheel, root)}")
         elif args.action == "solution":
-            print(f"reference solution written to {write_solution(args.out_dir)}")
+            print(f"reference solution written to {write_solution(args.out_dir, root)}")
         elif args.check:
-            stale = stale_stencil_files()
+            stale = stale_stencil_files(root)
             for path in stale:
                 print(f"stale: stencil/{path}")
             return 1 if stale else 0
         else:
-            for path in write_stencil():
-                print(f"wrote {path.relative_to(REPO_ROOT)}")
+            for path in write_stencil(root):
+                print(f"wrote {path.relative_to(root)}")
     except (FileExistsError, FileNotFoundError, RuntimeError, MarkerError, WheelError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

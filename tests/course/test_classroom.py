@@ -42,7 +42,9 @@ def test_template_leaks_nothing_from_solutions(tmp_path: Path, course_wheel: Pat
         if p.is_file() and "__pycache__" not in p.parts
     }
     extra = {Path(".gitignore"), Path("tools") / course_wheel.name}
-    assert exported == stencil | extra, "the template is the stencil and the course tools"
+    extra |= {Path(name) for name in classroom.student_files(ROOT)}
+    assert {Path("docs/handout.md"), Path("docs/tuning.md"), Path("launch/sim.toml")} <= extra
+    assert exported == stencil | extra, "the stencil, what students read, the course tools"
     secrets = classroom.answer_lines()
     assert len(secrets) > 10
     solution_only = {p.name for p in (ROOT / "solutions").iterdir() if p.suffix == ".png"}

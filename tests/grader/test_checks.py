@@ -267,7 +267,7 @@ def test_rubric_is_the_only_table_of_points_and_quotes_real_headings() -> None:
     headings = {m.group(1).strip() for m in re.finditer(r"^#+ (.+)$", handout, re.M)}
     for item in (*rubric.RUBRIC, rubric.FLIGHTS):
         assert item.heading in headings, item.heading
-        assert item.link == f"course_docs/handout.md#{item.heading.lower().replace(' ', '-')}"
+        assert item.link == f"docs/handout.md#{item.heading.lower().replace(' ', '-')}"
     assert rubric.TOTAL == 100
     grader_code = "".join(p.read_text() for p in (ROOT / "grader").glob("*.py"))
     assert "max_score: float = 20.0" not in grader_code and "HANDOUT = {" not in grader_code
@@ -289,7 +289,7 @@ def test_report_md_is_valid_markdown(tmp_path: Path) -> None:
             assert lines[i + 1] == "", f"no blank line after {line!r}"
         if line.startswith("- ") and not lines[i - 1].startswith("- "):
             assert lines[i - 1] == "", f"no blank line before the list at {line!r}"
-    assert "(course_docs/handout.md#state-transition-function)" in "\n".join(lines)
+    assert "(`docs/handout.md#state-transition-function` in your repository)" in "\n".join(lines)
 
 
 # -- the written part ---------------------------------------------------------------------------

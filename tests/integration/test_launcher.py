@@ -375,6 +375,10 @@ def local_paths(argv: list[str]) -> list[str]:
         word = word.replace("~/pidrone-ukf/", f"{REPO_ROOT}/")
         if word.startswith("course_docs/"):
             word = str(REPO_ROOT / word)
+        elif word.startswith("launch/"):  # the launch files as a student's repository has them
+            word = str(REPO_ROOT / "course_docs" / word)
+        elif word.startswith("../ukf2d-solution/"):  # the TA guide's solution repository
+            word = str(REPO_ROOT / "solutions" / word.removeprefix("../ukf2d-solution/"))
         out.append(word)
     return out
 
