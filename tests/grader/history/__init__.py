@@ -26,17 +26,12 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+from pidrone.grader import rubric
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools.classroom import REPO_ROOT
 
 HERE = Path(__file__).resolve().parent
-TRANSITION, MEASUREMENT, INIT, ASYNC, WHOLE = (
-    "Transition function",
-    "Measurement function",
-    "Initialization",
-    "Asynchronous inputs",
-    "Whole filter on scenarios",
-)
+TRANSITION, MEASUREMENT, INIT, ASYNC, WHOLE = (item.name for item in rubric.RUBRIC)
 WRITTEN = "Written solutions"  # "Written solutions (not scored)" when it has no points
 ANY = ""  # a cause said anywhere in the grade: its notes or any check's feedback
 TEX = "ukf2d_written_solutions.tex"

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from pidrone.grader import rubric
+
 HERE = Path(__file__).resolve().parent
 CORRECT = (
     "loop_form",
@@ -23,13 +25,7 @@ CORRECT = (
     "lists_simple",
     "column_vectors",
 )
-TRANSITION, MEASUREMENT, INIT, ASYNC, WHOLE = (
-    "Transition function",
-    "Measurement function",
-    "Initialization",
-    "Asynchronous inputs",
-    "Whole filter on scenarios",
-)
+TRANSITION, MEASUREMENT, INIT, ASYNC, WHOLE = (item.name for item in rubric.RUBRIC)
 
 
 @dataclass(frozen=True)
