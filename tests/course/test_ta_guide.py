@@ -110,7 +110,7 @@ def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, 
     check_run(run)
     ran = [r.line.text for r in run.ran]
     assert len(ran) == 9, ran
-    skipped = {line.text for line, _ in run.skipped}
+    skipped = {line.bare for line, _ in run.skipped}
     assert {s for s in skipped if not s.startswith(tuple(HEAVY_ONLY))} == SKIPPED_HERE
     assert len(skipped) == 1 + len(HEAVY_ONLY), skipped
 
@@ -144,7 +144,7 @@ def test_the_whole_ta_guide_with_a_classroom(tmp_path: Path, env: dict[str, str]
     with doc_commands.fixed_ports():
         run = runner.run(GUIDE)
     check_run(run)
-    assert {line.text.split(" #")[0].strip() for line, _ in run.skipped} == {
+    assert {line.bare for line, _ in run.skipped} == {
         "git push -u origin main",
         "git clone git@github.com:YOUR-ORG/ukf2d-ana.git ../ukf2d-ana",
     }

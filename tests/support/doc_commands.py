@@ -113,6 +113,11 @@ class DocLine:
     skip: str = ""  # a SKIP_REASONS key, or HEAVY
     start_in: str = ""  # a doc-run "in DIR" before its block
 
+    @property
+    def bare(self) -> str:
+        """The command without its ``# (REASON)`` marker."""
+        return _TRAILING_MARK.sub("", self.text).strip()
+
     def __str__(self) -> str:
         return f"{self.doc}:{self.number}: {self.text}"
 
@@ -586,3 +591,12 @@ def committed_repo(folder: Path, message: str, date: str = "") -> Path:
     git(folder, "add", "--all", env=env)
     git(folder, "commit", "--quiet", "--allow-empty", "-m", message, env=env)
     return folder
+
+
+def relative_links(text: str) -> list[str]:
+    """The targets of a Markdown text's links to files beside it (no URL, no bare anchor),
+    without their anchors."""
+    targets = re.findall(r"\]\(([^)\s]+)\)", text)
+    return [
+        t.split("#")[0] for t in targets if not re.match(r"^[a-z]+:", t) and not t.startswith("#")
+    ]
