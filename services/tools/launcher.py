@@ -4,6 +4,12 @@ an unfinished TODO), and all stopped cleanly together (SIGINT, then SIGTERM, the
 
 ``pidrone up`` (``pidrone.services.tools.up``) and ``pidrone demo`` run their services through
 it; which services to start, with which options, is ``launch_plan``'s job.
+
+Ctrl-C on a terminal signals the whole foreground process group: the launcher and every
+service at once. A service that then got SIGINT a second time from the launcher would take it
+as "stop now" (the dashboard's web server ends in a traceback), so ``stop(signalled=True)``
+sends nothing in the first round and only waits for them; ``StopSignals`` tells the two cases
+apart.
 """
 
 from __future__ import annotations
@@ -25,6 +31,42 @@ log = logging.getLogger("pidrone.launcher")
 RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
 STOP_GRACE_S = 5.0
 EXIT_CONFIG = 2  # what a service (and argparse) exits with for a wrong option
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
+SI_KERNEL = 0x80  # siginfo's si_code of a signal the kernel sent: the terminal's Ctrl-C
+
+
+class StopSignals:
+    """SIGINT, SIGTERM and SIGHUP, waited for rather than handled, so that their origin is
+    known: ``wait(timeout)`` returns the signal that came (or None), and ``from_terminal`` says
+    whether it was the terminal's (sent to the whole process group, the services included)."""
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self.from_terminal = False
+
+    def __enter__(self) -> StopSignals:
+        # A signal that arrives while unblocked (a child being started) runs this handler.
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, self._handled)
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        # Still blocked: a second Ctrl-C during the stop is the services' to see, not ours.
+        return None
+
+    def _handled(self, signum: int, _frame: object) -> None:
+        if self.received is None:
+            self.received = signum
+
+    def wait(self, timeout: float) -> int | None:
+        """Sleep up to ``timeout`` s; the stop signal received, or None."""
+        if self.received is None:
+            info = signal.sigtimedwait(STOP_SIGNALS, timeout)
+            if info is not None:
+                self.received = info.si_signo
+                self.from_terminal = info.si_signo == signal.SIGINT and info.si_code == SI_KERNEL
+        return self.received
 
 
 @dataclass
@@ -77,12 +119,18 @@ class Launcher:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             service.output = open(self.log_dir / f"{service.name}.log", "a")  # noqa: SIM115
             stdout = service.output
-        service.proc = subprocess.Popen(
-            self.command(service),
-            stdout=stdout,
-            stderr=subprocess.STDOUT if stdout else None,
-            stdin=subprocess.DEVNULL,
-        )
+        # A child inherits the signal mask: StopSignals blocks the stop signals in this process,
+        # and the service must receive them.
+        blocked = signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+        try:
+            service.proc = subprocess.Popen(
+                self.command(service),
+                stdout=stdout,
+                stderr=subprocess.STDOUT if stdout else None,
+                stdin=subprocess.DEVNULL,
+            )
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         log.info("started %s (pid %d)", service.name, service.proc.pid)
 
     def start(self, names: list[str] | None = None) -> None:
@@ -144,8 +192,11 @@ class Launcher:
     def finished(self, name: str) -> bool:
         return next(s for s in self.services if s.name == name).done
 
-    def stop(self) -> None:
-        """SIGINT every service, then SIGTERM, then SIGKILL for any still running."""
+    def stop(self, signalled: bool = False) -> None:
+        """SIGINT every service, then SIGTERM, then SIGKILL for any still running.
+
+        ``signalled``: the services got SIGINT already (Ctrl-C on the terminal reaches the whole
+        process group); the first round waits for them without signalling again."""
         live = [s.proc for s in self.services if s.proc is not None and s.proc.poll() is None]
         for sig, grace in (
             (signal.SIGINT, STOP_GRACE_S),
@@ -153,7 +204,7 @@ class Launcher:
             (signal.SIGKILL, 2.0),
         ):
             for proc in live:
-                if proc.poll() is None:
+                if proc.poll() is None and not (signalled and sig == signal.SIGINT):
                     proc.send_signal(sig)
             deadline = time.monotonic() + grace
             while time.monotonic() < deadline and any(p.poll() is None for p in live):

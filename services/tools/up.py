@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import time
+import signal
 from pathlib import Path
 
 from pidrone.interfaces.transport_options import options_from_args
@@ -71,7 +71,7 @@ from pidrone.services.tools.launch_plan import (
     preflight,
     processes_from_plan,
 )
-from pidrone.services.tools.launcher import EXIT_CONFIG, Launcher, ServiceProcess
+from pidrone.services.tools.launcher import EXIT_CONFIG, Launcher, ServiceProcess, StopSignals
 from pidrone.services.ukf2d import add_throttle_arguments
 
 log = logging.getLogger("pidrone.launcher")
@@ -210,7 +210,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def up_main(args: argparse.Namespace) -> int:
-    from pidrone.services.runner import install_stop_signals, setup_logging
+    from pidrone.services.runner import setup_logging
 
     setup_logging(args.verbose)
     try:
@@ -223,24 +223,26 @@ def up_main(args: argparse.Namespace) -> int:
         return EXIT_CONFIG
     common = ["--drone", args.drone, *options_from_args(args).to_argv()]
     launcher = Launcher(services, common)
-    stopping = {"now": False}
-    install_stop_signals(None, lambda: stopping.update(now=True))
-    launcher.start()
-    log.info(
-        "drone %r: %s. Ctrl-C stops them all.",
-        args.drone,
-        ", ".join(s.name for s in launcher.services),
-    )
-    try:
-        while not stopping["now"] and not launcher.failure:
-            launcher.poll()
-            if announcer is not None:
-                announcer.poll()
-            if all(s.done for s in launcher.services):
-                break
-            time.sleep(0.2)
-    finally:
-        launcher.stop()
+    with StopSignals() as stop:
+        launcher.start()
+        log.info(
+            "drone %r: %s. Ctrl-C stops them all.",
+            args.drone,
+            ", ".join(s.name for s in launcher.services),
+        )
+        try:
+            while stop.received is None and not launcher.failure:
+                launcher.poll()
+                if announcer is not None:
+                    announcer.poll()
+                if all(s.done for s in launcher.services):
+                    break
+                stop.wait(0.2)
+        finally:
+            if stop.received is not None:
+                how = "Ctrl-C" if stop.from_terminal else signal.Signals(stop.received).name
+                log.info("%s: stopping %d service(s)", how, len(launcher.services))
+            launcher.stop(signalled=stop.from_terminal)
     log.info("all services stopped")
     if launcher.failure:
         log.error("%s", launcher.failure)
