@@ -7,6 +7,11 @@ value per line (``--field range`` is what ``ir_sample_variance_calculation.py`` 
 A key that does not begin with ``pidrone/`` is the drone's own: ``sensor/range`` is
 ``pidrone/<drone>/sensor/range`` (``--drone``, default ``$PIDRONE_DRONE`` or the host name).
 When nothing has arrived after 3 s, echo says so once, with the drones it can see alive.
+
+With ``-n N`` and standard error on a terminal, a line there shows how many have been printed,
+at what rate, and about how long the rest will take (``pidrone echo sensor/range --field range
+-n 2000 > ir_data.txt``); redirected, standard error gets nothing of it, and standard output
+never does.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
+import time
 from typing import TYPE_CHECKING, Any, NamedTuple, Self, TextIO
 
 from pidrone.interfaces.keys import ANY, absolute_key, parse
@@ -22,6 +28,62 @@ if TYPE_CHECKING:
     from pidrone.interfaces import Node
 
 SILENCE_S = 3.0
+PROGRESS_EVERY_S = 0.25  # the progress line is redrawn at most this often
+
+
+class Progress:
+    """One line on a terminal: ``done/total`` messages, their rate and the time left; redrawn in
+    place (carriage return, erase line), and erased before each message printed to the same
+    terminal."""
+
+    def __init__(self, total: int, out: TextIO, clock: Any = time.monotonic) -> None:
+        self.total = total
+        self.out = out
+        self.clock = clock
+        self.first: float | None = None
+        self.shown = False
+        self.drawn_at = -float("inf")
+
+    def text(self, done: int, now: float) -> str:
+        line = f"echo: {done}/{self.total}"
+        span = now - self.first if self.first is not None else 0.0
+        if done > 1 and span > 0:
+            rate = (done - 1) / span
+            left = (self.total - done) / rate
+            line += f", {rate:.1f} Hz, about {_duration(left)} left"
+        return line
+
+    def update(self, done: int) -> None:
+        now = self.clock()
+        if self.first is None:
+            self.first = now
+        if done < self.total and now - self.drawn_at < PROGRESS_EVERY_S:
+            return
+        self.drawn_at = now
+        self.out.write("\r\x1b[K" + self.text(done, now))
+        self.out.flush()
+        self.shown = True
+
+    def erase(self) -> None:
+        if self.shown:
+            self.out.write("\r\x1b[K")
+            self.out.flush()
+            self.shown = False
+
+    def finish(self, done: int) -> None:
+        """The last line stays: how many, in how long."""
+        self.erase()
+        span = self.clock() - self.first if self.first is not None else 0.0
+        self.out.write(f"echo: {done}/{self.total} in {_duration(span)}\n")
+        self.out.flush()
+
+
+def _duration(seconds: float) -> str:
+    seconds = max(0.0, seconds)
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    minutes, rest = divmod(round(seconds), 60)
+    return f"{minutes} min {rest:02d} s"
 
 
 def to_plain(msg: Any) -> Any:
@@ -68,11 +130,13 @@ class Echo:
         field: str | None = None,
         count: int | None = None,
         out: TextIO = sys.stdout,
+        progress: Progress | None = None,
     ) -> None:
         self.node = node
         self.field = field
         self.count = count
         self.out = out
+        self.progress = progress
         self.key_expr = key_expr
         self.printed = 0
         self.received = 0
@@ -83,6 +147,9 @@ class Echo:
         if not self.node.wait(SILENCE_S) and self.received == 0:
             self.node.log.warning("%s", silence_notice(self.node, self.key_expr, SILENCE_S))
         self.node.spin()
+        with self._lock:
+            if self.progress is not None:  # stopped before N: the log's next line starts clean
+                self.progress.erase()
 
     def _on_message(self, key: str, payload: bytes) -> None:
         # imported here, not at the top: ``pidrone echo --help`` needs neither the codec nor
@@ -112,9 +179,16 @@ class Echo:
         with self._lock:
             if self.count is not None and self.printed >= self.count:
                 return
+            if self.progress is not None and self.out.isatty():
+                self.progress.erase()  # the same terminal: the message goes above the line
             print(text, file=self.out, flush=True)
             self.printed += 1
+            if self.progress is not None:
+                self.progress.update(self.printed)
             if self.count is not None and self.printed >= self.count:
+                if self.progress is not None:
+                    self.progress.finish(self.printed)
+                    self.progress = None
                 self.node.shutdown()
 
 
@@ -165,4 +239,13 @@ class EchoConfig(NamedTuple):
 
 
 def build(node: Node, config: EchoConfig) -> Echo:
-    return Echo(node, absolute_key(config.key, node.drone), field=config.field, count=config.limit)
+    progress = None
+    if config.limit is not None and sys.stderr.isatty():
+        progress = Progress(config.limit, sys.stderr)
+    return Echo(
+        node,
+        absolute_key(config.key, node.drone),
+        field=config.field,
+        count=config.limit,
+        progress=progress,
+    )
