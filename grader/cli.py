@@ -95,9 +95,15 @@ def grade_main(args: argparse.Namespace) -> int:
         except (EventLogError, OSError) as exc:
             console.print(f"[red]error:[/] --flight {path}: {exc}")
             return 2
-    grade = grade_submission(
-        submission.resolve(), flights=flights, written_points=args.written_points
+    from pidrone.grader.progress import GradeProgress
+
+    progress = GradeProgress(str(submission), console)
+    grade = progress.run(
+        lambda: grade_submission(
+            submission.resolve(), flights=flights, written_points=args.written_points
+        )
     )
+    progress.end(f"{grade.score:g} / {grade.max_score:g}")
     print_grade(grade, Console())
     if args.results:
         write_results(grade, args.results)

@@ -1,10 +1,14 @@
-"""Progress of a batch on the console: a rich progress bar on a terminal, otherwise a line per
-student and a heartbeat line, so that a log shows a hang while it happens."""
+"""Progress on the console: of a batch, a rich progress bar on a terminal, otherwise a line per
+student and a heartbeat line, so that a log shows a hang while it happens; of one grade, a
+line when it starts, a spinner (terminal) or a heartbeat line (log) while the sandbox runs,
+and a line when it is done."""
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 from rich.console import Console
 from rich.progress import (
@@ -20,6 +24,7 @@ from rich.progress import (
 from pidrone.grader.gradebook import Row, headline
 
 HEARTBEAT_S = 15.0  # plain progress: a line at least this often while students are graded
+T = TypeVar("T")
 
 
 class Reporter:
@@ -102,3 +107,67 @@ def describe_row(row: Row) -> str:
         return f"error: {row.detail[:200]}"
     late = ", late" if row.late == "yes" else ""
     return f"{row.score:g} / {row.max_score:g}{late}"
+
+
+class GradeProgress:
+    """One grade on the console: a line when it starts; while it runs, a spinner with the
+    seconds elapsed on a terminal, otherwise a line every ``heartbeat_s`` seconds (so that a
+    log shows a hang while it happens); a line when it is done."""
+
+    def __init__(
+        self,
+        what: str,
+        console: Console,
+        heartbeat_s: float = HEARTBEAT_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.what, self.console, self.heartbeat_s, self.clock = what, console, heartbeat_s, clock
+        self.started = clock()
+        self.last_line = self.started
+
+    def _say(self, text: str) -> None:
+        self.last_line = self.clock()
+        if self.console.is_terminal:
+            self.console.print(text, markup=False, highlight=False)
+        else:
+            print(text, file=self.console.file, flush=True)
+
+    def begin(self) -> None:
+        self._say(f"grading {self.what}: the checks run in the sandbox ...")
+
+    def tick(self) -> None:
+        """Called now and then while the grade runs: a heartbeat line when one is due."""
+        now = self.clock()
+        if not self.console.is_terminal and now - self.last_line >= self.heartbeat_s:
+            self._say(f"{now - self.started:.0f} s elapsed; still grading {self.what}")
+
+    def end(self, summary: str) -> None:
+        self._say(f"graded {self.what} in {self.clock() - self.started:.1f} s: {summary}")
+
+    def run(self, work: Callable[[], T], poll_s: float = 1.0) -> T:
+        """``work()`` on a thread of its own, with ``begin``, the spinner or heartbeats, and
+        its exceptions raised here. ``end`` is the caller's, who knows what to say."""
+        box: dict[str, T] = {}
+        failure: list[BaseException] = []
+
+        def target() -> None:
+            try:
+                box["value"] = work()
+            except BaseException as exc:  # raised again on the calling thread
+                failure.append(exc)
+
+        self.begin()
+        thread = threading.Thread(target=target, name="grade", daemon=True)
+        thread.start()
+        if self.console.is_terminal:
+            with self.console.status(f"grading {self.what}") as status:
+                while thread.is_alive():
+                    thread.join(poll_s)
+                    status.update(f"grading {self.what} ({self.clock() - self.started:.0f} s)")
+        else:
+            while thread.is_alive():
+                thread.join(poll_s)
+                self.tick()
+        if failure:
+            raise failure[0]
+        return box["value"]

@@ -1,0 +1,102 @@
+"""``pidrone grade`` says what it does while it does it, on a terminal or in a log: a line when
+it starts, a heartbeat line (a log) or a spinner (a terminal) while the sandbox runs, and a line
+with the score when it is done."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+from rich.console import Console
+
+from pidrone.grader.progress import GradeProgress
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_a_log_gets_a_line_at_the_start_a_heartbeat_and_the_end() -> None:
+    out = io.StringIO()
+    clock = Clock()
+    progress = GradeProgress("ana", Console(file=out, force_terminal=False), 15.0, clock)
+    progress.begin()
+    clock.now = 10.0
+    progress.tick()  # not due yet
+    clock.now = 16.0
+    progress.tick()
+    clock.now = 20.0
+    progress.tick()  # the last line was 4 s ago
+    clock.now = 31.5
+    progress.tick()
+    clock.now = 32.0
+    progress.end("80 / 100")
+    assert out.getvalue().splitlines() == [
+        "grading ana: the checks run in the sandbox ...",
+        "16 s elapsed; still grading ana",
+        "32 s elapsed; still grading ana",
+        "graded ana in 32.0 s: 80 / 100",
+    ]
+
+
+def test_run_heartbeats_while_the_work_runs_and_returns_its_value() -> None:
+    """The work waits until a heartbeat line has been written: a grade that takes longer than
+    a heartbeat shows one while it runs, before its result."""
+    seen = threading.Event()
+
+    class Log(io.StringIO):
+        def write(self, text: str) -> int:
+            if "still grading bo" in text:
+                seen.set()
+            return super().write(text)
+
+    out = Log()
+    progress = GradeProgress("bo", Console(file=out, force_terminal=False), heartbeat_s=0.0)
+
+    def work() -> str:
+        seen.wait(30.0)
+        return "done"
+
+    assert progress.run(work, poll_s=0.01) == "done"
+    assert seen.is_set()
+    assert out.getvalue().startswith("grading bo: the checks run in the sandbox ...\n")
+    assert "elapsed; still grading bo" in out.getvalue()
+
+
+def test_run_raises_what_the_work_raised() -> None:
+    progress = GradeProgress("cy", Console(file=io.StringIO(), force_terminal=False))
+
+    def work() -> None:
+        raise ValueError("grader bug")
+
+    with pytest.raises(ValueError, match="grader bug"):
+        progress.run(work, poll_s=0.01)
+
+
+def test_pidrone_grade_in_a_log_says_when_it_starts_and_ends(tmp_path: Path) -> None:
+    """An empty folder (nothing to grade, so it is quick): stderr, not a terminal, has the
+    start line and the score; stdout has the table."""
+    empty = tmp_path / "empty-repo"
+    empty.mkdir()
+    done = subprocess.run(
+        [sys.executable, "-m", "pidrone.services.tools.cli", "grade", str(empty)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stderr.splitlines()
+    assert lines[0] == f"grading {empty}: the checks run in the sandbox ...", done.stderr
+    assert any(
+        line.startswith(f"graded {empty} in ") and line.endswith(": 0 / 100") for line in lines
+    ), done.stderr
+    assert "\x1b" not in done.stderr
+    assert f"{empty}" in done.stdout and "check" in done.stdout
