@@ -77,6 +77,16 @@ def device_advice(alive: list[str], devices: list[str]) -> list[str]:
     return advice
 
 
+def drones_with_services(alive: list[str]) -> list[str]:
+    """The drones among the liveliness tokens that run a drone's service (``pidrone run``'s:
+    a simulator, an estimator, a driver): the tools and the router of a base station
+    (``pidrone router`` holds ``pidrone/<host>/alive/router``) declare tokens too, and a
+    base station has no sensors to miss."""
+    from pidrone.services.runner import SERVICES
+
+    return sorted({p.drone for p in map(parse, alive) if p is not None and p.name in SERVICES})
+
+
 def report(alive: list[str], traffic: Traffic, seconds: float) -> tuple[Table, list[str]]:
     """The table of keys, and advice for drones whose sensors are silent."""
     table = Table(title=f"pidrone keys heard in {seconds:g} s", title_justify="left")
@@ -97,8 +107,7 @@ def report(alive: list[str], traffic: Traffic, seconds: float) -> tuple[Table, l
         for key, gaps in traffic.gaps.items()
         if gaps.lost
     ]
-    drones = sorted({p.drone for p in map(parse, alive) if p is not None})
-    for drone in drones:
+    for drone in drones_with_services(alive):
         keys = Keys(drone)
         for kind, key in (("range", keys.range), ("IMU", keys.imu)):
             if key not in traffic.count:
