@@ -4,9 +4,10 @@ A command's module is imported only when that command runs or shows its own --he
 ``pidrone --help`` imports none of them (nor filterpy, matplotlib, ...). Other packages add
 commands through the entry-point group ``pidrone.commands`` (the grader adds ``pidrone grade
 ...``): one entry point per command name, whose object returns that package's ``Command`` rows.
-``pidrone --help`` reads only their names; an entry point is loaded when its command is asked
-for, so nothing here imports the packages that add them. A mistyped command, service or flag
-gets one line and a suggestion.
+``pidrone --help`` reads their names, and each one's help line from the source of the module
+its entry point names (the first two strings of its ``Command(...)`` rows); an entry point is
+loaded when its command is asked for, so nothing here imports the packages that add them. A
+mistyped command, service or flag gets one line and a suggestion.
 """
 
 from __future__ import annotations
@@ -245,6 +246,68 @@ def _load(entry_point: EntryPoint) -> Command:
     return found[entry_point.name]
 
 
+def _module_file(module: str) -> str | None:
+    """The source file of ``module``, found without importing it or its package."""
+    import importlib.util
+
+    parent, _, leaf = module.rpartition(".")
+    try:
+        spec = importlib.util.find_spec(parent) if parent else None
+    except (ImportError, ValueError):
+        return None
+    folders = (spec.submodule_search_locations or []) if spec is not None else sys.path
+    for folder in folders:
+        path = os.path.join(folder, leaf + ".py")
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def _help_lines(module: str) -> dict[str, str]:
+    """Command name -> help line of the ``Command("name", "help", ...)`` rows in a module's
+    source, read (not imported): empty when there is none or it cannot be read."""
+    import ast
+
+    path = _module_file(module)
+    if path is None:
+        return {}
+    try:
+        with open(path, encoding="utf-8") as f:
+            tree = ast.parse(f.read(), path)
+    except (OSError, SyntaxError, UnicodeDecodeError, ValueError):
+        return {}
+    found: dict[str, str] = {}
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call) or len(node.args) < 2:
+            continue
+        callee = node.func.id if isinstance(node.func, ast.Name) else ""
+        callee = node.func.attr if isinstance(node.func, ast.Attribute) else callee
+        name, text = node.args[0], node.args[1]
+        if (
+            callee == "Command"
+            and isinstance(name, ast.Constant)
+            and isinstance(name.value, str)
+            and isinstance(text, ast.Constant)
+            and isinstance(text.value, str)
+        ):
+            found.setdefault(name.value, text.value)
+    return found
+
+
+def plugin_help(plugins: dict[str, EntryPoint]) -> dict[str, str]:
+    """Each added command's help line, as its module's source spells it; where it cannot be
+    read, where to look."""
+    by_module: dict[str, dict[str, str]] = {}
+    lines = {}
+    for name, entry_point in plugins.items():
+        if entry_point.module not in by_module:
+            by_module[entry_point.module] = _help_lines(entry_point.module)
+        lines[name] = by_module[entry_point.module].get(
+            name, f"from {entry_point.module}: see pidrone {name} --help"
+        )
+    return lines
+
+
 def commands() -> list[Command]:
     """Every command, those other packages add included (their modules are imported)."""
     return [*COMMANDS, *map(_load, _entry_points().values())]
@@ -275,11 +338,12 @@ def _build(
         built.update(_register_run(sub, service))
     else:
         _add(sub, RUN, RUN_HELP)
+    summaries = plugin_help(plugins) if word is None or word not in plugins else {}
     for name, entry_point in plugins.items():
         if word is None or name == word:
             built[name] = _register(sub, _load(entry_point))
         else:
-            _add(sub, name, f"from {entry_point.module}: see pidrone {name} --help")
+            _add(sub, name, summaries.get(name, ""))
     return parser, built
 
 
