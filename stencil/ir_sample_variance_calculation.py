@@ -10,7 +10,9 @@ then run this script next to ir_data.txt:
     python ir_sample_variance_calculation.py -n 40    # histogram with 40 intervals
     python ir_sample_variance_calculation.py -l       # line chart of the readings instead
 
-The plot opens in a window when there is a display, and is saved to a PNG otherwise (--save).
+The plot opens in a window when there is a display, and is saved to a PNG otherwise (--save):
+the histogram to ir_histogram.png, the file ukf2d_written_solutions.tex includes, and the line
+chart to ir_line_chart.png, never over the histogram.
 Put the printed variance in self.ukf.R and in Section 1.3.3 of ukf2d_written_solutions.tex.
 """
 
@@ -71,12 +73,16 @@ def sample_variance(readings):
     return sum((r - mean) ** 2 for r in readings) / (n - 1)
 
 
+HISTOGRAM_FILE = Path("ir_histogram.png")  # the figure the .tex includes
+LINE_CHART_FILE = Path("ir_line_chart.png")
+
+
 def plot(readings, variance, intervals, line_chart, save_path):
     import matplotlib
 
     if save_path or not (os.environ.get("DISPLAY") or sys.platform in ("darwin", "win32")):
         matplotlib.use("Agg")
-        save_path = save_path or Path("ir_histogram.png")
+        save_path = save_path or (LINE_CHART_FILE if line_chart else HISTOGRAM_FILE)
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -115,12 +121,22 @@ def main(argv=None):
         help="number of histogram intervals (default 100)",
     )
     parser.add_argument(
-        "--save", type=Path, metavar="PNG", help="save the plot instead of showing it"
+        "--save",
+        type=Path,
+        metavar="PNG",
+        help=f"save the plot instead of showing it (without a display: {HISTOGRAM_FILE}, "
+        f"or {LINE_CHART_FILE} with -l)",
     )
     parser.add_argument("--no-plot", action="store_true", help="print the variance only")
     args = parser.parse_args(argv)
     if args.intervals < 1:
         parser.error("-n needs a positive number of intervals")
+    if args.line and args.save is not None and args.save.name == HISTOGRAM_FILE.name:
+        parser.error(
+            f"-l draws the line chart, and {HISTOGRAM_FILE} is the histogram your "
+            f"ukf2d_written_solutions.tex includes: save the line chart as {LINE_CHART_FILE} "
+            "(the default with -l) or another name"
+        )
     try:
         readings = read_readings(find_readings_file(args.file))
     except (ReadingsError, OSError) as exc:

@@ -64,6 +64,26 @@ from pidrone.services.hardware.mavlink_fc_model import (
 )
 from pidrone.services.hardware.mavlink_imu import IMU_TYPES
 
+# What `pidrone sim-fc --help` tells a user (the docstring above is for this code's readers).
+CLI_DESCRIPTION = """\
+A simulated flight controller on UDP: try imu_bridge, `pidrone calibrate imu` and fc_feed
+without a drone. Like ArduPilot or PX4 it sends a HEARTBEAT every second and streams the IMU
+messages a companion computer asks for (HIGHRES_IMU, SCALED_IMU, RAW_IMU, ATTITUDE), here from
+a drone held at the attitude given, with the vertical acceleration, shake, accelerometer bias
+and noise given. It prints each request it gets; Ctrl-C (or --seconds) stops it and prints
+what it sent.
+
+Two terminals:
+  pidrone sim-fc --udp 127.0.0.1:14550 --pitch 10
+  pidrone run imu_bridge --mavlink udpin:127.0.0.1:14550     # then: pidrone echo sensor/imu
+
+What `pidrone calibrate imu` should find, and what your filter would tell the FC:
+  pidrone sim-fc --bias 0.2,-0.1,0.05
+  pidrone calibrate imu --mavlink udpin:127.0.0.1:14550
+  pidrone sim-fc --udp 127.0.0.1:14551 --record-odometry odometry.jsonl
+  pidrone run fc_feed --mavlink udpin:127.0.0.1:14551 --estimator ukf2d
+"""
+
 DEFAULT_STREAM_HZ = 10.0  # what an interval of 0 ("the default rate") means here
 
 
@@ -508,7 +528,7 @@ def _serve_until_stopped(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m pidrone.services.hardware.mavlink_sim_fc",
-        description=__doc__,
+        description=CLI_DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_arguments(parser)

@@ -122,7 +122,9 @@ def _service_runner(
 def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.ArgumentParser:
     """The command's parser, with its module imported and its options added."""
     module = importlib.import_module(command.module)
-    p = _add(sub, command.name, command.help, module.__doc__ or "", command.epilog)
+    # A module whose docstring is for its readers gives its users CLI_DESCRIPTION instead.
+    description = getattr(module, "CLI_DESCRIPTION", None) or module.__doc__ or ""
+    p = _add(sub, command.name, command.help, description, command.epilog)
     getattr(module, command.add_arguments)(p)
     if command.on_zenoh:
         from pidrone.services.arguments import add_common_arguments
