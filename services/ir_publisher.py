@@ -103,7 +103,14 @@ class RangePublisher:
 
     def describe(self) -> str:
         tilt = "tilt compensation auto" if self.tilt is not None else "tilt compensation off"
-        return f"{tilt}, variance {self.variance_m2:g} m²"
+        # --variance is noise this driver adds, not the sensor's own variance (which
+        # ir_sample_variance_calculation.py measures and the filter's R is set from)
+        noise = (
+            f"adding Gaussian noise of variance {self.variance_m2:g} m² (--variance)"
+            if self.variance_m2 > 0
+            else "no noise added (--variance 0)"
+        )
+        return f"{tilt}, {noise}"
 
     def message(self, reading: RangeReading, utime: int) -> range_t:
         msg = range_t()
