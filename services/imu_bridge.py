@@ -70,13 +70,17 @@ class ImuBridgeConfig:
 
     link: LinkSpec
     dialect: str = DEFAULT_DIALECT
-    rate_hz: float = 100.0
+    rate_hz: float = 0.0  # 0: the default for the link (default_rate)
     heartbeat_timeout: float = 3.0
     speed: float = 1.0  # .tlog only: 1 the recorded pace, 0 as fast as possible
     source_system: int = DEFAULT_SOURCE_SYSTEM
     raw_scale: RawImuScale = DEFAULT_RAW_SCALE
     # Read in build, not here: a missing file means zero offsets, and is logged on the node.
     calibration: Path = field(default_factory=default_calibration_path)
+
+    def __post_init__(self) -> None:
+        if self.rate_hz == 0.0:
+            object.__setattr__(self, "rate_hz", default_rate(self.link, self.dialect))
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Self:
@@ -85,7 +89,8 @@ class ImuBridgeConfig:
         dialect_module(args.dialect)
         if link.is_log and not Path(link.device).is_file():
             raise FileNotFoundError(f"no such telemetry log: {link.device}")
-        for flag, value in (("--rate", args.rate), ("--heartbeat-timeout", args.heartbeat_timeout)):
+        rate = default_rate(link, args.dialect) if args.rate is None else args.rate
+        for flag, value in (("--rate", rate), ("--heartbeat-timeout", args.heartbeat_timeout)):
             if not value > 0:
                 raise ValueError(f"{flag} must be positive, got {value}")
         if not args.speed >= 0:
@@ -95,7 +100,7 @@ class ImuBridgeConfig:
         return cls(
             link=link,
             dialect=args.dialect,
-            rate_hz=args.rate,
+            rate_hz=rate,
             heartbeat_timeout=args.heartbeat_timeout,
             speed=args.speed,
             source_system=checked_source_system(args.source_system),
@@ -302,7 +307,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"MAVLink dialect of the FC (default {DEFAULT_DIALECT}; PX4: common)",
     )
     parser.add_argument(
-        "--rate", type=float, default=100.0, metavar="HZ", help="IMU rate to ask for (default 100)"
+        "--rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="IMU rate to ask for (default 100 Hz, or on a serial link the most of 50, 25, 10 Hz "
+        "that fits its baud: 50 at 115200)",
     )
     parser.add_argument(
         "--heartbeat-timeout",
@@ -352,21 +362,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 config_from_args = ImuBridgeConfig.from_args  # what `pidrone up` checks before it starts anything
 
 
+# The streams asked for, and the share of a serial line they may take (the FC sends other
+# messages too). A frame is MAVLink 2's 12 bytes around its payload at full length: HIGHRES_IMU
+# (63 bytes) and ATTITUDE (28) take 115 bytes a sample, so 100 Hz needs 11500 B/s, all of the
+# 11520 B/s that 115200 baud (8N1) carries, and 921600 baud carries it with room to spare.
+STREAMS = ("HIGHRES_IMU", "ATTITUDE")
+LINK_SHARE = 0.8
+DEFAULT_RATES_HZ = (100.0, 50.0, 25.0, 10.0)  # the default: the first that fits the link
+
+
+def fits(link: LinkSpec, dialect: str, rate_hz: float) -> bool:
+    if link.kind != "serial":
+        return True
+    need = stream_load(dialect_module(dialect), STREAMS, rate_hz)
+    return need <= LINK_SHARE * serial_capacity(link.baud)
+
+
+def default_rate(link: LinkSpec, dialect: str) -> float:
+    """100 Hz, or on a serial link too slow for it the first of 50, 25, 10 Hz that fits."""
+    return next((hz for hz in DEFAULT_RATES_HZ if fits(link, dialect, hz)), DEFAULT_RATES_HZ[-1])
+
+
 def warn_if_the_baud_is_too_low(config: ImuBridgeConfig, log: logging.Logger) -> None:
     """The streams asked for must fit the serial line, with room for the FC's other traffic."""
-    if config.link.kind != "serial":
+    if fits(config.link, config.dialect, config.rate_hz):
         return
-    need = stream_load(dialect_module(config.dialect), ("HIGHRES_IMU", "ATTITUDE"), config.rate_hz)
+    need = stream_load(dialect_module(config.dialect), STREAMS, config.rate_hz)
     capacity = serial_capacity(config.link.baud)
-    if need > 0.8 * capacity:
-        log.warning(
-            "HIGHRES_IMU and ATTITUDE at %g Hz need about %.0f B/s, %.0f%% of what %d baud "
-            "carries: expect lost frames; raise the FC's baud or lower --rate",
-            config.rate_hz,
-            need,
-            100 * need / capacity,
-            config.link.baud,
-        )
+    log.warning(
+        "HIGHRES_IMU and ATTITUDE at %g Hz need about %.0f B/s, %.0f%% of the %.0f B/s that %d "
+        "baud carries: expect lost frames; raise the FC's baud (921600) or lower --rate "
+        "(%g Hz fits)",
+        config.rate_hz,
+        need,
+        100 * need / capacity,
+        capacity,
+        config.link.baud,
+        default_rate(config.link, config.dialect),
+    )
 
 
 def build(node: Node, config: ImuBridgeConfig) -> ImuBridge:

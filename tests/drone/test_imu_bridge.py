@@ -394,10 +394,25 @@ def test_warns_when_the_serial_baud_cannot_carry_the_rate(caplog):
         config = bridge_config("--mavlink", url, "--rate", rate, "--calibration", "x")
         imu_bridge.build(node, config)
     assert "expect lost frames" not in caplog.text
-    imu_bridge.build(
-        node, bridge_config("--mavlink", "serial:/dev/ttyAMA0:115200", "--calibration", "x")
+    # The documented default link asks for what it carries: HIGHRES_IMU (63 bytes) and
+    # ATTITUDE (28) in MAVLink 2 frames (12 bytes more each) are 115 B a sample, 11500 B/s at
+    # 100 Hz, all of the 11520 B/s of 115200 baud; 50 Hz is half of it.
+    default = bridge_config("--mavlink", imu_bridge.DEFAULT_URL, "--calibration", "x")
+    assert imu_bridge.DEFAULT_URL == "serial:/dev/ttyAMA0:115200" and default.rate_hz == 50.0
+    imu_bridge.build(node, default)
+    assert "expect lost frames" not in caplog.text
+    assert bridge_config("--mavlink", "serial:/dev/ttyAMA0:921600").rate_hz == 100.0
+    assert bridge_config("--mavlink", "udpin:0.0.0.0:14550").rate_hz == 100.0
+    assert bridge_config("--mavlink", "serial:/dev/ttyAMA0:57600").rate_hz == 25.0
+    asked = bridge_config(
+        "--mavlink", imu_bridge.DEFAULT_URL, "--rate", "100", "--calibration", "x"
     )
-    assert "at 100 Hz need about 11500 B/s, 100% of what 115200 baud carries" in caplog.text
+    imu_bridge.build(node, asked)
+    assert (
+        "at 100 Hz need about 11500 B/s, 100% of the 11520 B/s that 115200 baud carries"
+        in caplog.text
+    )
+    assert "lower --rate (50 Hz fits)" in caplog.text
 
 
 # -- telemetry logs --------------------------------------------------------------------------
