@@ -38,6 +38,7 @@ examples:
   pidrone watch --plot run.png                  # live view beside `pidrone up`
   pidrone dashboard                             # both views in a browser (or: up --dashboard)
   pidrone echo sensor/range --field range > ir_data.txt   # this drone's range sensor
+  pidrone pub sensor/range range_t range=0.4 --rate 10 -n 5  # publish, like rostopic pub
   pidrone topic list                            # keys on the bus: types, rates, who is alive
   pidrone hz sensor/imu                         # the IMU's rate every second, like rostopic hz
   pidrone record 'pidrone/**' --out flight.lcmlog
@@ -148,6 +149,19 @@ COMMANDS: tuple[Command, ...] = (
         "  pidrone echo sensor/imu --drone pi7 --field linear_acceleration.2",
         service="echo",
         config="EchoConfig",
+    ),
+    Command(
+        "pub",
+        "publish a message from the command line, once or at a rate, like rostopic pub",
+        "pidrone.services.tools.pub",
+        "add_arguments",
+        "build",
+        "examples:\n"
+        "  pidrone pub sensor/range range_t range=0.4                  # one message\n"
+        "  pidrone pub sensor/range range_t range=0.4 --rate 10 -n 5   # five at 10 Hz\n"
+        "  pidrone pub sensor/imu imu_t linear_acceleration.2=0.5 --rate 50 --drone pi7",
+        service="pub",
+        config="PubConfig",
     ),
     Command(
         "hz",
