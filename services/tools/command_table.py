@@ -121,11 +121,12 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         "play",
         "publish a recorded or simulated log on its keys, or on another drone's",
-        "pidrone.services.recorder",
-        "add_play_arguments",
-        "build_player",
+        "pidrone.services.tools.play",
+        "add_arguments",
+        "build",
         "examples:\n"
         "  pidrone play flight.lcmlog --speed 0            # its own keys, as fast as possible\n"
+        "  pidrone play flight.lcmlog --start 20 --duration 10   # 10 s of it, from 20 s in\n"
         "  pidrone play flight.lcmlog --drone pi7 --loop   # as drone pi7's, over and over\n"
         "  pidrone play flight.lcmlog --keys sensor/range sensor/imu "
         "--remap pidrone/flight=pidrone/pi7\n\n"
@@ -135,7 +136,7 @@ COMMANDS: tuple[Command, ...] = (
         "estimator starts over at each pass, as it does when a sensor clock jumps back.",
         service="player",
         defaults=(("drone", None),),  # None unless given: a given --drone renames the keys
-        config="PlayConfig",
+        config="PlayPartConfig",
     ),
     Command(
         "echo",
