@@ -39,10 +39,21 @@ def _set(conf: zenoh.Config, path: str, value: object) -> None:
     conf.insert_json5(path, json.dumps(value))
 
 
-def build_config(opts: TransportOptions, listen_on_rendezvous: bool = True) -> zenoh.Config:
+def build_config(
+    opts: TransportOptions, listen_on_rendezvous: bool = True, adminspace: bool = False
+) -> zenoh.Config:
     """The Zenoh config for ``opts``. In default loopback mode, ``listen_on_rendezvous``
-    chooses between being the meeting point and joining it."""
+    chooses between being the meeting point and joining it.
+
+    Every session stamps what it publishes (Zenoh's timestamps carry the publishing session's
+    id), so that a subscriber can tell two publishers on one key apart (``pidrone topic
+    info``). ``adminspace``: this session answers, read-only, on ``@/<its id>/**``, where its
+    routing tables list the subscribers and liveliness tokens it knows of, with their
+    sessions; for a tool's own short-lived session, never a service's."""
     conf = _base_config(opts)
+    _set(conf, "timestamping/enabled", True)
+    if adminspace:
+        _set(conf, "adminspace", {"enabled": True, "permissions": {"read": True, "write": False}})
     mode = opts.mode or ("client" if opts.connect else None)
     if mode:
         _set(conf, "mode", mode)
@@ -117,11 +128,14 @@ def _refusal(conf: zenoh.Config, error: zenoh.ZError) -> RouterRefused | None:
     )
 
 
-def open_session(opts: TransportOptions, log: logging.Logger) -> zenoh.Session:
+def open_session(
+    opts: TransportOptions, log: logging.Logger, adminspace: bool = False
+) -> zenoh.Session:
     """Open a Zenoh session for ``opts``; in default mode, become or join the rendezvous.
-    A client the router refuses raises ``RouterRefused``, whose message says so in one line."""
+    A client the router refuses raises ``RouterRefused``, whose message says so in one line.
+    ``adminspace``: see ``build_config``."""
     if not opts.is_default_loopback:
-        conf = build_config(opts)
+        conf = build_config(opts, adminspace=adminspace)
         try:
             session = zenoh.open(conf)
         except zenoh.ZError as exc:
@@ -132,10 +146,10 @@ def open_session(opts: TransportOptions, log: logging.Logger) -> zenoh.Session:
         log.debug("zenoh session %s opened (%s)", session.info.zid(), opts)
         return session
     try:
-        session = zenoh.open(build_config(opts, listen_on_rendezvous=True))
+        session = zenoh.open(build_config(opts, True, adminspace))
         log.debug("zenoh peer listening on rendezvous %s", opts.rendezvous)
     except zenoh.ZError:
         # Another local process holds the rendezvous: join it instead.
-        session = zenoh.open(build_config(opts, listen_on_rendezvous=False))
+        session = zenoh.open(build_config(opts, False, adminspace))
         log.debug("zenoh peer joined rendezvous %s", opts.rendezvous)
     return session

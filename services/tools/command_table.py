@@ -41,6 +41,7 @@ examples:
   pidrone pub sensor/range range_t range=0.4 --rate 10 -n 5  # publish, like rostopic pub
   pidrone topic list                            # keys on the bus: types, rates, who is alive
   pidrone hz sensor/imu                         # the IMU's rate every second, like rostopic hz
+  pidrone topic info sensor/range               # who publishes and subscribes, like rostopic info
   pidrone record 'pidrone/**' --out flight.lcmlog
   pidrone log info flight.lcmlog                # keys, counts, rates, types, like rosbag info
   pidrone play flight.lcmlog --speed 2
@@ -187,6 +188,16 @@ COMMANDS: tuple[Command, ...] = (
         "  pidrone topic list                       # every drone, a 2 s listen\n"
         "  pidrone topic list --seconds 5 --json > topics.json\n"
         "  pidrone topic list 'sensor/*' --drone pi7",
+    ),
+    Command(
+        "topic info",
+        "a key's types, publishers (their sessions and rates) and subscribers, like rostopic info",
+        "pidrone.services.tools.topics",
+        "add_info_arguments",
+        "info_main",
+        "examples:\n"
+        "  pidrone topic info sensor/range              # this drone's range key\n"
+        "  pidrone topic info pidrone/pi7/sensor/imu --seconds 5 --json",
     ),
     Command(
         "watch",

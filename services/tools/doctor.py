@@ -25,6 +25,7 @@ from pidrone.interfaces.seq_gaps import GapCounter, loss_text
 from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.imu_bridge import FC_DEVICE
 from pidrone.services.ir_sources import AnalogSource, Vl53l0xSource
+from pidrone.services.tools.publishers import Sources
 
 SENSOR_KINDS = ("sensor/range", "sensor/imu")
 
@@ -37,6 +38,7 @@ class Traffic:
         self.first: dict[str, float] = {}
         self.last: dict[str, float] = {}
         self.gaps = GapCounter()
+        self.sources = Sources()  # two publishers on one key
         self.lock = threading.Lock()
 
     def add(self, key: str, payload: bytes) -> None:
@@ -46,6 +48,7 @@ class Traffic:
             self.first.setdefault(key, now)
             self.last[key] = now
             self.gaps.add_payload(key, payload)
+        self.sources.add(key, payload, now=now)
 
     def rate(self, key: str) -> float:
         span = self.last[key] - self.first[key]
@@ -106,6 +109,12 @@ def report(alive: list[str], traffic: Traffic, seconds: float) -> tuple[Table, l
         f"`pidrone hz {key}`"
         for key, gaps in traffic.gaps.items()
         if gaps.lost
+    ]
+    advice += [
+        warning
+        for key in traffic.sources.heard()
+        if (parsed := parse(key)) is not None and parsed.kind in SENSOR_KINDS
+        if (warning := traffic.sources.warning(key)) is not None
     ]
     for drone in drones_with_services(alive):
         keys = Keys(drone)

@@ -5,7 +5,10 @@ its LCM type (from the payload's fingerprint), its message rate, and the service
 each drone (their liveliness tokens, ``pidrone/<drone>/alive/<service>``), like
 ``rostopic list -v``; ``--json`` for scripts. ``hz`` prints, every second, each matching key's
 average rate and the min, max and standard deviation of the gaps between its messages, like
-``rostopic hz``, until Ctrl-C, ``--count N`` reports or ``--seconds S``.
+``rostopic hz``, until Ctrl-C, ``--count N`` reports or ``--seconds S``. ``topic info KEY`` is
+``rostopic info``: a key's types, its publishers (the publishing sessions, with the service
+each runs, their rates and frame ids) and its subscribers, ``--json`` for scripts. ``hz`` and
+``topic info`` warn when two publishers share a key (``pidrone.services.tools.publishers``).
 
 Keys that do not begin with ``pidrone/`` are the drone's own: ``sensor/range`` is
 ``pidrone/<drone>/sensor/range`` (``--drone``, default ``$PIDRONE_DRONE`` or the host name).
@@ -21,12 +24,16 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Self, TextIO
+from typing import TYPE_CHECKING, Self, TextIO
 
 from pidrone.interfaces import Node, codec
-from pidrone.interfaces.keys import ANY, ROOT, absolute_key, sanitize_chunk
+from pidrone.interfaces.keys import ANY, ROOT, absolute_key, parse, sanitize_chunk
 from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.tools.echo import SILENCE_S, alive_by_drone, silence_notice
+from pidrone.services.tools.publishers import Sources
+
+if TYPE_CHECKING:
+    import zenoh
 
 REPORT_PERIOD_S = 1.0
 DEFAULT_WINDOW = 10_000  # gaps kept per key: rostopic's habit of "all of them", bounded
@@ -116,8 +123,14 @@ class Hz:
         self.seconds = seconds
         self.out = out
         self.arrivals = Arrivals(window)
+        self.sources = Sources()
+        self.warned: set[str] = set()
         self.reports = 0
-        node.subscribe_raw(key_expr, self.arrivals.add)
+        node.subscribe_raw(key_expr, self._add)
+
+    def _add(self, key: str, payload: bytes) -> None:
+        self.arrivals.add(key, payload)
+        self.sources.add(key, payload)
 
     def run(self) -> None:
         start = time.monotonic()
@@ -143,6 +156,10 @@ class Hz:
             return
         for rate in self.arrivals.rates():
             print(hz_line(rate), file=self.out, flush=True)
+            warning = self.sources.warning(rate.key) if rate.key not in self.warned else None
+            if warning is not None:
+                self.warned.add(rate.key)
+                self.node.log.warning("%s", warning)
 
 
 def add_hz_arguments(parser: argparse.ArgumentParser) -> None:
@@ -250,6 +267,245 @@ def add_list_arguments(parser: argparse.ArgumentParser) -> None:
         default=2.0,
         metavar="S",
         help="how long to listen for the rates (default 2)",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+# -- topic info ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Session:
+    """A Zenoh session, and the pidrone service it runs when its liveliness token says so."""
+
+    session: str
+    drone: str | None = None
+    service: str | None = None
+
+    def label(self) -> str:
+        who = f"{self.drone}/{self.service}" if self.service else "a session with no service"
+        return f"{who} (session {self.session})"
+
+    def as_json(self) -> dict[str, str | None]:
+        return {"session": self.session, "drone": self.drone, "service": self.service}
+
+
+class AdminView:
+    """What this session's routing tables know (its admin space, ``@/<zid>/**``): the
+    subscribers and liveliness tokens of the other sessions, each with its session id. A peer
+    knows those of the whole mesh; a client knows none (``known`` is False)."""
+
+    def __init__(self, session: zenoh.Session, timeout: float = 1.0) -> None:
+        self.own = str(session.zid())
+        self.subscribers: list[tuple[str, list[str]]] = []  # (key expression, sessions)
+        self.services: dict[str, tuple[str, str]] = {}  # session -> (drone, service)
+        prefix = f"@/{self.own}/"
+        for reply in session.get(f"{prefix}**", timeout=timeout):
+            if reply.ok is None:
+                continue
+            key = str(reply.ok.key_expr)
+            _whatami, _, rest = key[len(prefix) :].partition("/")
+            kind, _, expression = rest.partition("/")
+            if kind not in ("subscriber", "token"):
+                continue
+            try:
+                holders = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            sessions = sorted(
+                {str(z) for part in ("routers", "peers", "clients") for z in holders.get(part, [])}
+                - {self.own}
+            )
+            if kind == "subscriber":
+                self.subscribers.append((expression, sessions))
+            else:
+                parsed = parse(expression)
+                if parsed is not None and parsed.kind == "alive":
+                    for zid in sessions:
+                        self.services[zid] = (parsed.drone, parsed.name)
+        self.known = bool(self.subscribers or self.services)
+
+    def session(self, zid: str) -> Session:
+        drone, service = self.services.get(zid, (None, None))
+        return Session(zid, drone, service)
+
+    def subscribers_of(self, key: str) -> list[tuple[Session, str]]:
+        """The sessions subscribed to an expression that takes ``key``, and that expression."""
+        import zenoh
+
+        found = []
+        for expression, sessions in self.subscribers:
+            try:
+                if not zenoh.KeyExpr(expression).intersects(zenoh.KeyExpr(key)):
+                    continue
+            except zenoh.ZError:
+                continue
+            found += [(self.session(zid), expression) for zid in sessions]
+        return sorted(found, key=lambda item: (item[0].service or "~", item[0].session))
+
+
+def remote_subscribers(session: zenoh.Session, key: str, wait_s: float = 0.5) -> bool:
+    """Whether any other session subscribes to ``key``, when the admin space cannot say who
+    (a client): a publisher's matching status, declared for the question alone."""
+    import zenoh
+
+    publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+    try:
+        deadline = time.monotonic() + wait_s
+        matched = lambda: bool(publisher.matching_status.matching)  # type: ignore[attr-defined]  # noqa: E731  # the stub says bool
+        while time.monotonic() < deadline and not matched():
+            time.sleep(0.05)
+        return matched()
+    finally:
+        publisher.undeclare()
+
+
+def info_document(
+    key_expr: str,
+    seconds: float,
+    arrivals: Arrivals,
+    sources: Sources,
+    types: dict[str, set[str]],
+    admin: AdminView,
+    any_subscriber: dict[str, bool],
+    alive: dict[str, list[str]],
+) -> dict:
+    """What ``topic info`` found, shaped like ``topic list --json`` (one entry a key)."""
+    entries = []
+    rates = {r.key: r for r in arrivals.rates()}
+    keys = sorted(rates) or ([key_expr] if "*" not in key_expr else [])
+    for key in keys:
+        rate = rates.get(key)
+        publishers = []
+        for stream in sources.streams(key):
+            known = not stream.source.startswith("seq ")
+            who = admin.session(stream.source) if known else Session("unknown")
+            publishers.append(
+                {
+                    **who.as_json(),
+                    "messages": stream.count,
+                    "hz": round(stream.rate_hz, 3),
+                    "frame_ids": sorted(stream.frame_ids),
+                }
+            )
+        subscribers = (
+            [{**who.as_json(), "expression": expr} for who, expr in admin.subscribers_of(key)]
+            if admin.known
+            else None
+        )
+        entries.append(
+            {
+                "key": key,
+                "types": sorted(types.get(key, set())),
+                "messages": rate.count if rate else 0,
+                "hz": round(rate.rate_hz, 3) if rate else 0.0,
+                "publishers": publishers,
+                "subscribers": subscribers,
+                "any_subscriber": any_subscriber.get(key),
+                "warning": sources.warning(key),
+            }
+        )
+    return {"listened": key_expr, "seconds": seconds, "keys": entries, "alive": alive}
+
+
+def info_text(document: dict) -> str:
+    lines: list[str] = []
+    if not document["keys"]:
+        lines.append(f"no messages heard on {document['listened']} in {document['seconds']:g} s")
+    for entry in document["keys"]:
+        types = ", ".join(entry["types"]) or "no message heard"
+        lines.append(
+            f"{entry['key']}  ({types}; {entry['hz']:.1f} Hz, {entry['messages']} messages)"
+        )
+        lines.append(f"  publishers: {len(entry['publishers'])}")
+        for pub in entry["publishers"]:
+            who = Session(pub["session"], pub["drone"], pub["service"])
+            frames = ", ".join(f"'{f}'" for f in pub["frame_ids"]) or "none"
+            label = who.label() if pub["session"] != "unknown" else "a publisher (session unknown)"
+            lines.append(
+                f"    {label}: {pub['hz']:.1f} Hz, {pub['messages']} messages, frame_id {frames}"
+            )
+        if entry["subscribers"] is None:
+            answer = {True: "some (a client session cannot see whose)", False: "none", None: "?"}
+            lines.append(f"  subscribers: {answer[entry['any_subscriber']]}")
+        else:
+            lines.append(f"  subscribers: {len(entry['subscribers'])}")
+            for sub in entry["subscribers"]:
+                who = Session(sub["session"], sub["drone"], sub["service"])
+                lines.append(f"    {who.label()} on {sub['expression']}")
+        if entry["warning"]:
+            lines.append(f"  warning: {entry['warning']}")
+    return "\n".join(lines)
+
+
+def info_main(args: argparse.Namespace) -> int:
+    """``pidrone topic info KEY``: 0 when something was heard or subscribes, 1 otherwise."""
+    import logging
+
+    from pidrone.interfaces.transport import open_session
+    from pidrone.services.runner import setup_logging
+
+    setup_logging(args.verbose)
+    try:
+        key_expr = absolute_key(args.key, args.drone)
+    except ValueError as exc:
+        print(f"pidrone topic info: {exc}", file=sys.stderr)
+        return 2
+    arrivals, sources = Arrivals(), Sources()
+    types: dict[str, set[str]] = {}
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        stamp = sample.timestamp
+        arrivals.add(key, payload)
+        sources.add(key, payload, str(stamp.get_id()) if stamp is not None else None)
+        msg_type = codec.identify(payload)
+        with lock:
+            types.setdefault(key, set()).add(codec.type_name(msg_type) if msg_type else "unknown")
+
+    session = open_session(
+        options_from_args(args), logging.getLogger("pidrone.topic_info"), adminspace=True
+    )
+    try:
+        subscriber = session.declare_subscriber(key_expr, on_sample)
+        time.sleep(args.seconds)
+        subscriber.undeclare()
+        admin = AdminView(session)
+        heard = [r.key for r in arrivals.rates()] or ([key_expr] if "*" not in key_expr else [])
+        any_subscriber = {} if admin.known else {k: remote_subscribers(session, k) for k in heard}
+        tokens = [
+            str(r.ok.key_expr)
+            for r in session.liveliness().get(f"{ROOT}/*/alive/*", timeout=1.0)
+            if r.ok
+        ]
+    finally:
+        session.close()
+    document = info_document(
+        key_expr,
+        args.seconds,
+        arrivals,
+        sources,
+        types,
+        admin,
+        any_subscriber,
+        alive_by_drone(tokens),
+    )
+    print(json.dumps(document, indent=2) if args.json else info_text(document))
+    found = any(e["messages"] or e["subscribers"] or e["any_subscriber"] for e in document["keys"])
+    return 0 if found else 1
+
+
+def add_info_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "key",
+        metavar="KEY",
+        help="sensor/range (this drone's), pidrone/<drone>/sensor/range, or 'pidrone/*/sensor/*'",
+    )
+    parser.add_argument(
+        "--seconds",
+        type=_positive_float,
+        default=2.0,
+        metavar="S",
+        help="how long to listen for the publishers (default 2)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
