@@ -29,7 +29,7 @@ ROOT = classroom.REPO_ROOT
 VENV_BIN = Path(sys.executable).parent
 REPO_NAME = "project-ukf-yourGithubName"
 
-pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_the_handout_runs_in_a_students_repository(
     summary = json.loads((repo / "replay.json").read_text())
     assert summary["estimators"]["ukf2d_student"]["count"] > 100
     committed = doc_commands.git(repo, "show", "--name-only", "--format=", "HEAD").split()
-    assert {"ir_histogram.png", "height_readings.png", DEFAULT_STUDENT_FILE} <= set(committed)
+    assert {"ir_histogram.png", "height_readings.png", str(DEFAULT_STUDENT_FILE)} <= set(committed)
 
 
 @pytest.mark.heavy

@@ -32,7 +32,7 @@ ROOT = classroom.REPO_ROOT
 GUIDE = ROOT / "course_docs" / "ta_guide.md"
 VENV_BIN = Path(sys.executable).parent
 
-pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
 
 # What the page leaves to machines other than this one, by line text.
 SKIPPED_HERE = {"git push -u origin main"}

@@ -31,8 +31,9 @@ Commands that run until Ctrl-C (``pidrone up``, ``dashboard``, ``watch``, ``run 
 without ``--count``, and any line ending in ``&``) are started in a process group of their own,
 as if in a terminal of their own, and left running while the next lines run (the handout's
 "and in a second terminal"). One is stopped with SIGINT, as Ctrl-C does, when the next command
-of the same kind starts (a reader does not run two ``pidrone up`` at once), at the end of its
-section (the next heading) and at the end of the document, latest first. Each must still be
+of the same kind starts (a reader does not run two ``pidrone up`` at once), when a block starts
+with a command that ends by itself (the reader has gone back to the first terminal), at the end
+of its section (the next heading) and at the end of the document, latest first. Each must still be
 running when it is stopped (a service that exits by itself failed), and must exit within
 :data:`STOP_TIMEOUT_S` with status 0 or 130 and no traceback. ``pidrone up`` is waited for
 until its services say they are running before the next line starts; every other one runs
@@ -84,7 +85,7 @@ COMMAND_WORDS = {
     "source",
 }
 UNTIL_STOPPED = {"up", "dashboard", "watch", "run", "router", "record"}
-HOLD_S = 4.0
+HOLD_S = 3.0
 UP_READY_TIMEOUT_S = 45.0
 STOP_TIMEOUT_S = 20.0
 COMMAND_TIMEOUT_S = 300.0
@@ -112,6 +113,7 @@ class DocLine:
     section: str  # the heading above it
     skip: str = ""  # a SKIP_REASONS key, or HEAVY
     start_in: str = ""  # a doc-run "in DIR" before its block
+    block: int = 0  # which code block of the document it is in
 
     @property
     def bare(self) -> str:
@@ -170,6 +172,7 @@ def doc_lines(path: Path) -> list[DocLine]:
     section = ""
     i = 0
     annotations: list[str] = []
+    blocks: list[int] = []
 
     def take_block(block: list[tuple[int, str]]) -> None:
         skip, start_in = "", ""
@@ -191,6 +194,7 @@ def doc_lines(path: Path) -> list[DocLine]:
         commands = _join(block)
         if not commands or _first_word(commands[0][1]) not in COMMAND_WORDS:
             return
+        blocks.append(commands[0][0])
         for number, command in commands:
             mark = _mark_of(command)
             if mark.startswith("?"):
@@ -198,8 +202,9 @@ def doc_lines(path: Path) -> list[DocLine]:
                     f"{path.name}:{number}: unknown marker ({mark[1:]}): "
                     f"one of {list(SKIP_REASONS)}"
                 )
-            found.append(DocLine(path.name, number, command, section, mark or skip, start_in))
-            start_in = ""
+            found.append(
+                DocLine(path.name, number, command, section, mark or skip, start_in, len(blocks))
+            )
 
     while i < len(lines):
         line = lines[i]
@@ -300,9 +305,20 @@ class DocRun:
     ran: list[Ran] = field(default_factory=list)
     skipped: list[tuple[DocLine, str]] = field(default_factory=list)
 
+    known: dict[str, str] = field(default_factory=dict)  # line text -> a bug filed elsewhere
+
+    def known_bug(self, ran: Ran) -> str:
+        return next((why for text, why in self.known.items() if text in ran.line.text), "")
+
     @property
     def failures(self) -> list[Ran]:
-        return [r for r in self.ran if r.failure]
+        """The commands that failed, but for the known bugs' (listed by the test, with the
+        bug they show: a test that fails for someone else's bug would stop everyone)."""
+        return [r for r in self.ran if r.failure and not self.known_bug(r)]
+
+    @property
+    def known_failures(self) -> list[Ran]:
+        return [r for r in self.ran if r.failure and self.known_bug(r)]
 
     def skipped_lines(self) -> list[str]:
         return [
@@ -315,6 +331,11 @@ class DocRun:
             lines.append(f"  ran  {r.line.number}: {r.command.splitlines()[0]} ({r.seconds:.1f} s)")
         for line, why in self.skipped:
             lines.append(f"  skip {line.number}: {line.text.splitlines()[0]}  [{why}]")
+        for r in self.known_failures:
+            lines.append(f"  KNOWN BUG {r.line.number}: {r.failure} ({self.known_bug(r)})")
+        for r in self.ran:
+            if self.known_bug(r) and not r.failure:
+                lines.append(f"  fixed? {r.line.number} passes: drop it from the test's known bugs")
         return "\n".join(lines)
 
     def failure_report(self) -> str:
@@ -356,9 +377,13 @@ class DocRunner:
         self._running: list[_Running] = []
 
     # -- one document --
-    def run(self, path: Path, only_sections: tuple[str, ...] = ()) -> DocRun:
-        result = DocRun(path.name)
-        section = None
+    def run(
+        self, path: Path, only_sections: tuple[str, ...] = (), known: dict[str, str] | None = None
+    ) -> DocRun:
+        """Run ``path``'s commands (those of ``only_sections``, headings' beginnings, if
+        given); ``known`` maps a line's text to a bug filed elsewhere that makes it fail."""
+        result = DocRun(path.name, known=dict(known or {}))
+        section, block, entered = None, None, -1
         try:
             for line in doc_lines(path):
                 if only_sections and not line.section.startswith(only_sections):
@@ -366,14 +391,21 @@ class DocRunner:
                 if line.section != section:
                     self.stop_all(result)
                     section = line.section
+                if line.block != block and not line.skip:
+                    # a block of commands that end by themselves: the reader stopped the
+                    # ones running beside them; a block that starts one more keeps them
+                    block = line.block
+                    if not until_stopped(self._command(line)):
+                        self.stop_all(result)
+                if line.start_in and line.block != entered:
+                    self.cwd = str(self._folder(line.start_in))
+                entered = line.block
                 if line.skip == HEAVY and not self.heavy:
                     result.skipped.append((line, HEAVY_REASON))
                     continue
                 if line.skip and line.skip != HEAVY:
                     result.skipped.append((line, SKIP_REASONS[line.skip]))
                     continue
-                if line.start_in:
-                    self.cwd = str(self._folder(line.start_in))
                 self._one(line, result)
         finally:
             self.stop_all(result)
@@ -479,7 +511,7 @@ class DocRunner:
         if kind == "up":
             deadline = time.monotonic() + UP_READY_TIMEOUT_S
             while time.monotonic() < deadline and popen.poll() is None:
-                if "running on drone" in log.read_text(errors="replace"):
+                if _up_ready(log.read_text(errors="replace")):
                     break
                 time.sleep(0.2)
         time.sleep(HOLD_S)
@@ -520,6 +552,18 @@ class DocRunner:
     def stop_all(self, result: DocRun) -> None:
         for running in reversed(list(self._running)):
             self._stop(running, result)
+
+
+def _up_ready(log: str) -> bool:
+    """Whether every service ``pidrone up`` started says it runs (the dashboard: its address),
+    as a reader sees before pressing Ctrl-C."""
+    planned = re.search(r"drone '[^']*': (.*?)\. Ctrl-C stops them all", log)
+    if not planned:
+        return False
+    services = [name.strip() for name in planned.group(1).split(",")]
+    running = set(re.findall(r": (\w+) running on drone", log))
+    dashboard_up = "dashboard on http" in log
+    return all(name in running or (name == "dashboard" and dashboard_up) for name in services)
 
 
 def reader_env(home: Path, venv_bin: Path, base: dict[str, str]) -> dict[str, str]:

@@ -1,0 +1,80 @@
+"""The drone guide (course_docs/drone.md), run as far as a laptop goes: against the simulated
+devices the project has (the VL53L0X driver on a simulated chip, ``--backend sim``, and the
+simulated flight controller, ``pidrone sim-fc``), from the reader's home folder.
+
+The reader's home is a folder of the test's (``HOME``): ``~/pidrone-ukf`` is a fresh clone of
+this repository's HEAD, ``~/ukf2d`` the student's repository: the template's files (but its
+wheel, which no line here installs) with the student's filter done (the solution's). This
+project's virtual environment is first on ``PATH`` (its ``pidrone``); the install block, marked
+heavy, runs in the heavy test (a venv in ``~/pidrone-venv`` with the clone installed in it).
+The lines marked ``# (on the drone)``, ``# (as root)``, ``# (with docker)`` and
+``# (in the classroom)`` need what a test machine does not have; the test lists them.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+from pidrone.services.tools import classroom
+from tests.support import doc_commands
+from tests.support.doc_commands import HEAVY, DocRun, DocRunner
+
+ROOT = classroom.REPO_ROOT
+GUIDE = ROOT / "course_docs" / "drone.md"
+VENV_BIN = Path(sys.executable).parent
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
+
+
+def test_the_drone_guide_runs_against_the_simulated_devices(
+    tmp_path: Path, env: dict[str, str]
+) -> None:
+    """The guide's desk lines: the drone's name in ~/.bashrc, the services on the simulated
+    sensor and flight controller with ``pidrone doctor`` beside them, the student's filter with
+    the reference and without the IMU, ``pidrone watch``, the launch files of the student's
+    repository (one with the dashboard), and the feed to the simulated flight controller."""
+    run = run_guide(tmp_path, env, heavy=False)
+    assert len(run.ran) == 14, run.report()
+    reasons = {line.skip for line, _ in run.skipped}
+    assert reasons == {"on the drone", "as root", "with docker", "in the classroom", HEAVY}
+    hardware = [line.bare for line, _ in run.skipped if line.skip == "on the drone"]
+    assert len(hardware) == 12, hardware
+    home = tmp_path / "home"
+    assert "export PIDRONE_DRONE=pi7" in (home / ".bashrc").read_text()
+    bench = next(r for r in run.ran if "ir_driver.backend=sim" in r.command)
+    assert "vl53l0x answers" in bench.output, bench.output[-3000:]
+    doctor = next(r for r in run.ran if r.command == "pidrone doctor")
+    assert "ir_driver" in doctor.output and "imu_bridge" in doctor.output, doctor.output
+    assert (home / "flight.png").is_file()
+    launch = [r for r in run.ran if "--launch launch/sim.toml" in r.command]
+    assert len(launch) == 2 and all(r.cwd == str(home / "ukf2d") for r in launch)
+    assert (home / "odometry.jsonl").exists()
+
+
+@pytest.mark.heavy
+def test_the_drone_guide_with_its_install(tmp_path: Path, env: dict[str, str]) -> None:
+    """The same, with the install block: ``~/pidrone-venv`` with the clone installed, on
+    ``PATH`` from ``~/.bashrc``, and every later ``pidrone`` that venv's."""
+    run = run_guide(tmp_path, env, heavy=True)
+    assert len(run.ran) == 18, run.report()
+    assert (tmp_path / "home" / "pidrone-venv" / "bin" / "pidrone").is_file()
+
+
+def run_guide(tmp_path: Path, env: dict[str, str], heavy: bool) -> DocRun:
+    home = tmp_path / "home"
+    checkout = doc_commands.course_checkout(ROOT, home / "pidrone-ukf")
+    # the template's files but its wheel (which no line here installs), the filter done
+    student = classroom.write_solution(home / "ukf2d", checkout)
+    for target, source in classroom.student_files(checkout).items():
+        (student / target).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(source, student / target)
+    runner = DocRunner(home, home, doc_commands.reader_env(home, VENV_BIN, env), heavy=heavy)
+    with doc_commands.fixed_ports():
+        run = runner.run(GUIDE)
+    print(run.report())
+    assert not run.failures, run.failure_report()
+    return run
