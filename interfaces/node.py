@@ -33,6 +33,8 @@ from pidrone.interfaces.keys import Keys
 
 M = TypeVar("M")
 RawCallback = Callable[[str, bytes], None]
+# A raw delivery that names its publisher: (concrete key, payload, publisher id or None).
+SourcedCallback = Callable[[str, bytes, str | None], None]
 # A typed subscription's delivery: (concrete key, the decoded message or its DecodeError).
 TypedCallback = Callable[[str, Any], None]
 
@@ -222,6 +224,18 @@ class Node(ABC):
 
         return self._subscribe(key, deliver)
 
+    def subscribe_raw_with_source(self, key: str, callback: SourcedCallback) -> Subscription:
+        """``subscribe_raw``, calling ``callback(key, payload, publisher)``: ``publisher`` names
+        the publishing entity (its session and entity ids, a str) when the transport says who
+        sent it, else None (a replay, a plain zenoh publisher). A restarted service is a new
+        publisher, and so is a second one on the same key (``seq_gaps.GapCounter``)."""
+
+        def deliver(concrete_key: str, payload: bytes, publisher: str | None) -> None:
+            self.stats.received[concrete_key] += 1
+            self._run_callback(concrete_key, callback, concrete_key, payload, publisher)
+
+        return Subscription(key, self._subscribe_sourced_raw(key, deliver))
+
     def throttle(self, key: str, hz: float) -> None:
         """Deliver at most ``hz`` messages a second on ``key`` to this node's typed
         subscriptions, dropping the rest (the handout's throttled topics). Time is the node's
@@ -375,6 +389,11 @@ class Node(ABC):
     def _subscribe_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
         """Call ``deliver(concrete_key, payload)`` for every payload on ``key``; return the
         function that stops it (``Subscription.close`` calls it once)."""
+
+    def _subscribe_sourced_raw(self, key: str, deliver: SourcedCallback) -> Callable[[], None]:
+        """``_subscribe_raw`` that also hands over who published each payload; a backend that
+        cannot tell says None."""
+        return self._subscribe_raw(key, lambda k, payload: deliver(k, payload, None))
 
     def _subscribe_queued_raw(self, key: str, deliver: RawCallback) -> Callable[[], None]:
         """``_subscribe_raw`` for ``queued=True``; a backend without a cheaper queued

@@ -25,12 +25,14 @@ publisher; ``publisher=None`` when the transport does not say who sent it):
   stream starts again from that seq and nothing is counted lost. A restart that lands within
   ``MAX_FORWARD`` ahead of the old seq cannot be told from a loss by the seq alone.
 * **Publishers.** A sample that names its publisher (zenoh's ``Sample.source_info``, which holds
-  the publishing entity's global id when the publisher sets it) is a stream of its own, and a
-  new id on a key is a new publisher, never a loss. Today no consumer has one: our publishers do
-  not attach ``source_info`` (zenoh leaves it ``None`` then), the raw subscriptions hand over
-  key and payload only, and an event log keeps no sender. So two live publishers on one key
-  are one stream, and their interleaved seqs read as restarts and losses; that is itself worth
-  seeing (``pidrone doctor`` shows both).
+  the publishing entity's global id: its session's id and its entity id) is a stream of its
+  own, and a new id on a key is a new publisher, never a loss: a restarted service opens a new
+  session, so it is a new publisher whatever its seqs do, and two live publishers on one key
+  are two streams. Every ``ZenohNode`` publisher attaches ``source_info`` to its puts, and
+  ``Node.subscribe_raw_with_source`` hands it on (``pidrone record`` and ``pidrone doctor``
+  pass it here). A plain zenoh publisher sets none, and an event log keeps no sender: those
+  streams are ``publisher=None``, where a restart is told by the seq rules above, and two
+  publishers interleaved on one key read as restarts and losses.
 
 A payload that is no pidrone message, or does not decode as the one its fingerprint names, has
 no seq to read: it is counted ``undecoded`` on its key, never as a loss.
@@ -189,9 +191,12 @@ def read_seq(payload: bytes, key: str = "?") -> int | None:
 
 
 def loss_text(key: str, gaps: KeyGaps) -> str:
-    """``lost N of M on KEY``, with the restarts and what did not decode when there were any."""
+    """``lost N of M on KEY``, with the publishers (when more than one was heard), the
+    restarts and what did not decode when there were any."""
     text = f"lost {gaps.lost} of {gaps.expected} on {key}"
     extra = []
+    if gaps.publishers > 1:
+        extra.append(f"{gaps.publishers} publishers")
     if gaps.restarts:
         extra.append(f"{gaps.restarts} publisher restart{'s' if gaps.restarts > 1 else ''}")
     if gaps.late or gaps.duplicates:

@@ -15,10 +15,41 @@ without taking the GIL, and one thread of the node empties every queued subscrip
 turn, sleeping ``QUEUE_POLL_S`` when all are empty. Measured here at 12k samples a second: 12 µs
 of CPU a sample against 30 µs for a callback that Zenoh's thread calls (which has to take the
 GIL for each sample and contends for it with the process's other threads).
+
+**Streams: reliable, dropped only for a subscriber that stopped reading.** Every publisher of a
+service (``Publisher``: sensors, truth, states, analysis) is declared ``RELIABLE`` with
+congestion control ``DROP`` (``congestion_control``), priority ``DATA``, not express. Zenoh
+keeps one transmission pipeline per link (per subscribing process), two 64 KB batches deep for
+each priority, and a message joins the current batch until it is full. So ``DROP`` only drops on the
+link to a process whose socket has stopped draining (hundreds of kB behind: a dashboard stopped
+in a debugger, a viewer piped into a pager), and only for that process: the recorder's link
+keeps every message, and the estimator never waits. ``BLOCK`` would make a stalled viewer stall
+the estimator (up to 5 s, Zenoh's ``wait_before_close``, then the link is closed), which is
+worse than the viewer losing messages it could not read anyway; what a subscriber loses is
+counted from ``header.seq`` (``pidrone.interfaces.seq_gaps``), never silent. The player
+(``publish_raw``: ``pidrone play``, possibly at ``--speed 0``) is no estimator and publishes
+``BLOCK``: as fast as possible means as fast as its slowest subscriber takes the log, never
+faster with messages dropped. Every put carries ``source_info`` (the publisher's entity id, its
+session's id and eid, and a per-publisher count), so a subscriber tells a restarted publisher
+(a new session) and two publishers on one key apart (``subscribe_raw_with_source``).
+
+**Joining the mesh before publishing.** A peer that joins the rendezvous learns of the other
+peers by gossip and links to each of them some milliseconds later; Zenoh peers do not forward
+for each other, so until a link is up a put reaches only the peers linked already. A service
+restarted next to a running recorder lost its first estimates to the recorder that way while a
+viewer linked sooner had them (``tests/faults/test_restarts.py`` on a busy machine). So each
+node declares a liveliness token and a queryable under ``MESH_PREFIX`` (a verbatim chunk: no
+``pidrone/**`` subscription or query sees it) and, in default loopback mode, waits after
+opening until every pidrone node that any node it reaches knows of has answered its query
+(``_join_mesh``). A node answers over the same link on which it sent its declarations when the
+link came up, so an answer means its subscribers are known here too. Bounded by
+``MESH_TIMEOUT_S``; a node that knows nobody (the first, or a new holder of the rendezvous,
+which the others reconnect to on their own) does not wait.
 """
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Callable
@@ -26,13 +57,33 @@ from collections.abc import Callable
 import zenoh
 
 from pidrone.interfaces.keys import Keys, default_drone_name
-from pidrone.interfaces.node import Node, Rate, RawCallback
+from pidrone.interfaces.node import Node, Rate, RawCallback, SourcedCallback
 from pidrone.interfaces.transport import open_session
 from pidrone.interfaces.transport_options import TransportOptions
 
 QUEUE_SAMPLES = 1 << 16  # per queued subscription (~4 s of 4 drones x 1 kHz); full: Zenoh waits
 QUEUE_POLL_S = 0.005  # the drain thread's sleep when every queue is empty
 QUEUE_BATCH = 512  # samples taken from one queue before the next queue's turn
+MESH_PREFIX = "pidrone/@node"  # + "/<session id>": each node's liveliness token and queryable
+MESH_TIMEOUT_S = 5.0  # the longest a joining node waits for the other nodes' links
+MESH_POLL_S = 0.02
+SOURCE_SN_MODULUS = 1 << 32  # SourceInfo's source_sn is a u32
+
+
+def congestion_control(raw: bool) -> zenoh.CongestionControl:
+    """How our publishers meet a full link (see the module's docstring): a service's never
+    blocks, the player's (``raw``) waits for its slowest subscriber."""
+    return zenoh.CongestionControl.BLOCK if raw else zenoh.CongestionControl.DROP
+
+
+def source_of(sample: zenoh.Sample) -> str | None:
+    """The publisher a sample names in its ``source_info`` (``<session id>/<entity id>``), None
+    when it names none (a plain zenoh publisher)."""
+    info = sample.source_info
+    if info is None:
+        return None
+    source = info.source_id
+    return f"{source.zid}/{source.eid}"
 
 
 class WallRate(Rate):
@@ -68,6 +119,8 @@ class ZenohNode(Node):
         self.session = open_session(self.transport, self.log)
         self._subscribers: list[zenoh.Subscriber] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
+        # Per key: the SourceInfo fields of its publisher, [entity id, puts so far].
+        self._sources: dict[str, list] = {}
         self._lock = threading.Lock()
         # Held across each put: zenoh refuses to undeclare a publisher while another thread is
         # inside its put() ("RuntimeError: Already borrowed"), so close() waits for it.
@@ -82,6 +135,64 @@ class ZenohNode(Node):
         self._drainer: threading.Thread | None = None
         self._token = self.session.liveliness().declare_token(self.keys.alive(name))
         self._device_tokens: dict[str, zenoh.LivelinessToken] = {}
+        self._nodes: set[str] = set()  # session ids of the pidrone nodes linked to this one
+        self._mesh = self._declare_mesh()
+        if self.transport.is_default_loopback:
+            self._join_mesh(MESH_TIMEOUT_S)
+
+    # -- the mesh ------------------------------------------------------------------------------
+    def _declare_mesh(self) -> list[zenoh.Subscriber | zenoh.Queryable | zenoh.LivelinessToken]:
+        """This node's token and queryable under ``MESH_PREFIX``, and the liveliness subscriber
+        that keeps ``_nodes``: what ``_join_mesh`` of a node that joins later asks."""
+        me = str(self.session.info.zid())
+        own_key = f"{MESH_PREFIX}/{me}"
+
+        def on_token(sample: zenoh.Sample) -> None:
+            zid = str(sample.key_expr).rsplit("/", 1)[1]
+            with self._lock:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    self._nodes.discard(zid)
+                elif zid != me:
+                    self._nodes.add(zid)
+
+        def on_query(query: zenoh.Query) -> None:
+            with self._lock:
+                nodes = sorted(self._nodes)
+            query.reply(own_key, json.dumps(nodes))
+
+        liveliness = self.session.liveliness()
+        watcher = liveliness.declare_subscriber(f"{MESH_PREFIX}/*", on_token, history=True)
+        queryable = self.session.declare_queryable(own_key, on_query)
+        return [watcher, queryable, liveliness.declare_token(own_key)]
+
+    def _join_mesh(self, timeout: float) -> bool:
+        """Wait until every pidrone node known to the nodes this one reaches has answered it
+        (see the module's docstring); False when ``timeout`` ran out first (logged)."""
+        me = str(self.session.info.zid())
+        deadline = time.monotonic() + timeout
+        waiting: set[str] = set()
+        while True:
+            answered: set[str] = set()
+            known: set[str] = set()
+            for reply in self.session.get(f"{MESH_PREFIX}/*", timeout=min(timeout, 1.0)):
+                if reply.ok is None:
+                    continue
+                answered.add(str(reply.ok.key_expr).rsplit("/", 1)[1])
+                try:
+                    known.update(str(z) for z in json.loads(reply.ok.payload.to_bytes()))
+                except (ValueError, TypeError):
+                    continue  # not one of ours: it cannot say whom it knows
+            waiting = known - answered - {me}
+            if not waiting:
+                return True
+            if time.monotonic() > deadline or self._shutdown.wait(MESH_POLL_S):
+                self.log.info(
+                    "not yet linked to %d pidrone node(s) after %g s: their first messages "
+                    "from this one may be lost",
+                    len(waiting),
+                    timeout,
+                )
+                return False
 
     def now(self) -> float:
         return time.time()
@@ -93,6 +204,17 @@ class ZenohNode(Node):
         def on_sample(sample: zenoh.Sample) -> None:
             deliver(str(sample.key_expr), sample.payload.to_bytes())
 
+        return self._declare_callback_subscriber(key, on_sample)
+
+    def _subscribe_sourced_raw(self, key: str, deliver: SourcedCallback) -> Callable[[], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            deliver(str(sample.key_expr), sample.payload.to_bytes(), source_of(sample))
+
+        return self._declare_callback_subscriber(key, on_sample)
+
+    def _declare_callback_subscriber(
+        self, key: str, on_sample: Callable[[zenoh.Sample], None]
+    ) -> Callable[[], None]:
         sub = self.session.declare_subscriber(
             key, zenoh.handlers.Callback(on_sample, indirect=False)
         )
@@ -166,10 +288,25 @@ class ZenohNode(Node):
                 self.warn.warning(f"queued:{key}", f"delivery on {key!r} failed: {exc!r}")
         return QUEUE_BATCH
 
-    def _declare_publisher(self, key: str) -> None:
+    def _declare_publisher(self, key: str, raw: bool = False) -> None:
         with self._lock:
             if key not in self._publishers:
-                self._publishers[key] = self.session.declare_publisher(key)
+                publisher = self.session.declare_publisher(
+                    key,
+                    reliability=zenoh.Reliability.RELIABLE,
+                    congestion_control=congestion_control(raw),
+                    priority=zenoh.Priority.DATA,
+                    express=False,
+                )
+                self._publishers[key] = publisher
+                self._sources[key] = [publisher.id, 0]
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """``Node.publish_raw``, on a publisher that waits for a slow subscriber (``BLOCK``)
+        rather than drop: the player's."""
+        if key not in self._publishers:
+            self._declare_publisher(key, raw=True)
+        super().publish_raw(key, payload)
 
     def _put(self, key: str, payload: bytes) -> None:
         with self._put_lock:
@@ -179,7 +316,9 @@ class ZenohNode(Node):
             if publisher is None:
                 self._declare_publisher(key)
                 publisher = self._publishers[key]
-            publisher.put(payload)
+            source = self._sources[key]
+            source[1] = sn = (source[1] + 1) % SOURCE_SN_MODULUS
+            publisher.put(payload, source_info=zenoh.SourceInfo(source[0], sn))
 
     def _device_changed(self, device: str, online: bool) -> None:
         with self._lock:
@@ -223,8 +362,8 @@ class ZenohNode(Node):
             subscribers, self._subscribers = self._subscribers, []
             publishers, self._publishers = list(self._publishers.values()), {}
             devices, self._device_tokens = list(self._device_tokens.values()), {}
-        entities: list[zenoh.Subscriber | zenoh.Publisher | zenoh.LivelinessToken]
-        entities = [*subscribers, *publishers, *devices, self._token]
+        entities: list[zenoh.Subscriber | zenoh.Publisher | zenoh.LivelinessToken | zenoh.Queryable]
+        entities = [*subscribers, *publishers, *devices, self._token, *self._mesh]
         for entity in entities:
             try:
                 entity.undeclare()

@@ -177,7 +177,7 @@ class AnalyticsService:
         self._publishers: dict[str, Publisher] = {}
         self._pending: deque[state_t] = deque(maxlen=self.MAX_PENDING)
         self._lock = threading.Lock()
-        self._seq = 0
+        self._seq: dict[str, int] = {}  # per analysis key: each key's seq counts its own messages
         node.subscribe(node.keys.truth, ground_truth_t, self._on_truth)
         node.subscribe(node.keys.state(), state_t, self._on_state)
 
@@ -216,15 +216,16 @@ class AnalyticsService:
                 f"nan:{msg.estimator}", f"ignored a non-finite estimate from {msg.estimator!r}"
             )
             return
+        key = self.node.keys.analysis(sanitize_chunk(msg.estimator))
+        seq = self._seq.get(key, 0)
         stats = ukf_stats_t()
         stats.header.utime = msg.header.utime
-        stats.header.seq = self._seq
+        stats.header.seq = seq
         stats.header.frame_id = msg.header.frame_id
         stats.estimator = msg.estimator
         stats.error = error
         stats.stddev = math.sqrt(var)
-        self._seq += 1
-        key = self.node.keys.analysis(sanitize_chunk(msg.estimator))
+        self._seq[key] = (seq + 1) & 0x7FFFFFFF
         if key not in self._publishers:
             self._publishers[key] = self.node.publisher(key, ukf_stats_t)
         self._publishers[key].publish(stats)

@@ -5,8 +5,9 @@ and its timestamp the arrival time (µs). Callbacks only queue; one writer threa
 so a slow disk never stalls Zenoh. A recording is a scenario: ``pidrone replay`` and the grader
 read it as they read a simulated one.
 
-The writer thread also reads each message's ``header.seq`` and counts, per key, what was lost
-on the way (``pidrone.interfaces.seq_gaps``: a publisher that starts over, a duplicate or a late
+The writer thread also reads each message's ``header.seq`` and counts, per key and publisher
+(the ``source_info`` every pidrone publisher attaches), what was lost on the way
+(``pidrone.interfaces.seq_gaps``: a publisher that starts over, a new one, a duplicate or a late
 message is no loss): ``lost N of M on KEY`` is logged when it happens, at most once per key
 every ``LOSS_LOG_PERIOD_S`` seconds, and every key that lost anything is named again when the
 recording ends.
@@ -56,23 +57,29 @@ class Recorder:
         self.writer = EventLogWriter(path, overwrite=overwrite)
         self.gaps = GapCounter()  # the writer thread's until close() has joined it
         self._loss_log = LossLog(node.log, LOSS_LOG_PERIOD_S, clock)
-        self._queue: queue.SimpleQueue[tuple[int, str, bytes] | None] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[int, str, bytes, str | None] | None] = (
+            queue.SimpleQueue()
+        )
         self._thread = threading.Thread(
             target=self._write_loop, name="recorder-writer", daemon=True
         )
         self._thread.start()
-        for expr in key_exprs:
-            node.subscribe_raw(expr, self._on_message)
+        self._subscriptions = [
+            node.subscribe_raw_with_source(expr, self._on_message) for expr in key_exprs
+        ]
 
-    def _on_message(self, key: str, payload: bytes) -> None:
-        self._queue.put((time.time_ns() // 1000, key, payload))
+    def _on_message(self, key: str, payload: bytes, publisher: str | None) -> None:
+        self._queue.put((time.time_ns() // 1000, key, payload, publisher))
 
     def _write_loop(self) -> None:
         gaps, changed = self.gaps, self._loss_log.changed
         while (item := self._queue.get()) is not None:
-            self.writer.write(*item)
-            _, key, payload = item
-            if gaps.add_payload(key, payload) in (Arrival.GAP, Arrival.RESTART):
+            utime, key, payload, publisher = item
+            self.writer.write(utime, key, payload)
+            arrival = gaps.add_payload(key, payload, publisher)
+            if arrival in (Arrival.GAP, Arrival.RESTART) or (
+                arrival is Arrival.FIRST and gaps[key].publishers > 1
+            ):
                 changed(key, gaps[key])
 
     def run(self) -> None:
@@ -82,6 +89,10 @@ class Recorder:
         self.close()
 
     def close(self) -> None:
+        # Intake first, then the writer: what arrived before the subscriptions closed is in the
+        # log, nothing is queued behind the writer's end.
+        for subscription in self._subscriptions:
+            subscription.close()
         self._queue.put(None)
         self._thread.join()
         self.writer.close()
@@ -92,12 +103,12 @@ class Recorder:
             self.node.log.info("none lost on the way (by header.seq)")
 
     def summary(self) -> list[str]:
-        """A line for each key that lost messages, had a publisher start over or carried
-        payloads that did not decode (empty when none did)."""
+        """A line for each key that lost messages, had a publisher start over or more than one
+        publisher, or carried payloads that did not decode (empty when none did)."""
         return [
             loss_text(key, gaps)
             for key, gaps in self.gaps.items()
-            if gaps.lost or gaps.restarts or gaps.undecoded
+            if gaps.lost or gaps.restarts or gaps.publishers > 1 or gaps.undecoded
         ]
 
 

@@ -4,9 +4,9 @@ Run it when a sensor seems silent: it lists the liveliness tokens of every drone
 (``pidrone/*/alive/*`` for services, ``pidrone/*/device/*`` for the devices that answer their
 driver), listens to ``pidrone/**`` for ``--seconds``, and prints each key's
 message rate, the time since its last message and the messages lost while it listened (from
-``header.seq``, by the rules of ``pidrone.interfaces.seq_gaps``: a publisher that starts over is
-no loss). A drone with live services but no range or IMU data is named, with what to check next,
-and so is a key that lost messages.
+``header.seq`` per key and publisher, by the rules of ``pidrone.interfaces.seq_gaps``: a
+publisher that starts over is no loss). A drone with live services but no range or IMU data
+is named, with what to check next, and so is a key that lost messages.
 """
 
 from __future__ import annotations
@@ -41,13 +41,13 @@ class Traffic:
         self.sources = Sources()  # two publishers on one key
         self.lock = threading.Lock()
 
-    def add(self, key: str, payload: bytes) -> None:
+    def add(self, key: str, payload: bytes, publisher: str | None = None) -> None:
         now = time.monotonic()
         with self.lock:
             self.count[key] += 1
             self.first.setdefault(key, now)
             self.last[key] = now
-            self.gaps.add_payload(key, payload)
+            self.gaps.add_payload(key, payload, publisher)
         self.sources.add(key, payload, now=now)
 
     def rate(self, key: str) -> float:
@@ -146,7 +146,7 @@ def doctor_main(args: argparse.Namespace) -> int:
     console = Console() if sys.stdout.isatty() else Console(width=200)
     traffic = Traffic()
     with ZenohNode("doctor", drone=args.drone, transport=options_from_args(args)) as node:
-        node.subscribe_raw(f"{ROOT}/**", traffic.add)
+        node.subscribe_raw_with_source(f"{ROOT}/**", traffic.add)
         node.wait(args.seconds)
         alive = [k for k in node.alive_services(ANY) if not k.endswith("/alive/doctor")]
         devices = node.online_devices(ANY)

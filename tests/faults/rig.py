@@ -25,6 +25,7 @@ import numpy as np
 
 from pidrone.interfaces import Keys, codec, state_t, ukf_stats_t
 from pidrone.interfaces.eventlog import read_events
+from pidrone.interfaces.seq_gaps import read_seq
 from tests.support.bus import Bus, Collector, Received
 from tests.support.processes import Proc, Processes
 from tests.support.waiting import wait_until
@@ -211,7 +212,9 @@ class Rig:
             missing = Counter(expected) - logged
             assert not missing, (
                 f"{sum(missing.values())} of {len(expected)} {name} messages are not in the "
-                f"recorder's log, on keys {sorted({key for key, _ in missing})}"
+                f"recorder's log, on keys {sorted({key for key, _ in missing})}\n"
+                + _where_missing(missing, events, self.witness.items, up_until)
+                + (self.recorder.describe() if self.recorder is not None else "")
             )
 
 
@@ -228,6 +231,33 @@ def _from_first_logged(
         if key in started:
             kept.append((key, payload))
     return kept
+
+
+def _seq(payload: bytes) -> int | None:
+    return read_seq(payload)
+
+
+def _where_missing(
+    missing: Counter[tuple[str, bytes]],
+    events: list[tuple[int, str, bytes]],
+    witnessed: list[Received],
+    up_until: float,
+) -> str:
+    """Where each missing message sat: its seq, when the witness got it (against the end of
+    the recording), and the seqs the log holds around it on its key."""
+    lines = []
+    for key, payload in sorted(missing, key=lambda item: (item[0], _seq(item[1]) or -1)):
+        seq = _seq(payload)
+        arrival = next((r.arrival for r in witnessed if (r.key, r.payload) == (key, payload)), None)
+        logged = [s for _, k, p in events if k == key and (s := _seq(p)) is not None]
+        at = next((i for i, s in enumerate(logged) if seq is not None and s > seq), len(logged))
+        when = "?" if arrival is None else f"{arrival - up_until:+.3f} s from the end"
+        around = logged[max(0, at - 5) : at + 5]
+        lines.append(
+            f"  {key} seq {seq}, witnessed {when}; logged around it: {around} "
+            f"(the key's first logged seqs {logged[:5]}, {len(logged)} logged)"
+        )
+    return "\n".join(lines[:20]) + "\n"
 
 
 def _settled(collector: Collector) -> Callable[[], bool]:
