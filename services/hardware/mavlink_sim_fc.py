@@ -82,6 +82,10 @@ What `pidrone calibrate imu` should find, and what your filter would tell the FC
   pidrone calibrate imu --mavlink udpin:127.0.0.1:14550
   pidrone sim-fc --udp 127.0.0.1:14551 --record-odometry odometry.jsonl
   pidrone run fc_feed --mavlink udpin:127.0.0.1:14551 --estimator ukf2d
+
+A flight's logs, as a ground station and the FC's SD card keep them, to import and replay:
+  pidrone sim-fc --write-tlog hover.tlog --write-bin hover.bin --wobble 1 --wobble-hz 0.5
+  pidrone log import hover.tlog --out hover.lcmlog && pidrone replay hover.lcmlog
 """
 
 DEFAULT_STREAM_HZ = 10.0  # what an interval of 0 ("the default rate") means here
@@ -410,7 +414,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--accel-up", type=float, default=0.0, metavar="MS2", help="true vertical acceleration"
     )
     parser.add_argument(
-        "--wobble", type=float, default=0.0, metavar="MS2", help="amplitude of a 2 Hz shake"
+        "--wobble", type=float, default=0.0, metavar="MS2", help="amplitude of a vertical shake"
+    )
+    parser.add_argument(
+        "--wobble-hz", type=float, default=2.0, metavar="HZ", help="its frequency (default 2)"
     )
     parser.add_argument(
         "--bias",
@@ -440,6 +447,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE.jsonl",
         help="write every ODOMETRY it receives (fc_feed's) to FILE, one JSON object a line",
     )
+    logs = parser.add_argument_group(
+        "flight logs (written at once, no UDP): a hover at 0.6 m with the motion above, for "
+        "`pidrone log import`"
+    )
+    logs.add_argument(
+        "--write-tlog",
+        type=Path,
+        metavar="FLIGHT.tlog",
+        help="write the flight (--seconds, default 20) as a ground station's telemetry log",
+    )
+    logs.add_argument(
+        "--write-bin",
+        type=Path,
+        metavar="FLIGHT.bin",
+        help="write it as the flight controller's DataFlash log",
+    )
+    logs.add_argument(
+        "--range-noise",
+        type=float,
+        default=0.01,
+        metavar="M",
+        help="σ of the logged rangefinder's noise (default 0.01 m)",
+    )
 
 
 def motion_from_args(args: argparse.Namespace) -> Motion:
@@ -455,12 +485,43 @@ def motion_from_args(args: argparse.Namespace) -> Motion:
         yaw=math.radians(args.yaw),
         accel_up=args.accel_up,
         wobble=args.wobble,
+        wobble_hz=args.wobble_hz,
         accel_bias_frd=bias,
         accel_noise=args.noise,
     )
 
 
+def write_logs(args: argparse.Namespace, motion: Motion) -> int:
+    """``--write-tlog`` / ``--write-bin``: the sample flight's logs, then exit."""
+    from pidrone.services.hardware.sample_flight import write_sample_bin, write_sample_tlog
+
+    seconds = 20.0 if args.seconds is None else args.seconds
+    if not (0 < seconds <= 3600 and math.isfinite(args.range_noise) and args.range_noise >= 0):
+        print("--seconds must be in (0, 3600] and --range-noise >= 0", file=sys.stderr)
+        return 2
+    for path, write, what in (
+        (args.write_tlog, write_sample_tlog, "frames"),
+        (args.write_bin, write_sample_bin, "bytes"),
+    ):
+        if path is None:
+            continue
+        try:
+            count = write(path, motion, seconds, range_noise_m=args.range_noise)
+        except OSError as exc:
+            print(f"cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        print(f"wrote {path}: {seconds:g} s of flight, {count} {what}")
+    print("import it: pidrone log import FLIGHT --out flight.lcmlog")
+    return 0
+
+
 def sim_fc_main(args: argparse.Namespace) -> int:
+    if args.write_tlog is not None or args.write_bin is not None:
+        try:
+            return write_logs(args, motion_from_args(args))
+        except ValueError as exc:
+            print(exc, file=sys.stderr)
+            return 2
     host, _, port = args.udp.rpartition(":")
     if not host or not port.isdigit():
         print(f"--udp wants HOST:PORT, got {args.udp!r}", file=sys.stderr)
