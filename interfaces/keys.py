@@ -11,6 +11,15 @@
 
 ``<drone>`` defaults to the host name, so drones sharing a classroom router never collide
 and a dashboard can subscribe ``pidrone/*/state/**``.
+
+How each stream is sent (``pidrone.interfaces.zenoh_node`` says why): every data key above is
+published ``RELIABLE`` with congestion control ``DROP``, priority ``DATA``: the link to a local
+recorder keeps every message, and a subscriber that stops reading loses what it cannot read
+(counted from ``header.seq``) without ever blocking the sensor driver or estimator that
+publishes. ``pidrone play`` publishes ``BLOCK``: it waits for its slowest subscriber. Every put
+names its publisher in ``source_info``. ``pidrone/@node/<session id>`` (a verbatim chunk, which
+``pidrone/**`` never matches) is each node's liveliness token and queryable, by which a node
+that joins waits for its links to the others before it publishes.
 """
 
 from __future__ import annotations

@@ -8,8 +8,9 @@ Every case checks the same four promises:
 2. **nothing non-finite**: every ``state_t`` and ``ukf_stats_t`` the witness received is finite;
 3. **a sane covariance**: every ukf2d covariance is symmetric and positive definite;
 4. **nothing lost by the recorder**: on each key, from the first message the recorder logged
-   there to the last one published before it stopped, every message the witness received (and
-   every reading the test itself published) is in the recorder's log, byte for byte.
+   there to the last one published (the services stop before the recorder does), every message
+   the witness received (and every reading the test itself published) is in the recorder's
+   log, byte for byte.
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ from tests.support.processes import Proc, Processes
 from tests.support.waiting import wait_until
 
 ESTIMATOR_DIMENSIONS = {"ukf2d": 2, "ema": 1}
-IN_FLIGHT_S = 0.5  # a message older than this has reached every subscriber on loopback
 
 
 def assert_positive_definite(msg: state_t) -> None:
@@ -176,19 +176,17 @@ class Rig:
         """Stop everything (each must exit 0 with a clean log) and assert the four promises.
         ``published`` is what the test put on the bus itself (the feed's readings)."""
         self.assert_running()
-        # Let what is in flight arrive before the recorder stops: the witness has seen the
-        # last thing published once its count stops growing.
+        # The publishers stop first, then the recorder: once the services have exited and the
+        # witness has seen the last thing they sent, nothing is in flight, so everything the
+        # witness got must be in the log, to the end (no allowance for how busy the machine is).
+        for proc in self.services.values():
+            proc.stop(timeout=10.0)
         assert self.witness is not None
         wait_until(_settled(self.witness), timeout=5.0, interval=0.3)
         assert self.recorder is not None
-        # A service that publishes by itself (the simulator) goes on while the recorder stops:
-        # what reached the witness in the last moment before may not have reached the recorder.
-        recorder_up_until = time.monotonic() - IN_FLIGHT_S
         self.recorder.stop(timeout=10.0)
-        for proc in self.services.values():
-            proc.stop(timeout=10.0)
         self.assert_estimates_sane()
-        self.assert_recorder_kept([*published, *self.injected], recorder_up_until)
+        self.assert_recorder_kept([*published, *self.injected])
 
     def assert_recorder_kept(
         self, published: list[tuple[str, bytes]], up_until: float = math.inf
@@ -213,7 +211,7 @@ class Rig:
             assert not missing, (
                 f"{sum(missing.values())} of {len(expected)} {name} messages are not in the "
                 f"recorder's log, on keys {sorted({key for key, _ in missing})}\n"
-                + _where_missing(missing, events, self.witness.items, up_until)
+                + _where_missing(missing, events, self.witness.items)
                 + (self.recorder.describe() if self.recorder is not None else "")
             )
 
@@ -241,17 +239,17 @@ def _where_missing(
     missing: Counter[tuple[str, bytes]],
     events: list[tuple[int, str, bytes]],
     witnessed: list[Received],
-    up_until: float,
 ) -> str:
-    """Where each missing message sat: its seq, when the witness got it (against the end of
-    the recording), and the seqs the log holds around it on its key."""
+    """Where each missing message sat: its seq, when the witness got it (against the last
+    message it got), and the seqs the log holds around it on its key."""
+    end = witnessed[-1].arrival if witnessed else 0.0
     lines = []
     for key, payload in sorted(missing, key=lambda item: (item[0], _seq(item[1]) or -1)):
         seq = _seq(payload)
         arrival = next((r.arrival for r in witnessed if (r.key, r.payload) == (key, payload)), None)
         logged = [s for _, k, p in events if k == key and (s := _seq(p)) is not None]
         at = next((i for i, s in enumerate(logged) if seq is not None and s > seq), len(logged))
-        when = "?" if arrival is None else f"{arrival - up_until:+.3f} s from the end"
+        when = "?" if arrival is None else f"{arrival - end:+.3f} s from the end"
         around = logged[max(0, at - 5) : at + 5]
         lines.append(
             f"  {key} seq {seq}, witnessed {when}; logged around it: {around} "
