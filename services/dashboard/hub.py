@@ -14,6 +14,12 @@ The row each message makes, its series and the rate cap on a series are in
 forwarded: no view draws them. A series thinned to ``MAX_SERIES_HZ`` for the pages still has
 every message counted.
 
+Every message's ``header.seq`` is counted per key (``pidrone.interfaces.seq_gaps``): the rates
+panel shows, beside each key's rate, how many messages it lost since the dashboard started and
+how often its publisher started over (a restart is no loss). The queued intake does not say who
+published a message, so a key's publishers are one stream here: a restarted service reads as a
+restart by its seqs (back to 0), two services on one key as restarts and losses.
+
 The protocol a page speaks is one message, ``{"subscribe": "<drone>"}``; see
 ``parse_client_message`` and ``Client``.
 """
@@ -40,6 +46,7 @@ from pidrone.interfaces import (
 )
 from pidrone.interfaces.keys import ANY, Keys, ParsedKey, parse, sanitize_chunk
 from pidrone.interfaces.node import ThrottledLog
+from pidrone.interfaces.seq_gaps import GapCounter
 from pidrone.services.dashboard.series import (
     HISTORY_S,
     Columns,
@@ -231,6 +238,7 @@ class Hub:
         self._pending: list[tuple[str, str, Row]] = []
         self._drones: dict[str, DroneInfo] = {}  # in the order first heard
         self._intake: dict[str, KeyIntake] = {}  # read without the lock, written under it
+        self._gaps = GapCounter()  # losses per key, from header.seq
         self.messages_received = 0
         self.bad_payloads = 0
         self.rows_thinned = 0
@@ -252,9 +260,12 @@ class Hub:
         parsed = intake.parsed
         series, row = series_row(parsed.kind, parsed.name, msg)
         now = self._clock()
+        header = getattr(msg, "header", None)
         with self._lock:
             self.messages_received += 1
             intake.traffic.add(now)
+            if header is not None:
+                self._gaps.add(key, header.seq)
             if row is None:
                 return
             if not finite(row):
@@ -404,7 +415,10 @@ class Hub:
     def _snapshot(self) -> tuple[dict[str, dict], dict[str, DroneInfo], dict[str, int]]:
         now = self._clock()
         with self._lock:
-            keys = {key: i.traffic.summary(now) for key, i in sorted(self._intake.items())}
+            keys = {
+                key: {**i.traffic.summary(now), **self._losses(key)}
+                for key, i in sorted(self._intake.items())
+            }
             drones = {name: info.copy() for name, info in self._drones.items()}
             counters = {
                 "messages_received": self.messages_received,
@@ -414,6 +428,11 @@ class Hub:
                 "non_finite": self.non_finite,
             }
         return keys, drones, counters
+
+    def _losses(self, key: str) -> dict[str, int]:
+        """``key``'s losses for the rates panel (under ``_lock``)."""
+        gaps = self._gaps[key]
+        return {"lost": gaps.lost, "expected": gaps.expected, "restarts": gaps.restarts}
 
     def status(self) -> dict[str, object]:
         """The status frame's body: per drone its estimators, keys and ±1σ coverage."""

@@ -152,6 +152,12 @@ def test_the_page_draws_both_views_switches_drones_and_shows_silence(
     coverage = page.locator("#coverage-window").inner_text()
     assert coverage.endswith("%") and 0 < float(coverage.rstrip(" %")) <= 100
     assert page.locator("#keys tr[data-key]").count() == 7
+    # The rates panel's lost column: each key's messages missing by header.seq, a number.
+    assert page.locator("#keys thead th").nth(3).inner_text() == "lost"
+    for lost in page.locator("#keys tr[data-key]").evaluate_all(
+        "rows => rows.map((row) => [row.dataset.lost, row.cells[3].textContent])"
+    ):
+        assert lost[0].isdigit() and lost[1].replace(",", "").isdigit(), lost
     assert shot.stat().st_size > 10_000
     if os.environ.get("PIDRONE_UPDATE_DOC_SCREENSHOTS") == "1":
         # 25 s of flight fill most of the 30 s window: the handout's picture.

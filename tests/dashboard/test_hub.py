@@ -315,3 +315,29 @@ def test_a_bad_message_is_answered_and_logged_once_per_page(
     assert page.bad_messages == 3 and other.bad_messages == 0
     hub.watch(page, "alpha")
     assert frames(page)[-1]["type"] == "history", "the page is still served"
+
+
+def test_the_rates_panel_counts_each_keys_losses_by_seq(hub: Hub, clock: FakeClock) -> None:
+    """Seqs 0..99 on the range with 3 taken out: 3 lost of 100 on that key, 0 on the others; a
+    publisher that starts over at 0 is a restart, not a loss; a late message takes its loss
+    back. The page reads these from the status frame's keys."""
+    taken_out = {10, 11, 50}
+    for seq in range(100):
+        clock.now += 0.01
+        if seq not in taken_out:
+            hub.ingest(A.range, range_msg(clock.now, 0.4, seq=seq))
+        hub.ingest(A.truth, truth_msg(clock.now, 0.4, seq=seq))
+        hub.ingest(B.imu, imu_msg(clock.now, 0.0, seq=seq))
+    keys = hub.health()["keys"]
+    assert (keys[A.range]["lost"], keys[A.range]["expected"]) == (3, 100)
+    assert keys[A.range]["count"] == 97
+    assert keys[A.truth]["lost"] == keys[B.imu]["lost"] == 0
+
+    hub.ingest(A.range, range_msg(clock.now, 0.4, seq=50))  # late: no longer lost
+    for seq in range(5):  # the simulator restarted: its seqs begin again
+        hub.ingest(A.truth, truth_msg(clock.now, 0.4, seq=seq))
+    status = hub.status()["drones"]
+    alpha = status["alpha"]["keys"]
+    assert (alpha[A.range]["lost"], alpha[A.range]["restarts"]) == (2, 0)
+    assert (alpha[A.truth]["lost"], alpha[A.truth]["restarts"]) == (0, 1)
+    assert status["bravo"]["keys"][B.imu]["lost"] == 0

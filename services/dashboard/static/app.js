@@ -391,19 +391,28 @@
           const info = keys[key];
           const stale = info.age_s > state.staleAfterS;
           const row = document.createElement("tr");
-          row.className = stale ? "stale" : "";
+          const lost = info.lost || 0;
+          row.className = [stale ? "stale" : "", lost > 0 ? "lossy" : ""].join(" ").trim();
           row.dataset.key = key;
+          row.dataset.lost = String(lost);
+          const restarts = info.restarts || 0;
           const cells = [
             shortKey(key),
             info.hz.toFixed(1),
             info.count.toLocaleString(),
+            lost.toLocaleString(),
             stale ? `no data for ${Math.round(info.age_s)} s` : `${info.age_s.toFixed(1)} s ago`,
           ];
           cells.forEach((text, i) => {
             const cell = document.createElement("td");
             cell.textContent = text;
-            if (i === 1 || i === 2) cell.className = "num";
+            if (i >= 1 && i <= 3) cell.className = "num";
             if (i === 0) cell.title = key;
+            if (i === 3) {
+              const share = info.expected ? ` (${((100 * lost) / info.expected).toFixed(2)} %)` : "";
+              const again = restarts ? `; publisher restarted ${restarts}×` : "";
+              cell.title = `${lost} of ${info.expected || 0} lost by header.seq${share}${again}`;
+            }
             row.appendChild(cell);
           });
           return row;
