@@ -281,8 +281,9 @@ class Session:
     service: str | None = None
 
     def label(self) -> str:
-        who = f"{self.drone}/{self.service}" if self.service else "a session with no service"
-        return f"{who} (session {self.session})"
+        if self.service is None:  # no liveliness token of its seen (or a client cannot see)
+            return f"session {self.session}"
+        return f"{self.drone}/{self.service} (session {self.session})"
 
     def as_json(self) -> dict[str, str | None]:
         return {"session": self.session, "drone": self.drone, "service": self.service}
@@ -348,9 +349,12 @@ def remote_subscribers(session: zenoh.Session, key: str, wait_s: float = 0.5) ->
     import zenoh
 
     publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+
+    def matched() -> bool:
+        return bool(publisher.matching_status.matching)  # type: ignore[attr-defined]  # stub: bool
+
     try:
         deadline = time.monotonic() + wait_s
-        matched = lambda: bool(publisher.matching_status.matching)  # type: ignore[attr-defined]  # noqa: E731  # the stub says bool
         while time.monotonic() < deadline and not matched():
             time.sleep(0.05)
         return matched()

@@ -88,3 +88,32 @@ def test_topic_info_of_a_silent_key_says_so(procs: Processes, env: dict[str, str
     assert done.returncode == 1, done.stdout + done.stderr  # nothing heard, nobody subscribes
     assert "publishers: 0" in done.stdout and "subscribers: 0" in done.stdout, done.stdout
     ema.stop()
+
+
+def test_through_a_router_a_client_still_names_the_publishing_session(
+    procs: Processes, env: dict[str, str], endpoint: str, keys: Keys
+) -> None:
+    """A client session's admin space knows no routes: the subscribers are "some" (a matching
+    publisher says so), and the publisher is still told by the session that stamped its
+    samples, through the router."""
+    router = procs.cli("router", "--listen", endpoint, name="router")
+    router.wait_for_stderr("listening on " + endpoint)
+    ema = procs.service("ema", "--connect", endpoint)
+    ema.wait_running()
+    sim = procs.service("simulator", "--connect", endpoint)
+    sim.wait_running()
+    answers: list[dict] = []
+
+    def heard() -> bool:
+        done = run(env, "topic", "info", "sensor/range", "--json", "--connect", endpoint)
+        answers.append(json.loads(done.stdout))
+        return bool(answers[-1]["keys"] and answers[-1]["keys"][0]["publishers"])
+
+    assert wait_until(heard, 60.0, interval=0.5), answers
+    (entry,) = answers[-1]["keys"]
+    (publisher,) = entry["publishers"]
+    assert re.fullmatch(r"[0-9a-f]{32}", publisher["session"]), publisher
+    assert entry["subscribers"] is None and entry["any_subscriber"] is True
+    assert entry["warning"] is None
+    for proc in (sim, ema, router):
+        proc.stop()
