@@ -77,13 +77,15 @@ def congestion_control(raw: bool) -> zenoh.CongestionControl:
 
 
 def source_of(sample: zenoh.Sample) -> str | None:
-    """The publisher a sample names in its ``source_info`` (``<session id>/<entity id>``), None
-    when it names none (a plain zenoh publisher)."""
+    """The publisher a sample names in its ``source_info`` (``<session id>/<entity id>``, an
+    opaque id), None when it names none (a plain zenoh publisher). About 3 µs a sample: the
+    raw subscriptions that ask for it (recorder, doctor) pay it, the dashboard's queued intake
+    does not."""
     info = sample.source_info
     if info is None:
         return None
     source = info.source_id
-    return f"{source.zid}/{source.eid}"
+    return f"{bytes(source.zid).hex()}/{source.eid}"
 
 
 class WallRate(Rate):

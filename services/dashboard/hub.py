@@ -16,9 +16,10 @@ every message counted.
 
 Every message's ``header.seq`` is counted per key (``pidrone.interfaces.seq_gaps``): the rates
 panel shows, beside each key's rate, how many messages it lost since the dashboard started and
-how often its publisher started over (a restart is no loss). The queued intake does not say who
-published a message, so a key's publishers are one stream here: a restarted service reads as a
-restart by its seqs (back to 0), two services on one key as restarts and losses.
+how often its publisher started over (a restart is no loss). The queued intake does not read
+who published a message (``source_info`` would cost it about 3 µs a sample, a quarter of what
+it spends on one now), so a key's publishers are one stream here: a restarted service reads as
+a restart by its seqs (back to 0), two services on one key as restarts and losses.
 
 The protocol a page speaks is one message, ``{"subscribe": "<drone>"}``; see
 ``parse_client_message`` and ``Client``.
