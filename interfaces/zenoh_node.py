@@ -44,7 +44,8 @@ opening until every pidrone node that any node it reaches knows of has answered 
 (``_join_mesh``). A node answers over the same link on which it sent its declarations when the
 link came up, so an answer means its subscribers are known here too. Bounded by
 ``MESH_TIMEOUT_S``; a node that knows nobody (the first, or a new holder of the rendezvous,
-which the others reconnect to on their own) does not wait.
+which the others reconnect to on their own) does not wait. Through a router (``--connect``,
+``--config``) nothing of this is declared: the router knows every subscriber.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ import json
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -85,7 +87,8 @@ def source_of(sample: zenoh.Sample) -> str | None:
     if info is None:
         return None
     source = info.source_id
-    return f"{bytes(source.zid).hex()}/{source.eid}"
+    zid: Any = source.zid  # the stub omits ZenohId.__bytes__, the cheaper half of __str__
+    return f"{bytes(zid).hex()}/{source.eid}"
 
 
 class WallRate(Rate):
@@ -138,8 +141,11 @@ class ZenohNode(Node):
         self._token = self.session.liveliness().declare_token(self.keys.alive(name))
         self._device_tokens: dict[str, zenoh.LivelinessToken] = {}
         self._nodes: set[str] = set()  # session ids of the pidrone nodes linked to this one
-        self._mesh = self._declare_mesh()
+        self._mesh: list[zenoh.Subscriber | zenoh.Queryable | zenoh.LivelinessToken] = []
         if self.transport.is_default_loopback:
+            # Only local peers need it: through a router (a classroom) every subscriber is
+            # known to the router before the first put.
+            self._mesh = self._declare_mesh()
             self._join_mesh(MESH_TIMEOUT_S)
 
     # -- the mesh ------------------------------------------------------------------------------
