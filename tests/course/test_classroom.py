@@ -71,7 +71,7 @@ def test_the_leak_check_finds_an_answer_and_refuses(tmp_path: Path, course_wheel
     assert classroom.answers_in(texts, classroom.answer_lines()) == [f"README.md:2: {answer}"]
     # a stencil that grew an answer line is refused, and nothing is left behind
     root = tmp_path / "course"
-    for part in ("stencil", "solutions", "pyproject.toml"):
+    for part in ("stencil", "solutions", "course_docs", "pyproject.toml"):
         source = ROOT / part
         if source.is_dir():
             shutil.copytree(source, root / part)

@@ -28,9 +28,11 @@ would only build a second ``.venv``).
 
 Commands that run until Ctrl-C (``pidrone up``, ``dashboard``, ``watch``, ``run SERVICE``,
 ``router``, ``record``, ``echo`` without ``-n``, ``sim-fc`` without ``--seconds``, ``hz``
-without ``--count``, and any line ending in ``&``) are started in a process group of their own,
-as if in a terminal of their own, and left running while the next lines run (the handout's
-"and in a second terminal"). One is stopped with SIGINT, as Ctrl-C does, when the next command
+without ``--count``, and any line ending in ``&``) are started on a terminal of their own (a
+pseudo-terminal; a ``&`` job in a process group of its own), and left running while the next
+lines run (the handout's "and in a second terminal"). One is stopped with Ctrl-C typed on its
+terminal (the kernel's SIGINT to its foreground process group; a job gets SIGINT from the
+runner, as ``kill %1`` sends it a signal), when the next command
 of the same kind starts (a reader does not run two ``pidrone up`` at once), when a block starts
 with a command that ends by itself (the reader has gone back to the first terminal), at the end
 of its section (the next heading) and at the end of the document, latest first. Each must still be
@@ -52,6 +54,8 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from tests.support.terminal import Terminal
 
 # Why a line cannot run on a test machine: the marker's words, and what the test says.
 SKIP_REASONS = {
@@ -295,6 +299,12 @@ class _Running:
     popen: subprocess.Popen
     log: Path
     started: float
+    terminal: Terminal | None = None  # a foreground command's terminal; None: a job (`&`)
+
+    def output(self) -> str:
+        if self.terminal is not None:
+            return self.terminal.text()
+        return self.log.read_text(errors="replace")
 
 
 @dataclass
@@ -491,27 +501,32 @@ class DocRunner:
         for running in [r for r in self._running if r.kind == kind]:
             self._stop(running, result)
         command = command.rstrip()
-        if command.endswith("&") and not command.endswith("&&"):
-            command = command[:-1].rstrip()
+        background = command.endswith("&") and not command.endswith("&&")
         log, _, _ = self._next_files()
         ran = Ran(line, command, self.cwd)
-        out = log.open("wb")
-        popen = subprocess.Popen(
-            ["bash", "-c", command],
-            cwd=self.cwd,
-            env=self.env,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        out.close()
-        running = _Running(ran, kind, popen, log, time.monotonic())
+        if background:
+            # a job of the reader's shell: no terminal of its own, stopped with a signal
+            with log.open("wb") as out:
+                popen = subprocess.Popen(
+                    ["bash", "-c", command[:-1].rstrip()],
+                    cwd=self.cwd,
+                    env=self.env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                )
+            running = _Running(ran, kind, popen, log, time.monotonic())
+        else:
+            # in the foreground of a terminal of its own, where Ctrl-C is the kernel's SIGINT
+            # to the whole foreground process group, as on the reader's keyboard
+            terminal = Terminal(["bash", "-c", command], self.env, cwd=Path(self.cwd))
+            running = _Running(ran, kind, terminal.popen, log, time.monotonic(), terminal)
         self._running.append(running)
         if kind == "up":
             deadline = time.monotonic() + UP_READY_TIMEOUT_S
-            while time.monotonic() < deadline and popen.poll() is None:
-                if _up_ready(log.read_text(errors="replace")):
+            while time.monotonic() < deadline and running.popen.poll() is None:
+                if _up_ready(running.output()):
                     break
                 time.sleep(0.2)
         time.sleep(HOLD_S)
@@ -523,8 +538,11 @@ class DocRunner:
         bounded = "&" in ran.line.text and not until_stopped(ran.command)
         exited_by_itself = popen.poll() is not None
         if not exited_by_itself:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(popen.pid, signal.SIGINT)
+            if running.terminal is not None:
+                running.terminal.ctrl_c()
+            else:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(popen.pid, signal.SIGINT)
             try:
                 popen.wait(STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:
@@ -534,7 +552,11 @@ class DocRunner:
         popen.wait()
         ran.status = popen.returncode
         ran.seconds = time.monotonic() - running.started
-        ran.output = running.log.read_text(errors="replace")
+        if running.terminal is not None:
+            with contextlib.suppress(Exception):
+                running.terminal.wait_exit(5.0)  # the terminal's last output read
+            running.terminal.close()
+        ran.output = running.output()
         if not ran.failure:
             ran.failure = self._stop_failure(ran, exited_by_itself, bounded)
         result.ran.append(ran)
