@@ -49,7 +49,7 @@ def test_the_drone_guide_runs_against_the_simulated_devices(
     assert "vl53l0x answers" in bench.output, bench.output[-3000:]
     doctor = next(r for r in run.ran if r.command == "pidrone doctor")
     assert "ir_driver" in doctor.output and "imu_bridge" in doctor.output, doctor.output
-    assert (home / "flight.png").is_file()
+    assert (home / "ukf2d" / "flight.png").is_file(), "watched from the repository, after §9"
     launch = [r for r in run.ran if "--launch launch/sim.toml" in r.command]
     assert len(launch) == 2 and all(r.cwd == str(home / "ukf2d") for r in launch)
     assert (home / "odometry.jsonl").exists()

@@ -122,8 +122,7 @@ def test_the_handout_runs_in_a_students_repository(
     IR variance from the simulator, the filter live and watched, a replay, the checks, and the
     commit of the filter, the .tex and the two figures it includes."""
     repo, runner = student_tree(tmp_path, template, env)
-    with doc_commands.fixed_ports():
-        run = runner.run(repo / "docs" / "handout.md")
+    run = runner.run(repo / "docs" / "handout.md")
     check_run(run)
     assert len(run.ran) == 15, run.report()
     assert [line.bare for line, _ in run.skipped if line.skip != doc_commands.HEAVY] == [

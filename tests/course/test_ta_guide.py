@@ -105,8 +105,7 @@ def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, 
     beside the reference (Ctrl-C after its services run), the stencil regenerated, and a
     student's repository and file graded."""
     checkout, runner = ta_tree(tmp_path, env, heavy=False)
-    with doc_commands.fixed_ports():
-        run = runner.run(GUIDE)
+    run = runner.run(GUIDE)
     check_run(run)
     ran = [r.line.text for r in run.ran]
     assert len(ran) == 9, ran
@@ -141,8 +140,7 @@ def test_the_whole_ta_guide_with_a_classroom(tmp_path: Path, env: dict[str, str]
     deadline and its Gradescope CSV, a folder of clones, a student's history and the
     Gradescope bundle."""
     checkout, runner = ta_tree(tmp_path, env, heavy=True)
-    with doc_commands.fixed_ports():
-        run = runner.run(GUIDE)
+    run = runner.run(GUIDE)
     check_run(run)
     assert {line.bare for line, _ in run.skipped} == {
         "git push -u origin main",

@@ -34,8 +34,8 @@ lines run (the handout's "and in a second terminal"). One is stopped with Ctrl-C
 terminal (the kernel's SIGINT to its foreground process group; a job gets SIGINT from the
 runner, as ``kill %1`` sends it a signal), when the next command
 of the same kind starts (a reader does not run two ``pidrone up`` at once), when a block starts
-with a command that ends by itself (the reader has gone back to the first terminal), at the end
-of its section (the next heading) and at the end of the document, latest first. Each must still be
+with a command that ends by itself (the reader has gone back to the first terminal), and at the
+end of the document, latest first. Each must still be
 running when it is stopped (a service that exits by itself failed), and must exit within
 :data:`STOP_TIMEOUT_S` with status 0 or 130 and no traceback. ``pidrone up`` is waited for
 until its services say they are running before the next line starts; every other one runs
@@ -393,14 +393,11 @@ class DocRunner:
         """Run ``path``'s commands (those of ``only_sections``, headings' beginnings, if
         given); ``known`` maps a line's text to a bug filed elsewhere that makes it fail."""
         result = DocRun(path.name, known=dict(known or {}))
-        section, block, entered = None, None, -1
+        block, entered = None, -1
         try:
             for line in doc_lines(path):
                 if only_sections and not line.section.startswith(only_sections):
                     continue
-                if line.section != section:
-                    self.stop_all(result)
-                    section = line.section
                 if line.block != block and not line.skip:
                     # a block of commands that end by themselves: the reader stopped the
                     # ones running beside them; a block that starts one more keeps them
