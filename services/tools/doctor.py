@@ -48,7 +48,7 @@ class Traffic:
             self.first.setdefault(key, now)
             self.last[key] = now
             self.gaps.add_payload(key, payload, publisher)
-        self.sources.add(key, payload, now=now)
+        self.sources.add(key, payload, publisher, now)
 
     def rate(self, key: str) -> float:
         span = self.last[key] - self.first[key]
