@@ -126,11 +126,11 @@ class Hz:
         self.sources = Sources()
         self.warned: set[str] = set()
         self.reports = 0
-        node.subscribe_raw(key_expr, self._add)
+        node.subscribe_raw_with_source(key_expr, self._add)
 
-    def _add(self, key: str, payload: bytes) -> None:
+    def _add(self, key: str, payload: bytes, publisher: str | None = None) -> None:
         self.arrivals.add(key, payload)
-        self.sources.add(key, payload)
+        self.sources.add(key, payload, publisher)
 
     def run(self) -> None:
         start = time.monotonic()

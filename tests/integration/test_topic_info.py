@@ -71,7 +71,7 @@ def test_two_publishers_on_the_range_key_are_named_and_warned_of(
 
     hz = run(env, "hz", "sensor/range", "--count", "3")
     assert hz.returncode == 0, hz.stderr
-    assert "has 2 publishers at once (interleaved header.seq sequences" in hz.stderr, hz.stderr
+    assert "has 2 publishers at once (sessions;" in hz.stderr, hz.stderr  # their source_info
 
     doctor = run(env, "doctor", "--seconds", "3")
     assert f"{keys.range} has 2 publishers at once" in " ".join(doctor.stdout.split()), (
