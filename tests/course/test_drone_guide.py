@@ -52,7 +52,7 @@ def test_the_drone_guide_runs_against_the_simulated_devices(
     assert (home / "ukf2d" / "flight.png").is_file(), "watched from the repository, after §9"
     launch = [r for r in run.ran if "--launch launch/sim.toml" in r.command]
     assert len(launch) == 2 and all(r.cwd == str(home / "ukf2d") for r in launch)
-    assert (home / "odometry.jsonl").exists()
+    assert (home / "ukf2d" / "odometry.jsonl").exists()
 
 
 @pytest.mark.heavy
