@@ -22,6 +22,8 @@ from pidrone.interfaces.transport_options import (
     TransportOptions,
 )
 
+DATA_QUEUE_BATCHES = 16  # per link, for priority DATA: Zenoh's most (its default is 2)
+
 
 def _base_config(opts: TransportOptions) -> zenoh.Config:
     if opts.config is not None:
@@ -52,6 +54,11 @@ def build_config(
     sessions; for a tool's own short-lived session, never a service's."""
     conf = _base_config(opts)
     _set(conf, "timestamping/enabled", True)
+    # Our streams are sent DROP (interfaces/zenoh_node.py): a link's queue is what a subscriber
+    # starved of CPU for a while (a recorder on a loaded machine) may fall behind by and still
+    # get everything. Zenoh's 2 batches of 64 KB were a fraction of a second of a 10x sensor
+    # burst; 16 (its most) hold seconds of it, allocated only while a link is behind.
+    _set(conf, "transport/link/tx/queue/size/data", DATA_QUEUE_BATCHES)
     if adminspace:
         _set(conf, "adminspace", {"enabled": True, "permissions": {"read": True, "write": False}})
     mode = opts.mode or ("client" if opts.connect else None)

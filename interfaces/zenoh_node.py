@@ -69,6 +69,7 @@ QUEUE_BATCH = 512  # samples taken from one queue before the next queue's turn
 MESH_PREFIX = "pidrone/@node"  # + "/<session id>": each node's liveliness token and queryable
 MESH_TIMEOUT_S = 5.0  # the longest a joining node waits for the other nodes' links
 MESH_POLL_S = 0.02
+MESH_EVENTS = 1024  # token events kept between two queries (a node's start or end is one)
 SOURCE_SN_MODULUS = 1 << 32  # SourceInfo's source_sn is a u32
 
 
@@ -141,6 +142,7 @@ class ZenohNode(Node):
         self._token = self.session.liveliness().declare_token(self.keys.alive(name))
         self._device_tokens: dict[str, zenoh.LivelinessToken] = {}
         self._nodes: set[str] = set()  # session ids of the pidrone nodes linked to this one
+        self._mesh_lock = threading.Lock()
         self._mesh: list[zenoh.Subscriber | zenoh.Queryable | zenoh.LivelinessToken] = []
         if self.transport.is_default_loopback:
             # Only local peers need it: through a router (a classroom) every subscriber is
@@ -151,27 +153,35 @@ class ZenohNode(Node):
     # -- the mesh ------------------------------------------------------------------------------
     def _declare_mesh(self) -> list[zenoh.Subscriber | zenoh.Queryable | zenoh.LivelinessToken]:
         """This node's token and queryable under ``MESH_PREFIX``, and the liveliness subscriber
-        that keeps ``_nodes``: what ``_join_mesh`` of a node that joins later asks."""
+        whose events make ``_nodes``: what ``_join_mesh`` of a node that joins later asks."""
         me = str(self.session.info.zid())
         own_key = f"{MESH_PREFIX}/{me}"
-
-        def on_token(sample: zenoh.Sample) -> None:
-            zid = str(sample.key_expr).rsplit("/", 1)[1]
-            with self._lock:
-                if sample.kind == zenoh.SampleKind.DELETE:
-                    self._nodes.discard(zid)
-                elif zid != me:
-                    self._nodes.add(zid)
+        # The tokens come into a channel, read only when a query comes: a Python callback on
+        # liveliness would run on a Zenoh thread that holds its routing tables while it waits
+        # for the GIL, and a thread of ours declaring a publisher meanwhile (with the GIL)
+        # would wait for those tables: a deadlock (the likely cause of analytics once hanging
+        # on SIGINT in a fuzz run, as the services beside it closed).
+        watcher = self.session.liveliness().declare_subscriber(
+            f"{MESH_PREFIX}/*", zenoh.handlers.RingChannel(MESH_EVENTS), history=True
+        )
 
         def on_query(query: zenoh.Query) -> None:
-            with self._lock:
+            with self._mesh_lock:
+                try:
+                    while (sample := watcher.try_recv()) is not None:
+                        zid = str(sample.key_expr).rsplit("/", 1)[1]
+                        if sample.kind == zenoh.SampleKind.DELETE:
+                            self._nodes.discard(zid)
+                        elif zid != me:
+                            self._nodes.add(zid)
+                except zenoh.ZError:  # closing: the watcher is undeclared
+                    pass
                 nodes = sorted(self._nodes)
             query.reply(own_key, json.dumps(nodes))
 
-        liveliness = self.session.liveliness()
-        watcher = liveliness.declare_subscriber(f"{MESH_PREFIX}/*", on_token, history=True)
         queryable = self.session.declare_queryable(own_key, on_query)
-        return [watcher, queryable, liveliness.declare_token(own_key)]
+        # close() undeclares them in this order, the watcher under _mesh_lock
+        return [queryable, watcher, self.session.liveliness().declare_token(own_key)]
 
     def _join_mesh(self, timeout: float) -> bool:
         """Wait until every pidrone node known to the nodes this one reaches has answered it
@@ -372,9 +382,14 @@ class ZenohNode(Node):
             devices, self._device_tokens = list(self._device_tokens.values()), {}
         entities: list[zenoh.Subscriber | zenoh.Publisher | zenoh.LivelinessToken | zenoh.Queryable]
         entities = [*subscribers, *publishers, *devices, self._token, *self._mesh]
+        watcher = self._mesh[1] if self._mesh else None
         for entity in entities:
             try:
-                entity.undeclare()
+                if entity is watcher:
+                    with self._mesh_lock:  # a query being answered may be reading it
+                        entity.undeclare()
+                else:
+                    entity.undeclare()
             except zenoh.ZError as exc:
                 self.log.debug("undeclare failed during close: %s", exc)
         self.session.close()
