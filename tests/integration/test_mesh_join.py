@@ -13,6 +13,7 @@ import threading
 from collections.abc import Iterator
 
 import pytest
+import zenoh
 
 from pidrone.interfaces import codec, state_t
 from pidrone.interfaces.seq_gaps import GapCounter
@@ -131,3 +132,19 @@ def test_a_restarted_publisher_is_a_new_publisher_not_a_loss(
         assert wait_until(lambda: received() == 20, timeout=20.0), gaps[key]
     counts = gaps[key]
     assert (counts.lost, counts.restarts, counts.publishers) == (0, 0, 3), counts
+
+
+def test_streams_are_reliable_and_never_block_a_service_but_the_player_waits(
+    nodes: list[ZenohNode], endpoint: str, drone: str
+) -> None:
+    node = ZenohNode("qos", drone=drone, transport=TransportOptions(rendezvous=endpoint))
+    nodes.append(node)
+    node.publisher(f"pidrone/{drone}/state/ukf2d", state_t)
+    node.publish_raw(f"pidrone/{drone}/sensor/range", b"")  # the player's path
+    service = node._publishers[f"pidrone/{drone}/state/ukf2d"]
+    player = node._publishers[f"pidrone/{drone}/sensor/range"]
+    assert service.congestion_control == zenoh.CongestionControl.DROP
+    assert player.congestion_control == zenoh.CongestionControl.BLOCK
+    for publisher in (service, player):
+        assert publisher.reliability == zenoh.Reliability.RELIABLE
+        assert publisher.priority == zenoh.Priority.DATA
