@@ -4,6 +4,7 @@
     pidrone up --student --primary ukf2d --others simulator --ir_var 0.0005
     pidrone up --student --primary ukf2d --others simulator ukf2d   # yours beside the reference
     pidrone up --launch course_docs/launch/sim.toml                 # a launch file
+    pidrone up --launch launch/sim.toml                             # the same, in a student repo
     pidrone up --launch course_docs/launch/drone.toml --set fc_feed.rate=20
 
 The handout's spellings (``--ir_var``, ``--ir_throttled``, ``--imu_throttled``, ``-hz``,
