@@ -19,14 +19,17 @@ GIL for each sample and contends for it with the process's other threads).
 **Streams: reliable, dropped only for a subscriber that stopped reading.** Every publisher of a
 service (``Publisher``: sensors, truth, states, analysis) is declared ``RELIABLE`` with
 congestion control ``DROP`` (``congestion_control``), priority ``DATA``, not express. Zenoh
-keeps one transmission pipeline per link (per subscribing process), two 64 KB batches deep for
-each priority, and a message joins the current batch until it is full. So ``DROP`` only drops on the
-link to a process whose socket has stopped draining (hundreds of kB behind: a dashboard stopped
-in a debugger, a viewer piped into a pager), and only for that process: the recorder's link
-keeps every message, and the estimator never waits. ``BLOCK`` would make a stalled viewer stall
-the estimator (up to 5 s, Zenoh's ``wait_before_close``, then the link is closed), which is
-worse than the viewer losing messages it could not read anyway; what a subscriber loses is
-counted from ``header.seq`` (``pidrone.interfaces.seq_gaps``), never silent. The player
+keeps one transmission pipeline per link (per subscribing process), here 16 batches of 64 KB
+for priority ``DATA`` (``transport.DATA_QUEUE_BATCHES``; Zenoh's default of 2 lost 12 estimates
+to a recorder starved of CPU in a 10x burst with both cores busy), and a message joins the
+current batch until it is full. So ``DROP`` only drops on the link to a process over 1 MB
+behind (a dashboard stopped in a debugger, a viewer piped into a paused pager, a recorder
+without CPU for many seconds), and only for that process; the publisher waits at most
+``wait_before_drop`` (1 ms) once, then drops at once while that link stays full. ``BLOCK``
+would make a stalled viewer stall the estimator (up to 5 s, Zenoh's ``wait_before_close``,
+then the link is closed), which is worse than the viewer losing messages it could not read;
+what a subscriber loses is counted from ``header.seq`` (``pidrone.interfaces.seq_gaps``), never
+silent. The player
 (``publish_raw``: ``pidrone play``, possibly at ``--speed 0``) is no estimator and publishes
 ``BLOCK``: as fast as possible means as fast as its slowest subscriber takes the log, never
 faster with messages dropped. Every put carries ``source_info`` (the publisher's entity id, its
@@ -44,8 +47,11 @@ opening until every pidrone node that any node it reaches knows of has answered 
 (``_join_mesh``). A node answers over the same link on which it sent its declarations when the
 link came up, so an answer means its subscribers are known here too. Bounded by
 ``MESH_TIMEOUT_S``; a node that knows nobody (the first, or a new holder of the rendezvous,
-which the others reconnect to on their own) does not wait. Through a router (``--connect``,
-``--config``) nothing of this is declared: the router knows every subscriber.
+which the others reconnect to on their own) does not wait. That last case is still open: a
+restarted service that takes the rendezvous over publishes before the others have reconnected
+to it (on their retry schedule, up to 4 s), and whichever reconnects first gets its first
+messages. Through a router (``--connect``, ``--config``) nothing of this is declared: the
+router knows every subscriber.
 """
 
 from __future__ import annotations
