@@ -99,4 +99,5 @@ def test_pidrone_grade_in_a_log_says_when_it_starts_and_ends(tmp_path: Path) -> 
         line.startswith(f"graded {empty} in ") and line.endswith(": 0 / 100") for line in lines
     ), done.stderr
     assert "\x1b" not in done.stderr
-    assert f"{empty}" in done.stdout and "check" in done.stdout
+    # the table's title wraps at the log's 80 columns, a long path too
+    assert f"{empty}" in done.stdout.replace("\n", "") and "check" in done.stdout

@@ -84,10 +84,6 @@ def test_feedback_names_the_cause(graded: dict[str, Grade]) -> None:
         return " ".join(next(c for c in graded[name].checks if c.name == check).feedback)
 
     assert "wrong sign" in feedback("sign-of-u", "Transition function")
-    # the symptoms of a named cause get no advice of their own
-    whole = feedback("sign-of-u", "Whole filter on scenarios")
-    assert "The error named under Transition function above explains it" in whole
-    assert "Raise Q" not in whole and "Q too small" not in whole
     assert "½" in feedback("missing-half", "Transition function")
     assert "velocity ż" in feedback("h-measures-velocity", "Measurement function")
     assert "standard deviation" in feedback("r-is-std", "Initialization")
@@ -96,6 +92,16 @@ def test_feedback_names_the_cause(graded: dict[str, Grade]) -> None:
     assert "in_callback" in feedback("ignores-in-callback", "Asynchronous inputs")
     assert "overconfident" in feedback("q-far-too-small", "Whole filter on scenarios")
     assert "simplified form" in feedback("handout-form", "Transition function")
+
+
+def test_the_symptoms_of_a_named_cause_get_no_advice_of_their_own(tmp_path: Path) -> None:
+    """A wrong sign on u, graded on every scenario: the dishonest σ and the slow steps are
+    explained by the transition function's error, not followed by advice to tune Q."""
+    variant = next(v for v in WRONG if v.name == "sign-of-u")
+    grade = grade_submission(variant.write(tmp_path), figures=False)
+    whole = " ".join(next(c for c in grade.checks if c.name == SCENARIO_CHECK).feedback)
+    assert "The error named under Transition function above explains it" in whole
+    assert "Raise Q" not in whole and "Q too small" not in whole
 
 
 def test_reference_solution_full_marks_and_deterministic(tmp_path: Path) -> None:
