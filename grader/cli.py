@@ -231,7 +231,7 @@ def register() -> list[Command]:
             "pidrone.grader.redteam",
             "add_arguments",
             "redteam_main",
-            "example: pidrone grade redteam --out /tmp/redteam --jobs 2 --report redteam.md",
+            "example: pidrone grade redteam --out ../redteam --jobs 2 --report redteam.md",
             on_zenoh=False,
         ),
     ]
