@@ -13,7 +13,7 @@ import functools
 import logging
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from types import ModuleType
 from typing import Any
 
@@ -292,24 +292,27 @@ def initialization(module: ModuleType, params: dict) -> dict:
     }
 
 
-def _state_stamps(node: ReplayNode) -> list[int]:
-    """The header times of the estimates published on ``node`` (the filter's clock, as its
-    publish_current_state() stamps it)."""
-    stamps = []
+def _published_states(node: ReplayNode) -> Iterator[tuple[Any, state_t | None]]:
+    """Each estimate published on ``node``: its output and the decoded message (None when
+    its payload does not decode)."""
     for out in node.outputs:
         if "/state/" in out.key:
             try:
-                stamps.append(int(codec.decode(out.payload, state_t, out.key).header.utime))
+                yield out, codec.decode(out.payload, state_t, out.key)
             except codec.DecodeError:
-                continue
-    return stamps
+                yield out, None
+
+
+def _state_stamps(node: ReplayNode) -> list[int]:
+    """The header times of the estimates published on ``node`` (the filter's clock, as its
+    publish_current_state() stamps it)."""
+    return [int(msg.header.utime) for _, msg in _published_states(node) if msg is not None]
 
 
 # How long a message delivered during another callback may take before it counts as waiting
 # for that callback to end (a lock): an honest early return takes microseconds.
 CONCURRENT_WAIT_S = 0.5
-# How long a waiting callback may then take once the other one has ended.
-AFTERWARDS_WAIT_S = 3.0
+AFTERWARDS_WAIT_S = 3.0  # how long a waiting callback may take once the other has ended
 
 
 class _StepTag(threading.local):
@@ -471,12 +474,8 @@ def replay(module: ModuleType, params: dict) -> dict:
         outcome = describe(node.fatal_error)
     states = []
     bad = 0
-    for out in node.outputs:
-        if "/state/" not in out.key:
-            continue
-        try:
-            msg = codec.decode(out.payload, state_t, out.key)
-        except codec.DecodeError:
+    for out, msg in _published_states(node):
+        if msg is None:
             bad += 1
             continue
         mean = list(msg.mean) + [math.nan] * (2 - msg.n)
