@@ -29,7 +29,9 @@ def publish(node: ZenohNode, key: str, seqs: range) -> None:
 def test_two_publishers_on_a_key_and_a_restarted_one_lose_nothing(
     endpoint: str, drone: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    caplog.set_level(logging.INFO)
+    # the pidrone logger's own level too: a command run in this process before may have
+    # raised it (``pidrone grade prepare`` keeps its output to errors)
+    caplog.set_level(logging.INFO, logger="pidrone")
     transport = TransportOptions(rendezvous=endpoint)
     key = f"pidrone/{drone}/state/ukf2d"
     with ZenohNode("recorder", drone=drone, transport=transport) as node:
