@@ -11,15 +11,21 @@ import math
 from dataclasses import dataclass
 
 
-def parse_deadline(text: str) -> dt.datetime:
-    """An ISO 8601 time; without an offset it is the grading machine's local time."""
+def iso_time(text: str, example: str = "2026-03-01T23:59:00-05:00") -> dt.datetime:
+    """An ISO 8601 date or time (a date is its midnight); without an offset it is the grading
+    machine's local time. A word that is none is refused with ``example`` as the hint."""
     try:
         when = dt.datetime.fromisoformat(text.strip())
     except ValueError as exc:
         raise argparse.ArgumentTypeError(
-            f"not an ISO 8601 time: {text!r} (e.g. 2026-03-01T23:59:00-05:00)"
+            f"not an ISO 8601 time: {text!r} (e.g. {example})"
         ) from exc
     return when if when.tzinfo else when.astimezone()
+
+
+def parse_deadline(text: str) -> dt.datetime:
+    """``--deadline``: an ISO 8601 time (see :func:`iso_time`)."""
+    return iso_time(text)
 
 
 def is_late(commit_time: str, deadline: dt.datetime | None) -> str:

@@ -38,8 +38,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from pidrone.grader.deadlines import iso_time
 from pidrone.grader.gitfetch import GIT_TIMEOUT_S, run_git
-from pidrone.grader.gradebook import Row
+from pidrone.grader.gradebook import Row, number
 
 if TYPE_CHECKING:
     from pidrone.grader.results import Grade
@@ -89,15 +90,9 @@ class Graded:
 
 # -- the commits -----------------------------------------------------------------------------
 def parse_since(text: str) -> dt.datetime:
-    """A date (``YYYY-MM-DD``: its midnight) or an ISO 8601 time; without an offset it is the
-    local time of the machine."""
-    try:
-        when = dt.datetime.fromisoformat(text.strip())
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(
-            f"not an ISO date or time: {text!r} (e.g. 2026-02-10 or 2026-02-10T18:00-05:00)"
-        ) from exc
-    return when if when.tzinfo else when.astimezone()
+    """``--since``: a date (``YYYY-MM-DD``: its midnight) or an ISO 8601 time; without an
+    offset it is the local time of the machine."""
+    return iso_time(text, "2026-02-10 or 2026-02-10T18:00-05:00")
 
 
 def git_repository(repo: Path) -> Path:
@@ -264,19 +259,15 @@ def check_names(history: list[Graded]) -> list[str]:
     return names
 
 
-def _number(value: float | None) -> str:
-    return "" if value is None else f"{value:g}"
-
-
 def write_csv(history: list[Graded], path: Path) -> Path:
     names = check_names(history)
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["commit", "date", "score", *names, "jump"])
         for g in history:
-            checks = [_number(g.checks.get(name)) for name in names]
+            checks = [number(g.checks.get(name)) for name in names]
             jump = "yes" if g.jump else ""
-            writer.writerow([g.commit.sha, g.commit.date, _number(g.score), *checks, jump])
+            writer.writerow([g.commit.sha, g.commit.date, number(g.score), *checks, jump])
     return path
 
 
@@ -321,7 +312,7 @@ def history_table(history: list[Graded], width: int = 100) -> Table:
     rows = []
     for g in history:
         change = "" if g.score is None or g.previous is None else f"{g.score - g.previous:+g}"
-        score = _number(g.score) + (" !" if g.error else "")
+        score = number(g.score) + (" !" if g.error else "")
         when = g.commit.date[:16].replace("T", " ")
         jump = "yes" if g.jump else ""
         rows.append((str(g.commit.index), g.commit.short, when, score, change, jump))
@@ -346,7 +337,7 @@ def jump_line(history: list[Graded]) -> str:
     jumps = [g for g in history if g.jump]
     if not jumps:
         return f"no jumps of {JUMP_POINTS:g} points or more"
-    said = [f"{g.commit.name} ({_number(g.previous)} -> {_number(g.score)})" for g in jumps]
+    said = [f"{g.commit.name} ({number(g.previous)} -> {number(g.score)})" for g in jumps]
     return f"jumps of {JUMP_POINTS:g} points or more, for a TA to look at: {', '.join(said)}"
 
 
