@@ -14,26 +14,33 @@ Keys that do not begin with ``pidrone/`` are the drone's own: ``sensor/range`` i
 ``pidrone/<drone>/sensor/range`` (``--drone``, default ``$PIDRONE_DRONE`` or the host name).
 """
 
+# The docstring above is the commands' --help. Whose sessions `topic info` names is read from
+# Zenoh's admin space in admin_space.py; who publishes, from what arrives, in publishers.py.
+
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Self, TextIO
+from typing import Self, TextIO
+
+import zenoh
 
 from pidrone.interfaces import Node, codec
-from pidrone.interfaces.keys import ANY, ROOT, absolute_key, parse, sanitize_chunk
+from pidrone.interfaces.keys import ANY, ROOT, absolute_key, sanitize_chunk
+from pidrone.interfaces.transport import open_session
 from pidrone.interfaces.transport_options import options_from_args
+from pidrone.interfaces.zenoh_node import ZenohNode
+from pidrone.services.runner import setup_logging
+from pidrone.services.tools.admin_space import AdminView, Session, remote_subscribers
 from pidrone.services.tools.echo import SILENCE_S, alive_by_drone, silence_notice
 from pidrone.services.tools.publishers import Sources
-
-if TYPE_CHECKING:
-    import zenoh
 
 REPORT_PERIOD_S = 1.0
 DEFAULT_WINDOW = 10_000  # gaps kept per key: rostopic's habit of "all of them", bounded
@@ -217,9 +224,6 @@ def topic_table(rates: list[KeyRate], alive: dict[str, list[str]], seconds: floa
 
 def list_main(args: argparse.Namespace) -> int:
     """``pidrone topic list``: 0 when something was heard or is alive, 1 when the bus is empty."""
-    from pidrone.interfaces.zenoh_node import ZenohNode
-    from pidrone.services.runner import setup_logging
-
     setup_logging(args.verbose)
     try:
         key_expr = absolute_key(args.key, args.drone)
@@ -272,96 +276,6 @@ def add_list_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # -- topic info ------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Session:
-    """A Zenoh session, and the pidrone service it runs when its liveliness token says so."""
-
-    session: str
-    drone: str | None = None
-    service: str | None = None
-
-    def label(self) -> str:
-        if self.service is None:  # no liveliness token of its seen (or a client cannot see)
-            return f"session {self.session}"
-        return f"{self.drone}/{self.service} (session {self.session})"
-
-    def as_json(self) -> dict[str, str | None]:
-        return {"session": self.session, "drone": self.drone, "service": self.service}
-
-
-class AdminView:
-    """What this session's routing tables know (its admin space, ``@/<zid>/**``): the
-    subscribers and liveliness tokens of the other sessions, each with its session id. A peer
-    knows those of the whole mesh; a client knows none (``known`` is False)."""
-
-    def __init__(self, session: zenoh.Session, timeout: float = 1.0) -> None:
-        self.own = str(session.zid())
-        self.subscribers: list[tuple[str, list[str]]] = []  # (key expression, sessions)
-        self.services: dict[str, tuple[str, str]] = {}  # session -> (drone, service)
-        prefix = f"@/{self.own}/"
-        for reply in session.get(f"{prefix}**", timeout=timeout):
-            if reply.ok is None:
-                continue
-            key = str(reply.ok.key_expr)
-            _whatami, _, rest = key[len(prefix) :].partition("/")
-            kind, _, expression = rest.partition("/")
-            if kind not in ("subscriber", "token"):
-                continue
-            try:
-                holders = json.loads(reply.ok.payload.to_bytes())
-            except ValueError:
-                continue
-            sessions = sorted(
-                {str(z) for part in ("routers", "peers", "clients") for z in holders.get(part, [])}
-                - {self.own}
-            )
-            if kind == "subscriber":
-                self.subscribers.append((expression, sessions))
-            else:
-                parsed = parse(expression)
-                if parsed is not None and parsed.kind == "alive":
-                    for zid in sessions:
-                        self.services[zid] = (parsed.drone, parsed.name)
-        self.known = bool(self.subscribers or self.services)
-
-    def session(self, zid: str) -> Session:
-        drone, service = self.services.get(zid, (None, None))
-        return Session(zid, drone, service)
-
-    def subscribers_of(self, key: str) -> list[tuple[Session, str]]:
-        """The sessions subscribed to an expression that takes ``key``, and that expression."""
-        import zenoh
-
-        found = []
-        for expression, sessions in self.subscribers:
-            try:
-                if not zenoh.KeyExpr(expression).intersects(zenoh.KeyExpr(key)):
-                    continue
-            except zenoh.ZError:
-                continue
-            found += [(self.session(zid), expression) for zid in sessions]
-        return sorted(found, key=lambda item: (item[0].service or "~", item[0].session))
-
-
-def remote_subscribers(session: zenoh.Session, key: str, wait_s: float = 0.5) -> bool:
-    """Whether any other session subscribes to ``key``, when the admin space cannot say who
-    (a client): a publisher's matching status, declared for the question alone."""
-    import zenoh
-
-    publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
-
-    def matched() -> bool:
-        return bool(publisher.matching_status.matching)  # type: ignore[attr-defined]  # stub: bool
-
-    try:
-        deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline and not matched():
-            time.sleep(0.05)
-        return matched()
-    finally:
-        publisher.undeclare()
-
-
 def info_document(
     key_expr: str,
     seconds: float,
@@ -442,11 +356,6 @@ def info_text(document: dict) -> str:
 
 def info_main(args: argparse.Namespace) -> int:
     """``pidrone topic info KEY``: 0 when something was heard or subscribes, 1 otherwise."""
-    import logging
-
-    from pidrone.interfaces.transport import open_session
-    from pidrone.services.runner import setup_logging
-
     setup_logging(args.verbose)
     try:
         key_expr = absolute_key(args.key, args.drone)
