@@ -1,21 +1,21 @@
 """Turn LCM messages into bytes and back, refusing anything that is not the expected type.
 
-LCM's generated ``decode`` only checks the 8-byte fingerprint and raises a bare
-``ValueError("Decode error")``; a truncated payload surfaces as ``struct.error`` and trailing
-garbage is silently ignored. This codec turns all of those into one typed ``DecodeError``
-that names the key, the expected type and what was wrong, so a service can log one clear line
-and carry on. The bytes themselves are packed and unpacked by ``lcm_struct``: the same wire
-format as the generated classes, with a few ``struct`` calls a message instead of one a field.
+The bytes are lcm-gen's: ``encode`` is the generated class's own ``encode()``, ``decode`` its
+``_decode_one``. Around them: LCM's generated ``decode`` only checks the 8-byte fingerprint and
+raises a bare ``ValueError("Decode error")``; a truncated payload surfaces as ``struct.error``
+and trailing garbage is silently ignored. This codec turns all of those into one typed
+``DecodeError`` that names the key, the expected type and what was wrong, so a service can log
+one clear line and carry on.
 """
 
 from __future__ import annotations
 
 import functools
+import io
 import struct
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-from pidrone.interfaces import lcm_struct
 from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 
 # Payloads larger than this are refused before decoding: no message here is near it, and a
@@ -33,6 +33,21 @@ MESSAGE_TYPES: tuple[type, ...] = (
     lcmtypes.ukf_stats_t,
 )
 _MESSAGE_TYPE_SET = frozenset(MESSAGE_TYPES)
+# What lcm-gen's encode raises for a message whose fields do not fit its type: a value out of
+# range or of another type, an array shorter than its size, a nested struct of another type
+# (lcm-gen asserts it) or none at all.
+ENCODE_ERRORS: tuple[type[Exception], ...] = (
+    struct.error,
+    AssertionError,
+    AttributeError,
+    IndexError,
+    OverflowError,
+    TypeError,
+    ValueError,
+)
+# Read after the payload: a field that runs past the end reads it, which ``decode`` tells from a
+# payload read to its end (lcm-gen's reads of a string come back short without a word).
+_SENTINEL = b"\0"
 
 
 @functools.cache
@@ -61,7 +76,8 @@ def type_name(msg_type: type) -> str:
 
 def fingerprint(msg_type: type) -> bytes:
     """The 8 bytes that open every payload of ``msg_type``, as lcm-gen computes them."""
-    return lcm_struct.packed_fingerprint(msg_type)
+    found: bytes = msg_type._get_packed_fingerprint()  # type: ignore[attr-defined]  # lcm-gen's
+    return found
 
 
 def identify(payload: bytes) -> type | None:
@@ -73,7 +89,17 @@ def encode(msg: Any) -> bytes:
     """Encode an LCM message; raises ``TypeError`` for anything that is not one of ours."""
     if type(msg) not in _MESSAGE_TYPE_SET:
         raise TypeError(f"not a pidrone LCM message: {type(msg).__name__}")
-    return encoder(type(msg))(msg)  # the same bytes as msg.encode(), in a few struct calls
+    data: bytes = msg.encode()
+    return data
+
+
+def encoder(msg_type: type[M]) -> Callable[[M], bytes]:
+    """``encode`` for one type (a publisher's): the generated ``encode``; the caller checks
+    that what it encodes is a ``msg_type``."""
+    if msg_type not in _MESSAGE_TYPE_SET:
+        raise TypeError(f"not a pidrone message type: {msg_type!r}")
+    made: Callable[[M], bytes] = msg_type.encode  # type: ignore[attr-defined]  # lcm-gen's
+    return made
 
 
 def decode(payload: bytes, msg_type: type[M], key: str = "?") -> M:
@@ -86,8 +112,8 @@ def decode(payload: bytes, msg_type: type[M], key: str = "?") -> M:
 
 
 def decoder(msg_type: type[M]) -> Callable[[bytes, str], M]:
-    """``decode`` for one type, its checks and struct codec bound once: a subscription's
-    per-message path (``decoder(range_t)(payload, key)``)."""
+    """``decode`` for one type, its checks bound once: a subscription's per-message path
+    (``decoder(range_t)(payload, key)``)."""
     made: Callable[[bytes, str], M] | None = _DECODERS.get(msg_type)
     if made is None:  # two threads may both make one: they are the same function
         made = _DECODERS[msg_type] = _make_decoder(msg_type)
@@ -113,14 +139,13 @@ def try_decoder(msg_type: type[M]) -> Callable[[bytes, str], M | DecodeError]:
 
 _DECODERS: dict[type, Callable[[bytes, str], Any]] = {}
 _TRY_DECODERS: dict[type, Callable[[bytes, str], Any]] = {}
-_ENCODERS: dict[type, Callable[[Any], bytes]] = {}
 
 
 def _make_decoder(msg_type: type) -> Callable[[bytes, str], Any]:
     if msg_type not in _MESSAGE_TYPE_SET:
         raise TypeError(f"not a pidrone message type: {msg_type!r}")
     expected = fingerprint(msg_type)
-    read = lcm_struct.decoder(msg_type)
+    read = msg_type._decode_one  # type: ignore[attr-defined]  # lcm-gen's
     check_dim = msg_type is lcmtypes.state_t
 
     def decode_one(payload: bytes, key: str = "?") -> Any:
@@ -129,10 +154,16 @@ def _make_decoder(msg_type: type) -> Callable[[bytes, str], Any]:
             _refuse_header(data, msg_type, key)
         if check_dim:
             _check_state_dim(data, key)
+        buf = io.BytesIO(data + _SENTINEL)
+        buf.seek(8)
         try:
-            msg, end = read(data, 8)
+            msg = read(buf)
         except (struct.error, UnicodeDecodeError, ValueError, MemoryError, OverflowError) as exc:
             raise DecodeError(key, msg_type, f"payload is truncated or corrupt ({exc})") from None
+        end = buf.tell()
+        if end > len(data):
+            reason = "payload is truncated or corrupt (a field runs past its end)"
+            raise DecodeError(key, msg_type, reason)
         if end != len(data):
             raise DecodeError(key, msg_type, f"{len(data) - end} trailing bytes after the message")
         return msg
@@ -151,17 +182,6 @@ def _refuse_header(data: bytes, msg_type: type, key: str) -> None:
     other = identify(data)
     what = f"got a payload of type {other.__name__}" if other else "got an unknown fingerprint"
     raise DecodeError(key, msg_type, f"{what} ({data[:8].hex()})")
-
-
-def encoder(msg_type: type[M]) -> Callable[[M], bytes]:
-    """``encode`` for one type (a publisher's), the struct codec bound once; the caller checks
-    that what it encodes is a ``msg_type``."""
-    made: Callable[[M], bytes] | None = _ENCODERS.get(msg_type)
-    if made is None:
-        if msg_type not in _MESSAGE_TYPE_SET:
-            raise TypeError(f"not a pidrone message type: {msg_type!r}")
-        made = _ENCODERS[msg_type] = lcm_struct.registry().codec(msg_type).encode
-    return made
 
 
 def _check_state_dim(data: bytes, key: str) -> None:

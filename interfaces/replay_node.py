@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import heapq
 import math
-import struct
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, NamedTuple
 
@@ -245,7 +244,7 @@ class ReplayNode(Node):
             if encode is not None:
                 try:
                     item = encode(item)
-                except (TypeError, ValueError, OverflowError, struct.error) as exc:
+                except codec.ENCODE_ERRORS as exc:
                     self.stats.failed[key] += 1
                     self.log.error("a message handed over on %r did not encode: %s", key, exc)
                     continue

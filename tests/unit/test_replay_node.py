@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import pytest
 
@@ -248,8 +249,16 @@ def test_a_handed_over_message_reaches_local_subscribers_at_once() -> None:
     assert [o.utime for o in node.outputs] == [1_000]
 
 
+@pytest.mark.parametrize(
+    "spoil",
+    [
+        lambda m: setattr(m.header, "seq", 1 << 40),  # does not fit LCM's int32
+        lambda m: setattr(m, "covariance", []),  # fewer rows than n says
+        lambda m: setattr(m, "header", range_t()),  # a nested struct of another type
+    ],
+)
 def test_a_handed_over_message_that_does_not_encode_is_logged_and_left_out(
-    caplog: pytest.LogCaptureFixture,
+    spoil: Callable[[state_t], None], caplog: pytest.LogCaptureFixture
 ) -> None:
     node = ReplayNode([range_event(u) for u in (1, 2, 3)])
     pub = node.publisher(KEYS.state("odd"), state_t)
@@ -257,7 +266,7 @@ def test_a_handed_over_message_that_does_not_encode_is_logged_and_left_out(
     def hand_over(msg: range_t) -> None:
         out = state_of(msg.header.utime, 1.0)
         if msg.header.utime == 2:
-            out.header.seq = 1 << 40  # does not fit LCM's int32
+            spoil(out)
         pub.hand_over(out)
 
     node.subscribe(KEYS.range, range_t, hand_over)
