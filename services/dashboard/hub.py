@@ -21,13 +21,12 @@ who published a message (``source_info`` would cost it about 3 µs a sample, a q
 it spends on one now), so a key's publishers are one stream here: a restarted service reads as
 a restart by its seqs (back to 0), two services on one key as restarts and losses.
 
-The protocol a page speaks is one message, ``{"subscribe": "<drone>"}``; see
-``parse_client_message`` and ``Client``.
+The protocol a page speaks is one message, ``{"subscribe": "<drone>"}``; that and each page's
+bounded queue are in :mod:`pidrone.services.dashboard.clients`.
 """
 
 from __future__ import annotations
 
-import asyncio
 import itertools
 import json
 import logging
@@ -45,9 +44,10 @@ from pidrone.interfaces import (
     state_t,
     ukf_stats_t,
 )
-from pidrone.interfaces.keys import ANY, Keys, ParsedKey, parse, sanitize_chunk
+from pidrone.interfaces.keys import ANY, Keys, ParsedKey, parse
 from pidrone.interfaces.node import ThrottledLog
 from pidrone.interfaces.seq_gaps import GapCounter
+from pidrone.services.dashboard.clients import Client, ClientMessageError
 from pidrone.services.dashboard.series import (
     HISTORY_S,
     Columns,
@@ -63,10 +63,7 @@ FRAME_PERIOD_S = 0.075  # data frames to the pages: ~13 a second
 STATUS_PERIOD_S = 1.0  # rates, silences and counters
 RATE_WINDOW_S = 5.0  # message rates are averaged over this
 STALE_AFTER_S = 2.0  # the page shows "no data for N s" for a key silent longer than this
-CLIENT_QUEUE_FRAMES = 16  # ~1.2 s of frames; beyond that the oldest are dropped
 MAX_PENDING_ROWS = 200_000  # rows waiting for the pump; past this (a stalled loop) they drop
-MAX_CLIENT_MESSAGE_CHARS = 1024
-MAX_DRONE_NAME_CHARS = 64
 
 log = logging.getLogger("pidrone.dashboard")
 
@@ -74,91 +71,6 @@ log = logging.getLogger("pidrone.dashboard")
 def dumps(obj: object) -> str:
     """Compact JSON; every value was checked finite where it came in (JSON has no NaN)."""
     return json.dumps(obj, separators=(",", ":"), allow_nan=False)
-
-
-# -- the page's protocol ---------------------------------------------------------------------
-class ClientMessageError(ValueError):
-    """A message from a page that is not ``{"subscribe": "<drone>"}``."""
-
-
-def parse_client_message(text: str | None) -> str:
-    """The drone a page asks to watch. ``text`` is None for a binary message.
-
-    >>> parse_client_message('{"subscribe": "vm"}')
-    'vm'
-    """
-    if text is None:
-        raise ClientMessageError("binary messages are not part of the protocol")
-    if len(text) > MAX_CLIENT_MESSAGE_CHARS:
-        raise ClientMessageError(
-            f"a message of {len(text)} characters (the limit is {MAX_CLIENT_MESSAGE_CHARS})"
-        )
-    try:
-        data = json.loads(text)
-    except (ValueError, RecursionError):
-        raise ClientMessageError(f"not JSON: {text[:60]!r}") from None
-    if not isinstance(data, dict) or set(data) != {"subscribe"}:
-        raise ClientMessageError(f'expected {{"subscribe": "<drone>"}}, got {text[:60]!r}')
-    drone = data["subscribe"]
-    if (
-        not isinstance(drone, str)
-        or not 0 < len(drone) <= MAX_DRONE_NAME_CHARS
-        or sanitize_chunk(drone) != drone
-    ):
-        raise ClientMessageError(f"not a drone name: {str(drone)[:60]!r}")
-    return drone
-
-
-class Client:
-    """One page: the drone it watches, its bounded queue of frames and its counters.
-
-    Lives on the event loop; ``offer`` never blocks: when the queue is full the oldest frame
-    goes (a frame is a short slice of the stream, so the page shows a gap and carries on)."""
-
-    def __init__(self, client_id: int, peer: str = "") -> None:
-        self.id = client_id
-        self.peer = peer
-        self.drone: str | None = None  # None: shown the default drone once there is one
-        self.frames_sent = 0
-        self.frames_dropped = 0
-        self.bad_messages = 0
-        self.connected_at = time.monotonic()
-        self._queue: deque[str | None] = deque()
-        self._ready = asyncio.Event()
-
-    def offer(self, frame: str) -> None:
-        if len(self._queue) >= CLIENT_QUEUE_FRAMES:
-            self._queue.popleft()
-            self.frames_dropped += 1
-        self._queue.append(frame)
-        self._ready.set()
-
-    def close(self) -> None:
-        """Make ``next_frame`` return None: the sender stops."""
-        self._queue.append(None)
-        self._ready.set()
-
-    @property
-    def queued(self) -> int:
-        return len(self._queue)
-
-    async def next_frame(self) -> str | None:
-        while not self._queue:
-            self._ready.clear()
-            await self._ready.wait()
-        return self._queue.popleft()
-
-    def summary(self) -> dict[str, object]:
-        return {
-            "id": self.id,
-            "peer": self.peer,
-            "drone": self.drone,
-            "frames_sent": self.frames_sent,
-            "frames_dropped": self.frames_dropped,
-            "queued": self.queued,
-            "bad_messages": self.bad_messages,
-            "connected_s": round(time.monotonic() - self.connected_at, 1),
-        }
 
 
 # -- what came in ----------------------------------------------------------------------------

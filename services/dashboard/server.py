@@ -25,16 +25,8 @@ from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from pidrone.services.dashboard import dashboard_url, open_browser
-from pidrone.services.dashboard.hub import (
-    FRAME_PERIOD_S,
-    STATUS_PERIOD_S,
-    Client,
-    ClientMessageError,
-    Hub,
-    feed,
-    log,
-    parse_client_message,
-)
+from pidrone.services.dashboard.clients import Client, ClientMessageError, parse_client_message
+from pidrone.services.dashboard.hub import FRAME_PERIOD_S, STATUS_PERIOD_S, Hub, feed, log
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 GRACEFUL_SHUTDOWN_S = 3

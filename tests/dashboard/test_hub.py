@@ -13,13 +13,13 @@ from hypothesis import strategies as st
 
 from pidrone.interfaces import Keys
 from pidrone.interfaces.keys import sanitize_chunk
-from pidrone.services.dashboard.hub import (
+from pidrone.services.dashboard.clients import (
     CLIENT_QUEUE_FRAMES,
     Client,
     ClientMessageError,
-    Hub,
     parse_client_message,
 )
+from pidrone.services.dashboard.hub import Hub
 from pidrone.services.dashboard.series import HISTORY_S, MAX_SERIES_HZ, SERIES_BURST
 from tests.dashboard.support import (
     analysis_msg,
