@@ -5,11 +5,11 @@ One submission is the reference solution graded as ``pidrone grade`` grades it
 filter's scheduling and the four scenario replays), the checks and one figure. It is timed
 twice, best of ``--repeats``: *cold*, as in the first ``pidrone grade`` process on a machine:
 the scenario caches emptied, in memory and on disk (the flights are simulated and the reference
-filters replayed on them), and no warm zygote (grader/zygote.py), so the sandbox's interpreter
-starts and imports numpy and FilterPy; *prepared*, the first grade of an image whose cache
-``pidrone grade prepare`` filled (each Gradescope submission: a fresh process, no zygote, the
-cache ``setup.sh`` made); and *warm*, with both in place (every grade of a batch after the
-first). **Baseline:** the bare replay of the same four
+filters replayed on them), and no warm zygote (grader/sandbox/zygote.py), so the sandbox's
+interpreter starts and imports numpy and FilterPy; *prepared*, the first grade of an image
+whose cache ``pidrone grade prepare`` filled (each Gradescope submission: a fresh process, no
+zygote, the cache ``setup.sh`` made); and *warm*, with both in place (every grade of a batch
+after the first). **Baseline:** the bare replay of the same four
 scenarios through the reference estimator, ``replay_events(events, ["ukf2d"], ...)`` on flights
 simulated beforehand, in this process and in this run: the filter's own work, so the ratio is
 what the sandbox (process start, imports, the copy of the submission), the checks and the
@@ -55,8 +55,10 @@ from typing import TypeVar
 import benchlib
 from benchlib import Figure
 
-from pidrone.grader import batch, grade, references, roster, scenario_cache, scenarios, zygote
-from pidrone.grader.harness import DRONE
+from pidrone.grader import grade, references, scenario_cache, scenarios
+from pidrone.grader.classroom import batch, roster
+from pidrone.grader.sandbox import zygote
+from pidrone.grader.sandbox.harness import DRONE
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import simulator
 from pidrone.services.student import DEFAULT_STUDENT_FILE
@@ -193,7 +195,7 @@ def bare_replay(flights: list[list[Event]]) -> None:
 
 FRESH_BARE_REPLAY = """
 from pidrone.grader import references, scenarios
-from pidrone.grader.harness import DRONE
+from pidrone.grader.sandbox.harness import DRONE
 from pidrone.services import simulator
 from pidrone.services.tools.scenario import replay_events, simulated_events
 for s in scenarios.SCENARIOS:

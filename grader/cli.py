@@ -80,12 +80,12 @@ def grade_main(args: argparse.Namespace) -> int:
         return 2
     # The sandbox's interpreter imports numpy and FilterPy (a second or more) while this one
     # imports the grader, which needs them too: started here, the two overlap.
-    from pidrone.grader.sandbox import warm_up
+    from pidrone.grader.sandbox.run import warm_up
 
     warm_up()
     from pidrone.grader.grade import grade_submission
     from pidrone.grader.references import logged_events
-    from pidrone.grader.report import write_reports, write_results
+    from pidrone.grader.reports.report import write_reports, write_results
     from pidrone.interfaces.eventlog import EventLogError
 
     flights = tuple(path.resolve() for path in args.flight)
@@ -95,7 +95,7 @@ def grade_main(args: argparse.Namespace) -> int:
         except (EventLogError, OSError) as exc:
             console.print(f"[red]error:[/] --flight {path}: {exc}")
             return 2
-    from pidrone.grader.progress import GradeProgress
+    from pidrone.grader.classroom.progress import GradeProgress
 
     progress = GradeProgress(str(submission), console)
     grade = progress.run(
@@ -192,7 +192,7 @@ def register() -> list[Command]:
         Command(
             "grade batch",
             "grade a whole classroom: gradebook.csv, a report per student, summary.html",
-            "pidrone.grader.batch",
+            "pidrone.grader.classroom.batch",
             "add_arguments",
             "batch_main",
             batch_epilog,
@@ -201,7 +201,7 @@ def register() -> list[Command]:
         Command(
             "grade history",
             "grade every commit of one student's repository: history.csv, history.png, jumps",
-            "pidrone.grader.history",
+            "pidrone.grader.classroom.history",
             "add_arguments",
             "history_main",
             history_epilog,
@@ -210,7 +210,7 @@ def register() -> list[Command]:
         Command(
             "grade gradescope-bundle",
             "write the Gradescope autograder zip (setup.sh, run_autograder, the wheel)",
-            "pidrone.grader.bundle",
+            "pidrone.grader.classroom.gradescope",
             "add_arguments",
             "bundle_main",
             "example: pidrone grade gradescope-bundle autograder.zip",

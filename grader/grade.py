@@ -20,7 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader import (
+from pidrone.grader.checks import (
     asynchronous,
     initialization,
     judgements,
@@ -29,15 +29,15 @@ from pidrone.grader import (
     transition,
     whole_filter,
 )
-from pidrone.grader.figures import scenario_figures
-from pidrone.grader.parts import Part, run_parts, splitting_helps
+from pidrone.grader.checks.task_outcome import Outcome, explain_failure
+from pidrone.grader.checks.written import check_written
 from pidrone.grader.references import Prepared, flight_inputs, logged_events, prepare
+from pidrone.grader.reports.figures import scenario_figures
 from pidrone.grader.results import CheckResult, Grade
-from pidrone.grader.sandbox import SandboxLimits, warm_up
+from pidrone.grader.sandbox.parts import Part, run_parts, splitting_helps
+from pidrone.grader.sandbox.run import SandboxLimits, warm_up
 from pidrone.grader.scenarios import SCENARIOS, Scenario, ScenarioRun, flight
 from pidrone.grader.submission import located
-from pidrone.grader.task_outcome import Outcome, explain_failure
-from pidrone.grader.written import check_written
 from pidrone.services.analytics import Track
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 

@@ -26,12 +26,12 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pidrone.grader.batch import BatchConfig, run_batch
+from pidrone.grader.classroom.batch import BatchConfig, run_batch
+from pidrone.grader.classroom.gradebook import Row
+from pidrone.grader.classroom.roster import entries_from_repos_dir
 from pidrone.grader.grade import PURE_LIMITS, SCENARIO_LIMITS, grade_submission
-from pidrone.grader.gradebook import Row
 from pidrone.grader.results import Grade
-from pidrone.grader.roster import entries_from_repos_dir
-from pidrone.grader.sandbox import SandboxLimits
+from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools.classroom import REPO_ROOT
 

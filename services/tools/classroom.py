@@ -49,7 +49,7 @@ TEXT_SUFFIXES = {".py", ".tex", ".md", ".yml", ".yaml", ".txt", ".cfg", ".toml"}
 
 # What a student reads, copied into the template: the handout and the tuning guide under docs/
 # (links between them are relative, so they work in both repositories), the launch files under
-# launch/. The grader's reports point to docs/handout.md (grader/rubric.py).
+# launch/. The grader's reports point to docs/handout.md (grader/checks/rubric.py).
 STUDENT_DOCS = {
     "docs/handout.md": "course_docs/handout.md",
     "docs/tuning.md": "course_docs/tuning.md",

@@ -24,18 +24,20 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from pidrone.grader import batch, grade, parts
-from pidrone.grader.batch import BatchConfig
-from pidrone.grader.gitfetch import run_git
-from pidrone.grader.gradebook import BASE_COLUMNS, DEADLINE_COLUMNS, IDENTITY_COLUMNS, Row
-from pidrone.grader.roster import (
+from pidrone.grader import grade
+from pidrone.grader.classroom import batch
+from pidrone.grader.classroom.batch import BatchConfig
+from pidrone.grader.classroom.gitfetch import run_git
+from pidrone.grader.classroom.gradebook import BASE_COLUMNS, DEADLINE_COLUMNS, IDENTITY_COLUMNS, Row
+from pidrone.grader.classroom.roster import (
     CLASSROOM_COLUMNS,
     entries_from_repos_dir,
     entries_from_roster,
     local_folders,
 )
-from pidrone.grader.sandbox import SandboxLimits
-from pidrone.grader.summary import summarize
+from pidrone.grader.classroom.summary import summarize
+from pidrone.grader.sandbox import parts
+from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import classroom, cli
 from tests.support.git_repos import git as student_git

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import bundle
+from pidrone.grader.classroom import gradescope as bundle
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import classroom, cli
 
@@ -74,7 +74,7 @@ def test_members_and_modes(autograder_zip: Path) -> None:
         with zipfile.ZipFile(z.open(wheels[0])) as wheel:
             names = wheel.namelist()
     assert "pidrone/grader/grade.py" in names and "pidrone/grader/batch.py" in names
-    assert "pidrone/grader/templates/report.html.j2" in names
+    assert "pidrone/grader/reports/templates/report.html.j2" in names
     assert any(n.endswith("entry_points.txt") for n in names)
     assert not [n for n in names if "solution" in n.lower()], "no answers in the autograder"
 

@@ -10,22 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pidrone.grader import (
-    async_script,
-    asynchronous,
-    initialization,
-    judgements,
-    rubric,
-    scenarios,
-    schemas,
-)
-from pidrone.grader.asynchronous import LOOP_STEPS, MeasurementNoise, check_async
+from pidrone.grader import scenarios
+from pidrone.grader.checks import async_script, asynchronous, initialization, judgements, rubric
+from pidrone.grader.checks.asynchronous import LOOP_STEPS, MeasurementNoise, check_async
+from pidrone.grader.checks.measurement import MEASUREMENT_STATES, check_measurement
+from pidrone.grader.checks.task_outcome import Outcome
 from pidrone.grader.grade import SEE_EVERY_READING_HZ, one_line_per_cause
-from pidrone.grader.measurement import MEASUREMENT_STATES, check_measurement
 from pidrone.grader.references import prepare
-from pidrone.grader.report import write_reports
+from pidrone.grader.reports.report import write_reports
 from pidrone.grader.results import CheckResult, Grade
-from pidrone.grader.task_outcome import Outcome
+from pidrone.grader.sandbox import schemas
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -294,7 +288,7 @@ def test_report_md_is_valid_markdown(tmp_path: Path) -> None:
 
 # -- the written part ---------------------------------------------------------------------------
 def test_the_stencils_tex_has_every_section_still_to_answer(tmp_path: Path) -> None:
-    from pidrone.grader import written
+    from pidrone.grader.checks import written
 
     shutil.copy2(ROOT / "stencil" / written.TEX, tmp_path / written.TEX)
     check = written.check_written(tmp_path, points=6)
@@ -305,7 +299,7 @@ def test_the_stencils_tex_has_every_section_still_to_answer(tmp_path: Path) -> N
 
 
 def test_a_written_part_never_handed_in_is_missing_not_passed(tmp_path: Path) -> None:
-    from pidrone.grader import written
+    from pidrone.grader.checks import written
 
     check = written.check_written(tmp_path, points=0)
     assert check.missing and check.label == "missing"
@@ -314,7 +308,7 @@ def test_a_written_part_never_handed_in_is_missing_not_passed(tmp_path: Path) ->
 def test_the_solutions_tex_is_complete_and_unscored_by_default(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from pidrone.grader import written
+    from pidrone.grader.checks import written
 
     monkeypatch.delenv(written.POINTS_ENV, raising=False)
     for name in (written.TEX, "ir_histogram.png", "height_readings.png"):
@@ -327,7 +321,7 @@ def test_the_solutions_tex_is_complete_and_unscored_by_default(
 
 
 def test_a_half_answered_tex_names_what_is_left(tmp_path: Path) -> None:
-    from pidrone.grader import written
+    from pidrone.grader.checks import written
 
     text = (ROOT / "stencil" / written.TEX).read_text()
     text = text.replace("\\answer{}", "\\answer{Because of the timestamps.}", 2)

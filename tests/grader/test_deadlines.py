@@ -22,17 +22,17 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import batch
-from pidrone.grader.batch import BatchConfig, LatePolicy
-from pidrone.grader.gitfetch import last_commit_before
-from pidrone.grader.gradebook import (
+from pidrone.grader.classroom import batch
+from pidrone.grader.classroom.batch import BatchConfig, LatePolicy
+from pidrone.grader.classroom.gitfetch import last_commit_before
+from pidrone.grader.classroom.gradebook import (
     GRADESCOPE_COLUMNS,
     NO_COMMIT_BEFORE_DEADLINE,
     Row,
     unmatchable,
     write_gradescope_csv,
 )
-from pidrone.grader.roster import CLASSROOM_COLUMNS, entries_from_roster
+from pidrone.grader.classroom.roster import CLASSROOM_COLUMNS, entries_from_roster
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import cli
 from pidrone.services.tools.classroom import REPO_ROOT

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from pidrone.grader.progress import GradeProgress
+from pidrone.grader.classroom.progress import GradeProgress
 
 
 class Clock:

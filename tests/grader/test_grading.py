@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader.grade import grade_submission
-from pidrone.grader.report import gradescope_results, write_reports
+from pidrone.grader.reports.report import gradescope_results, write_reports
 from pidrone.grader.results import Grade
-from pidrone.grader.sandbox import SandboxLimits
+from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.grader.scenarios import SCENARIOS, Scenario
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import classroom
@@ -145,7 +145,7 @@ def test_a_missing_file_is_graded_not_crashed(tmp_path: Path) -> None:
 def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from pidrone.grader import parts
+    from pidrone.grader.sandbox import parts
 
     calls: list[str] = []
     real_run_task = parts.run_task

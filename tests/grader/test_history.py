@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import history as grade_history
+from pidrone.grader.classroom import history as grade_history
 from pidrone.grader.grade import GRADER_FAILED, grade_submission
 from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE

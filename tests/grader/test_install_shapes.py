@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pidrone.grader import bundle
+from pidrone.grader.classroom import gradescope as bundle
 from pidrone.grader.scenarios import SCENARIOS
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 

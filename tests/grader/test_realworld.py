@@ -110,7 +110,7 @@ def test_the_realworld_folder_holds_only_listed_files() -> None:
 
 
 def test_no_report_carries_an_answer_line(graded: dict[str, Grade], tmp_path: Path) -> None:
-    from pidrone.grader.report import write_reports
+    from pidrone.grader.reports.report import write_reports
     from pidrone.services.tools import classroom
 
     answers = classroom.answer_lines()

@@ -12,7 +12,7 @@ import pytest
 from pidrone.grader import redteam
 from pidrone.grader.grade import CHECK_MAX
 from pidrone.grader.redteam import HOSTILE, Finding, Hostile, RedTeamReport, run_redteam
-from pidrone.grader.sandbox import SandboxLimits
+from pidrone.grader.sandbox.run import SandboxLimits
 
 # Shorter than the grader's defaults (the reference solution needs well under 1 s a part): the
 # hostile submissions that hang then cost seconds, and the containment tested is the same.
@@ -66,7 +66,7 @@ def test_each_hostile_submission_is_contained(hostile: Hostile, report: RedTeamR
 def test_a_finding_names_what_went_wrong() -> None:
     """The verdicts can fail: a case missing from the gradebook, or one that scored more than
     its attack allows, is reported as a problem."""
-    from pidrone.grader.gradebook import Row
+    from pidrone.grader.classroom.gradebook import Row
 
     hostile = HOSTILE[0]
     assert Finding(hostile, None).problems == ["not in the gradebook"]

@@ -26,11 +26,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pidrone.grader import child, isolation, sandbox, zygote
-from pidrone.grader.sandbox import SandboxError, SandboxLimits, SandboxOutcome, run_task
+from pidrone.grader.sandbox import child, isolation, zygote
+from pidrone.grader.sandbox import run as sandbox
+from pidrone.grader.sandbox.run import SandboxError, SandboxLimits, SandboxOutcome, run_task
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
-ROOT = Path(sandbox.__file__).resolve().parents[1]
+ROOT = Path(sandbox.__file__).resolve().parents[2]
 SOLUTION = ROOT / "solutions" / DEFAULT_STUDENT_FILE
 STENCIL = ROOT / "stencil" / DEFAULT_STUDENT_FILE
 TOKEN = f"pidrone-sandbox-test-{os.getpid()}"
@@ -39,7 +40,7 @@ HAS_BWRAP = "bwrap" in AVAILABLE
 NEEDS_BWRAP = pytest.mark.skipif(not HAS_BWRAP, reason="bubblewrap (bwrap) is not installed")
 # The modes with a pid namespace; ``plain`` gets a smoke test of its own.
 # "bwrap-alone": bwrap with a process of its own for each run, where "bwrap" may fork runs
-# from a warm zygote (grader/zygote.py).
+# from a warm zygote (grader/sandbox/zygote.py).
 MODES = [
     pytest.param("bwrap", marks=NEEDS_BWRAP),
     pytest.param("bwrap-alone", marks=NEEDS_BWRAP),
@@ -149,7 +150,7 @@ def sandbox_children() -> list[int]:
                 cmdline = f.read()
         except OSError:
             continue
-        if b"pidrone.grader.child import main" in cmdline and _ours_or_orphaned(int(name)):
+        if b"pidrone.grader.sandbox.child import main" in cmdline and _ours_or_orphaned(int(name)):
             found.append(int(name))
     return found
 
@@ -579,7 +580,7 @@ CASES: dict[str, Case] = {
         every_mode=False,
     ),
     "result_not_json_via_patched_task": Case(
-        "import pidrone.grader.child as c\n"
+        "import pidrone.grader.sandbox.child as c\n"
         "c.TASKS['probe'].__code__ = (lambda module, params: {1, 2}).__code__\n",
         "bad_result",
         detail=("not JSON",),

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import isolation
-from pidrone.grader.isolation import bwrap_mounts
+from pidrone.grader.sandbox import isolation
+from pidrone.grader.sandbox.isolation import bwrap_mounts
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import isolation, zygote
 from pidrone.grader.grade import PURE_LIMITS, PURE_TASKS, scenario_parts
-from pidrone.grader.parts import Part, helper_parts, run_parts
 from pidrone.grader.references import flight_inputs
-from pidrone.grader.sandbox import SandboxLimits
+from pidrone.grader.sandbox import isolation, zygote
+from pidrone.grader.sandbox.parts import Part, helper_parts, run_parts
+from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.grader.scenarios import SCENARIOS
 from pidrone.interfaces import decode, encode, range_t
 from pidrone.services.student import DEFAULT_STUDENT_FILE

@@ -14,26 +14,26 @@ import types
 
 import pytest
 
-from pidrone.grader import (
+from pidrone.grader.checks import (
     async_script,
     asynchronous,
     callback_form,
-    harness,
     initialization,
     judgements,
     transition,
 )
-from pidrone.grader.async_script import (
+from pidrone.grader.checks.async_script import (
     ASYNC_STEPS,
     LOOP_END_UTIME,
     LOOP_STEPS,
     LOOP_TRACE_HZ,
     expected_callbacks,
 )
-from pidrone.grader.child import INSIDE_GRADER, describe
-from pidrone.grader.measurement import check_measurement
+from pidrone.grader.checks.measurement import check_measurement
+from pidrone.grader.checks.task_outcome import Outcome, explain_failure
 from pidrone.grader.results import CheckResult
-from pidrone.grader.task_outcome import Outcome, explain_failure
+from pidrone.grader.sandbox import harness
+from pidrone.grader.sandbox.child import INSIDE_GRADER, describe
 from pidrone.services.tools.classroom import REPO_ROOT
 
 SOLUTION = (REPO_ROOT / "solutions/state_estimators/student_state_estimator_ukf_2d.py").read_text()

@@ -26,7 +26,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from pidrone.grader import rubric
+from pidrone.grader.checks import rubric
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools.classroom import REPO_ROOT
 

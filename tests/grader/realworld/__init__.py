@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pidrone.grader import rubric
+from pidrone.grader.checks import rubric
 
 HERE = Path(__file__).resolve().parent
 CORRECT = (

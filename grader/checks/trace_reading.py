@@ -1,6 +1,6 @@
-"""Reading the calls a trace recorded (see :class:`pidrone.grader.harness.CallRecorder`): the
-numbers in them, and what a filter never does, shared by the loop form's and the callback
-form's rules."""
+"""Reading the calls a trace recorded (see
+:class:`pidrone.grader.sandbox.harness.CallRecorder`): the numbers in them, and what a filter
+never does, shared by the loop form's and the callback form's rules."""
 
 from __future__ import annotations
 

@@ -10,13 +10,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pidrone.grader import rubric
-from pidrone.grader.judgements import NoiseJudgement, flights_ir_variance, judge_noise
+from pidrone.grader.checks import rubric
+from pidrone.grader.checks.judgements import NoiseJudgement, flights_ir_variance, judge_noise
 from pidrone.grader.results import CheckResult
 from pidrone.grader.scenarios import ScenarioRun
 
 if TYPE_CHECKING:
-    from pidrone.grader.asynchronous import MeasurementNoise
+    from pidrone.grader.checks.asynchronous import MeasurementNoise
 
 COVERAGE_BAND = (0.55, 0.80)
 NEES_BAND = (0.5, 2.0)
@@ -52,7 +52,7 @@ def check_scenarios(
 ) -> CheckResult:
     """The whole filter: accuracy, honest σ, NEES, against the EMA, steps and dropouts.
 
-    ``form`` is the filter's structure (see :mod:`pidrone.grader.asynchronous`); a loop-form
+    ``form`` is the filter's structure (see :mod:`pidrone.grader.checks.asynchronous`); a loop-form
     filter's scenarios ran its loop at ``loop_hz``, fast enough to see every reading, so that
     it is compared with references that fuse every reading. ``r_judgement`` is the report's
     one judgement of R (else R is judged here from ``noise``, the R its updates used, against

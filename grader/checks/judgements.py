@@ -16,7 +16,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from pidrone.grader.trace_reading import first_number, shown_argument
+from pidrone.grader.checks.trace_reading import first_number, shown_argument
 
 # A plausible IR/ToF range variance: σ between 1 mm and about 6 cm.
 PLAUSIBLE_R = (1e-6, 4e-3)
@@ -126,7 +126,7 @@ def vector_control(u: object, held: Iterable[float]) -> int | None:
 
 def read_axis(outputs: list[dict], cases: list[dict]) -> int | None:
     """Which entry of a three-entry u ``state_transition_function`` reads as the vertical
-    acceleration, from its outputs on :data:`pidrone.grader.transition.AXIS_CASES` (None when
+    acceleration, from its outputs on :data:`pidrone.grader.checks.transition.AXIS_CASES` (None when
     it reads none of them alone, or raised)."""
     for axis in range(3):
         if all(

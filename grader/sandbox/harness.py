@@ -30,7 +30,7 @@ MAX_ERRORS = 5
 
 def describe(exc: BaseException) -> str:
     """``Type: message (at the student's file:line)``: the child's own description."""
-    from pidrone.grader.child import describe as child_describe  # late: child imports us
+    from pidrone.grader.sandbox.child import describe as child_describe  # late: child imports us
 
     return child_describe(exc)
 
@@ -38,7 +38,7 @@ def describe(exc: BaseException) -> str:
 def handout_attribute(estimator: Any, name: str, what: str) -> Any:
     """``estimator.<name>``, a name the handout fixes; its absence is the submission's to fix
     (said so), not an error of the grader's."""
-    from pidrone.grader.child import HandoutNameMissing  # late: child imports us
+    from pidrone.grader.sandbox.child import HandoutNameMissing  # late: child imports us
 
     try:
         return getattr(estimator, name)

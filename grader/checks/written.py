@@ -14,8 +14,8 @@ import os
 import re
 from pathlib import Path
 
+from pidrone.grader.checks.rubric import RubricItem
 from pidrone.grader.results import CheckResult
-from pidrone.grader.rubric import RubricItem
 
 TEX = "ukf2d_written_solutions.tex"
 PDF = "ukf2d_written_solutions.pdf"

@@ -10,10 +10,16 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
-from pidrone.grader.gradebook import NO_COMMIT_BEFORE_DEADLINE, Row, check_names, headline, number
+from pidrone.grader.classroom.gradebook import (
+    NO_COMMIT_BEFORE_DEADLINE,
+    Row,
+    check_names,
+    headline,
+    number,
+)
 
 # The student reports' environment: one loader, autoescape and ``b64`` filter for every page.
-from pidrone.grader.report import TEMPLATES
+from pidrone.grader.reports.report import TEMPLATES
 
 
 @dataclass

@@ -3,17 +3,16 @@ predicts to the message's time, ``ir_data_callback`` predicts to the reading's t
 updates with it, each publishes once, a message older than the estimate never makes time run
 backwards, and a callback that starts while another is running does not interleave with it.
 
-Every expectation comes from :func:`pidrone.grader.async_script.expected_callbacks` over the
+Every expectation comes from :func:`pidrone.grader.checks.async_script.expected_callbacks` over the
 script the callbacks were given, and every sentence names a message by its sensor and header
 time.
 """
 
 from __future__ import annotations
 
-from pidrone.grader.async_script import ASYNC_STEPS, Expected, expected_callbacks
-from pidrone.grader.judgements import control_sentence, dt_none_sentence, vector_control
-from pidrone.grader.results import CheckResult
-from pidrone.grader.trace_reading import (
+from pidrone.grader.checks.async_script import ASYNC_STEPS, Expected, expected_callbacks
+from pidrone.grader.checks.judgements import control_sentence, dt_none_sentence, vector_control
+from pidrone.grader.checks.trace_reading import (
     GRAVITY,
     TIME_TOL_S,
     control_value,
@@ -24,6 +23,7 @@ from pidrone.grader.trace_reading import (
     shown,
     shown_argument,
 )
+from pidrone.grader.results import CheckResult
 
 POINTS = {"imu": 5, "range": 5, "control": 2, "publish": 3, "order": 2, "blocking": 3}
 

@@ -21,7 +21,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from pidrone.grader.gradebook import Row, headline
+from pidrone.grader.classroom.gradebook import Row, headline
 
 HEARTBEAT_S = 15.0  # plain progress: a line at least this often while students are graded
 T = TypeVar("T")

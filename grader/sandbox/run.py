@@ -1,7 +1,7 @@
 """Run one grader task against one untrusted submission in a confined child process.
 
 :func:`run_task` copies the submission to a scratch folder, starts
-:mod:`pidrone.grader.child` there under the strongest isolation the machine offers, feeds it
+:mod:`pidrone.grader.sandbox.child` there under the strongest isolation the machine offers, feeds it
 the task's parameters, collects its answer and returns a :class:`SandboxOutcome`: raw data and
 a status, never a score. Whatever the submission does (crash, hang, exit, fork bomb, memory
 bomb, flood of output, writes, sockets, signals) ends as an outcome; the grader itself is
@@ -19,7 +19,7 @@ else ``auto`` (the first that works, in this order):
     and the git history cannot be read), the original submission and the folders given as
     ``hide``, with only what the child needs bound back read-only: the interpreter, the
     virtualenv, ``interfaces/``, ``services/`` and the child-side files of ``grader/`` listed
-    in ``pidrone.grader.child.CHILD_FILES``. ``--new-session``, ``--die-with-parent``, and no
+    in ``confine.CHILD_FILES``. ``--new-session``, ``--die-with-parent``, and no
     capabilities. As root the child then becomes a fresh,
     run-specific uid, so ``RLIMIT_NPROC`` caps exactly this run's processes and file
     permissions apply (``/etc/shadow`` is unreadable even before Landlock).
@@ -43,7 +43,7 @@ other users may read) or Landlock (for ``plain``, Landlock ABI 6 or later, whose
 scoping stands in for the pid namespace). Otherwise :func:`choose_isolation` raises
 SandboxError: install bubblewrap. Linux only.
 
-In every mode the child (see :mod:`pidrone.grader.sandbox_confine`), before it imports the
+In every mode the child (see :mod:`pidrone.grader.sandbox.confine`), before it imports the
 submission, sets soft and hard limits (CPU, address space, file size, open files, no core
 dumps, ``RLIMIT_NPROC`` where it counts), drops every capability, sets ``no_new_privs``, refuses
 ``socket(2)`` and, where ``RLIMIT_NPROC`` cannot count (a root uid is exempt), the creation of
@@ -78,8 +78,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader import zygote
-from pidrone.grader.isolation import (
+from pidrone.grader.sandbox import zygote
+from pidrone.grader.sandbox.isolation import (
     SandboxError,
     bwrap_mounts,
     bwrap_prefix,
@@ -90,9 +90,9 @@ from pidrone.grader.isolation import (
     sandbox_uid,
     unshare_prefix,
 )
-from pidrone.grader.processes import Processes
-from pidrone.grader.scratch import TooLarge, chown_tree, copy_submission, remove_tree
-from pidrone.grader.supervision import PopenChild, Run, supervise
+from pidrone.grader.sandbox.processes import Processes
+from pidrone.grader.sandbox.scratch import TooLarge, chown_tree, copy_submission, remove_tree
+from pidrone.grader.sandbox.supervision import PopenChild, Run, supervise
 
 STATUSES = ("ok", "timeout", "cpu", "memory", "crashed", "exited", "bad_result", "error")
 
@@ -101,7 +101,7 @@ STATUSES = ("ok", "timeout", "cpu", "memory", "crashed", "exited", "bad_result",
 _CHILD_STATUSES = {"ok", "error", "memory", "exited", "bad_result"}
 
 
-_CHILD_CODE = "from pidrone.grader.child import main; main()"
+_CHILD_CODE = "from pidrone.grader.sandbox.child import main; main()"
 
 
 @dataclass(frozen=True)
@@ -288,7 +288,7 @@ def run_task(
     hide: Iterable[Path] = (),
     fresh: bool = False,
 ) -> SandboxOutcome:
-    """Run ``task`` (a name registered in :mod:`pidrone.grader.child`) on a submission.
+    """Run ``task`` (a name registered in :mod:`pidrone.grader.sandbox.child`) on a submission.
 
     Parameters
     ----------
@@ -306,7 +306,7 @@ def run_task(
         More folders to cover in bwrap mode, e.g. the folder of everybody's submissions.
     fresh
         Start a process of its own even where a warm zygote could fork the run
-        (:mod:`pidrone.grader.zygote`).
+        (:mod:`pidrone.grader.sandbox.zygote`).
 
     Returns
     -------
@@ -314,7 +314,7 @@ def run_task(
         Whatever the submission did. Raises only for the grader's own mistakes (an unknown
         task, parameters that are not JSON) and SandboxError when confinement failed.
     """
-    from pidrone.grader.child import TASKS
+    from pidrone.grader.sandbox.child import TASKS
 
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known: {sorted(TASKS)}")
@@ -423,7 +423,7 @@ def _run_forked(
     hidden: list[Path],
 ) -> Run | SandboxOutcome:
     """One run as a worker forked by ``warm`` (whose sandbox covers ``hidden``)."""
-    from pidrone.grader.child import LOADED
+    from pidrone.grader.sandbox.child import LOADED
 
     uid = sandbox_uid(needed_paths(), hidden)
     failed = _scratch_copy(submission_dir, scratch, limits, uid, "bwrap")
@@ -450,7 +450,7 @@ def _run_alone(
     hidden: list[Path],
 ) -> Run | SandboxOutcome:
     """One run in a process (and, but for ``plain``, a sandbox) of its own."""
-    from pidrone.grader.child import LOADED
+    from pidrone.grader.sandbox.child import LOADED
 
     uid = sandbox_uid(needed, hidden)
     failed = _scratch_copy(submission_dir, scratch, limits, uid, mode)

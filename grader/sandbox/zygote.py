@@ -4,8 +4,8 @@ freshly confined worker for each run.
 A run in a process of its own pays the interpreter's start and about 1.2 s of imports (numpy,
 and scipy through filterpy) before the submission's first line; a grade is one run, so a
 batch paid that once per submission. A zygote is the same child program
-(:mod:`pidrone.grader.child`, started with ``"serve"``) in a bubblewrap sandbox of its own, with
-the mount plan a single run gets but a scratch *root* bound where one run's scratch folder
+(:mod:`pidrone.grader.sandbox.child`, started with ``"serve"``) in a bubblewrap sandbox of its
+own, with the mount plan a single run gets but a scratch *root* bound where one run's scratch folder
 would be. Each run then is a worker forked from it, in a scratch folder of its own under that
 root; the worker lives exactly the life of a run in its own process (see ``child._work``).
 
@@ -47,15 +47,15 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader.isolation import (
+from pidrone.grader.sandbox.isolation import (
     SandboxError,
     bwrap_mounts,
     bwrap_prefix,
     child_env,
     needed_paths,
 )
-from pidrone.grader.processes import Tenant, namespace_of
-from pidrone.grader.scratch import remove_tree
+from pidrone.grader.sandbox.processes import Tenant, namespace_of
+from pidrone.grader.sandbox.scratch import remove_tree
 
 log = logging.getLogger("pidrone.grader")
 
@@ -66,14 +66,14 @@ _REPORT_S = 10.0  # from a killed worker to the zygote's report of it
 _SETTLE_S = 2.0  # for a run's last processes to be gone
 _RUNS_PER_ZYGOTE = 500  # then it is replaced, so nothing accumulates in one forever
 MAX_IDLE = 4  # idle zygotes kept in all (each holds an interpreter with numpy and scipy)
-_CHILD_CODE = "from pidrone.grader.child import main; main()"
+_CHILD_CODE = "from pidrone.grader.sandbox.child import main; main()"
 
 
 def enabled(mode: str) -> bool:
     """Whether runs in ``mode`` are forked from a zygote here."""
     if mode != "bwrap" or os.environ.get(ZYGOTE_ENV, "1").strip() == "0":
         return False
-    from pidrone.grader import sandbox_confine
+    from pidrone.grader.sandbox import confine as sandbox_confine
 
     return sandbox_confine.landlock_abi() >= LANDLOCK_ABI
 
@@ -195,7 +195,7 @@ class Zygote:
 
 
 class ZygoteRun:
-    """A worker of a zygote as :func:`pidrone.grader.supervision.supervise` sees a run: its
+    """A worker of a zygote as :func:`pidrone.grader.sandbox.supervision.supervise` sees a run: its
     pipes, and its end as the zygote reports it on the control socket."""
 
     def __init__(self, zygote: Zygote, stdin: int, stdout: int, stderr: int) -> None:

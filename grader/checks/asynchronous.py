@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass, field
 from typing import TypeGuard
 
-from pidrone.grader.async_script import (
+from pidrone.grader.checks.async_script import (
     ASYNC_STEPS,
     FIRST_RANGE_S,
     LOOP_END_UTIME,
@@ -36,12 +36,11 @@ from pidrone.grader.async_script import (
     late_readings,
     tick_end_s,
 )
-from pidrone.grader.callback_form import callback_rules
-from pidrone.grader.judgements import control_sentence, dt_none_sentence, vector_control
-from pidrone.grader.results import CheckResult
-from pidrone.grader.rubric import ASYNC
-from pidrone.grader.task_outcome import Outcome, blocked
-from pidrone.grader.trace_reading import (
+from pidrone.grader.checks.callback_form import callback_rules
+from pidrone.grader.checks.judgements import control_sentence, dt_none_sentence, vector_control
+from pidrone.grader.checks.rubric import ASYNC
+from pidrone.grader.checks.task_outcome import Outcome, blocked
+from pidrone.grader.checks.trace_reading import (
     GRAVITY,
     TIME_TOL_S,
     dt_of,
@@ -50,6 +49,7 @@ from pidrone.grader.trace_reading import (
     never_does,
     shown_argument,
 )
+from pidrone.grader.results import CheckResult
 
 __all__ = ["ASYNC_STEPS", "LOOP_END_UTIME", "LOOP_STEPS", "LOOP_TRACE_HZ"]  # the traces' scripts
 

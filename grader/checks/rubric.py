@@ -17,7 +17,8 @@ HANDOUT_DOC = "course_docs/handout.md"
 class RubricItem:
     """One scored check.
 
-    ``tasks`` are the sandbox tasks whose results it reads (see :mod:`pidrone.grader.harness`);
+    ``tasks`` are the sandbox tasks whose results it reads (see
+    :mod:`pidrone.grader.sandbox.harness`);
     ``heading`` is a heading of ``course_docs/handout.md``, quoted exactly, and ``written`` the
     written section of the ``.tex`` it relates to, if any.
     """

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypedDict
 
-from pidrone.grader.gitfetch import is_url
+from pidrone.grader.classroom.gitfetch import is_url
 
 CLASSROOM_COLUMNS = (
     "assignment_name",

@@ -61,7 +61,7 @@ class LatePolicy:
 
     ``last-before`` (the default, GitHub Classroom's convention)
         grade the last commit at or before the deadline (see
-        :func:`pidrone.grader.gitfetch.last_commit_before`); later commits are not graded.
+        :func:`pidrone.grader.classroom.gitfetch.last_commit_before`); later commits are not graded.
         A repository with no commit at or before the deadline scores 0, with the status
         ``no-commit-before-deadline``.
     ``latest``

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from pidrone.grader.child import INSIDE_GRADER
 from pidrone.grader.results import CheckResult
+from pidrone.grader.sandbox.child import INSIDE_GRADER
 
 TOL = 1e-7
 

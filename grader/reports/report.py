@@ -12,7 +12,7 @@ import jinja2
 from pidrone.grader.results import Grade
 
 TEMPLATES = jinja2.Environment(
-    loader=jinja2.PackageLoader("pidrone.grader", "templates"),
+    loader=jinja2.PackageLoader("pidrone.grader.reports", "templates"),
     autoescape=jinja2.select_autoescape(["html.j2"]),
     trim_blocks=True,
     lstrip_blocks=True,

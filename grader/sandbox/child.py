@@ -1,13 +1,13 @@
 """The sandboxed side of the grader: confine this process, load a submission, run one task.
 
-:func:`pidrone.grader.sandbox.run_task` starts it as
-``python -I -B -c "from pidrone.grader.child import main; main()" CONFIG``, inside whatever
+:func:`pidrone.grader.sandbox.run.run_task` starts it as
+``python -I -B -c "from pidrone.grader.sandbox.child import main; main()" CONFIG``, inside whatever
 isolation the machine offers, with the task's parameters (JSON) on stdin and a dedicated pipe
 for the answer. The order below is the point of this module:
 
 1. read the parameters and import the framework (numpy, filterpy, the Node runtime) while the
    process is still trusted, so the limits below measure the submission, not our imports;
-2. apply :mod:`pidrone.grader.sandbox_confine` (limits, uid, capabilities, seccomp, Landlock)
+2. apply :mod:`pidrone.grader.sandbox.confine` (limits, uid, capabilities, seccomp, Landlock)
    and replace socket creation; none of it can be undone afterwards (a ``batch`` with
    ``helper_parts`` forks its :class:`Helper` just before, and the helper confines itself
    the same way);
@@ -60,7 +60,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, NoReturn
 
-from pidrone.grader import sandbox_confine as confine
+from pidrone.grader.sandbox import confine as confine
 
 TaskFunction = Callable[[ModuleType, dict[str, Any]], Any]
 TASKS: dict[str, TaskFunction] = {}
@@ -80,7 +80,7 @@ HANDOUT_NAMES = (
     "start_loop",
 )
 DETAIL_CHARS = 2000
-GRADER_DIR = Path(__file__).resolve().parent
+GRADER_DIR = Path(__file__).resolve().parent.parent  # the grader package
 # How a description of an error raised in the grader's own code ends (no file or line of
 # ours is ever shown to a student): the parent reports it as the grader's failure.
 INSIDE_GRADER = "(inside the grader, not in your code)"
@@ -420,8 +420,8 @@ def _stream_part(index: int, entry: dict[str, Any]) -> None:
 
 
 def _register_harness_tasks() -> None:
-    """The grader's checks drive the student's code through :mod:`pidrone.grader.harness`."""
-    from pidrone.grader import harness
+    """The grader's checks drive the student's code through :mod:`.harness`."""
+    from pidrone.grader.sandbox import harness
 
     for name, fn in harness.TASKS.items():
         task(name)(fn)
@@ -481,8 +481,7 @@ def _readable_paths() -> list[str]:
     paths = [*confine.SYSTEM_READ, *confine.SYSTEM_READ_EXTRA]
     paths += [sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix]
     paths += [*pidrone.interfaces.__path__, *pidrone.services.__path__]
-    here = Path(__file__).resolve().parent
-    paths += [str(here / name) for name in CHILD_FILES]
+    paths += [str(GRADER_DIR / name) for name in CHILD_FILES]
     return sorted(set(paths))
 
 
@@ -641,7 +640,7 @@ def _serve_zygote(control_fd: int) -> NoReturn:
     (:func:`_work`); the zygote waits for it and answers ``{"exit": code, "cpu": seconds}``
     (a signal as 128 + its number, as init reports one). The zygote never runs student code
     and cannot be reached from a worker: undumpable (no ptrace), and each worker is confined
-    in a Landlock domain of its own that scopes signals (see :mod:`pidrone.grader.zygote`).
+    in a Landlock domain of its own that scopes signals (see :mod:`pidrone.grader.sandbox.zygote`).
     """
     import socket
 

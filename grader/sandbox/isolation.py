@@ -1,6 +1,6 @@
 """Which isolation a sandboxed run gets, and what its file system shows.
 
-Choosing a mode (bubblewrap, unshare, plain: see :mod:`pidrone.grader.sandbox`), probing that
+Choosing a mode (bubblewrap, unshare, plain: see :mod:`pidrone.grader.sandbox.run`), probing that
 it works here, and the bwrap mount plan: the paths the child needs bound back, the folders
 covered with an empty tmpfs, the run's own uid when the grader is root, its environment.
 """
@@ -127,7 +127,7 @@ def _fallback_is_safe(mode: str) -> bool:
     namespace either, so its Landlock must also scope signals (ABI 6), or ``kill(-1, 9)``
     would reach every process of the uid. Where neither holds the mode is not offered.
     """
-    from pidrone.grader import sandbox_confine
+    from pidrone.grader.sandbox import confine as sandbox_confine
 
     if sandbox_uid(needed_paths(), []) is not None:
         return True
@@ -170,7 +170,7 @@ def choose_isolation(requested: str | None = None) -> str:
 
 
 def grader_dir() -> Path:
-    return Path(__file__).resolve().parent
+    return Path(__file__).resolve().parent.parent  # the grader package, not its sandbox/
 
 
 def _project_root() -> Path | None:
@@ -184,7 +184,7 @@ def needed_paths() -> list[Path]:
     """Paths the child reads: interpreter, virtualenv, the pidrone packages it imports."""
     import pidrone.interfaces
     import pidrone.services
-    from pidrone.grader.sandbox_confine import CHILD_FILES
+    from pidrone.grader.sandbox.confine import CHILD_FILES
 
     paths = {Path(p) for p in (sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix)}
     paths.add(Path(sys.executable).resolve().parent)

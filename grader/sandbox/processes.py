@@ -173,7 +173,7 @@ class Tenant(Processes):
 def namespace_of(leader: int) -> tuple[str, set[int]]:
     """The pid namespace a launcher (bwrap) made, and its members (host pids) as they are now;
     SandboxError when it has none yet."""
-    from pidrone.grader.isolation import SandboxError
+    from pidrone.grader.sandbox.isolation import SandboxError
 
     found = Processes(leader, namespaced=True, uid=None)
     members = found.members()

@@ -102,43 +102,44 @@ from pathlib import Path
 
 from rich.console import Console
 
-from pidrone.grader import rubric, scenarios
-from pidrone.grader.deadlines import (
+from pidrone.grader import scenarios
+from pidrone.grader.checks import rubric
+from pidrone.grader.classroom.deadlines import (
     LatePolicy,
     days_late,
     is_late,
     parse_deadline,
     parse_late_policy,
 )
-from pidrone.grader.figures import drawing_in_processes
-from pidrone.grader.gitfetch import (
+from pidrone.grader.classroom.gitfetch import (
     CLONE_TIMEOUT_S,
     checkout,
     clone,
     last_commit,
     last_commit_before,
 )
-from pidrone.grader.grade import GRADER_FAILED, grade_submission
-from pidrone.grader.gradebook import (
+from pidrone.grader.classroom.gradebook import (
     NO_COMMIT_BEFORE_DEADLINE,
     Row,
     number,
     write_gradebook,
     write_gradescope_csv,
 )
-from pidrone.grader.parts import splitting_helps
-from pidrone.grader.progress import Reporter
-from pidrone.grader.references import prepare
-from pidrone.grader.report import write_reports, write_results
-from pidrone.grader.results import Grade
-from pidrone.grader.roster import (
+from pidrone.grader.classroom.progress import Reporter
+from pidrone.grader.classroom.roster import (
     Entry,
     RosterError,
     entries_from_repos_dir,
     entries_from_roster,
     local_folders,
 )
-from pidrone.grader.summary import one_decimal, summarize, write_summary
+from pidrone.grader.classroom.summary import one_decimal, summarize, write_summary
+from pidrone.grader.grade import GRADER_FAILED, grade_submission
+from pidrone.grader.references import prepare
+from pidrone.grader.reports.figures import drawing_in_processes
+from pidrone.grader.reports.report import write_reports, write_results
+from pidrone.grader.results import Grade
+from pidrone.grader.sandbox.parts import splitting_helps
 
 GradeFn = Callable[..., Grade]  # called as grade_fn(submission, hide=(...))
 

@@ -2,7 +2,7 @@
 
 One selector loop does all of it, so nothing is left running when it returns. A run is
 anything :class:`Launched`: a process of its own (:class:`PopenChild`) or a worker forked by
-a zygote (:class:`pidrone.grader.zygote.ZygoteRun`).
+a zygote (:class:`pidrone.grader.sandbox.zygote.ZygoteRun`).
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
-from pidrone.grader.processes import Processes
+from pidrone.grader.sandbox.processes import Processes
 
 if TYPE_CHECKING:
     import resource
 
-    from pidrone.grader.sandbox import SandboxLimits
+    from pidrone.grader.sandbox.run import SandboxLimits
 
 _WATCHDOG_S = 0.05
 _EXIT_GRACE_S = 1.0

@@ -14,11 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader import (
-    schemas,
-)
-from pidrone.grader.sandbox import SandboxLimits, run_task
-from pidrone.grader.task_outcome import Outcome
+from pidrone.grader.checks.task_outcome import Outcome
+from pidrone.grader.sandbox import schemas
+from pidrone.grader.sandbox.run import SandboxLimits, run_task
 
 # The whole of one combined run (each part also has its own wall clock, see run_parts).
 COMBINED_WALL_CAP_S = 30.0

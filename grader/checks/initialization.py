@@ -10,14 +10,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pidrone.grader import rubric
-from pidrone.grader.judgements import NoiseJudgement, judge_noise
+from pidrone.grader.checks import rubric
+from pidrone.grader.checks.judgements import NoiseJudgement, judge_noise
+from pidrone.grader.checks.task_outcome import Outcome, blocked, close
+from pidrone.grader.checks.trace_reading import shown
 from pidrone.grader.results import CheckResult
-from pidrone.grader.task_outcome import Outcome, blocked, close
-from pidrone.grader.trace_reading import shown
 
 if TYPE_CHECKING:
-    from pidrone.grader.asynchronous import MeasurementNoise
+    from pidrone.grader.checks.asynchronous import MeasurementNoise
 
 FIRST_RANGE = {"utime": 2_000_000, "range": 0.42}
 
@@ -68,7 +68,7 @@ def check_initialization(
     ``self.ukf.R``), from the traces; ``clock_started`` whether its first prediction ran from
     the first reading's time; ``predicted_q`` the Q its first prediction added (for a filter
     that sets Q before each prediction); ``r_judgement`` the one judgement of R the whole report
-    quotes (:mod:`pidrone.grader.judgements`; without it, R is judged on its own). All judge
+    quotes (:mod:`pidrone.grader.checks.judgements`; without it, R is judged on its own). All judge
     behaviour, whatever the attributes are called.
     """
     check = rubric.INITIALIZATION.result(max_score)

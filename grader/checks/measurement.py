@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pidrone.grader import rubric
+from pidrone.grader.checks import rubric
+from pidrone.grader.checks.task_outcome import TOL, Outcome, blocked, returned_none, unfinished
 from pidrone.grader.results import CheckResult
-from pidrone.grader.task_outcome import TOL, Outcome, blocked, returned_none, unfinished
 
 MEASUREMENT_STATES = ([0.0, 0.0], [0.35, 0.0], [0.35, 0.8], [1.1, -0.6])
 

@@ -1,7 +1,7 @@
 """Kernel-level confinement that the sandboxed child applies to itself before it imports a
 submission.
 
-Runs inside the child (see :mod:`pidrone.grader.child`), never in the grader. Every layer is
+Runs inside the child (see :mod:`pidrone.grader.sandbox.child`), never in the grader. Every layer is
 applied by the process to itself, in an order where each one is still permitted, and none of
 them can be undone by the code that runs afterwards:
 
@@ -39,7 +39,14 @@ from pathlib import Path
 # grader/) into the sandbox and Landlock lets it read only these. A task that needs another
 # child-side module (one with no reference answers in it) adds that file here. Kept here, not in
 # child.py, so that the grader reads it without importing the child's tasks (numpy, FilterPy).
-CHILD_FILES = ("__init__.py", "child.py", "sandbox_confine.py", "harness.py")
+# Paths relative to the grader package: the only files of the grader the child may read.
+CHILD_FILES = (
+    "__init__.py",
+    "sandbox/__init__.py",
+    "sandbox/child.py",
+    "sandbox/confine.py",
+    "sandbox/harness.py",
+)
 
 _libc = ctypes.CDLL(None, use_errno=True)
 _libc.syscall.restype = ctypes.c_long

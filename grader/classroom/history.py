@@ -38,9 +38,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from pidrone.grader.deadlines import iso_time
-from pidrone.grader.gitfetch import GIT_TIMEOUT_S, run_git
-from pidrone.grader.gradebook import Row, number
+from pidrone.grader.classroom.deadlines import iso_time
+from pidrone.grader.classroom.gitfetch import GIT_TIMEOUT_S, run_git
+from pidrone.grader.classroom.gradebook import Row, number
 
 if TYPE_CHECKING:
     from pidrone.grader.results import Grade
@@ -157,7 +157,7 @@ def grade_commit(
 ) -> Graded:
     """Export, grade and write one commit's feedback; never raises for what the commit holds."""
     from pidrone.grader.grade import GRADER_FAILED
-    from pidrone.grader.report import write_reports, write_results
+    from pidrone.grader.reports.report import write_reports, write_results
 
     started = time.monotonic()
     graded = Graded(commit)
@@ -187,7 +187,7 @@ def default_grade(jobs: int) -> GradeFn:
     """grade_submission with figures; a run is split only where a core is free beside each
     grade (``parts.splitting_helps``, as the batch decides)."""
     from pidrone.grader.grade import grade_submission
-    from pidrone.grader.parts import splitting_helps
+    from pidrone.grader.sandbox.parts import splitting_helps
 
     def grade(folder: Path, hide: tuple[Path, ...]) -> Grade:
         split = splitting_helps(jobs)
@@ -220,9 +220,9 @@ def grade_history(
     """Grade ``commits`` of ``repo`` (``jobs`` at a time) into ``out``; oldest first, jumps
     marked. The scenarios are prepared once, before the threads, as the batch does."""
     from pidrone.grader import scenarios
-    from pidrone.grader.figures import drawing_in_processes
-    from pidrone.grader.progress import Reporter
+    from pidrone.grader.classroom.progress import Reporter
     from pidrone.grader.references import prepare
+    from pidrone.grader.reports.figures import drawing_in_processes
 
     console = console or Console(stderr=True)
     (out / "scratch").mkdir(parents=True, exist_ok=True)
