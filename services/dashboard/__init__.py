@@ -37,6 +37,10 @@ import webbrowser
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
+# The kernel's send buffer of each page's connection (accepted sockets inherit it from the
+# listening one). Left to autotune it grows to megabytes: a stalled page would then hold
+# seconds of stale frames in the kernel before its own bounded queue drops anything.
+SEND_BUFFER_BYTES = 64 * 1024
 
 log = logging.getLogger("pidrone.dashboard")
 
@@ -68,6 +72,7 @@ def dashboard_main(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         log.error("--port must be in 0..65535, got %d", args.port)
         return 2
+    # lazy: `pidrone dashboard --help` and `pidrone up` import this package, not the web server
     from pidrone.services.dashboard.server import run_dashboard
 
     return run_dashboard(args)
@@ -109,3 +114,22 @@ def port_answers(host: str, port: int, timeout: float = 0.1) -> bool:
             return True
     except OSError:
         return False
+
+
+class PortInUseError(OSError):
+    pass
+
+
+def bind_socket(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port``; ``PortInUseError`` when it is taken."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT, not a listener
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+    try:
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError as exc:
+        sock.close()
+        raise PortInUseError(exc.errno, exc.strerror) from None
+    return sock

@@ -7,11 +7,10 @@ import argparse
 import sys
 
 from pidrone.services import dashboard
+from pidrone.services.runner import add_common_arguments
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pidrone.services.runner import add_common_arguments
-
     parser = argparse.ArgumentParser(
         prog="pidrone dashboard",
         description=dashboard.__doc__,

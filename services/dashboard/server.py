@@ -11,12 +11,12 @@ import argparse
 import asyncio
 import contextlib
 import logging
-import socket
 import threading
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 
 import anyio
+import uvicorn
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse
@@ -24,16 +24,15 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from pidrone.services.dashboard import dashboard_url, open_browser
+from pidrone.interfaces.transport_options import options_from_args
+from pidrone.interfaces.zenoh_node import ZenohNode
+from pidrone.services.dashboard import PortInUseError, bind_socket, dashboard_url, open_browser
 from pidrone.services.dashboard.clients import Client, ClientMessageError, parse_client_message
 from pidrone.services.dashboard.hub import FRAME_PERIOD_S, STATUS_PERIOD_S, Hub, feed, log
+from pidrone.services.runner import install_stop_signals, setup_logging
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 GRACEFUL_SHUTDOWN_S = 3
-# The kernel's send buffer of each page's connection (accepted sockets inherit it from the
-# listening one). Left to autotune it grows to megabytes: a stalled page would then hold
-# seconds of stale frames in the kernel before its own bounded queue drops anything.
-SEND_BUFFER_BYTES = 64 * 1024
 # Sending to a page that went away raises one of these, depending on when it noticed.
 _GONE = (WebSocketDisconnect, RuntimeError, OSError)
 
@@ -132,33 +131,8 @@ async def _pump_forever(hub: Hub) -> None:
 
 
 # -- running it ------------------------------------------------------------------------------
-class PortInUseError(OSError):
-    pass
-
-
-def bind_socket(host: str, port: int) -> socket.socket:
-    """A listening TCP socket on ``host:port``; ``PortInUseError`` when it is taken."""
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT, not a listener
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
-    try:
-        sock.bind((host, port))
-        sock.listen(128)
-    except OSError as exc:
-        sock.close()
-        raise PortInUseError(exc.errno, exc.strerror) from None
-    return sock
-
-
 def run_dashboard(args: argparse.Namespace) -> int:
     """``pidrone dashboard``: serve until Ctrl-C; 2 when the port or Zenoh cannot be had."""
-    import uvicorn
-
-    from pidrone.interfaces.transport_options import options_from_args
-    from pidrone.interfaces.zenoh_node import ZenohNode
-    from pidrone.services.runner import install_stop_signals, setup_logging
-
     setup_logging(args.verbose)
     logging.getLogger("uvicorn").setLevel(logging.DEBUG if args.verbose else logging.WARNING)
     try:

@@ -17,6 +17,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, NoReturn
 
+from pidrone.services import dashboard
 from pidrone.services.hardware.mavlink_link import parse_mavlink_url
 from pidrone.services.runner import SERVICES, service_module
 from pidrone.services.tools.launcher import ServiceProcess
@@ -176,8 +177,6 @@ class _RaisingParser(argparse.ArgumentParser):
 
 def _module(name: str) -> ModuleType:
     if name == DASHBOARD:
-        import pidrone.services.dashboard as dashboard
-
         return dashboard
     return service_module(name)
 

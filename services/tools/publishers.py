@@ -19,6 +19,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from pidrone.interfaces import codec
+
 MIN_MESSAGES = 3  # a sequence this long counts (a lone stray message is no publisher)
 SEQ_JUMP_MAX = 1000  # messages one publisher may lose between two that arrive
 
@@ -42,8 +44,6 @@ class Stream:
 
 def header_of(payload: bytes) -> tuple[int, str] | None:
     """``(header.seq, header.frame_id)`` of a pidrone message, or None (not one, or bad)."""
-    from pidrone.interfaces import codec
-
     msg_type = codec.identify(payload)
     if msg_type is None or not hasattr(msg_type, "__slots__") or "header" not in msg_type.__slots__:
         return None

@@ -56,11 +56,13 @@ from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.dashboard import (
     DEFAULT_HOST,
     DEFAULT_PORT,
+    PortInUseError,
+    bind_socket,
     dashboard_url,
     open_browser,
     port_answers,
 )
-from pidrone.services.runner import SERVICES
+from pidrone.services.runner import SERVICES, setup_logging
 from pidrone.services.simulator import PROFILES
 from pidrone.services.student import DEFAULT_STUDENT_FILE, add_loop_rate_argument
 from pidrone.services.tools.launch_plan import (
@@ -98,8 +100,6 @@ class DashboardAnnouncer:
 
 
 def dashboard_port_taken(port: int, host: str = DEFAULT_HOST) -> bool:
-    from pidrone.services.dashboard.server import PortInUseError, bind_socket
-
     try:
         bind_socket(host, port).close()
     except PortInUseError:
@@ -211,8 +211,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def up_main(args: argparse.Namespace) -> int:
-    from pidrone.services.runner import setup_logging
-
     setup_logging(args.verbose)
     try:
         plan = plan_from_args(args)

@@ -20,7 +20,9 @@ from rich.table import Table
 
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR
 from pidrone.interfaces.transport_options import options_from_args
+from pidrone.interfaces.zenoh_node import ZenohNode
 from pidrone.services.analytics import RunCollector, Track
+from pidrone.services.runner import install_stop_signals, setup_logging
 from pidrone.services.tools.report import plot_run, print_summary, summary_table, write_summary
 
 
@@ -72,9 +74,6 @@ class LiveView:
 
 
 def watch_main(args: argparse.Namespace) -> int:
-    from pidrone.interfaces.zenoh_node import ZenohNode
-    from pidrone.services.runner import install_stop_signals, setup_logging
-
     setup_logging(args.verbose)
     console = Console()
     collector = RunCollector()
