@@ -52,21 +52,20 @@ from typing import Any, Self
 from pidrone.interfaces import Node, state_t
 from pidrone.interfaces.keys import sanitize_chunk
 from pidrone.services.estimator_base import state_is_finite
+from pidrone.services.hardware import mavlink_keeper
 from pidrone.services.hardware.mavlink_clock import FcClock
 from pidrone.services.hardware.mavlink_imu import BOOT_MS_WRAP_US
 from pidrone.services.hardware.mavlink_link import (
     DEFAULT_DIALECT,
     DEFAULT_SOURCE_SYSTEM,
     FlightControllerLink,
-    LinkError,
     LinkSpec,
     checked_source_system,
     dialect_module,
     parse_mavlink_url,
 )
-from pidrone.services.imu_bridge import BACKOFF_MAX_S, BACKOFF_MIN_S, FC_DEVICE, OWN_HEARTBEAT_S
 
-FEED_DEVICE = f"{FC_DEVICE}_feed"
+FEED_DEVICE = f"{mavlink_keeper.FC_DEVICE}_feed"
 FRAMES = ("auto", "local_ned", "local_frd")
 CLOCK_MESSAGE = "SYSTEM_TIME"
 CLOCK_HZ = 10.0  # SYSTEM_TIME a second: the clock mapping is ready after 1 s
@@ -86,7 +85,8 @@ class FcFeedConfig:
     estimator: str
     rate_hz: float = 30.0  # at most this many ODOMETRY a second
     max_age_s: float = 0.2  # an older estimate (node clock) is not sent
-    heartbeat_timeout: float = 3.0  # s without the FC's heartbeat: reconnect
+    # s without the FC's heartbeat: reconnect
+    heartbeat_timeout: float = mavlink_keeper.DEFAULT_HEARTBEAT_TIMEOUT_S
     frame: str = "auto"
     dialect: str = DEFAULT_DIALECT
     source_system: int = DEFAULT_SOURCE_SYSTEM
@@ -171,8 +171,8 @@ class FlightControllerFeed:
         self.log = node.log
         self.mavlink = dialect_module(config.dialect)
         self.clock = FcClock(wrap_us=BOOT_MS_WRAP_US)
+        self.keeper = mavlink_keeper.LinkKeeper(node, config, self, FEED_DEVICE, POLL_S)
         self.sent = 0
-        self.connections = 0  # times a heartbeat brought the FC online
         self.reset_counter = 0
         self._lock = threading.Lock()
         self._latest: state_t | None = None
@@ -180,96 +180,47 @@ class FlightControllerFeed:
         self._frame_id = self.mavlink.MAV_FRAME_LOCAL_NED
         self._clock_ready = False
         self._online_since = 0.0
+        # Monotonic times (s) on the link now open: of the next send, and of the FC's clock
+        # last asked for and last heard.
+        self._next_send = self._asked_clock = self._last_clock = 0.0
         node.subscribe(node.keys.state(config.estimator), state_t, self._on_state)
 
     def _on_state(self, msg: state_t) -> None:
         with self._lock:  # a Zenoh thread: only keep it, the link thread sends it
             self._latest = msg
 
-    # -- the link --------------------------------------------------------------------------
+    # -- the link (LinkClient: the keeper reconnects and watches heartbeats) -----------------
     def run(self) -> None:
-        url = self.config.link.url
-        delay = BACKOFF_MIN_S
-        self.log.info("sending state/%s to the flight controller on %s", self.config.estimator, url)
-        while self.node.ok():
-            link = FlightControllerLink(
-                self.config.link, self.config.dialect, self.config.source_system
-            )
-            connections = self.connections
-            try:
-                link.open()
-                why = self._serve(link)
-            except LinkError as exc:
-                why = str(exc)
-            finally:
-                link.close()
-                self.node.device_online(FEED_DEVICE, False)
-            if not self.node.ok():
-                break
-            if self.connections > connections:  # it was answering: try again soon
-                delay = BACKOFF_MIN_S
-            self.node.warn.warning(
-                "lost", f"no flight controller on {url}: {why}; trying again in {delay:.1f} s"
-            )
-            self.node.wait(delay)
-            delay = min(2 * delay, BACKOFF_MAX_S)
+        self.log.info(
+            "sending state/%s to the flight controller on %s",
+            self.config.estimator,
+            self.config.link.url,
+        )
+        self.keeper.run()
 
-    def _serve(self, link: FlightControllerLink) -> str:
-        """Run one open link until the node stops ("") or the FC is lost (the reason)."""
-        timeout, url = self.config.heartbeat_timeout, self.config.link.url
-        opened = time.monotonic()
-        last_heartbeat: float | None = None
-        next_own_heartbeat = next_send = asked_clock = last_clock = 0.0
+    def on_open(self, link: FlightControllerLink) -> None:
         self.clock.reset()
         self._clock_ready = False
-        while self.node.ok():
-            now = time.monotonic()
-            if now >= next_own_heartbeat:
-                link.send_heartbeat()
-                next_own_heartbeat = now + OWN_HEARTBEAT_S
-            if last_heartbeat is None and now - opened > timeout:
-                self.node.warn.warning(
-                    "no-heartbeat",
-                    f"no heartbeat from the flight controller on {url} after "
-                    f"{now - opened:.0f} s: is it powered, MAVLink 2 enabled on that port, "
-                    "the URL (and baud) right?",
-                )
-            elif last_heartbeat is not None and now - last_heartbeat > timeout:
-                return f"no heartbeat for {timeout:g} s"
-            messages = link.poll(POLL_S)
-            local_us, mono_us = self.node.now_utime(), time.monotonic_ns() // 1000
-            for msg in messages:
-                if link.is_vehicle_heartbeat(msg):
-                    if last_heartbeat is None:
-                        self._came_online(link, msg)
-                    last_heartbeat = time.monotonic()
-                elif link.from_target(msg) and hasattr(msg, "time_boot_ms"):
-                    self._on_fc_time(msg.time_boot_ms * 1000, local_us, mono_us)
-                    last_clock = time.monotonic()
-            if last_heartbeat is None:
-                continue
-            now = time.monotonic()
-            if now - max(last_clock, asked_clock) > CLOCK_RETRY_S:
-                link.request_interval(CLOCK_MESSAGE, CLOCK_HZ)
-                asked_clock = now
-            if now >= next_send and self._send_latest(link):
-                next_send = now + 1.0 / self.config.rate_hz
-        return ""
+        self._next_send = self._asked_clock = self._last_clock = 0.0
 
-    def _came_online(self, link: FlightControllerLink, heartbeat: Any) -> None:
-        self.connections += 1
+    def on_online(self, link: FlightControllerLink, heartbeat: Any) -> None:
         self._online_since = time.monotonic()
-        self.node.device_online(FEED_DEVICE, True)
         self._frame_id = self._frame_for(heartbeat.autopilot)
         frame = self.mavlink.enums["MAV_FRAME"][self._frame_id].name
-        system, component = link.target or (0, 0)
-        self.log.info(
-            "flight controller (system %d, component %d) answers on %s: ODOMETRY in %s",
-            system,
-            component,
-            self.config.link.url,
-            frame,
-        )
+        self.log.info("ODOMETRY in %s once its clock is mapped", frame)
+
+    def on_message(self, link: FlightControllerLink, msg: Any, local_us: int, mono_us: int) -> None:
+        if link.from_target(msg) and hasattr(msg, "time_boot_ms"):
+            self._on_fc_time(msg.time_boot_ms * 1000, local_us, mono_us)
+            self._last_clock = time.monotonic()
+
+    def on_tick(self, link: FlightControllerLink) -> None:
+        now = time.monotonic()
+        if now - max(self._last_clock, self._asked_clock) > CLOCK_RETRY_S:
+            link.request_interval(CLOCK_MESSAGE, CLOCK_HZ)
+            self._asked_clock = now
+        if now >= self._next_send and self._send_latest(link):
+            self._next_send = now + 1.0 / self.config.rate_hz
 
     def _frame_for(self, autopilot: int) -> int:
         m = self.mavlink
@@ -326,7 +277,7 @@ class FlightControllerFeed:
         fields = odometry_fields(msg, time_usec, self._frame_id, self.mavlink)
         fields["reset_counter"] = self.reset_counter
         # The link's own writer: it turns a failed write into LinkError (then we reconnect).
-        link._send(lambda mav: mav.odometry_send(**fields))
+        link.send(lambda mav: mav.odometry_send(**fields))
         self.sent += 1
         return True
 
@@ -372,13 +323,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="auto",
         help="ODOMETRY frame_id: auto (LOCAL_FRD to ArduPilot, LOCAL_NED to others; default)",
     )
-    parser.add_argument(
-        "--heartbeat-timeout",
-        type=float,
-        default=3.0,
-        metavar="S",
-        help="reconnect after S seconds without a heartbeat (default 3)",
-    )
+    mavlink_keeper.add_heartbeat_timeout(parser)
     parser.add_argument(
         "--dialect",
         default=DEFAULT_DIALECT,

@@ -32,9 +32,10 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Self
+from typing import Any, Self
 
 from pidrone.interfaces import Node, imu_t
+from pidrone.services.hardware import mavlink_keeper
 from pidrone.services.hardware.mavlink_imu import (
     DEFAULT_RAW_SCALE,
     NO_CALIBRATION,
@@ -57,11 +58,9 @@ from pidrone.services.hardware.mavlink_link import (
     stream_load,
 )
 
-FC_DEVICE = "flight_controller"
+FC_DEVICE = mavlink_keeper.FC_DEVICE  # the device token held while the FC answers
 DEFAULT_URL = "serial:/dev/ttyAMA0:115200"
 POLL_S = 0.05  # longest wait for bytes: keeps heartbeats, timeouts and Ctrl-C responsive
-OWN_HEARTBEAT_S = 1.0
-BACKOFF_MIN_S, BACKOFF_MAX_S = 0.5, 5.0
 
 
 @dataclass(frozen=True)
@@ -71,7 +70,7 @@ class ImuBridgeConfig:
     link: LinkSpec
     dialect: str = DEFAULT_DIALECT
     rate_hz: float = 0.0  # 0: the default for the link (default_rate)
-    heartbeat_timeout: float = 3.0
+    heartbeat_timeout: float = mavlink_keeper.DEFAULT_HEARTBEAT_TIMEOUT_S
     speed: float = 1.0  # .tlog only: 1 the recorded pace, 0 as fast as possible
     source_system: int = DEFAULT_SOURCE_SYSTEM
     raw_scale: RawImuScale = DEFAULT_RAW_SCALE
@@ -139,7 +138,8 @@ class ImuBridge:
         self.stream = MavlinkImuStream(
             calibration, config.raw_scale, node.warn.warning, self._on_remap, config.dialect
         )
-        self.connections = 0  # times a heartbeat brought the FC online
+        self.keeper = mavlink_keeper.LinkKeeper(node, config, self, FC_DEVICE, POLL_S)
+        self._requester: StreamRequester | None = None  # one for each link the keeper opens
         self._announced_wait = False
 
     def _on_remap(self, why: str) -> None:
@@ -149,100 +149,42 @@ class ImuBridge:
     def published(self) -> int:
         return self.stream.counts.published
 
+    @property
+    def connections(self) -> int:
+        """Times a heartbeat brought the FC online."""
+        return self.keeper.connections
+
     def run(self) -> None:
         if self.config.link.is_log:
             self._play_log()
         else:
-            self._run_live()
+            self.keeper.run()
 
-    # -- a live link ---------------------------------------------------------------------------
-    def _run_live(self) -> None:
-        url = self.config.link.url
-        delay = BACKOFF_MIN_S
-        while self.node.ok():
-            link = FlightControllerLink(
-                self.config.link, self.config.dialect, self.config.source_system
-            )
-            try:
-                link.open()
-            except LinkError as exc:
-                self.node.warn.warning(
-                    "open", f"cannot open the flight controller link {url}: {exc} (retrying)"
-                )
-                self.node.wait(delay)
-                delay = min(2 * delay, BACKOFF_MAX_S)
-                continue
-            connections = self.connections
-            try:
-                why = self._serve(link)
-            except LinkError as exc:
-                why = str(exc)
-            finally:
-                link.close()
-                self.node.device_online(FC_DEVICE, False)
-            if self.connections > connections:  # it was answering: try again soon
-                delay = BACKOFF_MIN_S
-            if not self.node.ok():
-                break
-            self.log.warning(
-                "lost the flight controller on %s: %s; reconnecting in %.1f s", url, why, delay
-            )
-            self.node.wait(delay)
-            delay = min(2 * delay, BACKOFF_MAX_S)
-
-    def _serve(self, link: FlightControllerLink) -> str:
-        """Read one open link until the node stops ("") or the FC is lost (the reason)."""
-        config, url = self.config, self.config.link.url
+    # -- a live link (LinkClient: the keeper reconnects and watches heartbeats) ----------------
+    def on_open(self, link: FlightControllerLink) -> None:
         if not self._announced_wait:
-            self.log.info("waiting for the flight controller's heartbeat on %s", url)
+            self.log.info("waiting for the flight controller's heartbeat on %s", link.spec.url)
             self._announced_wait = True
-        requester = StreamRequester(link, config.rate_hz, self.log, self.node.warn.warning)
-        self.stream.restart_clocks()
-        opened = time.monotonic()
-        last_heartbeat: float | None = None
-        next_own_heartbeat = 0.0
-        while self.node.ok():
-            now = time.monotonic()
-            if now >= next_own_heartbeat:
-                link.send_heartbeat()
-                next_own_heartbeat = now + OWN_HEARTBEAT_S
-            if last_heartbeat is None:
-                if now - opened > config.heartbeat_timeout:
-                    self.node.warn.warning(
-                        "no-heartbeat",
-                        f"no heartbeat from the flight controller on {url} after "
-                        f"{now - opened:.0f} s: is it powered, MAVLink enabled on that port, "
-                        "the URL (and baud) right?",
-                    )
-            elif now - last_heartbeat > config.heartbeat_timeout:
-                return f"no heartbeat for {config.heartbeat_timeout:g} s"
-            messages = link.poll(POLL_S)
-            local_us, mono_us = self.node.now_utime(), time.monotonic_ns() // 1000
-            for msg in messages:
-                if link.is_vehicle_heartbeat(msg):
-                    if last_heartbeat is None:
-                        self._came_online(link, requester)
-                    last_heartbeat = time.monotonic()
-                elif last_heartbeat is not None and (
-                    link.from_target(msg) or self.stream.is_frame_error(msg)
-                ):
-                    requester.on_message(msg, time.monotonic())
-                    self._publish(self.stream.feed(msg, local_us, mono_us))
-            if last_heartbeat is not None:
-                requester.tick(time.monotonic())
-        return ""
-
-    def _came_online(self, link: FlightControllerLink, requester: StreamRequester) -> None:
-        self.connections += 1
-        self.node.device_online(FC_DEVICE, True)
-        system, component = link.target or (0, 0)
-        self.log.info(
-            "flight controller (system %d, component %d) answers on %s",
-            system,
-            component,
-            self.config.link.url,
+        self._requester = StreamRequester(
+            link, self.config.rate_hz, self.log, self.node.warn.warning
         )
-        requester.start(time.monotonic())
+        self.stream.restart_clocks()
+
+    def on_online(self, link: FlightControllerLink, heartbeat: Any) -> None:
+        self.requester.start(time.monotonic())
+
+    def on_message(self, link: FlightControllerLink, msg: Any, local_us: int, mono_us: int) -> None:
+        if link.from_target(msg) or self.stream.is_frame_error(msg):
+            self.requester.on_message(msg, time.monotonic())
+            self._publish(self.stream.feed(msg, local_us, mono_us))
+
+    def on_tick(self, link: FlightControllerLink) -> None:
+        self.requester.tick(time.monotonic())
+
+    @property
+    def requester(self) -> StreamRequester:
+        assert self._requester is not None, "on_open makes one for each link"
+        return self._requester
 
     def _publish(self, imu: imu_t | None) -> None:
         if imu is not None:
@@ -314,13 +256,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="IMU rate to ask for (default 100 Hz, or on a serial link the most of 50, 25, 10 Hz "
         "that fits its baud: 50 at 115200)",
     )
-    parser.add_argument(
-        "--heartbeat-timeout",
-        type=float,
-        default=3.0,
-        metavar="S",
-        help="reconnect after S seconds without a heartbeat (default 3)",
-    )
+    mavlink_keeper.add_heartbeat_timeout(parser)
     parser.add_argument(
         "--calibration",
         type=Path,

@@ -195,6 +195,7 @@ class FlightControllerLink:
     def open(self) -> None:
         """Open the port, socket or file; ``LinkError`` with a clear reason if it cannot."""
         os.environ["MAVLINK20"] = "1"  # parse MAVLink 2 and 1 frames (see the module doc)
+        # Imported here, after that: mavutil picks MAVLink 1 or 2 from $MAVLINK20 at import.
         from pymavlink import mavutil
 
         spec = self.spec
@@ -298,7 +299,7 @@ class FlightControllerLink:
     def send_heartbeat(self) -> None:
         """Say we are here, as a companion computer (some FCs only stream to a live peer)."""
         m = self.mavlink
-        self._send(
+        self.send(
             lambda mav: mav.heartbeat_send(
                 m.MAV_TYPE_ONBOARD_CONTROLLER, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE
             )
@@ -313,7 +314,7 @@ class FlightControllerLink:
         interval_us = round(1e6 / hz)
         system, component = self.target
         params = dict.fromkeys(("param3", "param4", "param5", "param6", "param7"), 0)
-        self._send(
+        self.send(
             lambda mav: mav.command_long_send(
                 target_system=system,
                 target_component=component,
@@ -325,7 +326,9 @@ class FlightControllerLink:
             )
         )
 
-    def _send(self, write: Callable[[Any], None]) -> None:
+    def send(self, write: Callable[[Any], None]) -> None:
+        """Call ``write(mav)`` with pymavlink's sender (``mav.odometry_send(...)``); a failed
+        write raises ``LinkError``. Nothing is sent on a telemetry log or a closed link."""
         if self.spec.is_log or self.conn is None:
             return
         try:
