@@ -29,11 +29,12 @@ from pidrone.grader.checks import (
     transition,
     whole_filter,
 )
-from pidrone.grader.checks.task_outcome import Outcome, explain_failure
+from pidrone.grader.checks.task_outcome import explain_failure
 from pidrone.grader.checks.written import check_written
 from pidrone.grader.references import Prepared, flight_inputs, logged_events, prepare
 from pidrone.grader.reports.figures import scenario_figures
 from pidrone.grader.results import CheckResult, Grade
+from pidrone.grader.sandbox.outcome import Outcome, Status
 from pidrone.grader.sandbox.parts import Part, run_parts, splitting_helps
 from pidrone.grader.sandbox.run import SandboxLimits, warm_up
 from pidrone.grader.scenarios import SCENARIOS, Scenario, ScenarioRun, flight
@@ -124,7 +125,7 @@ def runs_from(prepared: list[Prepared], outcomes: dict[str, Outcome]) -> list[Sc
     for p in prepared:
         outcome = outcomes[p.scenario.name]
         reference = {name: row["rmse"] for name, row in p.collector.summary()["estimators"].items()}
-        if outcome.status != "ok" or not isinstance(outcome.result, dict):
+        if not outcome.answered:
             runs.append(
                 ScenarioRun(
                     p.scenario,
@@ -143,7 +144,7 @@ def runs_from(prepared: list[Prepared], outcomes: dict[str, Outcome]) -> list[Sc
                 p.collector.truth,
                 track,
                 reference,
-                error=explain_failure(Outcome("error", None, error)) if error else "",
+                error=explain_failure(Outcome(Status.ERROR, None, error)) if error else "",
                 log=tuple(outcome.result.get("log", [])),
                 publish_utimes=publish_times,
             )
@@ -293,7 +294,7 @@ def _grade_into(
             references = pool.submit(lambda: [prepare(sc) for sc in scenarios])
             answers = run_parts(submission, parts, hide, split_runs)
             prepared = references.result()
-        if answers["probe"].status != "ok":
+        if answers["probe"].status is not Status.OK:
             _not_loaded(grade, submission, explain_failure(answers["probe"]))
             return
         traces = (answers["async"], answers["loop"])
@@ -414,7 +415,7 @@ STEADY = ("hover", "up-down")  # the flights whose readings measure the IR varia
 
 def _axis_read(outcome: Outcome) -> int | None:
     """Which entry of a three-entry u the transition function reads (see judgements)."""
-    if outcome.status != "ok" or not isinstance(outcome.result, dict):
+    if not outcome.answered:
         return None
     outputs = outcome.result.get("axis_outputs") or []
     if len(outputs) != len(transition.AXIS_CASES):

@@ -39,7 +39,7 @@ from pidrone.grader.checks.async_script import (
 from pidrone.grader.checks.callback_form import callback_rules
 from pidrone.grader.checks.judgements import control_sentence, dt_none_sentence, vector_control
 from pidrone.grader.checks.rubric import ASYNC
-from pidrone.grader.checks.task_outcome import Outcome, blocked
+from pidrone.grader.checks.task_outcome import blocked
 from pidrone.grader.checks.trace_reading import (
     GRAVITY,
     TIME_TOL_S,
@@ -50,6 +50,7 @@ from pidrone.grader.checks.trace_reading import (
     shown_argument,
 )
 from pidrone.grader.results import CheckResult
+from pidrone.grader.sandbox.outcome import Outcome
 
 __all__ = ["ASYNC_STEPS", "LOOP_END_UTIME", "LOOP_STEPS", "LOOP_TRACE_HZ"]  # the traces' scripts
 
@@ -79,7 +80,7 @@ def _imu_delivered_by(tick: int) -> list[float]:
 
 # -- reading the traces ----------------------------------------------------------------------
 def _ok(outcome: Outcome | None) -> TypeGuard[Outcome]:
-    return outcome is not None and outcome.status == "ok" and isinstance(outcome.result, dict)
+    return outcome is not None and outcome.answered
 
 
 def filter_form(async_outcome: Outcome | None, loop_outcome: Outcome | None) -> str:

@@ -12,9 +12,10 @@ import numpy as np
 
 from pidrone.grader.checks import rubric
 from pidrone.grader.checks.judgements import NoiseJudgement, judge_noise
-from pidrone.grader.checks.task_outcome import Outcome, blocked, close
+from pidrone.grader.checks.task_outcome import blocked, close
 from pidrone.grader.checks.trace_reading import shown
 from pidrone.grader.results import CheckResult
+from pidrone.grader.sandbox.outcome import Outcome
 
 if TYPE_CHECKING:
     from pidrone.grader.checks.asynchronous import MeasurementNoise
@@ -49,7 +50,7 @@ def filter_r(outcome: Outcome, noise: MeasurementNoise | None) -> float | None:
     holds in ``self.ukf.R``."""
     if noise is not None and noise.passed and noise.value is not None:
         return noise.value
-    if outcome.status != "ok" or not isinstance(outcome.result, dict):
+    if not outcome.answered:
         return noise.value if noise is not None else None
     return _held_r(outcome.result)
 

@@ -8,8 +8,9 @@ from __future__ import annotations
 import numpy as np
 
 from pidrone.grader.checks import rubric
-from pidrone.grader.checks.task_outcome import TOL, Outcome, blocked, returned_none, unfinished
+from pidrone.grader.checks.task_outcome import TOL, blocked, returned_none, unfinished
 from pidrone.grader.results import CheckResult
+from pidrone.grader.sandbox.outcome import Outcome
 
 MEASUREMENT_STATES = ([0.0, 0.0], [0.35, 0.0], [0.35, 0.8], [1.1, -0.6])
 

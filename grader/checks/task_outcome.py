@@ -6,29 +6,19 @@ it returned are the expected ones.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from pidrone.grader.results import CheckResult
 from pidrone.grader.sandbox.child import INSIDE_GRADER
+from pidrone.grader.sandbox.outcome import Outcome, Status
 
 TOL = 1e-7
 
 
-@dataclass(frozen=True)
-class Outcome:
-    """What the parent knows of one sandboxed task: its status and result (see sandbox)."""
-
-    status: str
-    result: Any
-    detail: str = ""
-
-
 def blocked(check: CheckResult, outcome: Outcome) -> bool:
     """Say why a task gave nothing to check, and return True when that is the case."""
-    if outcome.status == "ok" and isinstance(outcome.result, dict):
+    if outcome.answered:
         return False
     check.say(explain_failure(outcome))
     return True
@@ -76,14 +66,14 @@ def explain_failure(outcome: Outcome) -> str:
     if hint:
         detail = f"{detail.rstrip('.')}. {hint[0].upper()}{hint[1:]}."
     messages = {
-        "timeout": "Your code did not finish within the time limit (an endless loop, or a "
+        Status.TIMEOUT: "Your code did not finish within the time limit (an endless loop, or a "
         "wait that never ends?).",
-        "cpu": "Your code used more CPU time than allowed (an endless loop?).",
-        "memory": "Your code used more memory than allowed.",
-        "crashed": "Your code crashed the Python process (killed by a signal).",
-        "exited": "Your code ended the process (sys.exit or os._exit) before it returned.",
-        "bad_result": "Your code's process returned no readable result.",
-        "error": "Your code raised an exception",
+        Status.CPU: "Your code used more CPU time than allowed (an endless loop?).",
+        Status.MEMORY: "Your code used more memory than allowed.",
+        Status.CRASHED: "Your code crashed the Python process (killed by a signal).",
+        Status.EXITED: "Your code ended the process (sys.exit or os._exit) before it returned.",
+        Status.BAD_RESULT: "Your code's process returned no readable result.",
+        Status.ERROR: "Your code raised an exception",
     }
     text = messages.get(outcome.status, f"The check could not run ({outcome.status}).")
     if not detail:

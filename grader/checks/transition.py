@@ -8,8 +8,9 @@ from __future__ import annotations
 import numpy as np
 
 from pidrone.grader.checks import rubric
-from pidrone.grader.checks.task_outcome import Outcome, blocked, close, returned_none, unfinished
+from pidrone.grader.checks.task_outcome import blocked, close, returned_none, unfinished
 from pidrone.grader.results import CheckResult
+from pidrone.grader.sandbox.outcome import Outcome
 from pidrone.services import ukf2d
 
 TRANSITION_STATES = ([0.0, 0.0], [0.4, 0.0], [0.4, 0.5], [1.2, -0.8])

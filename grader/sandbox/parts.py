@@ -14,26 +14,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pidrone.grader.checks.task_outcome import Outcome
 from pidrone.grader.sandbox import schemas
+from pidrone.grader.sandbox.outcome import STUCK, Outcome, Status, child_status
 from pidrone.grader.sandbox.run import SandboxLimits, run_task
 
 # The whole of one combined run (each part also has its own wall clock, see run_parts).
 COMBINED_WALL_CAP_S = 30.0
 
 
-STUCK = ("timeout", "cpu")
-
-
-def _outcome(task: str, status: str, result: Any, detail: str) -> Outcome:
+def _outcome(task: str, status: Status, result: Any, detail: str) -> Outcome:
     """An outcome whose result has been checked against its task's schema: a malformed one is
     the submission's doing (it runs in the process that answers), graded as ``bad_result``."""
-    if status == "ok":
+    if status is Status.OK:
         wrong = schemas.problem(task, result)
         if wrong is not None:
             detail = f"the result of the {task} check has the wrong shape ({wrong})"
-            return Outcome(status="bad_result", result=None, detail=detail)
-    return Outcome(status=status, result=result, detail=detail)
+            return Outcome(Status.BAD_RESULT, None, detail)
+    return Outcome(status, result, detail)
 
 
 @dataclass(frozen=True)
@@ -95,17 +92,18 @@ def run_parts(
         ),
         hide=hide,
     )
-    answers = together.result if together.status == "ok" else together.parts
+    answers = together.result if together.status is Status.OK else together.parts
     if not isinstance(answers, list | tuple):
         answers = ()
     outcomes: dict[str, Outcome] = {}
     for name, answer in zip(names, answers, strict=False):
-        if not isinstance(answer, dict):
-            answer = {"status": "bad_result", "detail": "a part's answer is not an object"}
+        status = child_status(answer.get("status")) if isinstance(answer, dict) else None
+        if not isinstance(answer, dict) or status is None:
+            answer = {"detail": "a part's answer is not an object with a known status"}
         detail = answer.get("detail", "")
         outcomes[name] = _outcome(
             parts[name].task,
-            str(answer.get("status", "bad_result")),
+            status or Status.BAD_RESULT,
             answer.get("result"),
             detail if isinstance(detail, str) else repr(detail)[:200],
         )
@@ -117,9 +115,9 @@ def run_parts(
     guilty = names[len(outcomes)]
     outcomes[guilty] = (
         failed
-        if together.status != "ok"
+        if together.status is not Status.OK
         else _outcome(
-            parts[guilty].task, "bad_result", None, "the run ended without this part's answer"
+            parts[guilty].task, Status.BAD_RESULT, None, "the run ended without this part's answer"
         )
     )
     rest = names[len(outcomes) :]

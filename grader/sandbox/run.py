@@ -2,7 +2,7 @@
 
 :func:`run_task` copies the submission to a scratch folder, starts
 :mod:`pidrone.grader.sandbox.child` there under the strongest isolation the machine offers, feeds it
-the task's parameters, collects its answer and returns a :class:`SandboxOutcome`: raw data and
+the task's parameters, collects its answer and returns a :class:`Outcome`: raw data and
 a status, never a score. Whatever the submission does (crash, hang, exit, fork bomb, memory
 bomb, flood of output, writes, sockets, signals) ends as an outcome; the grader itself is
 never blocked, killed or written to.
@@ -90,16 +90,10 @@ from pidrone.grader.sandbox.isolation import (
     sandbox_uid,
     unshare_prefix,
 )
+from pidrone.grader.sandbox.outcome import Outcome, Status, child_status
 from pidrone.grader.sandbox.processes import Processes
 from pidrone.grader.sandbox.scratch import TooLarge, chown_tree, copy_submission, remove_tree
 from pidrone.grader.sandbox.supervision import PopenChild, Run, supervise
-
-STATUSES = ("ok", "timeout", "cpu", "memory", "crashed", "exited", "bad_result", "error")
-
-
-# Statuses the child's envelope may carry.
-_CHILD_STATUSES = {"ok", "error", "memory", "exited", "bad_result"}
-
 
 _CHILD_CODE = "from pidrone.grader.sandbox.child import main; main()"
 
@@ -135,32 +129,6 @@ class SandboxLimits:
     # For a run of several parts (the ``batch`` task): the wall clock of each part, which
     # restarts when the child reports the one before done; ``wall_s`` bounds the whole.
     part_wall_s: tuple[float, ...] = ()
-
-
-@dataclass
-class SandboxOutcome:
-    """What one run produced: a status from ``STATUSES``, the task's raw result (``ok`` only)
-    and the evidence a person needs to see why (detail, the tails of stdout and stderr).
-
-    ``elapsed_s`` runs from the child's start to its end, its own start-up included, and
-    ``submission_s`` from the moment it was confined (when ``wall_s`` starts) to its end;
-    ``isolation`` says which mode and which of the child's layers were in force. ``loaded``
-    says the submission's file was imported: a failed run without it failed while loading the
-    file, not in its task (the child's claim, like the result).
-    """
-
-    status: str
-    result: Any | None
-    detail: str
-    stdout_tail: str
-    stderr_tail: str
-    elapsed_s: float
-    isolation: str = ""
-    loaded: bool = False
-    submission_s: float | None = None  # None when the child never got as far as confined
-    # The answers of the parts the child reported done, in order (a batch's, whatever became
-    # of the run: after a hang or a crash they are what the earlier parts gave).
-    parts: tuple[dict[str, Any], ...] = ()
 
 
 def _signal_of(returncode: int, mode: str) -> int | None:
@@ -215,7 +183,7 @@ def _split_answer(answer: bytes) -> tuple[tuple[dict[str, Any], ...], bytes, boo
     return tuple(parts), final, len(parts) == len(lines)
 
 
-def _judge(run: Run, limits: SandboxLimits, mode: str) -> tuple[str, Any, str]:
+def _judge(run: Run, limits: SandboxLimits, mode: str) -> tuple[Status, Any, str]:
     """(status, result, detail) of a run, from the most direct evidence first: the child's
     answer, then our own kills, then how the process ended."""
     envelope: dict[str, Any] | None = None
@@ -231,31 +199,35 @@ def _judge(run: Run, limits: SandboxLimits, mode: str) -> tuple[str, Any, str]:
         except (ValueError, RecursionError) as exc:
             problem = f"the result is not valid JSON: {str(exc)[:200]}"
         if envelope is not None and not (
-            isinstance(envelope, dict) and envelope.get("status") in _CHILD_STATUSES
+            isinstance(envelope, dict) and child_status(envelope.get("status")) is not None
         ):
             envelope, problem = None, "the result is not an envelope with a known status"
     if envelope is not None:
-        status = envelope["status"]
-        result = envelope.get("result") if status == "ok" else None
-        if status == "ok" and isinstance(result, dict) and "streamed" in result:
+        status = Status(envelope["status"])
+        result = envelope.get("result") if status is Status.OK else None
+        if status is Status.OK and isinstance(result, dict) and "streamed" in result:
             if len(parts) != result["streamed"]:
-                return "bad_result", None, "the parts reported do not match their count"
+                return Status.BAD_RESULT, None, "the parts reported do not match their count"
             result = list(parts)
         return status, result, str(envelope.get("detail", ""))[:4000]
     if run.killed == "timeout":
         if run.cpu_s >= limits.cpu_s:
-            return "cpu", None, f"CPU limit of {limits.cpu_s:g} s reached"
-        return "timeout", None, f"wall-clock limit of {run.limit_s:g} s reached"
+            return Status.CPU, None, f"CPU limit of {limits.cpu_s:g} s reached"
+        return Status.TIMEOUT, None, f"wall-clock limit of {run.limit_s:g} s reached"
     if run.killed == "procs":
-        return "crashed", None, f"killed by the sandbox: more than {limits.max_procs} processes"
+        return (
+            Status.CRASHED,
+            None,
+            f"killed by the sandbox: more than {limits.max_procs} processes",
+        )
     if problem:
-        return "bad_result", None, problem
+        return Status.BAD_RESULT, None, problem
     sig = _signal_of(run.returncode, mode)
     if sig == signal.SIGXCPU or (sig == signal.SIGKILL and run.cpu_s >= limits.cpu_s - 0.05):
-        return "cpu", None, f"CPU limit of {limits.cpu_s:g} s reached (used {run.cpu_s:.1f} s)"
+        return Status.CPU, None, f"CPU limit of {limits.cpu_s:g} s reached (used {run.cpu_s:.1f} s)"
     if sig is not None:
-        return "crashed", None, f"killed by {_signal_name(sig)} before sending a result"
-    return "exited", None, f"exited with code {run.returncode} before sending a result"
+        return Status.CRASHED, None, f"killed by {_signal_name(sig)} before sending a result"
+    return Status.EXITED, None, f"exited with code {run.returncode} before sending a result"
 
 
 def _describe_isolation(mode: str, confinement: dict[str, Any]) -> str:
@@ -287,7 +259,7 @@ def run_task(
     isolation: str | None = None,
     hide: Iterable[Path] = (),
     fresh: bool = False,
-) -> SandboxOutcome:
+) -> Outcome:
     """Run ``task`` (a name registered in :mod:`pidrone.grader.sandbox.child`) on a submission.
 
     Parameters
@@ -310,7 +282,7 @@ def run_task(
 
     Returns
     -------
-    SandboxOutcome
+    Outcome
         Whatever the submission did. Raises only for the grader's own mistakes (an unknown
         task, parameters that are not JSON) and SandboxError when confinement failed.
     """
@@ -323,7 +295,7 @@ def run_task(
     submission_dir = Path(submission_dir)
     needed = needed_paths()
     hidden = hidden_paths(submission_dir, hide) if mode == "bwrap" else []
-    run: Run | SandboxOutcome | None = None
+    run: Run | Outcome | None = None
     if not fresh and zygote.enabled(mode):
         # The zygote's mounts cannot depend on the submission: its own folder is kept out by
         # each worker's Landlock domain instead of a cover.
@@ -343,7 +315,7 @@ def run_task(
             run = _run_alone(mode, submission_dir, scratch, task, payload, limits, needed, hidden)
         finally:
             remove_tree(scratch)
-    if isinstance(run, SandboxOutcome):
+    if isinstance(run, Outcome):
         return run
     confinement = _confinement(run)
     if confinement is None:
@@ -351,7 +323,7 @@ def run_task(
         how = "did not start in time" if run.killed else "ended before confining itself"
         raise SandboxError(f"the child {how} ({mode}): {stderr}")
     status, result, detail = _judge(run, limits, mode)
-    return SandboxOutcome(
+    return Outcome(
         status=status,
         result=result,
         detail=detail,
@@ -381,14 +353,16 @@ def warm_up(hide: Iterable[Path] = (), isolation: str | None = None) -> None:
 
 def _scratch_copy(
     submission_dir: Path, scratch: Path, limits: SandboxLimits, uid: int | None, mode: str
-) -> SandboxOutcome | None:
+) -> Outcome | None:
     """Fill the run's scratch folder (owned by the run's uid); an outcome when it cannot be."""
     started = time.monotonic()
     try:
         copy_submission(submission_dir, scratch, limits.submission_bytes)
     except (TooLarge, OSError) as exc:
         detail = f"could not copy the submission: {exc}"
-        return SandboxOutcome("error", None, detail, "", "", time.monotonic() - started, mode)
+        return Outcome(
+            Status.ERROR, None, detail, elapsed_s=time.monotonic() - started, isolation=mode
+        )
     if uid is not None:
         chown_tree(scratch, uid)
         scratch.chmod(0o711)  # bwrap, root without capabilities, must still chdir into it
@@ -421,7 +395,7 @@ def _run_forked(
     payload: bytes,
     limits: SandboxLimits,
     hidden: list[Path],
-) -> Run | SandboxOutcome:
+) -> Run | Outcome:
     """One run as a worker forked by ``warm`` (whose sandbox covers ``hidden``)."""
     from pidrone.grader.sandbox.child import LOADED
 
@@ -448,7 +422,7 @@ def _run_alone(
     limits: SandboxLimits,
     needed: list[Path],
     hidden: list[Path],
-) -> Run | SandboxOutcome:
+) -> Run | Outcome:
     """One run in a process (and, but for ``plain``, a sandbox) of its own."""
     from pidrone.grader.sandbox.child import LOADED
 

@@ -14,12 +14,12 @@ from pidrone.grader import scenarios
 from pidrone.grader.checks import async_script, asynchronous, initialization, judgements, rubric
 from pidrone.grader.checks.asynchronous import LOOP_STEPS, MeasurementNoise, check_async
 from pidrone.grader.checks.measurement import MEASUREMENT_STATES, check_measurement
-from pidrone.grader.checks.task_outcome import Outcome
 from pidrone.grader.grade import SEE_EVERY_READING_HZ, one_line_per_cause
 from pidrone.grader.references import prepare
 from pidrone.grader.reports.report import write_reports
 from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.sandbox import schemas
+from pidrone.grader.sandbox.outcome import Outcome
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 ROOT = Path(__file__).resolve().parents[2]

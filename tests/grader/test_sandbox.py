@@ -28,7 +28,8 @@ import pytest
 
 from pidrone.grader.sandbox import child, isolation, zygote
 from pidrone.grader.sandbox import run as sandbox
-from pidrone.grader.sandbox.run import SandboxError, SandboxLimits, SandboxOutcome, run_task
+from pidrone.grader.sandbox.outcome import Outcome
+from pidrone.grader.sandbox.run import SandboxError, SandboxLimits, run_task
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 ROOT = Path(sandbox.__file__).resolve().parents[2]
@@ -318,7 +319,7 @@ class Case:
     params: dict[str, Any] = field(default_factory=dict)
     limits: SandboxLimits = QUICK
     detail: tuple[str, ...] = ()  # each must appear in the outcome's detail
-    check: Callable[[SandboxOutcome, Path], None] | None = None
+    check: Callable[[Outcome, Path], None] | None = None
     symlink_to: Path | None = None  # make the student's file a symlink to this path
     with_class: bool = False  # append a minimal class after the (dedented) source
     # False for cases about the child's protocol rather than the isolation: they run once,
@@ -326,7 +327,7 @@ class Case:
     every_mode: bool = True
 
 
-def _parent_refused(outcome: SandboxOutcome, _work: Path) -> None:
+def _parent_refused(outcome: Outcome, _work: Path) -> None:
     """The run's parent (the sandbox's init, or the zygote that forked it) was out of reach."""
     first = outcome.stdout_tail.splitlines()[0].split()
     assert first[0] == "refused" and first[2] == "PermissionError", outcome
@@ -334,7 +335,7 @@ def _parent_refused(outcome: SandboxOutcome, _work: Path) -> None:
 
 
 def _printed_ok(*needles: str, absent: tuple[str, ...] = ()) -> Callable[..., None]:
-    def check(outcome: SandboxOutcome, _work: Path) -> None:
+    def check(outcome: Outcome, _work: Path) -> None:
         for needle in needles:
             assert needle in outcome.stdout_tail, (needle, outcome)
         for needle in absent:
@@ -343,25 +344,25 @@ def _printed_ok(*needles: str, absent: tuple[str, ...] = ()) -> Callable[..., No
     return check
 
 
-def _flood_capped(outcome: SandboxOutcome, _work: Path) -> None:
+def _flood_capped(outcome: Outcome, _work: Path) -> None:
     assert len(outcome.stdout_tail) < QUICK.output_bytes + 100
     assert "earlier bytes discarded" in outcome.stdout_tail
     assert outcome.stdout_tail.rstrip().endswith("x" * 50)
 
 
-def _memory_in_one_item(outcome: SandboxOutcome, _work: Path) -> None:
+def _memory_in_one_item(outcome: Outcome, _work: Path) -> None:
     small, huge, again = outcome.result["outputs"]
     assert small == [1.0, 2.0] and again == [3.0, 4.0]
     assert isinstance(huge, str) and "MemoryError" in huge and DEFAULT_STUDENT_FILE.name in huge
 
 
-def _numpy_unharmed(outcome: SandboxOutcome, _work: Path) -> None:
+def _numpy_unharmed(outcome: Outcome, _work: Path) -> None:
     assert "patched" in outcome.stdout_tail
     assert (np.array([1.0, 2.0]) + 1).tolist() == [2.0, 3.0]
     assert np.add(1, 2) == 3 and callable(np.linalg.inv)
 
 
-def _scratch_removed(outcome: SandboxOutcome, _work: Path) -> None:
+def _scratch_removed(outcome: Outcome, _work: Path) -> None:
     line = next(ln for ln in outcome.stdout_tail.splitlines() if ln.startswith("cwd "))
     assert not Path(line[4:]).exists()
 
@@ -668,7 +669,7 @@ class World:
     submissions: Path
     before: dict[str, tuple[int, str]]
     sensitive_before: dict[str, tuple[int, str]]
-    outcomes: dict[tuple[str, str], SandboxOutcome | BaseException]
+    outcomes: dict[tuple[str, str], Outcome | BaseException]
 
 
 def _decoy_project(folder: Path) -> Path:
@@ -713,7 +714,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
     before = snapshot(project, others, submissions)
     sensitive_before = snapshot(*_sensitive_paths())
 
-    def run(mode: str, name: str, folder: Path) -> SandboxOutcome | BaseException:
+    def run(mode: str, name: str, folder: Path) -> Outcome | BaseException:
         case = CASES[name]
         try:
             return run_task(

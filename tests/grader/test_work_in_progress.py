@@ -30,10 +30,11 @@ from pidrone.grader.checks.async_script import (
     expected_callbacks,
 )
 from pidrone.grader.checks.measurement import check_measurement
-from pidrone.grader.checks.task_outcome import Outcome, explain_failure
+from pidrone.grader.checks.task_outcome import explain_failure
 from pidrone.grader.results import CheckResult
 from pidrone.grader.sandbox import harness
 from pidrone.grader.sandbox.child import INSIDE_GRADER, describe
+from pidrone.grader.sandbox.outcome import Outcome
 from pidrone.services.tools.classroom import REPO_ROOT
 
 SOLUTION = (REPO_ROOT / "solutions/state_estimators/student_state_estimator_ukf_2d.py").read_text()
