@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Self
@@ -50,10 +49,10 @@ from pidrone.interfaces import Node
 from pidrone.services import runner, simulator
 from pidrone.services.hardware import ads1115, vl53l0x
 from pidrone.services.hardware.fake_i2c import FakeI2CBus
-from pidrone.services.ir_loop import SensorLoop
-from pidrone.services.ir_publisher import RangePublisher, TiltCompensation
-from pidrone.services.ir_replay import LogReplay
-from pidrone.services.ir_sources import (
+from pidrone.services.ir_driver.loop import SensorLoop
+from pidrone.services.ir_driver.publisher import RangePublisher, TiltCompensation
+from pidrone.services.ir_driver.replay import LogReplay
+from pidrone.services.ir_driver.sources import (
     AnalogSource,
     I2CSource,
     Vl53l0xSource,
@@ -237,7 +236,3 @@ def main(argv: list[str] | None = None) -> int:
     return runner.run_service(
         SERVICE_NAME, build, IrDriverConfig.from_args, parser.parse_args(argv)
     )
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -6,8 +6,8 @@ back-off, the device's liveliness token held while it answers).
 from __future__ import annotations
 
 from pidrone.interfaces import Node
-from pidrone.services.ir_publisher import RangePublisher
-from pidrone.services.ir_sources import LINK_ERRORS, I2CSource
+from pidrone.services.ir_driver.publisher import RangePublisher
+from pidrone.services.ir_driver.sources import LINK_ERRORS, I2CSource
 
 BACKOFF_FIRST_S = 0.1
 BACKOFF_MAX_S = 2.0

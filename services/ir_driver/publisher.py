@@ -1,7 +1,8 @@
 """From a range reading to the ``range_t`` that ``ir_driver`` publishes on
 pidrone/<drone>/sensor/range: the sensor's valid band and the out-of-band value for "no valid
 return", tilt compensation from the IMU's orientation, and the optional noise. Every backend's
-readings (:mod:`pidrone.services.ir_sources`, :mod:`pidrone.services.ir_replay`) go out here.
+readings (:mod:`pidrone.services.ir_driver.sources`, :mod:`pidrone.services.ir_driver.replay`)
+go out here.
 """
 
 from __future__ import annotations

@@ -10,8 +10,8 @@ from pathlib import Path
 from pidrone.interfaces import Node, codec, range_t
 from pidrone.interfaces.eventlog import EventLogError, read_events
 from pidrone.interfaces.keys import parse
-from pidrone.services.ir_loop import sleep_on_node_clock
-from pidrone.services.ir_publisher import FRAME_VERTICAL, RangePublisher, RangeReading
+from pidrone.services.ir_driver.loop import sleep_on_node_clock
+from pidrone.services.ir_driver.publisher import FRAME_VERTICAL, RangePublisher, RangeReading
 
 
 def load_range_log(path: Path, node: Node) -> list[tuple[int, RangeReading]]:

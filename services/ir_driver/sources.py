@@ -20,7 +20,7 @@ from pidrone.services import simulator
 from pidrone.services.hardware import ads1115, vl53l0x
 from pidrone.services.hardware.fake_i2c import SimulatedVL53L0X
 from pidrone.services.hardware.vl53l0x import DeviceError
-from pidrone.services.ir_publisher import NO_RETURN_M, RangeReading
+from pidrone.services.ir_driver.publisher import NO_RETURN_M, RangeReading
 
 # The simulated chip ranges a little faster than the loop reads it, so that under virtual time
 # (where polling cannot wait for a result) one is always ready at a tick.

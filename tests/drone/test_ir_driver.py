@@ -20,8 +20,8 @@ from pidrone.interfaces.eventlog import EventLogWriter
 from pidrone.services import ir_driver
 from pidrone.services.hardware import ads1115, vl53l0x
 from pidrone.services.hardware.fake_i2c import FakeI2CBus, SimulatedADS1115, SimulatedVL53L0X
-from pidrone.services.ir_loop import SensorLoop
-from pidrone.services.ir_publisher import (
+from pidrone.services.ir_driver.loop import SensorLoop
+from pidrone.services.ir_driver.publisher import (
     FRAME_SENSOR,
     FRAME_VERTICAL,
     NO_RETURN_M,
@@ -30,7 +30,7 @@ from pidrone.services.ir_publisher import (
     RangeReading,
     TiltCompensation,
 )
-from pidrone.services.ir_sources import AnalogSource, Vl53l0xSource
+from pidrone.services.ir_driver.sources import AnalogSource, Vl53l0xSource
 
 DRONE = "unit"
 KEYS = Keys(DRONE)
