@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 
+from pidrone.interfaces.keys import default_drone_name
+from pidrone.interfaces.transport_options import add_transport_arguments
+
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """``--drone``, ``--verbose`` and the transport's options (``--mode``, ``--connect``, ...)."""
-    from pidrone.interfaces.keys import default_drone_name
-    from pidrone.interfaces.transport_options import add_transport_arguments
-
     parser.add_argument(
         "--drone",
         default=default_drone_name(),

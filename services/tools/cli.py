@@ -4,22 +4,26 @@ A command's module is imported only when that command runs or shows its own --he
 ``pidrone --help`` imports none of them (nor filterpy, matplotlib, ...). Other packages add
 commands through the entry-point group ``pidrone.commands`` (the grader adds ``pidrone grade
 ...``): one entry point per command name, whose object returns that package's ``Command`` rows.
-``pidrone --help`` reads their names, and each one's help line from the source of the module
-its entry point names (the first two strings of its ``Command(...)`` rows); an entry point is
-loaded when its command is asked for, so nothing here imports the packages that add them. A
-mistyped command, service or flag gets one line and a suggestion.
+``pidrone --help`` reads their names (``importlib.metadata``), and each one's help line from the
+source of the module its entry point names (the first two strings of its ``Command(...)``
+rows); an entry point is loaded when its command is asked for, so nothing here imports the
+packages that add them. A mistyped command, service or flag gets one line and a suggestion.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import difflib
 import importlib
+import importlib.util
 import os
 import re
 import sys
 from collections.abc import Callable
-from typing import Any, NamedTuple, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
+from pidrone.services.arguments import add_common_arguments
 from pidrone.services.tools.command_table import (
     COMMANDS,
     DESCRIPTION,
@@ -29,6 +33,9 @@ from pidrone.services.tools.command_table import (
     Command,
 )
 
+if TYPE_CHECKING:
+    from importlib.metadata import EntryPoint
+
 ENTRY_POINT_GROUP = "pidrone.commands"
 DISTRIBUTION = "pidrone-ukf"
 # argparse suggests a close command name by itself from Python 3.14 on; before, difflib does.
@@ -36,25 +43,7 @@ ARGPARSE_SUGGESTS = sys.version_info >= (3, 14)
 
 
 def _formatter(prog: str) -> argparse.HelpFormatter:
-    # The width given, argparse does not import shutil (and with it bz2, lzma, zlib) for it.
-    return argparse.RawDescriptionHelpFormatter(
-        prog, max_help_position=32, width=terminal_columns() - 2
-    )
-
-
-def terminal_columns() -> int:
-    """The terminal's width as shutil.get_terminal_size gives it: $COLUMNS, else the size of
-    standard output's terminal, else 80."""
-    try:
-        columns = int(os.environ.get("COLUMNS", "0"))
-    except ValueError:
-        columns = 0
-    if columns <= 0:
-        try:
-            columns = os.get_terminal_size(sys.__stdout__.fileno()).columns  # type: ignore[union-attr]
-        except (AttributeError, ValueError, OSError):
-            columns = 0
-    return columns or 80
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
 
 
 def _suggesting() -> dict[str, Any]:
@@ -81,11 +70,11 @@ class _Version(argparse.Action):
         )
 
     def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> NoReturn:
-        from importlib.metadata import PackageNotFoundError, version
+        import importlib.metadata  # see _entry_points
 
         try:
-            text = f"{DISTRIBUTION} {version(DISTRIBUTION)}"
-        except PackageNotFoundError:
+            text = f"{DISTRIBUTION} {importlib.metadata.version(DISTRIBUTION)}"
+        except importlib.metadata.PackageNotFoundError:
             text = f"{DISTRIBUTION}: not installed (pip install -e . in the repository)"
         print(text)  # on stdout, as argparse's own version action prints
         parser.exit()
@@ -112,7 +101,7 @@ def _service_runner(
     name: str, build: Callable, from_args: Callable[[argparse.Namespace], object]
 ) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
-        from pidrone.services.runner import run_service  # on the run, not for --help
+        from pidrone.services.runner import run_service  # logging and signals: not for --help
 
         return run_service(name, build, from_args, args)
 
@@ -127,8 +116,6 @@ def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.Arg
     p = _add(sub, command.name, command.help, description, command.epilog)
     getattr(module, command.add_arguments)(p)
     if command.on_zenoh:
-        from pidrone.services.arguments import add_common_arguments
-
         add_common_arguments(p)
     run = getattr(module, command.run)
     if command.service:
@@ -143,7 +130,7 @@ def _register_run(
 ) -> dict[str, argparse.ArgumentParser]:
     """``pidrone run SERVICE`` from the runner's registry; with ``only``, the other services
     are names and help lines (their modules are not imported)."""
-    from pidrone.services import runner
+    from pidrone.services import runner  # logging and signals: only `pidrone run` needs them
 
     p = _add(sub, RUN, RUN_HELP, runner.__doc__ or "")
     services = p.add_subparsers(dest="service", metavar="SERVICE", required=True)
@@ -165,72 +152,16 @@ def _register_run(
     return parsers
 
 
-class EntryPoint(NamedTuple):
-    """One ``pidrone.commands`` entry point: a command's name and ``module:object``."""
-
-    name: str
-    value: str
-
-    @property
-    def module(self) -> str:
-        return self.value.partition(":")[0].strip()
-
-    def load(self) -> Any:
-        found: Any = importlib.import_module(self.module)
-        for part in self.value.partition(":")[2].strip().split("."):
-            found = getattr(found, part) if part else found
-        return found
-
-
-def _distribution(folder_name: str) -> str:
-    """A ``*.dist-info``/``*.egg-info`` folder's distribution, normalised as packaging does."""
-    return re.sub(r"[-_.]+", "-", folder_name.rpartition(".")[0].split("-")[0]).lower()
-
-
 def _entry_points() -> dict[str, EntryPoint]:
-    """The commands other packages add, by name (ours win a clash); imports none of them.
+    """The commands other packages add, by name (ours win a clash); imports none of them."""
+    import importlib.metadata  # XX ms of a command's start-up: only where other packages' count
 
-    Read from each installed distribution's ``entry_points.txt`` on ``sys.path``, the first of
-    a distribution winning as with importlib.metadata, whose own import (email, zipfile, csv)
-    would cost more than the whole of ``pidrone --help`` besides (a test compares the two).
-    """
     ours = {c.name for c in COMMANDS} | {RUN}
-    seen: set[str] = set()
     found: dict[str, EntryPoint] = {}
-    for folder in sys.path:
-        try:
-            entries = sorted(os.listdir(folder or "."))
-        except OSError:
-            continue
-        for entry in entries:
-            if not entry.endswith((".dist-info", ".egg-info")):
-                continue
-            distribution = _distribution(entry)
-            if distribution in seen:
-                continue
-            seen.add(distribution)
-            try:
-                with open(os.path.join(folder or ".", entry, "entry_points.txt")) as f:
-                    text = f.read()
-            except OSError:
-                continue
-            for name, value in _group(text, ENTRY_POINT_GROUP):
-                if name not in ours:
-                    found.setdefault(name, EntryPoint(name, value))
+    for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if entry_point.name not in ours:
+            found.setdefault(entry_point.name, entry_point)
     return found
-
-
-def _group(text: str, group: str) -> list[tuple[str, str]]:
-    """The ``name = value`` lines of one ``[group]`` section of an entry_points.txt."""
-    lines, inside = [], False
-    for raw in text.splitlines():
-        line = raw.strip()
-        if line.startswith("[") and line.endswith("]"):
-            inside = line[1:-1].strip() == group
-        elif inside and "=" in line and not line.startswith(("#", ";")):
-            name, _, value = line.partition("=")
-            lines.append((name.strip(), value.strip()))
-    return lines
 
 
 def _load(entry_point: EntryPoint) -> Command:
@@ -250,8 +181,6 @@ def _load(entry_point: EntryPoint) -> Command:
 
 def _module_file(module: str) -> str | None:
     """The source file of ``module``, found without importing it or its package."""
-    import importlib.util
-
     parent, _, leaf = module.rpartition(".")
     try:
         spec = importlib.util.find_spec(parent) if parent else None
@@ -267,9 +196,8 @@ def _module_file(module: str) -> str | None:
 
 def _help_lines(module: str) -> dict[str, str]:
     """Command name -> help line of the ``Command("name", "help", ...)`` rows in a module's
-    source, read (not imported): empty when there is none or it cannot be read."""
-    import ast
-
+    source, read (not imported): empty when there is none or it cannot be read. Read, since
+    importing the grader's (its ``rich``) would double what ``pidrone --help`` costs."""
     path = _module_file(module)
     if path is None:
         return {}
@@ -366,8 +294,6 @@ def _join_compound(argv: list[str], names: set[str]) -> list[str]:
 
 
 def _close(word: str, candidates: list[str], n: int) -> list[str]:
-    import difflib  # only a mistyped command line needs it
-
     return difflib.get_close_matches(word, candidates, n=n)
 
 
@@ -395,7 +321,7 @@ def _unknown_word(argv: list[str], names: list[str]) -> int | None:
 
 
 def _unknown_service(name: str) -> int | None:
-    from pidrone.services.runner import SERVICES
+    from pidrone.services.runner import SERVICES  # logging and signals: not for --help
 
     if name in SERVICES or ARGPARSE_SUGGESTS:
         return None
@@ -445,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         # a tool (doctor, watch, topic list, ...) that could not open its session: one line,
         # with the code a service gives, never a traceback
-        from pidrone.services.runner import session_failure_code
+        from pidrone.services.runner import session_failure_code  # not for --help (as above)
 
         said = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", str(exc))  # zenoh's own source line
         print(f"pidrone {args.command}: cannot open a Zenoh session: {said}", file=sys.stderr)
@@ -455,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
 def _is_session_failure(exc: Exception) -> bool:
     """A refusal by the router, or zenoh's own error (its module, so that zenoh need not be
     imported to name it)."""
-    from pidrone.interfaces.transport import RouterRefused
+    from pidrone.interfaces.transport import RouterRefused  # zenoh and json5: not for --help
 
     return isinstance(exc, RouterRefused) or type(exc).__module__.split(".")[0] == "zenoh"
 

@@ -179,13 +179,10 @@ def heavy(modules: set[str]) -> list[str]:
 def test_pidrone_help_imports_no_command_and_nothing_heavy() -> None:
     modules = modules_after(["--help"])
     assert not heavy(modules), heavy(modules)
-    ours = {m for m in modules if m.startswith("pidrone.")}
-    assert ours == {
-        "pidrone.services",
-        "pidrone.services.tools",
-        "pidrone.services.tools.cli",
-        "pidrone.services.tools.command_table",
-    }, "no command module: " + str(ours)
+    commands = {c.module for c in command_table.COMMANDS} | {e.module for e in SERVICES.values()}
+    imported = commands & modules
+    assert not imported, "no command module: " + str(imported)
+    assert "pidrone.services.runner" not in modules and "pidrone.interfaces.node" not in modules
 
 
 @pytest.mark.parametrize(
@@ -209,24 +206,23 @@ def test_a_commands_help_imports_its_module_alone(argv: list[str], module: str) 
     )
 
 
-def test_echo_help_imports_neither_zenoh_nor_dataclasses() -> None:
-    """The most typed command's help: no transport, no ``dataclasses`` (which imports
-    ``inspect``, a sixth of its start-up; see ``EchoConfig``), no runner (its ``logging``)
-    and no ``shutil`` (argparse's own way to the terminal's width, with bz2 and lzma)."""
+def test_echo_help_imports_no_node_runtime_and_no_runner() -> None:
+    """The most typed command's help: neither the Node runtime nor the runner (its logging and
+    signal handlers), nor the entry points of other packages (importlib.metadata)."""
     modules = modules_after(["echo", "--help"])
-    unwanted = {"zenoh", "dataclasses", "inspect", "logging", "shutil"} & modules
-    assert not unwanted, unwanted
-    assert "pidrone.services.runner" not in modules
+    unwanted = {
+        "pidrone.interfaces.node",
+        "pidrone.interfaces.zenoh_node",
+        "pidrone.services.runner",
+        "importlib.metadata",
+    }
+    assert not unwanted & modules, unwanted & modules
 
 
 def test_help_is_as_wide_as_the_terminal_says(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The width given to argparse is shutil's: $COLUMNS first, else the terminal, else 80."""
     monkeypatch.setenv("COLUMNS", "57")
-    assert cli.terminal_columns() == 57
     text = cli._formatter("pidrone echo")
     assert text._width == 55  # type: ignore[attr-defined]  # argparse's own attribute
-    monkeypatch.setenv("COLUMNS", "not a number")
-    assert cli.terminal_columns() > 0
 
 
 def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() -> None:
@@ -248,15 +244,6 @@ def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() ->
         module = importlib.import_module(command.module)
         assert callable(getattr(module, command.add_arguments)), command
         assert callable(getattr(module, command.run)), command
-
-
-def test_the_entry_points_read_without_importlib_metadata_are_its_own() -> None:
-    """The CLI reads entry_points.txt itself (importing importlib.metadata costs more than
-    the rest of ``pidrone --help``): it must find what importlib.metadata finds."""
-    points = importlib.metadata.entry_points(group=cli.ENTRY_POINT_GROUP)
-    assert {name: ep.value for name, ep in cli._entry_points().items()} == {
-        ep.name: ep.value for ep in points
-    }
 
 
 def test_entry_points_first_distribution_on_the_path_wins(

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from importlib.metadata import EntryPoint
 from pathlib import Path
 
 import pytest
@@ -42,9 +43,12 @@ def test_a_module_that_cannot_be_read_points_to_its_help(
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     plugins = {
-        "land": cli.EntryPoint("land", "landing:register"),
-        "hover": cli.EntryPoint("hover", "landing:register"),  # no row of that name
-        "fly": cli.EntryPoint("fly", "no_such_package.sub:register"),
+        name: EntryPoint(name, value, cli.ENTRY_POINT_GROUP)
+        for name, value in [
+            ("land", "landing:register"),
+            ("hover", "landing:register"),  # no row of that name
+            ("fly", "no_such_package.sub:register"),
+        ]
     }
     assert cli.plugin_help(plugins) == {
         "land": "put it down",
