@@ -26,7 +26,13 @@ from __future__ import annotations
 
 import os
 import re
+import socket
+from dataclasses import dataclass
 from typing import NamedTuple
+
+import zenoh
+
+from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 
 ROOT = "pidrone"
 ANY = "*"
@@ -46,27 +52,38 @@ def sanitize_chunk(name: str) -> str:
 
 def default_drone_name() -> str:
     """``$PIDRONE_DRONE`` if set, else this host's short name, made key-safe."""
-    # os.uname() is gethostname() without importing socket (every command pays its imports)
-    return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or os.uname().nodename.split(".")[0])
+    return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or socket.gethostname().split(".")[0])
 
 
+@dataclass(frozen=True, slots=True)
 class Keys:
-    """All keys of one drone (or of every drone, with ``Keys(ANY)``), spelled once when made.
+    """All keys of one drone (or of every drone, with ``Keys(ANY)``)."""
 
-    A plain class rather than a dataclass: every command builds one, and ``dataclasses``
-    imports ``inspect``, which is a sixth of what ``pidrone echo --help`` costs."""
+    drone: str
 
-    __slots__ = ("drone", "everything", "imu", "prefix", "range", "truth")
+    def __post_init__(self) -> None:
+        if self.drone != ANY and sanitize_chunk(self.drone) != self.drone:
+            raise ValueError(f"drone name {self.drone!r} is not a safe key chunk")
 
-    def __init__(self, drone: str) -> None:
-        if drone != ANY and sanitize_chunk(drone) != drone:
-            raise ValueError(f"drone name {drone!r} is not a safe key chunk")
-        self.drone = drone
-        self.prefix = f"{ROOT}/{drone}"
-        self.range = f"{self.prefix}/sensor/range"
-        self.imu = f"{self.prefix}/sensor/imu"
-        self.truth = f"{self.prefix}/truth/state"
-        self.everything = f"{self.prefix}/**"
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.drone}"
+
+    @property
+    def range(self) -> str:
+        return f"{self.prefix}/sensor/range"
+
+    @property
+    def imu(self) -> str:
+        return f"{self.prefix}/sensor/imu"
+
+    @property
+    def truth(self) -> str:
+        return f"{self.prefix}/truth/state"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.prefix}/**"
 
     def state(self, estimator: str = ANY) -> str:
         return f"{self.prefix}/state/{estimator}"
@@ -80,15 +97,6 @@ class Keys:
     def device(self, device: str = ANY) -> str:
         return f"{self.prefix}/device/{device}"
 
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, Keys) and other.drone == self.drone
-
-    def __hash__(self) -> int:
-        return hash((Keys, self.drone))
-
-    def __repr__(self) -> str:
-        return f"Keys(drone={self.drone!r})"
-
 
 def absolute_key(key: str, drone: str) -> str:
     """A key expression as typed on a command line, made absolute.
@@ -97,8 +105,6 @@ def absolute_key(key: str, drone: str) -> str:
     ``sensor/range`` is ``pidrone/<drone>/sensor/range`` and ``**`` every key of that drone.
     Raises ``ValueError``, in one line, for what Zenoh refuses (``a//b``, ``/a``, ``a**``).
     """
-    import zenoh  # only the commands that take a key from the user need it
-
     key = key.strip()
     full = key if key == ROOT or key.startswith(f"{ROOT}/") else f"{Keys(drone).prefix}/{key}"
     try:
@@ -140,9 +146,6 @@ _TYPE_NAME_BY_KIND = {
 
 def message_type_for(key: str) -> type | None:
     """The message type the scheme assigns to a concrete key, or None."""
-    # The message classes load here, on first use: a command's --help reads keys, never types.
-    from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
-
     parsed = parse(key)
     name = _TYPE_NAME_BY_KIND.get(parsed.kind) if parsed else None
     return getattr(lcmtypes, name) if name else None

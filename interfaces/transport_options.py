@@ -1,15 +1,14 @@
 """The flags every pidrone program shares for joining Zenoh, and the options they make.
 
-argparse only: a command's ``--help`` shows these flags without importing zenoh or anything of
-the transport itself (:mod:`pidrone.interfaces.transport` builds the Zenoh configs from these
-options and opens the sessions), nor ``dataclasses``, which imports ``inspect``.
+:mod:`pidrone.interfaces.transport` builds the Zenoh configs from these options and opens the
+sessions.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 DEFAULT_RENDEZVOUS = "tcp/127.0.0.1:7447"
@@ -18,38 +17,20 @@ MODES = ("peer", "client", "router")
 CLIENT_CONNECT_TIMEOUT_MS = 15_000
 
 
+def _rendezvous_from_env() -> str:
+    return os.environ.get(RENDEZVOUS_ENV, DEFAULT_RENDEZVOUS)
+
+
+@dataclass(frozen=True)
 class TransportOptions:
     """How a program joins Zenoh. ``rendezvous`` defaults to ``$PIDRONE_RENDEZVOUS`` as it is
     when the options are made, else ``DEFAULT_RENDEZVOUS``."""
 
-    __slots__ = ("config", "connect", "listen", "mode", "rendezvous")
-    _NAMES = ("mode", "connect", "listen", "config", "rendezvous")  # in the order of __init__
-
-    def __init__(
-        self,
-        mode: str | None = None,
-        connect: Iterable[str] = (),
-        listen: Iterable[str] = (),
-        config: Path | None = None,
-        rendezvous: str | None = None,
-    ) -> None:
-        self.mode = mode
-        self.connect = list(connect)
-        self.listen = list(listen)
-        self.config = config
-        self.rendezvous = rendezvous or os.environ.get(RENDEZVOUS_ENV, DEFAULT_RENDEZVOUS)
-
-    def _fields(self) -> tuple[object, ...]:
-        return tuple(getattr(self, name) for name in self._NAMES)
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, TransportOptions) and other._fields() == self._fields()
-
-    __hash__ = None  # type: ignore[assignment]  # mutable, as the dataclass it replaces was
-
-    def __repr__(self) -> str:
-        values = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._NAMES)
-        return f"TransportOptions({values})"
+    mode: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config: Path | None = None
+    rendezvous: str = field(default_factory=_rendezvous_from_env)
 
     @property
     def is_default_loopback(self) -> bool:
@@ -107,7 +88,7 @@ def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--rendezvous",
-        default=os.environ.get(RENDEZVOUS_ENV, DEFAULT_RENDEZVOUS),
+        default=_rendezvous_from_env(),
         metavar="ENDPOINT",
         help=f"loopback meeting point of local peers (default {DEFAULT_RENDEZVOUS}, "
         f"or ${RENDEZVOUS_ENV})",
@@ -115,4 +96,6 @@ def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args: argparse.Namespace) -> TransportOptions:
-    return TransportOptions(args.mode, args.connect, args.listen, args.config, args.rendezvous)
+    return TransportOptions(
+        args.mode, tuple(args.connect), tuple(args.listen), args.config, args.rendezvous
+    )

@@ -20,8 +20,10 @@ import argparse
 import sys
 import threading
 import time
-from typing import TYPE_CHECKING, Any, NamedTuple, Self, TextIO
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Self, TextIO
 
+from pidrone.interfaces import codec
 from pidrone.interfaces.keys import ANY, absolute_key, parse
 
 if TYPE_CHECKING:
@@ -152,10 +154,6 @@ class Echo:
                 self.progress.erase()
 
     def _on_message(self, key: str, payload: bytes) -> None:
-        # imported here, not at the top: ``pidrone echo --help`` needs neither the codec nor
-        # the message types (the node that delivers this has both loaded already)
-        from pidrone.interfaces import codec
-
         self.received += 1
         msg_type = codec.identify(payload)
         if msg_type is None:
@@ -224,14 +222,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-n", "--count", type=int, metavar="N", help="exit after N messages")
 
 
-class EchoConfig(NamedTuple):
-    """What ``pidrone echo`` prints. A NamedTuple, not a frozen dataclass like the other
-    configurations: ``dataclasses`` imports ``inspect``, a sixth of what ``echo --help`` costs,
-    and echo is typed dozens of times an hour."""
+@dataclass(frozen=True)
+class EchoConfig:
+    """What ``pidrone echo`` prints."""
 
     key: str  # relative keys are the node's drone's: resolved in build, where that is known
     field: str | None = None
-    limit: int | None = None  # --count; `count` is tuple's own method
+    limit: int | None = None  # --count
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Self:

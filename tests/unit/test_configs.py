@@ -94,9 +94,6 @@ def test_defaults_are_the_flags_defaults(
 
 @pytest.mark.parametrize("config_type", [case[0] for case in CASES], ids=lambda t: t.__name__)
 def test_configurations_are_frozen(config_type: type) -> None:
-    if issubclass(config_type, tuple):  # a NamedTuple (EchoConfig: see its docstring)
-        assert config_type._fields  # type: ignore[attr-defined]
-        return
     assert dataclasses.is_dataclass(config_type)
     assert config_type.__dataclass_params__.frozen  # type: ignore[attr-defined]
 

@@ -55,8 +55,8 @@ def test_the_default_is_loopback_peer_at_the_rendezvous(monkeypatch: pytest.Monk
 @pytest.mark.parametrize(
     "opts",
     [
-        TransportOptions(connect=["tcp/10.0.0.1:7447"]),
-        TransportOptions(listen=["tcp/0.0.0.0:7447"]),
+        TransportOptions(connect=("tcp/10.0.0.1:7447",)),
+        TransportOptions(listen=("tcp/0.0.0.0:7447",)),
         TransportOptions(mode="client"),
         TransportOptions(mode="router"),
         TransportOptions(config=Path("zenoh.json5")),
@@ -73,8 +73,8 @@ def test_mode_peer_alone_is_still_default_loopback() -> None:
 def test_to_argv_reproduces_the_options_in_a_child() -> None:
     opts = TransportOptions(
         mode="client",
-        connect=["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"],
-        listen=["tcp/0.0.0.0:0"],
+        connect=("tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"),
+        listen=("tcp/0.0.0.0:0",),
         config=Path("/etc/pidrone/zenoh.json5"),
         rendezvous=RENDEZVOUS,
     )
@@ -90,7 +90,7 @@ def test_flags_default_to_loopback(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_short_flags_repeat() -> None:
     opts = options_from_args(parse(["-e", "tcp/a:1", "-e", "tcp/b:2", "-l", "tcp/0.0.0.0:3"]))
-    assert opts.connect == ["tcp/a:1", "tcp/b:2"] and opts.listen == ["tcp/0.0.0.0:3"]
+    assert opts.connect == ("tcp/a:1", "tcp/b:2") and opts.listen == ("tcp/0.0.0.0:3",)
 
 
 def test_an_unknown_mode_is_refused_by_the_parser() -> None:
@@ -115,7 +115,7 @@ def test_a_later_peer_listens_on_an_ephemeral_port_and_joins_the_rendezvous() ->
 
 
 def test_connect_alone_means_a_client_that_keeps_trying() -> None:
-    conf = build_config(TransportOptions(connect=["tcp/10.0.0.1:7447"], rendezvous=RENDEZVOUS))
+    conf = build_config(TransportOptions(connect=("tcp/10.0.0.1:7447",), rendezvous=RENDEZVOUS))
     assert get(conf, "mode") == "client"
     assert get(conf, "connect/endpoints") == ["tcp/10.0.0.1:7447"]
     assert get(conf, "connect/timeout_ms") == {"client": CLIENT_CONNECT_TIMEOUT_MS}
@@ -124,14 +124,14 @@ def test_connect_alone_means_a_client_that_keeps_trying() -> None:
 
 
 def test_a_peer_that_connects_elsewhere_gets_no_client_retries() -> None:
-    conf = build_config(TransportOptions(mode="peer", connect=["tcp/10.0.0.1:7447"]))
+    conf = build_config(TransportOptions(mode="peer", connect=("tcp/10.0.0.1:7447",)))
     assert get(conf, "mode") == "peer"
     assert get(conf, "connect/endpoints") == ["tcp/10.0.0.1:7447"]
     assert get(conf, "connect/timeout_ms") is None
 
 
 def test_a_router_listens_where_it_is_told() -> None:
-    conf = build_config(TransportOptions(mode="router", listen=["tcp/0.0.0.0:7447"]))
+    conf = build_config(TransportOptions(mode="router", listen=("tcp/0.0.0.0:7447",)))
     assert get(conf, "mode") == "router"
     assert get(conf, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
     assert get(conf, "scouting/multicast/enabled") is False
@@ -150,7 +150,7 @@ def test_a_config_file_is_the_base_and_flags_override_it(tmp_path: Path) -> None
     assert get(conf, "scouting/multicast/enabled") is True  # the file's choice, kept
     assert get(conf, "connect/timeout_ms") is None  # a file says its own retry policy
 
-    overridden = build_config(TransportOptions(config=path, connect=["tcp/10.0.0.9:7447"]))
+    overridden = build_config(TransportOptions(config=path, connect=("tcp/10.0.0.9:7447",)))
     assert get(overridden, "connect/endpoints") == ["tcp/10.0.0.9:7447"]
 
 
@@ -170,8 +170,8 @@ def test_a_malformed_config_file_is_refused(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "opts",
     [
-        TransportOptions(connect=["not-an-endpoint"]),
-        TransportOptions(listen=["tcp-without-address"]),
+        TransportOptions(connect=("not-an-endpoint",)),
+        TransportOptions(listen=("tcp-without-address",)),
         TransportOptions(mode="mesh"),  # past argparse, e.g. built in code
     ],
 )
@@ -182,7 +182,7 @@ def test_bad_endpoints_and_modes_are_refused(opts: TransportOptions) -> None:
 
 # -- a router that refuses ---------------------------------------------------------------------
 def test_a_refusing_router_is_told_apart_from_one_that_is_down(listening: str) -> None:
-    conf = build_config(TransportOptions(connect=[listening]))
+    conf = build_config(TransportOptions(connect=(listening,)))
     error = zenoh.ZError(f"Unable to connect to any of [{listening}]")
     refusal = transport._refusal(conf, error)
     assert isinstance(refusal, RouterRefused)
@@ -192,12 +192,12 @@ def test_a_refusing_router_is_told_apart_from_one_that_is_down(listening: str) -
 def test_a_router_that_is_down_is_no_refusal() -> None:
     with socket.create_server(("127.0.0.1", 0)) as server:
         closed = f"tcp/127.0.0.1:{server.getsockname()[1]}"
-    conf = build_config(TransportOptions(connect=[closed]))
+    conf = build_config(TransportOptions(connect=(closed,)))
     assert transport._refusal(conf, zenoh.ZError(f"Unable to connect to any of [{closed}]")) is None
 
 
 def test_refused_credentials_name_the_user(listening: str) -> None:
-    conf = build_config(TransportOptions(connect=[listening]))
+    conf = build_config(TransportOptions(connect=(listening,)))
     conf.insert_json5("transport/auth/usrpwd/user", '"pi7"')
     conf.insert_json5("transport/auth/usrpwd/password", '"secret"')
     refusal = transport._refusal(conf, zenoh.ZError("Unable to connect to any of [...]"))
@@ -206,7 +206,7 @@ def test_refused_credentials_name_the_user(listening: str) -> None:
 
 
 def test_other_errors_and_peers_are_never_refusals(listening: str) -> None:
-    client = build_config(TransportOptions(connect=[listening]))
+    client = build_config(TransportOptions(connect=(listening,)))
     assert transport._refusal(client, zenoh.ZError("some other failure")) is None
-    peer = build_config(TransportOptions(mode="peer", connect=[listening]))
+    peer = build_config(TransportOptions(mode="peer", connect=(listening,)))
     assert transport._refusal(peer, zenoh.ZError("Unable to connect to any of [...]")) is None
