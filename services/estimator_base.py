@@ -85,17 +85,11 @@ def make_state(
 
 def blank_state(estimator: str) -> state_t:
     """A ``state_t`` of ``estimator`` in the world frame, for ``fill_state`` to fill (its
-    header time, sequence number and estimate are unset until then)."""
-    # Not lcm-gen's __init__, which sets every field to a default only for fill_state to set
-    # it again: two frames fewer on every estimate's path.
-    msg = _blank(state_t)
-    header = msg.header = _blank(header_t)
-    header.frame_id = "world_z_up"
+    header time, sequence number and estimate are lcm-gen's defaults until then)."""
+    msg = state_t()
+    msg.header.frame_id = "world_z_up"
     msg.estimator = estimator
     return msg
-
-
-_blank = object.__new__
 
 
 def fill_state(msg: state_t, utime: int, seq: int, mean: np.ndarray, cov: np.ndarray) -> None:
@@ -105,10 +99,8 @@ def fill_state(msg: state_t, utime: int, seq: int, mean: np.ndarray, cov: np.nda
     header.utime = int(utime)
     header.seq = int(seq) & 0x7FFFFFFF
     msg.n = n = len(mean)
-    # A filter's own (n,) and (n, n) arrays go straight to lists: on the publish path of every
-    # estimate, each numpy call counts (bench/replay_speed.py's "decode + encode" loop).
-    msg.mean = (mean if mean.ndim == 1 else mean.ravel()).tolist()
-    msg.covariance = (cov if cov.shape == (n, n) else cov.reshape(n, n)).tolist()
+    msg.mean = mean.ravel().tolist()
+    msg.covariance = cov.reshape(n, n).tolist()
 
 
 def state_is_finite(msg: state_t) -> bool:
