@@ -55,6 +55,7 @@ from pidrone.services.hardware.mavlink_link import (
     dialect_module,
     parse_mavlink_url,
 )
+from pidrone.services.runner import setup_logging
 
 DEFAULT_MAX_STD = 0.2  # m/s²: a still, disarmed drone reads a few hundredths
 MAX_TILT_DEG = 10.0  # more and the "zero" would absorb the tilt
@@ -143,8 +144,6 @@ def offsets_from(samples: np.ndarray, max_std: float) -> tuple[np.ndarray, np.nd
 
 
 def calibrate_main(args: argparse.Namespace) -> int:
-    from pidrone.services.runner import setup_logging
-
     setup_logging(getattr(args, "verbose", False))
     log = logging.getLogger("pidrone.calibrate")
     try:

@@ -13,21 +13,19 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.live import Live
 
 from pidrone.interfaces.transport_options import options_from_args
+from pidrone.interfaces.zenoh_node import ZenohNode
 from pidrone.services import simulator
 from pidrone.services.analytics import RunCollector
 from pidrone.services.recorder import Recorder
+from pidrone.services.runner import install_stop_signals, setup_logging
 from pidrone.services.tools.launcher import Launcher, ServiceProcess
 from pidrone.services.tools.report import plot_run, print_summary, write_summary
 from pidrone.services.tools.watch import LiveView
-
-if TYPE_CHECKING:
-    from pidrone.interfaces.zenoh_node import ZenohNode
 
 ESTIMATOR_SERVICES = ("ukf2d", "ema", "analytics")
 READY_TIMEOUT_S = 30.0
@@ -45,9 +43,6 @@ def _wait_ready(node: ZenohNode, launcher: Launcher, names: tuple[str, ...], dro
 
 
 def demo_main(args: argparse.Namespace) -> int:
-    from pidrone.interfaces.zenoh_node import ZenohNode
-    from pidrone.services.runner import install_stop_signals, setup_logging
-
     setup_logging(args.verbose)
     console = Console()
     out: Path = args.out

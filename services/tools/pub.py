@@ -25,6 +25,7 @@ import math
 from typing import TYPE_CHECKING, Any, NamedTuple, Self
 
 from pidrone.interfaces.keys import absolute_key, message_type_for
+from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 
 if TYPE_CHECKING:
     from pidrone.interfaces import Node
@@ -39,8 +40,6 @@ class FieldError(ValueError):
 
 
 def message_type(name: str) -> type:
-    from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
-
     if name not in TYPE_NAMES:
         raise ValueError(f"no message type {name!r}: choose from {', '.join(TYPE_NAMES)}")
     found: type = getattr(lcmtypes, name)
