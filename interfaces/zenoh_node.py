@@ -46,20 +46,25 @@ node declares a liveliness token and a queryable under ``MESH_PREFIX`` (a verbat
 opening until every pidrone node that any node it reaches knows of has answered its query
 (``_join_mesh``). A node answers over the same link on which it sent its declarations when the
 link came up, so an answer means its subscribers are known here too. Bounded by
-``MESH_TIMEOUT_S``; a node that knows nobody (the first, or a new holder of the rendezvous,
-which the others reconnect to on their own) does not wait. That last case is still open: a
-restarted service that takes the rendezvous over publishes before the others have reconnected
-to it (on their retry schedule, up to 4 s), and whichever reconnects first gets its first
-messages. Through a router (``--connect``, ``--config``) nothing of this is declared: the
-router knows every subscriber.
+``MESH_TIMEOUT_S``. A node that takes the rendezvous over (its holder stopped) knows nobody
+when it opens, and the peers left behind reconnect to the port on their own back-off (0.1-4 s
+later): its first messages reached none of them. So each loopback node writes itself into its
+rendezvous' ``MeshRegister`` too, and a joining node also waits for every live node named
+there (the first node of a rendezvous finds nobody). Through a router (``--connect``,
+``--config``) nothing of this is declared: the router knows every subscriber.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import re
+import tempfile
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -77,6 +82,76 @@ MESH_TIMEOUT_S = 5.0  # the longest a joining node waits for the other nodes' li
 MESH_POLL_S = 0.02
 MESH_EVENTS = 1024  # token events kept between two queries (a node's start or end is one)
 SOURCE_SN_MODULUS = 1 << 32  # SourceInfo's source_sn is a u32
+
+
+class MeshRegister:
+    """The live loopback pidrone nodes of this user on one rendezvous: a file per node in one
+    folder, ``<rendezvous>@<session id>``, with its pid and its process's start time (a pid
+    the kernel has given to another process since is no node). Best effort: a folder that
+    cannot be written, or is not this user's, names nobody."""
+
+    def __init__(self, directory: Path, rendezvous: str) -> None:
+        self.directory = directory
+        self.prefix = re.sub(r"[^A-Za-z0-9.]+", "_", rendezvous) + "@"
+
+    @classmethod
+    def of(cls, rendezvous: str) -> MeshRegister:
+        base = Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())
+        return cls(base / f"pidrone-{os.getuid()}-mesh", rendezvous)
+
+    def add(self, zid: str) -> None:
+        pid = os.getpid()
+        staged = self.directory / f".{self.prefix}{zid}"
+        try:
+            self.directory.mkdir(mode=0o700, exist_ok=True)
+            if self.directory.stat().st_uid == os.getuid():
+                staged.write_text(f"{pid} {_started(pid)}\n")
+                os.replace(staged, self.directory / f"{self.prefix}{zid}")  # never half read
+        except OSError:
+            pass
+
+    def remove(self, zid: str) -> None:
+        with contextlib.suppress(OSError):
+            (self.directory / f"{self.prefix}{zid}").unlink()
+
+    def live(self) -> set[str]:
+        """The session ids of this rendezvous' nodes whose process still runs; the files of
+        every node whose process is gone (killed: no close), whatever its rendezvous, go."""
+        try:
+            entries = [e for e in self.directory.iterdir() if not e.name.startswith(".")]
+        except OSError:
+            return set()
+        found = set()
+        for entry in entries:
+            try:
+                pid, started = (int(field) for field in entry.read_text().split())
+            except (OSError, ValueError):
+                pid, started = -1, -1
+            if pid <= 0 or _started(pid) != started:
+                with contextlib.suppress(OSError):
+                    entry.unlink()
+            elif entry.name.startswith(self.prefix):
+                found.add(entry.name.removeprefix(self.prefix))
+        return found
+
+
+def _started(pid: int) -> int:
+    """When process ``pid`` started (clock ticks after boot; 0 without /proc), -1 if it
+    does not exist."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    except FileNotFoundError:
+        if Path("/proc/self").exists():
+            return -1
+    except (OSError, IndexError, ValueError):
+        return -1
+    try:  # no /proc (macOS): whether the pid exists is all there is to know
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError):
+        return -1
+    except PermissionError:
+        pass
+    return 0
 
 
 def congestion_control(raw: bool) -> zenoh.CongestionControl:
@@ -150,10 +225,13 @@ class ZenohNode(Node):
         self._nodes: set[str] = set()  # session ids of the pidrone nodes linked to this one
         self._mesh_lock = threading.Lock()
         self._mesh: list[zenoh.Subscriber | zenoh.Queryable | zenoh.LivelinessToken] = []
+        self._register: MeshRegister | None = None
         if self.transport.is_default_loopback:
             # Only local peers need it: through a router (a classroom) every subscriber is
             # known to the router before the first put.
             self._mesh = self._declare_mesh()
+            self._register = MeshRegister.of(self.transport.rendezvous)
+            self._register.add(str(self.session.info.zid()))
             self._join_mesh(MESH_TIMEOUT_S)
 
     # -- the mesh ------------------------------------------------------------------------------
@@ -190,11 +268,15 @@ class ZenohNode(Node):
         return [queryable, watcher, self.session.liveliness().declare_token(own_key)]
 
     def _join_mesh(self, timeout: float) -> bool:
-        """Wait until every pidrone node known to the nodes this one reaches has answered it
-        (see the module's docstring); False when ``timeout`` ran out first (logged)."""
+        """Wait until every pidrone node known to the nodes this one reaches, and every live one
+        its rendezvous' register names, has answered it (see the module's docstring); False
+        when ``timeout`` ran out first (logged)."""
         me = str(self.session.info.zid())
         deadline = time.monotonic() + timeout
         waiting: set[str] = set()
+        # Those registered when this node opened, as long as they live: not one that starts
+        # while this one waits (it waits for this one instead).
+        registered = self._register.live() if self._register is not None else set()
         while True:
             answered: set[str] = set()
             known: set[str] = set()
@@ -206,7 +288,9 @@ class ZenohNode(Node):
                     known.update(str(z) for z in json.loads(reply.ok.payload.to_bytes()))
                 except (ValueError, TypeError):
                     continue  # not one of ours: it cannot say whom it knows
-            waiting = known - answered - {me}
+            if registered and self._register is not None:
+                registered &= self._register.live()
+            waiting = (known | registered) - answered - {me}
             if not waiting:
                 return True
             if time.monotonic() > deadline or self._shutdown.wait(MESH_POLL_S):
@@ -374,6 +458,8 @@ class ZenohNode(Node):
         return sorted(str(r.ok.key_expr) for r in replies if r.ok is not None)
 
     def close(self) -> None:
+        if self._register is not None:  # nobody joining from now on waits for this node
+            self._register.remove(str(self.session.info.zid()))
         self.shutdown()
         self._drain_stop.set()
         drainer = self._drainer
