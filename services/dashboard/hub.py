@@ -19,7 +19,10 @@ panel shows, beside each key's rate, how many messages it lost since the dashboa
 how often its publisher started over (a restart is no loss). The queued intake does not read
 who published a message (``source_info`` would cost it about 3 µs a sample, a quarter of what
 it spends on one now), so a key's publishers are one stream here: a restarted service reads as
-a restart by its seqs (back to 0), two services on one key as restarts and losses.
+a restart by its seqs (back to 0), two services on one key as restarts and losses. What tells
+the two apart is the tools' (``pidrone.services.publishers``): two ``header.seq`` sequences
+that run at the same time are two publishers; the panel and ``/healthz`` then carry a warning
+on that key, and the log says so once, as ``pidrone hz`` and ``doctor`` do.
 
 The protocol a page speaks is one message, ``{"subscribe": "<drone>"}``; that and each page's
 bounded queue are in :mod:`pidrone.services.dashboard.clients`.
@@ -57,6 +60,7 @@ from pidrone.services.dashboard.series import (
     finite,
     series_row,
 )
+from pidrone.services.publishers import Sources
 
 PROTOCOL_VERSION = 1
 FRAME_PERIOD_S = 0.075  # data frames to the pages: ~13 a second
@@ -66,6 +70,8 @@ STALE_AFTER_S = 2.0  # the page shows "no data for N s" for a key silent longer 
 MAX_PENDING_ROWS = 200_000  # rows waiting for the pump; past this (a stalled loop) they drop
 
 log = logging.getLogger("pidrone.dashboard")
+
+KeySummary = dict[str, object]  # one key's line of the rates panel and /healthz
 
 
 def dumps(obj: object) -> str:
@@ -152,6 +158,7 @@ class Hub:
         self._drones: dict[str, DroneInfo] = {}  # in the order first heard
         self._intake: dict[str, KeyIntake] = {}  # read without the lock, written under it
         self._gaps = GapCounter()  # losses per key, from header.seq
+        self._sources = Sources(forget_after_s=RATE_WINDOW_S)  # publishers per key, from seqs
         self.messages_received = 0
         self.bad_payloads = 0
         self.rows_thinned = 0
@@ -163,6 +170,7 @@ class Hub:
         self._client_ids = itertools.count(1)
         self.rows_forwarded = 0
         self._history_frames: dict[str, str] = {}  # drone -> its history frame, until rows come
+        self._warned: set[str] = set()  # keys whose two publishers the log has named
 
     # -- Zenoh threads ---------------------------------------------------------------------
     def ingest(self, key: str, msg: object) -> None:
@@ -174,6 +182,8 @@ class Hub:
         series, row = series_row(parsed.kind, parsed.name, msg)
         now = self._clock()
         header = getattr(msg, "header", None)
+        if header is not None:
+            self._sources.note(key, header.seq, header.frame_id, now=now)
         with self._lock:
             self.messages_received += 1
             intake.traffic.add(now)
@@ -309,8 +319,13 @@ class Hub:
                 self.rows_forwarded += rows
 
     def publish_status(self) -> None:
-        """Rates, silences and counters to every page (each with its own counters)."""
+        """Rates, silences and counters to every page (each with its own counters); a key that
+        has two publishers now is logged once, until it has one again."""
         status = self.status()
+        shared = self.shared_keys()
+        for key in sorted(shared.keys() - self._warned):
+            log.warning("%s", shared[key][1])
+        self._warned = set(shared)
         for client in self.clients.values():
             client.offer(dumps({"type": "status", **status, "client": client.summary()}))
 
@@ -325,13 +340,19 @@ class Hub:
                 return self.preferred_drone
             return next(iter(self._drones), None)
 
-    def _snapshot(self) -> tuple[dict[str, dict], dict[str, DroneInfo], dict[str, int]]:
+    def _snapshot(self) -> tuple[dict[str, KeySummary], dict[str, DroneInfo], dict[str, int]]:
         now = self._clock()
+        shared = self.shared_keys()
         with self._lock:
-            keys = {
-                key: {**i.traffic.summary(now), **self._losses(key)}
-                for key, i in sorted(self._intake.items())
-            }
+            keys: dict[str, KeySummary] = {}
+            for key, intake in sorted(self._intake.items()):
+                publishers, warning = shared.get(key, (1, None))
+                keys[key] = {
+                    **intake.traffic.summary(now),
+                    **self._losses(key),
+                    "publishers": publishers,
+                    "warning": warning,
+                }
             drones = {name: info.copy() for name, info in self._drones.items()}
             counters = {
                 "messages_received": self.messages_received,
@@ -341,6 +362,18 @@ class Hub:
                 "non_finite": self.non_finite,
             }
         return keys, drones, counters
+
+    def shared_keys(self) -> dict[str, tuple[int, str]]:
+        """The keys two or more publishers share now (heard in the last ``RATE_WINDOW_S``):
+        how many, and the one-line warning ``pidrone hz`` gives."""
+        since = self._clock() - RATE_WINDOW_S
+        shared = {}
+        for key in self._sources.heard():
+            publishers = self._sources.publishers(key, since)
+            warning = self._sources.warning(key, since) if publishers else None
+            if warning is not None:
+                shared[key] = (len(publishers), warning)
+        return shared
 
     def _losses(self, key: str) -> dict[str, int]:
         """``key``'s losses for the rates panel (under ``_lock``)."""
@@ -375,8 +408,9 @@ class Hub:
         }
 
     def health(self) -> dict[str, object]:
-        """``GET /healthz``: every key with its rate, silence and count; drones, estimators,
-        bad payloads and the connected clients with their frame counters."""
+        """``GET /healthz``: every key with its rate, silence, count and publishers; drones,
+        estimators, bad payloads, the connected clients with their frame counters, and the
+        warnings (two publishers on one key)."""
         keys, drones, counters = self._snapshot()
         return {
             "status": "ok",
@@ -384,6 +418,7 @@ class Hub:
             "drones": list(drones),
             "estimators": {name: sorted(info.estimators) for name, info in drones.items()},
             "keys": keys,
+            "warnings": [summary["warning"] for summary in keys.values() if summary["warning"]],
             **counters,
             "rows_forwarded": self.rows_forwarded,
             "connected_clients": len(self.clients),

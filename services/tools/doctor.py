@@ -25,7 +25,7 @@ from pidrone.interfaces.seq_gaps import GapCounter, loss_text
 from pidrone.interfaces.transport_options import options_from_args
 from pidrone.services.imu_bridge import FC_DEVICE
 from pidrone.services.ir_driver.sources import AnalogSource, Vl53l0xSource
-from pidrone.services.tools.publishers import Sources
+from pidrone.services.publishers import Sources
 
 SENSOR_KINDS = ("sensor/range", "sensor/imu")
 

@@ -8,7 +8,7 @@ average rate and the min, max and standard deviation of the gaps between its mes
 ``rostopic hz``, until Ctrl-C, ``--count N`` reports or ``--seconds S``. ``topic info KEY`` is
 ``rostopic info``: a key's types, its publishers (the publishing sessions, with the service
 each runs, their rates and frame ids) and its subscribers, ``--json`` for scripts. ``hz`` and
-``topic info`` warn when two publishers share a key (``pidrone.services.tools.publishers``).
+``topic info`` warn when two publishers share a key (``pidrone.services.publishers``).
 
 Keys that do not begin with ``pidrone/`` are the drone's own: ``sensor/range`` is
 ``pidrone/<drone>/sensor/range`` (``--drone``, default ``$PIDRONE_DRONE`` or the host name).
@@ -37,10 +37,10 @@ from pidrone.interfaces.keys import ANY, ROOT, absolute_key, sanitize_chunk
 from pidrone.interfaces.transport import open_session
 from pidrone.interfaces.transport_options import options_from_args
 from pidrone.interfaces.zenoh_node import ZenohNode
+from pidrone.services.publishers import Sources
 from pidrone.services.runner import setup_logging
 from pidrone.services.tools.admin_space import AdminView, Session, remote_subscribers
 from pidrone.services.tools.echo import SILENCE_S, alive_by_drone, silence_notice
-from pidrone.services.tools.publishers import Sources
 
 REPORT_PERIOD_S = 1.0
 DEFAULT_WINDOW = 10_000  # gaps kept per key: rostopic's habit of "all of them", bounded

@@ -89,7 +89,11 @@ def test_healthz_reports_keys_drones_estimators_and_clients(client: TestClient, 
     assert health["drones"] == ["alpha", "bravo"]
     assert health["estimators"] == {"alpha": ["ukf2d"], "bravo": []}
     assert set(health["keys"]) == {A.range, A.state("ukf2d"), B.truth}
-    assert set(health["keys"][A.range]) == {"hz", "age_s", "count", "lost", "expected", "restarts"}
+    assert set(health["keys"][A.range]) == {
+        *("hz", "age_s", "count", "lost", "expected", "restarts"),
+        *("publishers", "warning"),
+    }
+    assert health["keys"][A.range]["publishers"] == 1 and health["warnings"] == []
     assert health["bad_payloads"] == 1
     assert health["connected_clients"] == 1 and len(health["clients"]) == 1
     assert client.get("/healthz").json()["connected_clients"] == 0

@@ -180,6 +180,8 @@ def test_the_page_draws_both_views_switches_drones_and_shows_silence(
     assert f"drone={other}" in page.url
     shoot(page, "dashboard-switched.png")
 
+    check_two_publishers_warn(procs, page, other)
+
     second.stop()
     page.wait_for_function(
         "key => window.__dashboard.stale.includes(key)",
@@ -195,6 +197,28 @@ def test_the_page_draws_both_views_switches_drones_and_shows_silence(
 
     up.stop(timeout=10.0)
     assert "dashboard stopped" in up.stderr()
+
+
+def check_two_publishers_warn(procs: Processes, page: Page, drone: str) -> None:
+    """A second publisher on the shown drone's range (the simulator's, and a driver's, as
+    ``pidrone pub`` stands in for it): the Messages panel says so above its table and tags the
+    key's row."""
+    key = f"pidrone/{drone}/sensor/range"
+    second = procs.cli(
+        *("pub", "sensor/range", "range_t", "range=0.42", "max_range=3.0"),
+        *("--rate", "30", "--drone", drone),
+        name="pub-range",
+    )
+    banner = page.locator("#keys-warning")
+    banner.wait_for(state="visible", timeout=15_000)
+    assert f"{key} has 2 publishers at once" in banner.inner_text()
+    row = page.locator(f'#keys tr[data-key="{key}"]')
+    assert "shared" in row.get_attribute("class") and row.get_attribute("data-publishers") == "2"
+    assert "2 publishers" in row.locator("td").first.inner_text()
+    others = page.locator("#keys tr[data-key].shared")
+    assert others.count() == 1, "the drone's other keys have one publisher each"
+    shoot(page, "dashboard-two-publishers.png")
+    second.stop()
 
 
 X_RANGE = """name => {

@@ -341,3 +341,47 @@ def test_the_rates_panel_counts_each_keys_losses_by_seq(hub: Hub, clock: FakeClo
     assert (alpha[A.range]["lost"], alpha[A.range]["restarts"]) == (2, 0)
     assert (alpha[A.truth]["lost"], alpha[A.truth]["restarts"]) == (0, 1)
     assert status["bravo"]["keys"][B.imu]["lost"] == 0
+
+
+def test_two_publishers_on_one_key_are_a_warning_in_the_panel_and_healthz(
+    hub: Hub, clock: FakeClock, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The simulator (60 Hz) and ``ir_driver`` (30 Hz) both on alpha's range: two header.seq
+    sequences at once. The key says 2 publishers and carries the tools' warning, in the status
+    frame and in /healthz, and the log says it once; the truth key, one publisher, says
+    nothing. Once the second has been silent for the rate window, the warning goes."""
+    for k in range(60):
+        clock.now += 1 / 60
+        hub.ingest(A.range, range_msg(clock.now, 0.4, seq=500 + k))
+        hub.ingest(A.truth, truth_msg(clock.now, 0.4, seq=500 + k))
+        if k % 2 == 0:
+            hub.ingest(A.range, range_msg(clock.now, 0.41, seq=k // 2))
+    health = hub.health()
+    shared, alone = health["keys"][A.range], health["keys"][A.truth]
+    assert shared["publishers"] == 2
+    assert "2 publishers at once" in shared["warning"] and A.range in shared["warning"]
+    assert health["warnings"] == [shared["warning"]]
+    assert alone["publishers"] == 1 and alone["warning"] is None
+    panel = hub.status()["drones"]["alpha"]["keys"]
+    assert panel[A.range]["warning"] == shared["warning"] and panel[A.truth]["warning"] is None
+
+    hub.publish_status()
+    hub.publish_status()
+    logged = [r.getMessage() for r in caplog.records if "publishers at once" in r.getMessage()]
+    assert logged == [shared["warning"]], "logged once while it lasts"
+
+    for k in range(60, 60 + 6 * 60):  # 6 s of the simulator alone
+        clock.now += 1 / 60
+        hub.ingest(A.range, range_msg(clock.now, 0.4, seq=500 + k))
+    health = hub.health()
+    assert health["keys"][A.range]["warning"] is None and health["warnings"] == []
+
+
+def test_one_publisher_that_starts_over_is_no_warning(hub: Hub, clock: FakeClock) -> None:
+    """A restarted simulator's seqs begin again at 0 after the old ones ended: one publisher."""
+    for seq in [*range(50), *range(50)]:
+        clock.now += 0.02
+        hub.ingest(A.range, range_msg(clock.now, 0.4, seq=seq))
+    health = hub.health()
+    assert health["keys"][A.range]["restarts"] == 1
+    assert health["keys"][A.range]["warning"] is None and health["warnings"] == []

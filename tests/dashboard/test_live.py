@@ -16,7 +16,7 @@ from collections.abc import Callable
 import pytest
 from websockets.asyncio.client import connect as async_connect
 
-from pidrone.interfaces import Keys
+from pidrone.interfaces import Keys, encode
 from tests.dashboard.support import (
     FLIGHT_KINDS,
     Dashboard,
@@ -24,6 +24,7 @@ from tests.dashboard.support import (
     dashboard_argv,
     flight,
     publish_flight,
+    range_msg,
     receive_until,
     series_rows,
     stalled_client,
@@ -31,6 +32,7 @@ from tests.dashboard.support import (
 )
 from tests.support.ports import free_port
 from tests.support.processes import Processes, bad_log_lines
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.zenoh
 
@@ -98,6 +100,36 @@ def test_a_bad_payload_is_counted_and_logged_once_and_the_stream_goes_on(
     assert health["bad_payloads"] == before + 4
     assert rig.proc.stderr().count(f"rejected payload on '{keys.range}'") == 1
     assert not bad_log_lines(rig.proc.stderr())
+
+
+def test_two_publishers_on_a_sensor_key_are_a_warning_and_one_is_not(
+    rig: Dashboard, fresh_keys: KeysFor
+) -> None:
+    """Two range streams on one drone's key at once (the simulator's seqs and a driver's, as
+    ``pidrone up`` beside ``ir_driver`` makes them), and one on another drone's: /healthz and
+    the log warn of the first key alone."""
+    shared, alone = fresh_keys("shared"), fresh_keys("alone")
+    wait_routes(rig, shared, alone)
+    t0 = time.time()
+    for k in range(40):
+        t = t0 + 0.01 * k
+        rig.bus.put(shared.range, encode(range_msg(t, 0.4, seq=1000 + k)))
+        rig.bus.put(alone.range, encode(range_msg(t, 0.4, seq=1000 + k)))
+        if k % 2 == 0:
+            rig.bus.put(shared.range, encode(range_msg(t, 0.42, seq=k // 2)))
+        time.sleep(0.01)
+    health = rig.wait_health(
+        lambda h: (
+            h["keys"].get(alone.range, {}).get("count", 0) >= 40
+            and h["keys"].get(shared.range, {}).get("count", 0) >= 60
+        )
+    )
+    warning = health["keys"][shared.range]["warning"]
+    assert warning is not None and "2 publishers at once" in warning, health["keys"]
+    assert health["keys"][shared.range]["publishers"] == 2
+    assert health["keys"][alone.range]["warning"] is None
+    assert [w for w in health["warnings"] if shared.drone in w or alone.drone in w] == [warning]
+    assert wait_until(lambda: warning in rig.proc.stderr(), 5.0), "the log names it"
 
 
 def test_a_page_sending_garbage_is_answered_and_others_keep_their_stream(

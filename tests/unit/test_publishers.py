@@ -4,7 +4,7 @@ only payloads are at hand, by two ``header.seq`` sequences that run at the same 
 from __future__ import annotations
 
 from pidrone.interfaces import encode, range_t
-from pidrone.services.tools.publishers import Sources
+from pidrone.services.publishers import Sources
 
 KEY = "pidrone/unit/sensor/range"
 

@@ -392,9 +392,13 @@
           const stale = info.age_s > state.staleAfterS;
           const row = document.createElement("tr");
           const lost = info.lost || 0;
-          row.className = [stale ? "stale" : "", lost > 0 ? "lossy" : ""].join(" ").trim();
+          // two publishers interleave their seqs: the "lost" are theirs, not the network's
+          const shared = info.warning ? "shared" : "";
+          const lossy = lost > 0 && !shared ? "lossy" : "";
+          row.className = [stale ? "stale" : "", lossy, shared].join(" ").trim();
           row.dataset.key = key;
           row.dataset.lost = String(lost);
+          row.dataset.publishers = String(info.publishers || 1);
           const restarts = info.restarts || 0;
           const cells = [
             shortKey(key),
@@ -407,20 +411,40 @@
             const cell = document.createElement("td");
             cell.textContent = text;
             if (i >= 1 && i <= 3) cell.className = "num";
-            if (i === 0) cell.title = key;
+            if (i === 0) cell.title = info.warning || key;
+            if (i === 0 && info.warning) {
+              const tag = document.createElement("span");
+              tag.className = "tag";
+              tag.textContent = `${info.publishers} publishers`;
+              cell.append(" ", tag);
+            }
             if (i === 3) {
               const share = info.expected ? ` (${((100 * lost) / info.expected).toFixed(2)} %)` : "";
               const again = restarts ? `; publisher restarted ${restarts}×` : "";
-              cell.title = `${lost} of ${info.expected || 0} lost by header.seq${share}${again}`;
+              const mixed = shared ? "; two publishers' seqs interleave, so most are not lost" : "";
+              cell.title = `${lost} of ${info.expected || 0} lost by header.seq${share}${again}${mixed}`;
             }
             row.appendChild(cell);
           });
           return row;
         }),
       );
+    // two publishers on one key: their rates add up and a filter fuses them as one sensor
+    const warnings = names.map((key) => keys[key].warning).filter(Boolean);
+    $("keys-warning").hidden = warnings.length === 0;
+    $("keys-warning").replaceChildren(...warnings.map(warningLine));
     const heightKeys = ["sensor/range", "truth/state", "state/ema", `state/${state.ukf}`];
     staleBanner($("height-stale"), heightKeys, keys);
     staleBanner($("analysis-stale"), [`analysis/${state.ukf}`], keys);
+  }
+
+  // The tools' one-line warning, its `command` parts as code.
+  function warningLine(text) {
+    const line = document.createElement("div");
+    text.split("`").forEach((part, i) => {
+      line.append(i % 2 ? Object.assign(document.createElement("code"), { textContent: part }) : part);
+    });
+    return line;
   }
 
   function staleBanner(banner, shortKeys, keys) {
