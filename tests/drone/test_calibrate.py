@@ -12,7 +12,7 @@ import pytest
 
 from pidrone.services.hardware.mavlink_fc_model import Motion
 from pidrone.services.hardware.mavlink_imu import GRAVITY, ImuCalibration
-from pidrone.services.hardware.mavlink_sim_fc import SimFlightController, free_udp_port
+from pidrone.services.hardware.mavlink_sim_device import SimFlightController, free_udp_port
 from pidrone.services.tools import calibrate
 
 from .test_imu_bridge import accelerations, running_bridge

@@ -21,7 +21,7 @@ from pidrone.interfaces.node import Publisher
 from pidrone.interfaces.zenoh_node import ZenohNode
 from pidrone.services import fc_feed
 from pidrone.services.estimator_base import make_state
-from pidrone.services.hardware.mavlink_sim_fc import (
+from pidrone.services.hardware.mavlink_sim_device import (
     OdometryRecord,
     SimFlightController,
     free_udp_port,

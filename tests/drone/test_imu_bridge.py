@@ -32,7 +32,7 @@ from pidrone.services.hardware.mavlink_imu import (
     imu_is_finite,
     quaternion_enu_flu,
 )
-from pidrone.services.hardware.mavlink_sim_fc import SimFlightController, free_udp_port
+from pidrone.services.hardware.mavlink_sim_device import SimFlightController, free_udp_port
 from pidrone.services.hardware.mavlink_tlog import simulated_tlog
 from tests.support.ports import free_port
 from tests.support.waiting import wait_until

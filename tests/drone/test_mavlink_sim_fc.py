@@ -17,7 +17,8 @@ from pymavlink.dialects.v20 import common
 
 from pidrone.services.hardware.mavlink_fc_model import FcModel, Motion, foreign_frames
 from pidrone.services.hardware.mavlink_imu import GRAVITY
-from pidrone.services.hardware.mavlink_sim_fc import SimFlightController, free_udp_port, main
+from pidrone.services.hardware.mavlink_sim_device import SimFlightController, free_udp_port
+from pidrone.services.hardware.mavlink_sim_fc import main
 from pidrone.services.hardware.mavlink_tlog import simulated_frames, simulated_tlog
 
 
