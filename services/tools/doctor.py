@@ -23,11 +23,20 @@ from rich.table import Table
 from pidrone.interfaces.keys import ANY, ROOT, Keys, parse
 from pidrone.interfaces.seq_gaps import GapCounter, loss_text
 from pidrone.interfaces.transport_options import options_from_args
+from pidrone.interfaces.zenoh_node import ZenohNode
 from pidrone.services.imu_bridge import FC_DEVICE
 from pidrone.services.ir_driver.sources import AnalogSource, Vl53l0xSource
 from pidrone.services.publishers import Sources
+from pidrone.services.runner import SERVICES, setup_logging
 
-SENSOR_KINDS = ("sensor/range", "sensor/imu")
+NAME = "doctor"  # a doctor's own token (pidrone/<drone>/alive/doctor) is no service to list
+EVERY_KEY = f"{ROOT}/**"
+
+
+def sensor_keys(drone: str) -> tuple[str, str]:
+    """The drone's range and IMU keys: what its drivers (or a simulator) publish."""
+    keys = Keys(drone)
+    return keys.range, keys.imu
 
 
 class Traffic:
@@ -85,8 +94,6 @@ def drones_with_services(alive: list[str]) -> list[str]:
     a simulator, an estimator, a driver): the tools and the router of a base station
     (``pidrone router`` holds ``pidrone/<host>/alive/router``) declare tokens too, and a
     base station has no sensors to miss."""
-    from pidrone.services.runner import SERVICES
-
     return sorted({p.drone for p in map(parse, alive) if p is not None and p.name in SERVICES})
 
 
@@ -113,12 +120,11 @@ def report(alive: list[str], traffic: Traffic, seconds: float) -> tuple[Table, l
     advice += [
         warning
         for key in traffic.sources.heard()
-        if (parsed := parse(key)) is not None and parsed.kind in SENSOR_KINDS
+        if (parsed := parse(key)) is not None and key in sensor_keys(parsed.drone)
         if (warning := traffic.sources.warning(key)) is not None
     ]
     for drone in drones_with_services(alive):
-        keys = Keys(drone)
-        for kind, key in (("range", keys.range), ("IMU", keys.imu)):
+        for kind, key in zip(("range", "IMU"), sensor_keys(drone), strict=True):
             if key not in traffic.count:
                 advice.append(
                     f"{drone}: services are alive but no {kind} data on {key}: is its "
@@ -138,17 +144,14 @@ def name_table(title: str, what: str, keys: list[str]) -> Table:
 
 
 def doctor_main(args: argparse.Namespace) -> int:
-    from pidrone.interfaces.zenoh_node import ZenohNode
-    from pidrone.services.runner import setup_logging
-
     setup_logging(args.verbose)
     # Keys are long: when piped (a log, a test), do not fold them at 80 columns.
     console = Console() if sys.stdout.isatty() else Console(width=200)
     traffic = Traffic()
-    with ZenohNode("doctor", drone=args.drone, transport=options_from_args(args)) as node:
-        node.subscribe_raw_with_source(f"{ROOT}/**", traffic.add)
+    with ZenohNode(NAME, drone=args.drone, transport=options_from_args(args)) as node:
+        node.subscribe_raw_with_source(EVERY_KEY, traffic.add)
         node.wait(args.seconds)
-        alive = [k for k in node.alive_services(ANY) if not k.endswith("/alive/doctor")]
+        alive = [k for k in node.alive_services(ANY) if (p := parse(k)) is None or p.name != NAME]
         devices = node.online_devices(ANY)
     console.print(
         name_table("services alive", "service", alive)
@@ -159,7 +162,7 @@ def doctor_main(args: argparse.Namespace) -> int:
         console.print(name_table("devices that answer", "device", devices))
     table, advice = report(alive, traffic, args.seconds)
     advice += device_advice(alive, devices)
-    console.print(table if traffic.count else "[yellow]no messages on pidrone/**[/]")
+    console.print(table if traffic.count else f"[yellow]no messages on {EVERY_KEY}[/]")
     for line in advice:
         console.print(f"[yellow]{line}[/]", soft_wrap=True)
     return 0 if alive or traffic.count else 1
