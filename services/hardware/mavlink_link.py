@@ -195,7 +195,7 @@ class FlightControllerLink:
     def open(self) -> None:
         """Open the port, socket or file; ``LinkError`` with a clear reason if it cannot."""
         os.environ["MAVLINK20"] = "1"  # parse MAVLink 2 and 1 frames (see the module doc)
-        # Imported here, after that: mavutil picks MAVLink 1 or 2 from $MAVLINK20 at import.
+        # Lazy: mavutil picks MAVLink 1 or 2 from $MAVLINK20 as it loads, and takes ~0.5 s.
         from pymavlink import mavutil
 
         spec = self.spec

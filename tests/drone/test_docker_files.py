@@ -21,6 +21,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+import json5
+import lcm
 import pytest
 import zenoh
 
@@ -245,8 +247,6 @@ def test_the_context_check_sees_a_folder_left_out(tmp_path: Path) -> None:
 def test_the_library_probe_names_the_debian_package_a_wheel_links() -> None:
     # lcm's manylinux wheel links the system's GLib instead of bundling it: without the probe
     # the image would lack libglib2.0-0 and `import lcm` would fail on the drone.
-    import lcm
-
     lcm_dir = Path(lcm.__file__).parent
     result = subprocess.run(
         ["sh", str(DOCKER / "runtime-debs.sh"), str(lcm_dir)],
@@ -267,8 +267,6 @@ def test_dockerignore_matching() -> None:
 
 # -- JSON5 Zenoh configs -----------------------------------------------------------------------
 def test_router_config_is_a_router_listening_on_the_classroom_port() -> None:
-    import json5
-
     router = json5.loads(validate.ROUTER_CONFIG.read_text())
     assert router["mode"] == "router"
     assert "tcp/0.0.0.0:7447" in router["listen"]["endpoints"]

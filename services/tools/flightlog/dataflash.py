@@ -226,6 +226,7 @@ def _quiet() -> Iterator[None]:
 
 def read_dataflash(path: Path) -> FlightSeries:
     """A DataFlash log's readings; what DFReader skips is counted (``corrupt_bytes``)."""
+    # Lazy: DFReader loads mavutil, ~0.5 s that `pidrone log import --help` need not wait.
     from pymavlink import DFReader
 
     reader = _DataflashReader()

@@ -140,6 +140,7 @@ def _open_tlog(path: Path) -> Any:
     """pymavlink's reader of a ``.tlog``, taken directly: ``mavlink_connection`` picks a reader
     by the file's name (and executes files under a folder called ``bin``)."""
     os.environ["MAVLINK20"] = "1"  # parse MAVLink 2 and 1 frames alike
+    # Lazy: mavutil picks MAVLink 1 or 2 from $MAVLINK20 as it loads, and takes ~0.5 s.
     from pymavlink import mavutil
 
     mavutil.set_dialect(DEFAULT_DIALECT)
