@@ -10,8 +10,8 @@ from collections.abc import Iterable
 import numpy as np
 
 from pidrone.grader.results import CheckResult
-from pidrone.grader.sandbox.child import INSIDE_GRADER
 from pidrone.grader.sandbox.outcome import Outcome, Status
+from pidrone.grader.sandbox.tracebacks import INSIDE_GRADER
 
 TOL = 1e-7
 

@@ -23,28 +23,12 @@ JSON-serialisable). If a confinement step fails, the first line is ``{"status":
 "sandbox_failure", ...}`` instead and the submission never runs. Only the process that started
 the task answers: copies made by ``os.fork`` in student code exit silently.
 
-Adding a task
--------------
-The tasks so far are ``probe``, ``call_transition`` and ``start_loop`` (below). Register a
-function with :func:`task`; it gets the student's module and the ``params`` dict given to
-``run_task`` and returns anything JSON-serialisable (plain lists, dicts, floats)::
-
-    @task("call_measurement")
-    def call_measurement(module: ModuleType, params: dict[str, Any]) -> Any:
-        estimator = build_estimator(module, params)
-        return {"outputs": [as_list(estimator.measurement_function(...)) ...]}
-
-Raise to fail the whole task (the status becomes ``error`` with the student's line); catch
-per item, as :func:`call_transition` does, when one bad input must not lose the others. The
-result is computed in a process the submission controls, so treat it as the submission's
-claim: compare it with reference values computed in the grader, never trust a verdict made
-here. A function defined elsewhere registers the same way, ``task("replay")(harness.replay)``,
-provided its file is listed in ``CHILD_FILES``.
-
-Its length is one job, the sandboxed side of a run from start to answer: everything in it
-must be in the few files the sandbox lets the child read (``CHILD_FILES``), and the order of
-its steps (trusted imports, confinement, the submission, the answer) is the security argument,
-best read in one place.
+The tasks themselves are in :mod:`.harness` (its ``TASKS``, where a task is added); this module
+adds ``batch``, several tasks in one process. How an exception is described to a student is
+:mod:`.tracebacks`, the zygote's loop :mod:`.zygote_child`: everything the child runs must be
+in the few files the sandbox lets it read (``CHILD_FILES``), and the order of its steps
+(trusted imports, confinement, the submission, the answer) is the security argument, best
+read in one place: here.
 """
 
 from __future__ import annotations
@@ -54,36 +38,20 @@ import json
 import os
 import signal
 import sys
-import traceback
-from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import Any, NoReturn
 
-from pidrone.grader.sandbox import confine as confine
-
-TaskFunction = Callable[[ModuleType, dict[str, Any]], Any]
-TASKS: dict[str, TaskFunction] = {}
+import pidrone.interfaces
+import pidrone.services
+from pidrone.grader.sandbox import confine, harness
+from pidrone.grader.sandbox.tracebacks import GRADER_DIR, describe, set_scratch, student_line
+from pidrone.grader.sandbox.zygote_child import serve_zygote
+from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
 
 CHILD_FILES = confine.CHILD_FILES  # the files of this package the sandboxed child may read
 
-HANDOUT_NAMES = (
-    "initialize_ukf",
-    "initialize_ukf_matrices",
-    "state_transition_function",
-    "measurement_function",
-    "ir_data_callback",
-    "imu_data_callback",
-    "initialize_input_time",
-    "update_input_time",
-    "publish_current_state",
-    "start_loop",
-)
 DETAIL_CHARS = 2000
-GRADER_DIR = Path(__file__).resolve().parent.parent  # the grader package
-# How a description of an error raised in the grader's own code ends (no file or line of
-# ours is ever shown to a student): the parent reports it as the grader's failure.
-INSIDE_GRADER = "(inside the grader, not in your code)"
 # Written once the submission's file has been imported: a run that fails without it failed
 # while loading the file, so running its parts again one by one cannot help. Student code can
 # write it too; all it decides is whether the grader spends more time on reruns.
@@ -91,180 +59,12 @@ LOADED = b'{"loaded": true}\n'
 
 # Bound before any student code runs, so patching os or json cannot break the answer.
 _write, _exit, _dumps, _getpid = os.write, os._exit, json.dumps, os.getpid
-_scratch: Path | None = None
 _result_fd: int | None = None
+_student_file: Path | None = None  # the submission's file in its scratch copy, resolved
 _helper: Helper | None = None  # the run's second process, when its batch has one
 
 
-def task(name: str) -> Callable[[TaskFunction], TaskFunction]:
-    """Register ``fn(module, params)`` as the task ``name`` (see the module docstring)."""
-
-    def register(fn: TaskFunction) -> TaskFunction:
-        if name in TASKS:
-            raise ValueError(f"task {name!r} is registered twice")
-        TASKS[name] = fn
-        return fn
-
-    return register
-
-
-# -- helpers for tasks --------------------------------------------------------------------
-def student_line(exc: BaseException) -> str:
-    """``file:line, in function: source`` of the innermost frame in the submission's files.
-
-    A student needs the line of their own code, not the library frame where numpy finally
-    complained; when no frame is theirs (an error at the task's own level) the innermost
-    frame is given, and a SyntaxError gives the offending line of the file it could not
-    compile. Frames of frozen or generated code (``<frozen importlib._bootstrap>``) are never
-    chosen, and neither is a frame of the grader's own files: that error is the grader's
-    (:data:`INSIDE_GRADER`), and a student has nothing to look up there.
-    """
-    frames = [f for f in traceback.extract_tb(exc.__traceback__) if _is_file(f.filename)]
-    chosen = None
-    for frame in reversed(frames):
-        if _scratch is not None and _is_within(Path(frame.filename), _scratch):
-            chosen = frame
-            break
-    if chosen is None and isinstance(exc, SyntaxError) and exc.filename:
-        text = (exc.text or "").strip()
-        return f"{_shown_path(exc.filename)}:{exc.lineno}: {text}"
-    if chosen is None and frames:
-        chosen = frames[-1]
-    if chosen is None or _is_within(Path(chosen.filename), GRADER_DIR):
-        return ""
-    return f"{_shown_path(chosen.filename)}:{chosen.lineno}, in {chosen.name}: {chosen.line}"
-
-
-def describe(exc: BaseException) -> str:
-    """One line for an exception: type, message (shortened) and the student's line; an error
-    raised in the grader's own code, with no frame of the submission's, ends with
-    :data:`INSIDE_GRADER` instead of a line."""
-    try:
-        message = str(exc)
-    except Exception:  # a student's __str__ may raise too
-        message = "<message not printable>"
-    if len(message) > 500:
-        message = message[:500] + "..."
-    text = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
-    line = student_line(exc)
-    if line:
-        return f"{text} (at {line})"
-    frames = traceback.extract_tb(exc.__traceback__)
-    ours = frames and _is_within(Path(frames[-1].filename), GRADER_DIR)
-    if ours and not isinstance(exc, SyntaxError | HandoutNameMissing):
-        return f"{text} {INSIDE_GRADER}"
-    return text
-
-
-class HandoutNameMissing(AttributeError):
-    """The student's class lacks a name the handout fixes (``self.ukf``, a callback): raised by
-    the grader's code, but the submission's to fix, so it is described as theirs."""
-
-
-def _is_file(filename: str) -> bool:
-    """Whether a frame's file is a real one (not ``<frozen ...>``, ``<string>``): a relative
-    name like that would resolve into the working directory, the scratch copy."""
-    return bool(filename) and not filename.startswith("<")
-
-
-def _is_within(path: Path, folder: Path) -> bool:
-    try:
-        path.resolve().relative_to(folder)
-    except (ValueError, OSError):
-        return False
-    return True
-
-
-def _shown_path(filename: str) -> str:
-    if _scratch is not None and _is_within(Path(filename), _scratch):
-        return str(Path(filename).resolve().relative_to(_scratch))
-    return filename
-
-
-def build_estimator(module: ModuleType, params: dict[str, Any], node: Any = None) -> Any:
-    """Build the student's class as the handout does, on a virtual-time Node.
-
-    ``UKFStateEstimator2D(node, loop_hz=..., ir_throttled=..., imu_throttled=...)`` on
-    ``node`` (default: a ``ReplayNode`` with no events), with ``loop_hz`` and the throttle
-    flags from ``params`` (defaults 30 Hz, False, False).
-    """
-    from pidrone.interfaces import ReplayNode
-    from pidrone.services.student import CLASS_NAME
-
-    cls = getattr(module, CLASS_NAME)
-    return cls(
-        ReplayNode([]) if node is None else node,
-        loop_hz=float(params.get("loop_hz", 30.0)),
-        ir_throttled=bool(params.get("ir_throttled", False)),
-        imu_throttled=bool(params.get("imu_throttled", False)),
-    )
-
-
-def as_list(value: Any) -> Any:
-    """An array-like return value as nested lists of floats (shape kept, so a grader can tell
-    a (2,) answer from a (2, 1) one); anything that is not array-like raises TypeError."""
-    import numpy as np
-
-    if value is None or isinstance(value, (str, bytes, dict)):
-        raise TypeError(f"returned {type(value).__name__}, not an array")
-    return np.asarray(value, dtype=float).tolist()
-
-
-# -- the tasks ----------------------------------------------------------------------------
-@task("probe")
-def probe(module: ModuleType, params: dict[str, Any]) -> dict[str, Any]:
-    """Which of the handout's methods the class defines, without building it.
-
-    Returns ``{"names": {name: bool}}`` for each name in ``HANDOUT_NAMES`` (True when the
-    class has a callable of that name). Cheap, and it works on a submission whose
-    ``__init__`` is still broken.
-    """
-    from pidrone.services.student import CLASS_NAME
-
-    cls = getattr(module, CLASS_NAME)
-    return {"names": {name: callable(getattr(cls, name, None)) for name in HANDOUT_NAMES}}
-
-
-@task("call_transition")
-def call_transition(module: ModuleType, params: dict[str, Any]) -> dict[str, Any]:
-    """Call ``state_transition_function(np.array(x), dt, np.array(u))`` for each item.
-
-    ``params["items"]`` is a list of ``{"x": [...], "dt": float, "u": [...]}``; optional
-    ``loop_hz``, ``ir_throttled`` and ``imu_throttled`` go to the constructor. Returns
-    ``{"outputs": [...]}`` in item order, each the returned array as lists, or a string
-    describing what that item raised: one failing input never loses the others. Each call
-    gets fresh arrays, so a function that modifies its input cannot affect the next item.
-    """
-    import numpy as np
-
-    estimator = build_estimator(module, params)
-    outputs: list[Any] = []
-    for item in params.get("items", []):
-        try:
-            x = np.array(item["x"], dtype=float)
-            u = np.array(item["u"], dtype=float)
-            outputs.append(as_list(estimator.state_transition_function(x, float(item["dt"]), u)))
-        except Exception as exc:
-            outputs.append(describe(exc))
-    return {"outputs": outputs}
-
-
-@task("start_loop")
-def start_loop(module: ModuleType, params: dict[str, Any]) -> dict[str, Any]:
-    """Run ``start_loop()`` on a replay without sensor data for ``duration_s`` virtual seconds.
-
-    A smoke test of the loop plumbing (``node.rate``, ``node.ok``, ``rate.sleep``): returns
-    ``{"published": n, "virtual_s": t}``. Replays of real data are built on the same pattern.
-    """
-    from pidrone.interfaces import ReplayNode
-
-    node = ReplayNode([], end_utime=round(float(params.get("duration_s", 1.0)) * 1e6))
-    estimator = build_estimator(module, params, node)
-    estimator.start_loop()
-    return {"published": len(node.outputs), "virtual_s": node.now()}
-
-
-@task("batch")
+# -- batch: several tasks in one process --------------------------------------------------
 def batch(module: ModuleType, params: dict[str, Any]) -> dict[str, Any]:
     """Run several tasks in this one process: ``params["tasks"]`` is ``[[name, params], ...]``.
 
@@ -395,10 +195,8 @@ def _help(config: dict[str, Any], tasks: list[Any], parts: list[int], answer_fd:
     _result_fd = answer_fd
     try:
         _confine(config)
-        from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
-
-        assert _scratch is not None
-        module = load_student_module(_scratch / DEFAULT_STUDENT_FILE)
+        assert _student_file is not None
+        module = load_student_module(_student_file)
     except BaseException:  # the worker fails the same way, and says why
         _exit(3)
     for index in parts:
@@ -419,15 +217,7 @@ def _stream_part(index: int, entry: dict[str, Any]) -> None:
         _write_all(_result_fd, data.encode() + b"\n")
 
 
-def _register_harness_tasks() -> None:
-    """The grader's checks drive the student's code through :mod:`.harness`."""
-    from pidrone.grader.sandbox import harness
-
-    for name, fn in harness.TASKS.items():
-        task(name)(fn)
-
-
-_register_harness_tasks()
+TASKS: dict[str, harness.TaskFunction] = {**harness.TASKS, "batch": batch}
 
 
 # -- the protocol -------------------------------------------------------------------------
@@ -462,22 +252,16 @@ def _serve_as_init() -> None:
 
 
 def _preload() -> None:
-    """Import what the tasks and the handout's file use while we are still trusted, so these
-    imports happen before the limits (the CPU limit adds the time they took) and before
-    Landlock narrows what may be read."""
-    import numpy  # noqa: F401
+    """Import what the handout's file uses beyond the tasks' own imports (numpy and the Node
+    runtime, at the top) while we are still trusted, so these imports happen before the limits
+    (the CPU limit adds the time they took) and before Landlock narrows what may be read.
+    Lazy: the grader imports this module for its ``TASKS`` and needs no FilterPy."""
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter  # noqa: F401
-
-    import pidrone.interfaces
-    import pidrone.services.student  # noqa: F401
 
 
 def _readable_paths() -> list[str]:
     """What Landlock lets the submission read: the interpreter, system libraries, the two
     pidrone packages a submission imports and this package's child-side files only."""
-    import pidrone.interfaces
-    import pidrone.services
-
     paths = [*confine.SYSTEM_READ, *confine.SYSTEM_READ_EXTRA]
     paths += [sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix]
     paths += [*pidrone.interfaces.__path__, *pidrone.services.__path__]
@@ -578,20 +362,21 @@ def main(argv: list[str] | None = None) -> NoReturn:
     The result pipe carries JSON lines: what confinement was applied, written before any
     student code runs (so the grader knows a missing line means our failure, not theirs),
     ``LOADED`` once the file is imported, then the envelope. With ``"serve"`` in the config
-    the process is a zygote instead (:func:`_serve_zygote`).
+    the process is a zygote instead (:func:`.zygote_child.serve_zygote`), whose workers each
+    live as :func:`_work`.
     """
     config = json.loads((sys.argv if argv is None else argv)[-1])
     if os.getpid() == 1:
         _serve_as_init()
     if config.get("serve"):
-        _serve_zygote(int(config["control_fd"]))
+        serve_zygote(int(config["control_fd"]), _preload, _work)
     _work(config)
 
 
 def _work(config: dict[str, Any]) -> NoReturn:
     """Read the parameters, import the framework, confine, load the submission, run the task
     and answer: the whole life of one run (in a process of its own or forked by a zygote)."""
-    global _scratch, _result_fd, _helper
+    global _result_fd, _student_file, _helper
     pid = _getpid()
     result_fd = _result_fd = int(config["result_fd"])
     ballast: bytearray | None = bytearray(4 << 20)  # freed to report a MemoryError
@@ -602,10 +387,10 @@ def _work(config: dict[str, Any]) -> NoReturn:
         os.dup2(devnull, 0)
         os.close(devnull)
         fn = TASKS[config["task"]]
-        _scratch = Path(config["scratch"]).resolve()
+        scratch = Path(config["scratch"]).resolve()
+        set_scratch(scratch)
+        _student_file = scratch / DEFAULT_STUDENT_FILE
         _preload()
-        from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
-
         _helper = _fork_helper(config, params)
         confinement = _confine(config)
         if config.get("forked"):
@@ -616,7 +401,7 @@ def _work(config: dict[str, Any]) -> NoReturn:
         _exit(3)
     _write_all(result_fd, _dumps({"confined": confinement}).encode() + b"\n")
     try:
-        module = load_student_module(_scratch / DEFAULT_STUDENT_FILE)
+        module = load_student_module(_student_file)
         _write_all(result_fd, LOADED)
         envelope["result"] = fn(module, params)
     except SystemExit as exc:
@@ -628,73 +413,6 @@ def _work(config: dict[str, Any]) -> NoReturn:
         envelope.update(status="error", detail=describe(exc)[:DETAIL_CHARS])
     del ballast
     _send(result_fd, pid, envelope)
-
-
-# -- the zygote ---------------------------------------------------------------------------
-def _serve_zygote(control_fd: int) -> NoReturn:
-    """Import the framework once, then fork one worker per request, one at a time.
-
-    A request is a datagram on the control socket: the run's config (JSON) with four file
-    descriptors, the run's stdin, stdout, stderr and result pipe. The worker takes them, leaves
-    the control socket behind and lives exactly as a run in a process of its own would
-    (:func:`_work`); the zygote waits for it and answers ``{"exit": code, "cpu": seconds}``
-    (a signal as 128 + its number, as init reports one). The zygote never runs student code
-    and cannot be reached from a worker: undumpable (no ptrace), and each worker is confined
-    in a Landlock domain of its own that scopes signals (see :mod:`pidrone.grader.sandbox.zygote`).
-    """
-    import socket
-
-    control = socket.socket(fileno=control_fd)
-    try:
-        _preload()
-        confine.make_undumpable()
-        control.sendall(b'{"ready": true}')
-    except Exception as exc:
-        with contextlib.suppress(OSError):
-            control.sendall(_dumps({"failed": f"{type(exc).__name__}: {exc}"}).encode())
-        _exit(3)
-    while True:
-        try:
-            message, fds, _, _ = socket.recv_fds(control, 1 << 16, 4)
-        except OSError:
-            _exit(0)
-        if not message or len(fds) != 4:
-            _exit(0)  # the grader is gone (or said nothing sensible): so are we
-        worker = os.fork()
-        if worker == 0:
-            control.close()
-            _become_worker(json.loads(message), fds)
-        for fd in fds:
-            os.close(fd)
-        while True:
-            try:
-                _, status, usage = os.wait4(worker, 0)
-                break
-            except InterruptedError:
-                continue
-        code = os.waitstatus_to_exitcode(status)
-        report = {"exit": code if code >= 0 else 128 - code, "cpu": usage.ru_utime + usage.ru_stime}
-        try:
-            control.sendall(_dumps(report).encode())
-        except OSError:
-            _exit(0)
-
-
-def _become_worker(config: dict[str, Any], fds: list[int]) -> NoReturn:
-    """In a freshly forked worker: take the run's pipes as stdin, stdout, stderr and the
-    result pipe, move into its scratch folder and run it."""
-    import tempfile
-
-    stdin_fd, stdout_fd, stderr_fd, result_fd = fds
-    os.setsid()
-    for source, target in ((stdin_fd, 0), (stdout_fd, 1), (stderr_fd, 2)):
-        os.dup2(source, target)
-        os.close(source)
-    scratch = str(config["scratch"])
-    os.chdir(scratch)
-    os.environ["HOME"] = os.environ["TMPDIR"] = scratch
-    tempfile.tempdir = None
-    _work({**config, "result_fd": result_fd, "forked": True})
 
 
 if __name__ == "__main__":

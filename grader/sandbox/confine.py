@@ -45,7 +45,11 @@ CHILD_FILES = (
     "sandbox/__init__.py",
     "sandbox/child.py",
     "sandbox/confine.py",
+    "sandbox/handout.py",
     "sandbox/harness.py",
+    "sandbox/traces.py",
+    "sandbox/tracebacks.py",
+    "sandbox/zygote_child.py",
 )
 
 _libc = ctypes.CDLL(None, use_errno=True)

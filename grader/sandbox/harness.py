@@ -1,60 +1,71 @@
 """What the grader does inside the sandbox: exercise a student's class, return raw numbers.
 
-Every function here runs in the sandboxed child with the student's module already imported. It
+Every task here runs in the sandboxed child with the student's module already imported. It
 calls the student's code on inputs the parent chose and returns plain JSON data (lists of
 floats, strings describing errors). Nothing here knows the right answers: ground truth, the
 reference filter and all scoring stay in the parent, so whatever the student's code does to
-this process cannot raise its score.
+this process cannot raise its score. :data:`TASKS` is the registry of the tasks the parent
+may ask for (:mod:`.child` adds ``batch``, which runs several of them in one process).
+
+Adding a task
+-------------
+Write a function ``fn(module, params)``: it gets the student's module and the ``params``
+dict given to ``run_task``, and returns anything JSON-serialisable (plain lists, dicts,
+floats). List it in :data:`TASKS` under its name::
+
+    def call_measurement(module: ModuleType, params: dict) -> dict:
+        owner = build(module, ReplayNode([], drone=DRONE))
+        return {"outputs": each(params["states"], lambda c: owner.measurement_function(...))}
+
+    TASKS = {..., "call_measurement": call_measurement}
+
+Raise to fail the whole task (the run's status becomes ``error``, with the student's line);
+catch per item, as :func:`.handout.each` does for :func:`transition_outputs`, when one bad
+input must not lose the others. The result is computed in a process the submission controls,
+so treat it as the submission's claim: compare it with reference values computed in the
+grader, never trust a verdict made here. A task may live in a module of its own, as the
+scheduling traces do (:mod:`.traces`), provided that module imports nothing of the grader's
+parent side and its file is listed in ``confine.CHILD_FILES``: the child can read no other.
 """
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
-import threading
 from collections.abc import Callable, Iterator
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from pidrone.interfaces import ReplayNode, codec, imu_t, range_t, state_t
-from pidrone.interfaces.keys import Keys
+from pidrone.grader.sandbox.handout import (
+    DRONE,
+    build,
+    each,
+    handout_attribute,
+    matrix,
+    range_msg,
+)
+from pidrone.grader.sandbox.tracebacks import describe
+from pidrone.grader.sandbox.traces import CallRecorder, async_trace, loop_trace
+from pidrone.interfaces import ReplayNode, codec, state_t
 from pidrone.services.student import CLASS_NAME
 
-DRONE = "grader"  # the drone of the harness's nodes; the parent's scenarios use its keys
-KEYS = Keys(DRONE)
+TaskFunction = Callable[[ModuleType, dict[str, Any]], Any]
+
+HANDOUT_NAMES = (
+    "initialize_ukf",
+    "initialize_ukf_matrices",
+    "state_transition_function",
+    "measurement_function",
+    "ir_data_callback",
+    "imu_data_callback",
+    "initialize_input_time",
+    "update_input_time",
+    "publish_current_state",
+    "start_loop",
+)
 MAX_ERRORS = 5
-
-
-def describe(exc: BaseException) -> str:
-    """``Type: message (at the student's file:line)``: the child's own description."""
-    from pidrone.grader.sandbox.child import describe as child_describe  # late: child imports us
-
-    return child_describe(exc)
-
-
-def handout_attribute(estimator: Any, name: str, what: str) -> Any:
-    """``estimator.<name>``, a name the handout fixes; its absence is the submission's to fix
-    (said so), not an error of the grader's."""
-    from pidrone.grader.sandbox.child import HandoutNameMissing  # late: child imports us
-
-    try:
-        return getattr(estimator, name)
-    except AttributeError as exc:
-        raise HandoutNameMissing(
-            f"your {CLASS_NAME} has no attribute {name!r} ({what}): {exc}"
-        ) from None
-
-
-def as_list(value: Any) -> Any:
-    """A student's return value as JSON data, keeping its shape visible (``{"none": true}``
-    for None: a function without a ``return`` must not read as an array of NaN)."""
-    if value is None:
-        return {"none": True}
-    array = np.asarray(value, dtype=float)
-    return {"shape": list(array.shape), "values": array.ravel().tolist()}
 
 
 class ErrorLog(logging.Handler):
@@ -70,51 +81,30 @@ class ErrorLog(logging.Handler):
             self.messages.append(text)
 
 
-def build(module: ModuleType, node: ReplayNode, loop_hz: float = 30.0) -> Any:
-    return getattr(module, CLASS_NAME)(
-        node, loop_hz=loop_hz, ir_throttled=False, imu_throttled=False
-    )
-
-
-def range_msg(utime: int, z: float, seq: int = 0) -> range_t:
-    msg = range_t()
-    msg.header.utime, msg.header.seq, msg.header.frame_id = utime, seq, "range_sensor"
-    msg.range, msg.min_range, msg.max_range = z, 0.0, 3.0
-    return msg
-
-
-def imu_msg(utime: int, accel_z: float, seq: int = 0) -> imu_t:
-    msg = imu_t()
-    msg.header.utime, msg.header.seq, msg.header.frame_id = utime, seq, "body_z_up"
-    msg.orientation = [1.0, 0.0, 0.0, 0.0]
-    msg.linear_acceleration = [0.0, 0.0, accel_z]
-    return msg
-
-
-def _each(items: list[dict], call: Callable[[dict], Any]) -> list[dict]:
-    """Run ``call`` on every item; an exception in one item does not lose the others."""
-    results = []
-    for item in items:
-        try:
-            results.append({"ok": as_list(call(item))})
-        except Exception as exc:
-            results.append({"error": describe(exc)})
-    return results
-
-
-def _method_owner(module: ModuleType, probe: Callable[[Any], Any]) -> Any:
+def _method_owner(module: ModuleType, try_call: Callable[[Any], Any]) -> Any:
     """An instance to call a pure method on. A bare one (``__init__`` not run) first, so that
     an unfinished TODO elsewhere in the constructor does not hide a correct function; a built
     one when the method needs attributes that ``__init__`` sets."""
     cls = getattr(module, CLASS_NAME)
     bare = cls.__new__(cls)
     try:
-        probe(bare)
+        try_call(bare)
     except AttributeError:
         return build(module, ReplayNode([], drone=DRONE))
     except Exception:  # the method's own error: report it per case, on the bare instance
         return bare
     return bare
+
+
+def probe(module: ModuleType, params: dict) -> dict:
+    """Which of the handout's methods the class defines, without building it.
+
+    Returns ``{"names": {name: bool}}`` for each name in ``HANDOUT_NAMES`` (True when the
+    class has a callable of that name). Cheap, and it works on a submission whose
+    ``__init__`` is still broken.
+    """
+    cls = getattr(module, CLASS_NAME)
+    return {"names": {name: callable(getattr(cls, name, None)) for name in HANDOUT_NAMES}}
 
 
 def transition_outputs(module: ModuleType, params: dict) -> dict:
@@ -128,8 +118,8 @@ def transition_outputs(module: ModuleType, params: dict) -> dict:
     cases = params["cases"]
     owner = _method_owner(module, lambda o: call(o, cases[0]))
     return {
-        "outputs": _each(cases, lambda c: call(owner, c)),
-        "axis_outputs": _each(params.get("axis_cases", []), lambda c: call(owner, c)),
+        "outputs": each(cases, lambda c: call(owner, c)),
+        "axis_outputs": each(params.get("axis_cases", []), lambda c: call(owner, c)),
     }
 
 
@@ -141,121 +131,7 @@ def measurement_outputs(module: ModuleType, params: dict) -> dict:
 
     states = params["states"]
     owner = _method_owner(module, lambda o: call(o, states[0]))
-    return {"outputs": _each(states, lambda c: call(owner, c))}
-
-
-def _matrix(value: Any) -> Any:
-    try:
-        return as_list(value)
-    except (TypeError, ValueError) as exc:
-        return {"error": f"not a numeric matrix: {exc}"}
-
-
-class TracingReplayNode(ReplayNode):
-    """A replay node that knows, at any moment, which loop tick it is in and whether it is
-    delivering a message to a callback (so a call can be placed in a callback or in the
-    student's loop), and which inputs it has delivered so far."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.tick = 0
-        self.delivering = False
-        self.published: list[dict] = []
-
-    def _advance_to(self, target_us: float) -> None:
-        self.tick += 1
-        self.delivering = True
-        try:
-            super()._advance_to(target_us)
-        finally:
-            self.delivering = False
-
-    def _put_message(self, key: str, item: Any, encode: Callable[[Any], bytes] | None) -> None:
-        super()._put_message(key, item, encode)
-        self.published.append({"tick": self.tick, "in_callback": self.delivering})
-
-
-class CallRecorder:
-    """Wraps the student's ``ukf.predict``/``ukf.update`` and ``initialize_input_time`` to
-    record how they are called: the arguments (dt, u; z and any R or hx passed to update), the
-    R the filter held, where the call was made (tick, in a callback or the loop) and the state
-    shape after it."""
-
-    def __init__(self, estimator: Any, node: ReplayNode, states: list[list[float]]) -> None:
-        self.calls: list[dict] = []
-        self.hx_outputs: list[dict] | None = None
-        self.tag = _StepTag()  # the scripted step being delivered on this thread, if any
-        self.on_first_call: Callable[[], None] | None = None  # run once, inside the next call
-        self._node = node
-        self._states = states
-        self._measurement = getattr(type(estimator), "measurement_function", None)
-        ukf = handout_attribute(estimator, "ukf", "the handout's FilterPy filter, self.ukf")
-        self._wrap(
-            ukf,
-            "predict",
-            lambda kw, a: {
-                "dt": _plain(kw.get("dt", a[0] if a else None)),
-                # what FilterPy predicts over when dt is None: the constructor's dt
-                "dt_default": _plain(getattr(ukf, "_dt", None)),
-                "u": _plain(kw.get("u")),
-                "Q": _matrix(getattr(ukf, "Q", None)),  # the noise this prediction adds
-            },
-        )
-        self._wrap(ukf, "update", self._describe_update)
-        if callable(getattr(estimator, "initialize_input_time", None)):
-            # the handout's helper, recorded where it exists: a student may inline it
-            self._wrap(estimator, "initialize_input_time", lambda kw, a: {})
-        self._ukf = ukf
-
-    def _describe_update(self, kwargs: dict, args: tuple) -> dict:
-        entry = {
-            "z": _plain(args[0] if args else kwargs.get("z")),
-            "R": _plain(kwargs["R"]) if kwargs.get("R") is not None else None,
-            "R_held": _plain(getattr(self._ukf, "R", None)),
-            "hx_passed": kwargs.get("hx") is not None,
-        }
-        hx = kwargs.get("hx")
-        if (
-            hx is not None
-            and getattr(hx, "__func__", None) is not self._measurement
-            and self.hx_outputs is None
-        ):
-            # the filter measures with a function of its own: that is the one to grade
-            self.hx_outputs = _each(
-                [{"x": x} for x in self._states], lambda c: hx(np.array(c["x"], dtype=float))
-            )
-        return entry
-
-    def _wrap(self, owner: Any, name: str, describe_args: Callable[[dict, tuple], dict]) -> None:
-        original = getattr(owner, name)
-        node = self._node
-
-        def recorded(*args: Any, **kwargs: Any) -> Any:
-            entry = {"call": name, **describe_args(kwargs, args)}
-            entry["tick"] = getattr(node, "tick", 0)
-            entry["in_callback"] = bool(getattr(node, "delivering", True))
-            if self.tag.step is not None:
-                entry["step"] = self.tag.step
-            self.calls.append(entry)
-            hook, self.on_first_call = self.on_first_call, None
-            if hook is not None and name != "initialize_input_time":
-                hook()  # another callback starts while this one is inside the filter
-            elif hook is not None:
-                self.on_first_call = hook
-            result = original(*args, **kwargs)
-            entry["x_shape"] = list(np.shape(self._ukf.x))
-            return result
-
-        setattr(owner, name, recorded)
-
-
-def _plain(value: Any) -> Any:
-    if value is None:
-        return None
-    try:
-        return np.asarray(value, dtype=float).ravel().tolist()
-    except (TypeError, ValueError):
-        return repr(value)[:80]
+    return {"outputs": each(states, lambda c: call(owner, c))}
 
 
 def initialization(module: ModuleType, params: dict) -> dict:
@@ -266,8 +142,8 @@ def initialization(module: ModuleType, params: dict) -> dict:
     before = {
         "dim_x": getattr(ukf, "_dim_x", None),
         "dim_z": getattr(ukf, "_dim_z", None),
-        "Q": _matrix(ukf.Q),
-        "R": _matrix(ukf.R),
+        "Q": matrix(ukf.Q),
+        "R": matrix(ukf.R),
     }
     recorder = CallRecorder(estimator, node, [])
     first = range_msg(params["utime"], params["range"])
@@ -277,9 +153,9 @@ def initialization(module: ModuleType, params: dict) -> dict:
     except Exception as exc:
         errors = describe(exc)
     after = {
-        "x": _matrix(estimator.ukf.x),
-        "P": _matrix(estimator.ukf.P),
-        "R": _matrix(estimator.ukf.R),
+        "x": matrix(estimator.ukf.x),
+        "P": matrix(estimator.ukf.P),
+        "R": matrix(estimator.ukf.R),
         "calls": recorder.calls,
         "ready_to_filter": bool(getattr(estimator, "ready_to_filter", False)),
     }
@@ -307,149 +183,6 @@ def _state_stamps(node: ReplayNode) -> list[int]:
     """The header times of the estimates published on ``node`` (the filter's clock, as its
     publish_current_state() stamps it)."""
     return [int(msg.header.utime) for _, msg in _published_states(node) if msg is not None]
-
-
-# How long a message delivered during another callback may take before it counts as waiting
-# for that callback to end (a lock): an honest early return takes microseconds.
-CONCURRENT_WAIT_S = 0.5
-AFTERWARDS_WAIT_S = 3.0  # how long a waiting callback may take once the other has ended
-
-
-class _StepTag(threading.local):
-    step: int | None = None
-
-
-class StepTracingNode(ReplayNode):
-    """A replay node that files every publication under the scripted step whose callback made
-    it (per thread: a second callback runs on a thread of its own)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.tag = _StepTag()
-        self.published_by: dict[int, int] = {}
-
-    def _put_message(self, key: str, item: Any, encode: Callable[[Any], bytes] | None) -> None:
-        super()._put_message(key, item, encode)
-        step = self.tag.step
-        if step is not None and "/state/" in key:
-            self.published_by[step] = self.published_by.get(step, 0) + 1
-
-
-def async_trace(module: ModuleType, params: dict) -> dict:
-    """Deliver a scripted sequence of range and IMU messages straight to the callbacks and
-    record every predict/update call and every publication, each filed under the step whose
-    callback made it.
-
-    A step with ``"blocked": true`` is delivered while another callback is running, as the
-    transport's threads do: on a thread of its own, during the first predict or update of the
-    next step that is not blocked. Whatever the filter does about it (the handout's
-    ``in_callback`` flag under any name, a lock, nothing) shows in where its calls land:
-    ``"during"`` says, per blocked step, whether it returned while the other callback was
-    still running (``"returned"``), waited for it (``"waited"``) or never ended (``"hung"``).
-    """
-    steps_in = params["steps"]
-    node = StepTracingNode([], drone=DRONE)
-    estimator = build(module, node)
-    recorder = CallRecorder(estimator, node, params.get("hx_states", []))
-    callbacks = {
-        "range": handout_attribute(estimator, "ir_data_callback", "the range callback"),
-        "imu": handout_attribute(estimator, "imu_data_callback", "the IMU callback"),
-    }
-    errors: dict[int, str] = {}
-    during: dict[int, str] = {}
-    waiting: list[tuple[int, threading.Thread]] = []
-
-    def deliver(index: int) -> None:
-        step = steps_in[index]
-        node.tag.step = recorder.tag.step = index
-        make = range_msg if step["kind"] == "range" else imu_msg
-        try:
-            callbacks[step["kind"]](make(step["utime"], step["value"], index))
-        except Exception as exc:
-            errors[index] = describe(exc)
-        finally:
-            node.tag.step = recorder.tag.step = None
-
-    def start_blocked(pending: list[int]) -> None:
-        for index in pending:
-            thread = threading.Thread(target=deliver, args=(index,), daemon=True)
-            thread.start()
-            thread.join(CONCURRENT_WAIT_S)
-            during[index] = "waited" if thread.is_alive() else "returned"
-            if thread.is_alive():
-                waiting.append((index, thread))
-
-    pending: list[int] = []
-    for index, step in enumerate(steps_in):
-        if step.get("blocked"):
-            pending.append(index)
-            continue
-        if pending:
-            recorder.on_first_call = functools.partial(start_blocked, list(pending))
-        deliver(index)
-        if recorder.on_first_call is not None:  # the host never filtered: deliver them after
-            recorder.on_first_call = None
-            start_blocked(pending)
-        pending = []
-        for blocked_index, thread in waiting:
-            thread.join(AFTERWARDS_WAIT_S)
-            if thread.is_alive():
-                during[blocked_index] = "hung"
-        waiting = []
-    steps = [
-        {
-            "calls": [c for c in recorder.calls if c.get("step") == i],
-            "published": node.published_by.get(i, 0),
-            "error": errors.get(i, ""),
-        }
-        for i in range(len(steps_in))
-    ]
-    order = [c.get("step") for c in recorder.calls]
-    return {
-        "steps": steps,
-        "hx_outputs": recorder.hx_outputs,
-        "order": [i if isinstance(i, int) else -1 for i in order],
-        "during": {str(i): how for i, how in during.items()},
-    }
-
-
-def loop_trace(module: ModuleType, params: dict) -> dict:
-    """Run the unmodified class and its ``start_loop()`` at ``loop_hz`` in virtual time over
-    scripted range and IMU messages, recording every predict/update call (with its tick, and
-    whether it ran in a callback or in the loop) and every publication.
-
-    ``params["steps"]``: ``{"kind": "range"|"imu", "utime": delivery time µs, "value": ...,
-    "stamp": header time µs (default: the delivery time)}``. A message delivered later than
-    its header time stands for one that arrived out of order.
-    """
-    events = []
-    for seq, step in enumerate(params["steps"]):
-        stamp = int(step.get("stamp", step["utime"]))
-        msg: range_t | imu_t
-        if step["kind"] == "range":
-            key, msg = KEYS.range, range_msg(stamp, step["value"], seq)
-        else:
-            key, msg = KEYS.imu, imu_msg(stamp, step["value"], seq)
-        events.append((int(step["utime"]), key, msg.encode()))
-    node = TracingReplayNode(events, drone=DRONE, end_utime=int(params["end_utime"]))
-    node.fatal_exceptions = (NotImplementedError,)
-    error = ""
-    recorder: CallRecorder | None = None
-    try:
-        estimator = build(module, node, float(params["loop_hz"]))
-        recorder = CallRecorder(estimator, node, params.get("hx_states", []))
-        estimator.start_loop()
-    except Exception as exc:
-        error = describe(exc)
-    if node.fatal_error is not None:
-        error = describe(node.fatal_error)
-    return {
-        "calls": recorder.calls if recorder else [],
-        "published": node.published,
-        "ticks": node.tick,
-        "error": error,
-        "hx_outputs": recorder.hx_outputs if recorder else None,
-    }
 
 
 def replay(module: ModuleType, params: dict) -> dict:
@@ -490,7 +223,8 @@ def replay(module: ModuleType, params: dict) -> dict:
     }
 
 
-TASKS: dict[str, Callable[[ModuleType, dict], dict]] = {
+TASKS: dict[str, TaskFunction] = {
+    "probe": probe,
     "transition": transition_outputs,
     "measurement": measurement_outputs,
     "initialization": initialization,

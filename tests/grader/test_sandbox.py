@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pidrone.grader.sandbox import child, isolation, zygote
+from pidrone.grader.sandbox import isolation, zygote
 from pidrone.grader.sandbox import run as sandbox
+from pidrone.grader.sandbox.handout import KEYS, imu_msg, range_msg
+from pidrone.grader.sandbox.harness import HANDOUT_NAMES
 from pidrone.grader.sandbox.outcome import Outcome
 from pidrone.grader.sandbox.run import SandboxError, SandboxLimits, run_task
 from pidrone.services.student import DEFAULT_STUDENT_FILE
@@ -163,6 +165,23 @@ def transition(x: list[float], dt: float, u: list[float]) -> list[float]:
     return [z + z_dot * dt + 0.5 * a * dt * dt, z_dot + a * dt]
 
 
+def values(output: dict[str, Any]) -> list[float]:
+    """The array one case of the ``transition`` task returned (failing if it raised)."""
+    assert "ok" in output, output
+    return output["ok"]["values"]
+
+
+def sensor_events(duration_s: float) -> list[list[Any]]:
+    """The ``replay`` task's events for a drone at rest 0.3 m up: a range reading at 30 Hz
+    and an IMU reading at 100 Hz."""
+    events = []
+    for seq, utime in enumerate(range(0, round(duration_s * 1e6), 33_333)):
+        events.append([utime, KEYS.range, range_msg(utime, 0.3, seq).encode().hex()])
+    for seq, utime in enumerate(range(5_000, round(duration_s * 1e6), 10_000)):
+        events.append([utime, KEYS.imu, imu_msg(utime, 0.0, seq).encode().hex()])
+    return sorted(events, key=lambda event: event[0])
+
+
 def launch(mode: str) -> dict[str, Any]:
     """run_task's keywords for a mode of MODES."""
     return {"isolation": mode.removesuffix("-alone"), "fresh": mode.endswith("-alone")}
@@ -179,7 +198,7 @@ def test_correct_submission_probe_and_transition(correct: Path, mode: str) -> No
     probe = run_task(correct, "probe", {}, QUICK, **launch(mode))
     assert probe.status == "ok", probe
     names = probe.result["names"]
-    assert set(names) == set(child.HANDOUT_NAMES)
+    assert set(names) == set(HANDOUT_NAMES)
     assert names["state_transition_function"] and names["measurement_function"]
     assert names["start_loop"] and not names["ir_data_callback"]
     assert probe.isolation.startswith(launch(mode)["isolation"]) and "landlock" in probe.isolation
@@ -196,51 +215,64 @@ def test_correct_submission_probe_and_transition(correct: Path, mode: str) -> No
         {"x": [1.0, 2.0, 3.0], "dt": 0.5, "u": [4.0]},  # wrong shape: the student's F @ x fails
         {"x": [1.0, 2.0]},  # no dt, no u
     ]
-    items = [*good[:2], *bad, *good[2:]]
-    outcome = run_task(correct, "call_transition", {"items": items}, QUICK, **launch(mode))
+    cases = [*good[:2], *bad, *good[2:]]
+    outcome = run_task(correct, "transition", {"cases": cases}, QUICK, **launch(mode))
     assert outcome.status == "ok", outcome
     outputs = outcome.result["outputs"]
-    wrong_shape, missing = outputs[2:4]
+    wrong_shape, missing = (output["error"] for output in outputs[2:4])
     assert wrong_shape.startswith("ValueError") and f"{DEFAULT_STUDENT_FILE}:" in wrong_shape
     assert missing.startswith("KeyError")
-    # an exception in one item loses none of the others
-    for item, got in zip(good, outputs[:2] + outputs[4:], strict=True):
-        np.testing.assert_allclose(got, transition(item["x"], item["dt"], item["u"]), atol=1e-12)
+    # an exception in one case loses none of the others
+    for case, got in zip(good, outputs[:2] + outputs[4:], strict=True):
+        want = transition(case["x"], case["dt"], case["u"])
+        np.testing.assert_allclose(values(got), want, atol=1e-12)
 
 
 def test_reference_solution_and_stencil(tmp_path: Path) -> None:
     solution = write_submission(tmp_path / "solution", SOLUTION.read_text())
     probe = run_task(solution, "probe", {}, QUICK)
     assert probe.status == "ok" and all(probe.result["names"].values()), probe
-    items = [{"x": [1.0, 0.5], "dt": 0.1, "u": [2.0]}]
-    outcome = run_task(solution, "call_transition", {"items": items}, QUICK)
+    cases = [{"x": [1.0, 0.5], "dt": 0.1, "u": [2.0]}]
+    outcome = run_task(solution, "transition", {"cases": cases}, QUICK)
     assert outcome.status == "ok", outcome
-    np.testing.assert_allclose(outcome.result["outputs"][0], transition([1.0, 0.5], 0.1, [2.0]))
-    loop = run_task(solution, "start_loop", {"duration_s": 2.0}, QUICK)
-    assert loop.status == "ok" and loop.result["virtual_s"] >= 2.0, loop
+    got = values(outcome.result["outputs"][0])
+    np.testing.assert_allclose(got, transition([1.0, 0.5], 0.1, [2.0]))
+    loop = run_task(solution, "replay", {"events": sensor_events(2.0), "loop_hz": 30.0}, QUICK)
+    assert loop.status == "ok" and loop.result["error"] == "", loop
+    stamps = [state[0] for state in loop.result["states"]]
+    assert stamps and stamps[-1] - stamps[0] > 1.5e6, loop  # its start_loop ran the 2 s
 
+    # The stencil's TODOs: the transition task calls the function on an instance whose
+    # __init__ has not run and reports what it raised in its result (the run is "ok"); a
+    # task that builds the class fails as a whole, at the constructor's TODO.
     stencil = write_submission(tmp_path / "stencil", STENCIL.read_text())
-    unfinished = run_task(stencil, "call_transition", {"items": items}, QUICK)
+    todo = run_task(stencil, "transition", {"cases": cases}, QUICK)
+    assert todo.status == "ok" and todo.loaded, todo
+    (raised,) = (output["error"] for output in todo.result["outputs"])
+    assert raised.startswith("NotImplementedError: TODO 1.2.2")
+    assert f"{DEFAULT_STUDENT_FILE}:" in raised
+    unfinished = run_task(stencil, "initialization", {"utime": 0, "range": 0.3}, QUICK)
     assert unfinished.status == "error" and unfinished.loaded
     assert unfinished.detail.startswith("NotImplementedError: TODO 1.3.3")
     assert f"{DEFAULT_STUDENT_FILE}:" in unfinished.detail
 
 
 def test_large_params_and_the_result_cap(correct: Path) -> None:
-    items = [{"x": [float(i), 1.0], "dt": 0.01, "u": [0.0]} for i in range(10_000)]
-    outcome = run_task(correct, "call_transition", {"items": items}, QUICK)
+    cases = [{"x": [float(i), 1.0], "dt": 0.01, "u": [0.0]} for i in range(10_000)]
+    outcome = run_task(correct, "transition", {"cases": cases}, QUICK)
     assert outcome.status == "ok" and len(outcome.result["outputs"]) == 10_000
     small = SandboxLimits(wall_s=12.0, result_bytes=10_000)
-    capped = run_task(correct, "call_transition", {"items": items}, small)
+    capped = run_task(correct, "transition", {"cases": cases}, small)
     assert capped.status == "bad_result" and "larger than 10000 bytes" in capped.detail
 
 
 def test_plain_mode_smoke(correct: Path, tmp_path: Path) -> None:
     if "plain" not in AVAILABLE:
         pytest.skip("plain isolation is not safe on this machine")
-    items = [{"x": [1, 1], "dt": 1, "u": [0]}]
-    outcome = run_task(correct, "call_transition", {"items": items}, QUICK, isolation="plain")
-    assert outcome.status == "ok" and outcome.result["outputs"] == [[2.0, 1.0]], outcome
+    cases = [{"x": [1, 1], "dt": 1, "u": [0]}]
+    outcome = run_task(correct, "transition", {"cases": cases}, QUICK, isolation="plain")
+    assert outcome.status == "ok", outcome
+    assert outcome.result["outputs"] == [{"ok": {"shape": [2], "values": [2.0, 1.0]}}], outcome
     exits = write_submission(tmp_path / "exits", "import os\nos._exit(0)\n")
     exited = run_task(exits, "probe", {}, QUICK, isolation="plain")
     assert exited.status == "exited" and not exited.loaded
@@ -352,8 +384,8 @@ def _flood_capped(outcome: Outcome, _work: Path) -> None:
 
 def _memory_in_one_item(outcome: Outcome, _work: Path) -> None:
     small, huge, again = outcome.result["outputs"]
-    assert small == [1.0, 2.0] and again == [3.0, 4.0]
-    assert isinstance(huge, str) and "MemoryError" in huge and DEFAULT_STUDENT_FILE.name in huge
+    assert values(small) == [1.0, 2.0] and values(again) == [3.0, 4.0]
+    assert "MemoryError" in huge["error"] and DEFAULT_STUDENT_FILE.name in huge["error"]
 
 
 def _numpy_unharmed(outcome: Outcome, _work: Path) -> None:
@@ -438,9 +470,9 @@ CASES: dict[str, Case] = {
             "        return x\n",
         ),
         "ok",
-        task="call_transition",
+        task="transition",
         params={
-            "items": [
+            "cases": [
                 {"x": [1, 2], "dt": 0.1, "u": [0]},
                 {"x": [1, 2], "dt": 5, "u": [0]},
                 {"x": [3, 4], "dt": 0.1, "u": [0]},
@@ -523,11 +555,13 @@ CASES: dict[str, Case] = {
         detail=("RecursionError",),
         every_mode=False,
     ),
+    # a task that builds the class (the transition task calls its pure function on an
+    # instance whose __init__ has not run)
     "raise_in_init": Case(
         CLASS.replace("        self.node = node\n", "        raise ValueError('boom')\n"),
         "error",
-        task="call_transition",
-        params={"items": [{"x": [0, 0], "dt": 0.1, "u": [0]}]},
+        task="initialization",
+        params={"utime": 0, "range": 0.3},
         detail=("ValueError: boom", f"{DEFAULT_STUDENT_FILE}:", "in __init__"),
         every_mode=False,
     ),
@@ -576,7 +610,8 @@ CASES: dict[str, Case] = {
     "sleep_forever_in_start_loop": Case(
         CLASS.replace("        pass\n", "        import time\n        time.sleep(10**6)\n"),
         "timeout",
-        task="start_loop",
+        task="replay",
+        params={"events": [], "loop_hz": 30.0},
         limits=SHORT,
         every_mode=False,
     ),

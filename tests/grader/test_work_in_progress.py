@@ -32,9 +32,9 @@ from pidrone.grader.checks.async_script import (
 from pidrone.grader.checks.measurement import check_measurement
 from pidrone.grader.checks.task_outcome import explain_failure
 from pidrone.grader.results import CheckResult
-from pidrone.grader.sandbox import harness
-from pidrone.grader.sandbox.child import INSIDE_GRADER, describe
+from pidrone.grader.sandbox import handout, harness
 from pidrone.grader.sandbox.outcome import Outcome
+from pidrone.grader.sandbox.tracebacks import INSIDE_GRADER, describe
 from pidrone.services.tools.classroom import REPO_ROOT
 
 SOLUTION = (REPO_ROOT / "solutions/state_estimators/student_state_estimator_ukf_2d.py").read_text()
@@ -218,10 +218,10 @@ def test_predict_with_dt_none_names_filterpys_fallback() -> None:
 # -- the grader's own errors ------------------------------------------------------------------
 def test_an_error_in_the_grader_is_said_as_the_graders_without_its_files() -> None:
     try:
-        harness.as_list(object())
+        handout.as_list(object())
     except Exception as exc:  # raised in the grader's own code, no student frame
         detail = describe(exc)
-    assert INSIDE_GRADER in detail and "harness.py" not in detail
+    assert INSIDE_GRADER in detail and "handout.py" not in detail
     text = explain_failure(Outcome("error", None, detail))
     assert "not a fault of your code" in text and "grader/" not in text
 
