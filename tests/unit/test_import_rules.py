@@ -144,3 +144,65 @@ def test_no_module_imports_across_the_rules() -> None:
 def test_every_part_is_walked(part: str) -> None:
     walked = [p for p in modules() if p.relative_to(ROOT).parts[0] == part]
     assert len(walked) >= 5, walked
+
+
+def child_side_strays(
+    name: str, readable: tuple[str, ...], source: str | None = None
+) -> set[tuple[int, str]]:
+    """(line, what) for each import of the child-side module ``name`` (a path relative to
+    grader/) that reaches past the grader's files the sandboxed child may read (``readable``):
+    a module of ``pidrone.grader`` that is not one of them, or sits in a package whose
+    ``__init__.py`` is not, and the desk tools. Each imported name is followed down the
+    grader's folders until it is a file (what remains is a name defined in it)."""
+    grader = ROOT / "grader"
+    path = grader / name
+    tree = ast.parse(path.read_text() if source is None else source, str(path))
+    strays: set[tuple[int, str]] = set()
+    for line, module in imported(tree, package_of(path)):
+        if _within(module, ("pidrone.services.tools",)):
+            strays.add((line, "pidrone.services.tools"))
+        if not _within(module, ("pidrone.grader",)):
+            continue
+        parts = module.split(".")[2:]
+        reached = ["__init__.py"]
+        for depth in range(1, len(parts) + 1):
+            folder = "/".join(parts[:depth])
+            if (grader / folder).is_dir():
+                reached.append(f"{folder}/__init__.py")
+            elif (grader / f"{folder}.py").is_file():
+                reached.append(f"{folder}.py")
+                break
+            else:
+                break
+        strays |= {(line, file) for file in reached if file not in readable}
+    return strays
+
+
+def test_the_child_side_imports_only_the_files_the_child_may_read() -> None:
+    """The sandbox lets the child read only CHILD_FILES of the grader (bwrap binds them,
+    Landlock allows them): a child-side module importing another of the grader's modules
+    would fail only inside the sandbox, or read the parent's side."""
+    from pidrone.grader.sandbox.confine import CHILD_FILES  # the one test here needing it
+
+    probe = (
+        "from pidrone.grader.sandbox import confine, run\n"
+        "from pidrone.grader.sandbox.tracebacks import describe\n"
+        "from pidrone.grader.checks.transition import check_transition\n"
+        "from pidrone.services.tools import cli\n"
+        "from pidrone.services.student import CLASS_NAME\n"
+    )
+    assert child_side_strays("sandbox/child.py", CHILD_FILES, probe) == {
+        (1, "sandbox/run.py"),
+        (3, "checks/__init__.py"),
+        (3, "checks/transition.py"),
+        (4, "pidrone.services.tools"),
+    }
+    assert "sandbox/child.py" in CHILD_FILES and "sandbox/harness.py" in CHILD_FILES
+    missing = [name for name in CHILD_FILES if not (ROOT / "grader" / name).is_file()]
+    assert not missing, f"CHILD_FILES names files that do not exist: {missing}"
+    strays = {
+        (name, *stray) for name in CHILD_FILES for stray in child_side_strays(name, CHILD_FILES)
+    }
+    assert not strays, "child-side imports of files the child cannot read:\n" + "\n".join(
+        f"  grader/{name}:{line} imports {what}" for name, line, what in sorted(strays)
+    )
