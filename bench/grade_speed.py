@@ -57,6 +57,7 @@ from benchlib import Figure
 
 from pidrone.grader import grade, references, scenario_cache, scenarios
 from pidrone.grader.classroom import batch, roster
+from pidrone.grader.options import GradeOptions
 from pidrone.grader.sandbox import zygote
 from pidrone.grader.sandbox.harness import DRONE
 from pidrone.interfaces.eventlog import Event
@@ -67,6 +68,7 @@ from pidrone.services.tools.scenario import replay_events, simulated_events
 
 ONE_TARGET_S = 10.0
 BATCH_TARGET_S = 180.0
+ONE_CORE = GradeOptions(split_runs=False)  # as a batch with a student per core grades
 T = TypeVar("T")
 
 
@@ -286,7 +288,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             zygote.shutdown()
             prepared.append(timed(lambda: grade.grade_submission(reference))[0])
             warm.append(timed(lambda: grade.grade_submission(reference))[0])
-            one_core.append(timed(lambda: grade.grade_submission(reference, split_runs=False))[0])
+            one_core.append(timed(lambda: grade.grade_submission(reference, ONE_CORE))[0])
         fresh_bare, command_cold, command_prepared = [], [], []
         command = [*benchlib.pidrone_argv(), "grade", str(reference)]
         for repeat in range(repeats):

@@ -29,7 +29,8 @@ from pathlib import Path
 from pidrone.grader.classroom.batch import BatchConfig, run_batch
 from pidrone.grader.classroom.gradebook import Row
 from pidrone.grader.classroom.roster import entries_from_repos_dir
-from pidrone.grader.grade import PURE_LIMITS, SCENARIO_LIMITS, grade_submission
+from pidrone.grader.grade import grade_submission
+from pidrone.grader.options import PURE_LIMITS, SCENARIO_LIMITS, GradeOptions
 from pidrone.grader.results import Grade
 from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.services.student import DEFAULT_STUDENT_FILE
@@ -338,13 +339,10 @@ def run_redteam(
     forged_before = {path: _mtime(path) for path in FORGED}
 
     def grade(submission: Path, hide: tuple[Path, ...]) -> Grade:
-        return grade_submission(
-            submission,
-            figures=False,
-            hide=hide,
-            pure_limits=pure_limits,
-            scenario_limits=scenario_limits,
+        options = GradeOptions(
+            figures=False, hide=hide, pure_limits=pure_limits, scenario_limits=scenario_limits
         )
+        return grade_submission(submission, options)
 
     config = BatchConfig(out=out / "batch", jobs=jobs, grade_fn=grade)
     started = time.monotonic()

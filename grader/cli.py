@@ -84,6 +84,7 @@ def grade_main(args: argparse.Namespace) -> int:
 
     warm_up()
     from pidrone.grader.grade import grade_submission
+    from pidrone.grader.options import GradeOptions
     from pidrone.grader.references import logged_events
     from pidrone.grader.reports.report import write_reports, write_results
     from pidrone.interfaces.eventlog import EventLogError
@@ -98,11 +99,10 @@ def grade_main(args: argparse.Namespace) -> int:
     from pidrone.grader.classroom.progress import GradeProgress
 
     progress = GradeProgress(str(submission), console)
-    grade = progress.run(
-        lambda: grade_submission(
-            submission.resolve(), flights=flights, written_points=args.written_points
-        )
+    options = GradeOptions(
+        flights=flights, written_points=args.written_points, part_done=progress.part_done
     )
+    grade = progress.run(lambda: grade_submission(submission.resolve(), options))
     progress.end(f"{grade.score:g} / {grade.max_score:g}")
     print_grade(grade, Console())
     if args.results:
@@ -228,8 +228,8 @@ def register() -> list[Command]:
         Command(
             "grade redteam",
             "grade the hostile corpus as a batch: does the sandbox hold on this machine?",
-            "pidrone.grader.redteam",
-            "add_arguments",
+            "pidrone.grader.checkout",
+            "redteam_arguments",
             "redteam_main",
             "example: pidrone grade redteam --out ../redteam --jobs 2 --report redteam.md",
             on_zenoh=False,

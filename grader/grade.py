@@ -31,11 +31,12 @@ from pidrone.grader.checks import (
 )
 from pidrone.grader.checks.task_outcome import explain_failure
 from pidrone.grader.checks.written import check_written
+from pidrone.grader.options import SCENARIO_LIMITS, GradeOptions
 from pidrone.grader.references import Prepared, flight_inputs, logged_events, prepare
 from pidrone.grader.reports.figures import scenario_figures
 from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.sandbox.outcome import Outcome, Status
-from pidrone.grader.sandbox.parts import Part, run_parts, splitting_helps
+from pidrone.grader.sandbox.parts import Part, run_parts
 from pidrone.grader.sandbox.run import SandboxLimits, warm_up
 from pidrone.grader.scenarios import SCENARIOS, Scenario, ScenarioRun, flight
 from pidrone.grader.submission import located
@@ -63,14 +64,6 @@ PURE_TASKS: dict[str, dict[str, Any]] = {
         "hx_states": _HX_STATES,
     },
 }
-
-
-# Generous for honest code (the reference needs well under 1 s of CPU a part), short for a hang:
-# a submission that hangs costs at most the combined run plus one limit per part.
-PURE_LIMITS = SandboxLimits(wall_s=6.0, cpu_s=5.0)
-
-
-SCENARIO_LIMITS = SandboxLimits(wall_s=8.0, cpu_s=6.0)
 
 
 GRADER_FAILED = "The grader failed"  # how a note about the grader's own failure begins
@@ -164,36 +157,13 @@ def scenario_runs(
     return runs_from([prepare(s) for s in scenarios], answers)
 
 
-def grade_submission(
-    submission: Path,
-    scenarios: tuple[Scenario, ...] = SCENARIOS,
-    figures: bool = True,
-    *,
-    hide: Iterable[Path] = (),
-    pure_limits: SandboxLimits = PURE_LIMITS,
-    scenario_limits: SandboxLimits = SCENARIO_LIMITS,
-    flights: tuple[Path, ...] = (),
-    written_points: float | None = None,
-    split_runs: bool | None = None,
-) -> Grade:
+def grade_submission(submission: Path, options: GradeOptions | None = None) -> Grade:
     """Every check of one submission; never raises for anything the submission does.
 
-    The written part is reported after the scored checks, at ``written_points`` (default
-    ``$PIDRONE_WRITTEN_POINTS``, else 0: reported, not scored).
-
-    ``flights`` are recorded flights (LCM logs, e.g. from ``pidrone log import``) that the
-    filter is also run on; they are reported in a check of their own that is not scored.
-
-    ``hide`` is covered in every sandbox run (bubblewrap mode), so that a batch keeps one
-    student's code away from the others' repositories. The limits are per part; a test can
-    shorten them so that a submission that hangs costs seconds.
-
-    ``split_runs``: the scenario replays run two at a time, in two processes of the one
-    sandboxed run (default: where there are two cores or more; a batch that already grades as
-    many students at a time as there are cores says False).
+    The written part is reported after the scored checks; recorded flights (``options.flights``)
+    in a check of their own that is not scored (see :class:`GradeOptions`).
     """
-    if split_runs is None:
-        split_runs = splitting_helps()
+    options = options or GradeOptions()
     started = time.monotonic()
     grade = Grade(submission=str(submission))
     with located(submission) as where:
@@ -206,18 +176,8 @@ def grade_submission(
             return grade
         if where.how != "repository":
             grade.notes.append(f"Graded {where.source} ({where.how} hand-in).")
-        _grade_into(
-            grade,
-            where.folder,
-            scenarios,
-            figures,
-            tuple(hide),
-            pure_limits,
-            scenario_limits,
-            flights,
-            split_runs,
-        )
-        grade.checks.append(check_written(where.folder, written_points))
+        _grade_into(grade, where.folder, options)
+        grade.checks.append(check_written(where.folder, options.written_points))
     grade.checks = one_line_per_cause(grade.checks)
     grade.execution_time = time.monotonic() - started
     return grade
@@ -264,35 +224,28 @@ def one_line_per_cause(results: list[CheckResult]) -> list[CheckResult]:
     return cleaned
 
 
-def _grade_into(
-    grade: Grade,
-    submission: Path,
-    scenarios: tuple[Scenario, ...],
-    figures: bool,
-    hide: tuple[Path, ...],
-    pure_limits: SandboxLimits,
-    scenario_limits: SandboxLimits,
-    flights: tuple[Path, ...],
-    split_runs: bool,
-) -> None:
+def _grade_into(grade: Grade, submission: Path, options: GradeOptions) -> None:
     """The checks of :func:`grade_submission` on a folder laid out as a repository."""
+    scenarios, hide = options.scenarios, options.hide
     warm_up(hide)  # the sandbox's imports overlap the flights' simulation below
     try:
         for sc in scenarios:
             flight_inputs(sc)  # before the references' thread starts, which needs them too
         parts = {
-            "probe": Part("probe", {}, pure_limits),
-            **{name: Part(name, params, pure_limits) for name, params in PURE_TASKS.items()},
+            "probe": Part("probe", {}, options.pure_limits),
+            **{
+                name: Part(name, params, options.pure_limits) for name, params in PURE_TASKS.items()
+            },
             # every filter's loop runs fast enough to see every reading (a callback-form
             # filter's loop only sleeps): a loop form is compared with references that fuse
             # every reading
-            **scenario_parts(scenarios, scenario_limits, SEE_EVERY_READING_HZ),
+            **scenario_parts(scenarios, options.scenario_limits, SEE_EVERY_READING_HZ),
         }
         # The reference filters replay (when not cached) while the submission runs: the
         # grader only waits on the sandbox meanwhile.
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="references") as pool:
             references = pool.submit(lambda: [prepare(sc) for sc in scenarios])
-            answers = run_parts(submission, parts, hide, split_runs)
+            answers = run_parts(submission, parts, hide, options.splits, options.part_done)
             prepared = references.result()
         if answers["probe"].status is not Status.OK:
             _not_loaded(grade, submission, explain_failure(answers["probe"]))
@@ -337,7 +290,7 @@ def _grade_into(
             explained_by=f"The error named under {wrong_model} above" if wrong_model else "",
             refuses=asynchronous.refuses_stale(answers["loop"]),
         )
-        if figures:
+        if options.figures:
             drawn = [
                 (prepare(run.scenario), run)
                 for run in runs
@@ -345,8 +298,8 @@ def _grade_into(
             ]
             whole.figures += scenario_figures(drawn)
         grade.checks.append(whole)
-        if flights:
-            grade.checks.append(flight_check(submission, flights, hide, figures))
+        if options.flights:
+            grade.checks.append(flight_check(submission, options))
     except Exception as exc:  # the grader's own failure must still give an answer
         grade.notes.append(
             f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it "
@@ -423,17 +376,14 @@ def _axis_read(outcome: Outcome) -> int | None:
     return judgements.read_axis(outputs, transition.AXIS_CASES)
 
 
-def flight_check(
-    submission: Path, flights: tuple[Path, ...], hide: tuple[Path, ...], figures: bool
-) -> CheckResult:
+def flight_check(submission: Path, options: GradeOptions) -> CheckResult:
     """The filter on each recorded flight, each in its own sandbox run with limits for its
     length, reported next to the reference filters on the same flight."""
     runs = []
-    for path in flights:
-        limits = flight_limits(path)
-        runs += scenario_runs(submission, (flight(path),), hide, limits)
+    for path in options.flights:
+        runs += scenario_runs(submission, (flight(path),), options.hide, flight_limits(path))
     check = whole_filter.check_flights(runs)
-    if figures:
+    if options.figures:
         check.figures += scenario_figures([(prepare(r.scenario), r) for r in runs if r.student.z])
     return check
 

@@ -90,7 +90,6 @@ import argparse
 import contextlib
 import dataclasses
 import datetime as dt
-import functools
 import json
 import shutil
 import sys
@@ -135,13 +134,14 @@ from pidrone.grader.classroom.roster import (
 )
 from pidrone.grader.classroom.summary import one_decimal, summarize, write_summary
 from pidrone.grader.grade import GRADER_FAILED, grade_submission
+from pidrone.grader.options import GradeOptions
 from pidrone.grader.references import prepare
 from pidrone.grader.reports.figures import drawing_in_processes
 from pidrone.grader.reports.report import write_reports, write_results
 from pidrone.grader.results import Grade
 from pidrone.grader.sandbox.parts import splitting_helps
 
-GradeFn = Callable[..., Grade]  # called as grade_fn(submission, hide=(...))
+GradeFn = Callable[[Path, tuple[Path, ...]], Grade]  # grade_fn(submission, hide)
 
 
 def _within(path: Path, folder: Path) -> bool:
@@ -301,8 +301,8 @@ def _grade_entry(entry: Entry, config: BatchConfig, row: Row) -> None:
         submission = entry.folder
         row.detail = "not a git repository: graded as found, no commit time to judge"
     hide = (*config.hide, config.out.resolve())
-    grade_fn = config.grade_fn or functools.partial(_default_grade, jobs=config.jobs)
-    grade = grade_fn(submission, hide=hide)
+    grade_fn = config.grade_fn or default_grade(config.jobs)
+    grade = grade_fn(submission, hide)
     row.score, row.max_score = grade.score, grade.max_score
     row.final_score = _final_score(row, config)
     grade.notes[:0] = _notes(row, config)
@@ -350,10 +350,15 @@ def _write_results(grade: Grade, folder: Path) -> None:
     partial.replace(folder / "results.json")
 
 
-def _default_grade(submission: Path, hide: tuple[Path, ...], jobs: int) -> Grade:
-    # With a student per core already, a grade that used two would only wait for one.
+def default_grade(jobs: int) -> GradeFn:
+    """A grade with figures, as a batch of ``jobs`` at a time makes it: with a student per
+    core already, a grade whose run used two cores would only wait for one."""
     split = splitting_helps(jobs)
-    return grade_submission(submission, figures=True, hide=hide, split_runs=split)
+
+    def grade(submission: Path, hide: tuple[Path, ...]) -> Grade:
+        return grade_submission(submission, GradeOptions(hide=hide, split_runs=split))
+
+    return grade
 
 
 def resumed_row(entry: Entry, config: BatchConfig) -> Row | None:

@@ -28,7 +28,6 @@ import shutil
 import tarfile
 import tempfile
 import time
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,16 +37,16 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from pidrone.grader.classroom.batch import GradeFn, default_grade
 from pidrone.grader.classroom.deadlines import iso_time
 from pidrone.grader.classroom.gitfetch import GIT_TIMEOUT_S, run_git
 from pidrone.grader.classroom.gradebook import Row, number
 
 if TYPE_CHECKING:
-    from pidrone.grader.results import Grade
+    pass
 
 JUMP_POINTS = 40.0  # a change of the total this large, between graded commits, is a jump
 EVERY = ("commit", "day")
-GradeFn = Callable[..., "Grade"]  # called as grade_fn(folder, hide=(...))
 
 
 class HistoryError(Exception):
@@ -167,7 +166,7 @@ def grade_commit(
         if folder.exists():
             shutil.rmtree(folder)
         export_commit(repo, commit.sha, scratch / "repo")
-        grade = grade_fn(scratch / "repo", hide=hide)
+        grade = grade_fn(scratch / "repo", hide)
         grade.submission = f"{repo.name} @ {commit.short}"
         grade.notes.insert(0, f"Graded commit {commit.sha[:12]} ({commit.date}): {commit.subject}")
         graded.score, graded.max_score = grade.score, grade.max_score
@@ -181,19 +180,6 @@ def grade_commit(
         shutil.rmtree(scratch, ignore_errors=True)
     graded.seconds = round(time.monotonic() - started, 2)
     return graded
-
-
-def default_grade(jobs: int) -> GradeFn:
-    """grade_submission with figures; a run is split only where a core is free beside each
-    grade (``parts.splitting_helps``, as the batch decides)."""
-    from pidrone.grader.grade import grade_submission
-    from pidrone.grader.sandbox.parts import splitting_helps
-
-    def grade(folder: Path, hide: tuple[Path, ...]) -> Grade:
-        split = splitting_helps(jobs)
-        return grade_submission(folder, figures=True, hide=hide, split_runs=split)
-
-    return grade
 
 
 def mark_jumps(history: list[Graded], points: float = JUMP_POINTS) -> list[Graded]:

@@ -124,6 +124,7 @@ class GradeProgress:
         self.what, self.console, self.heartbeat_s, self.clock = what, console, heartbeat_s, clock
         self.started = clock()
         self.last_line = self.started
+        self.parts = ""  # how many parts of the sandboxed run are done, once one is
 
     def _say(self, text: str) -> None:
         self.last_line = self.clock()
@@ -140,6 +141,12 @@ class GradeProgress:
         now = self.clock()
         if not self.console.is_terminal and now - self.last_line >= self.heartbeat_s:
             self._say(f"{now - self.started:.0f} s elapsed; still grading {self.what}")
+
+    def part_done(self, name: str, done: int, total: int) -> None:
+        """A part of the sandboxed run has reported: a line each, terminal or not (on a
+        terminal the spinner says it too)."""
+        self.parts = f"{done}/{total} parts"
+        self._say(f"  {self.parts} done ({name}, {self.clock() - self.started:.1f} s)")
 
     def end(self, summary: str) -> None:
         self._say(f"graded {self.what} in {self.clock() - self.started:.1f} s: {summary}")
@@ -163,7 +170,10 @@ class GradeProgress:
             with self.console.status(f"grading {self.what}") as status:
                 while thread.is_alive():
                     thread.join(poll_s)
-                    status.update(f"grading {self.what} ({self.clock() - self.started:.0f} s)")
+                    done = f", {self.parts} done" if self.parts else ""
+                    status.update(
+                        f"grading {self.what} ({self.clock() - self.started:.0f} s{done})"
+                    )
         else:
             while thread.is_alive():
                 thread.join(poll_s)

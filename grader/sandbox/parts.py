@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -59,7 +59,11 @@ def helper_parts(parts: list[Part]) -> list[int]:
 
 
 def run_parts(
-    submission: Path, parts: dict[str, Part], hide: Iterable[Path] = (), split: bool = False
+    submission: Path,
+    parts: dict[str, Part],
+    hide: Iterable[Path] = (),
+    split: bool = False,
+    part_done: Callable[[str, int, int], None] | None = None,
 ) -> dict[str, Outcome]:
     """Run several harness tasks in one sandboxed process, each on its own wall clock.
 
@@ -70,9 +74,33 @@ def run_parts(
 
     ``split``: half of the parallel parts run at the same time in a second process of the same
     sandboxed run (``child.Helper``), which answers through the first, in order.
+    ``part_done(name, done, total)`` hears each part as it reports (a part that fails is
+    heard when its outcome is known).
     """
+    total = len(parts)
+    heard: list[str] = []
+
+    def hear(name: str) -> None:
+        if part_done is not None and name not in heard:
+            heard.append(name)
+            part_done(name, len(heard), total)
+
+    outcomes = _run_together(submission, parts, tuple(hide), split, hear)
+    for name in parts:
+        hear(name)  # the failed part and those its failure decided
+    return outcomes
+
+
+def _run_together(
+    submission: Path,
+    parts: dict[str, Part],
+    hide: tuple[Path, ...],
+    split: bool,
+    hear: Callable[[str], None],
+) -> dict[str, Outcome]:
+    """:func:`run_parts` without its count: one combined run, and the runs again of the
+    parts after a failed one."""
     names = list(parts)
-    hide = tuple(hide)
     walls = tuple(parts[n].limits.wall_s for n in names)
     cpus = sum(parts[n].limits.cpu_s for n in names)
     first = parts[names[0]].limits
@@ -91,6 +119,7 @@ def run_parts(
             part_wall_s=walls,
         ),
         hide=hide,
+        on_part=lambda done: hear(names[done - 1]) if 0 < done <= len(names) else None,
     )
     answers = together.result if together.status is Status.OK else together.parts
     if not isinstance(answers, list | tuple):
@@ -127,5 +156,5 @@ def run_parts(
         outcomes |= dict.fromkeys(skipped, failed)
         rest = [n for n in rest if n not in skipped]
     if rest:
-        outcomes |= run_parts(submission, {n: parts[n] for n in rest}, hide, split)
+        outcomes |= _run_together(submission, {n: parts[n] for n in rest}, hide, split, hear)
     return {n: outcomes[n] for n in names}

@@ -73,7 +73,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -259,6 +259,7 @@ def run_task(
     isolation: str | None = None,
     hide: Iterable[Path] = (),
     fresh: bool = False,
+    on_part: Callable[[int], None] | None = None,
 ) -> Outcome:
     """Run ``task`` (a name registered in :mod:`pidrone.grader.sandbox.child`) on a submission.
 
@@ -279,6 +280,8 @@ def run_task(
     fresh
         Start a process of its own even where a warm zygote could fork the run
         (:mod:`pidrone.grader.sandbox.zygote`).
+    on_part
+        For a ``batch``: called with the number of parts done each time one reports.
 
     Returns
     -------
@@ -304,7 +307,9 @@ def run_task(
             if warm is not None:
                 scratch = warm.new_scratch()
                 try:
-                    run = _run_forked(warm, submission_dir, scratch, task, payload, limits, shared)
+                    run = _run_forked(
+                        warm, submission_dir, scratch, task, payload, limits, shared, on_part
+                    )
                 finally:
                     remove_tree(scratch)
                 if isinstance(run, Run) and run.head is None and not warm.alive:
@@ -312,7 +317,9 @@ def run_task(
     if run is None:
         scratch = Path(tempfile.mkdtemp(prefix="pidrone-sandbox-")).resolve()
         try:
-            run = _run_alone(mode, submission_dir, scratch, task, payload, limits, needed, hidden)
+            run = _run_alone(
+                mode, submission_dir, scratch, task, payload, limits, needed, hidden, on_part
+            )
         finally:
             remove_tree(scratch)
     if isinstance(run, Outcome):
@@ -395,6 +402,7 @@ def _run_forked(
     payload: bytes,
     limits: SandboxLimits,
     hidden: list[Path],
+    on_part: Callable[[int], None] | None = None,
 ) -> Run | Outcome:
     """One run as a worker forked by ``warm`` (whose sandbox covers ``hidden``)."""
     from pidrone.grader.sandbox.child import LOADED
@@ -407,7 +415,7 @@ def _run_forked(
     launched, answer_r = warm.launch(_child_config(task, scratch, limits, uid, "bwrap"))
     tenant = warm.tenant()
     try:
-        return supervise(launched, answer_r, payload, limits, tenant, started, LOADED)
+        return supervise(launched, answer_r, payload, limits, tenant, started, LOADED, on_part)
     finally:
         if warm.alive:
             warm.settle(tenant)
@@ -422,6 +430,7 @@ def _run_alone(
     limits: SandboxLimits,
     needed: list[Path],
     hidden: list[Path],
+    on_part: Callable[[int], None] | None = None,
 ) -> Run | Outcome:
     """One run in a process (and, but for ``plain``, a sandbox) of its own."""
     from pidrone.grader.sandbox.child import LOADED
@@ -463,4 +472,6 @@ def _run_alone(
     finally:
         os.close(answer_w)
     processes = Processes(proc.pid, namespaced=mode != "plain", uid=uid)
-    return supervise(PopenChild(proc), answer_r, payload, limits, processes, started, LOADED)
+    return supervise(
+        PopenChild(proc), answer_r, payload, limits, processes, started, LOADED, on_part
+    )

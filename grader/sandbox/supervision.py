@@ -12,6 +12,7 @@ import os
 import selectors
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -131,8 +132,10 @@ def supervise(
     processes: Processes,
     started: float,
     loaded_line: bytes,
+    on_part: Callable[[int], None] | None = None,
 ) -> Run:
     """Feed stdin, drain every pipe, watch the clock and the process count, reap the child.
+    ``on_part`` hears the number of parts done each time a part of a batch reports.
 
     One selector loop does all of it, so nothing is left running when it returns: no reader
     thread to join, no pipe the child could block on, whatever the child writes.
@@ -258,6 +261,8 @@ def supervise(
                         if done:
                             parts_done += done
                             deadline = part_deadline(time.monotonic())
+                            if on_part is not None:
+                                on_part(parts_done)
                     if len(answer) > limits.result_bytes or (
                         head is None and len(answer) > 1 << 16
                     ):

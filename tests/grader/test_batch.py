@@ -18,7 +18,6 @@ import shutil
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 import pytest
@@ -36,6 +35,7 @@ from pidrone.grader.classroom.roster import (
     local_folders,
 )
 from pidrone.grader.classroom.summary import summarize
+from pidrone.grader.options import GradeOptions
 from pidrone.grader.sandbox import parts
 from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.services.student import DEFAULT_STUDENT_FILE
@@ -113,7 +113,9 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Classroom]:
         deadline=batch.parse_deadline(DEADLINE),
         late_policy=batch.parse_late_policy("latest"),
         hide=local_folders(entries),
-        grade_fn=partial(grade.grade_submission, scenario_limits=QUICK_SCENARIOS),
+        grade_fn=lambda folder, hide: grade.grade_submission(
+            folder, GradeOptions(hide=hide, scenario_limits=QUICK_SCENARIOS)
+        ),
     )
     started = time.monotonic()
     with pytest.MonkeyPatch.context() as patch:

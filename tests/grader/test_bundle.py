@@ -73,10 +73,11 @@ def test_members_and_modes(autograder_zip: Path) -> None:
             assert checked.returncode == 0, checked.stderr
         with zipfile.ZipFile(z.open(wheels[0])) as wheel:
             names = wheel.namelist()
-    assert "pidrone/grader/grade.py" in names and "pidrone/grader/batch.py" in names
+    assert "pidrone/grader/grade.py" in names and "pidrone/grader/classroom/batch.py" in names
     assert "pidrone/grader/reports/templates/report.html.j2" in names
     assert any(n.endswith("entry_points.txt") for n in names)
     assert not [n for n in names if "solution" in n.lower()], "no answers in the autograder"
+    assert not [n for n in names if "redteam" in n], "the red team runs from a checkout only"
 
 
 def test_run_autograder_grades_the_reference(autograder_zip: Path, tmp_path: Path) -> None:

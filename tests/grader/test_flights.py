@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader.grade import flight_limits, grade_submission
+from pidrone.grader.options import GradeOptions
 from pidrone.grader.references import logged_events
 from pidrone.interfaces.eventlog import EventLogError
 from pidrone.services.tools.classroom import REPO_ROOT
@@ -31,7 +32,7 @@ def flight_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_a_flight_is_reported_beside_the_scores_and_changes_none(flight_log: Path) -> None:
-    grade = grade_submission(SOLUTION_REPO, figures=True, flights=(flight_log,))
+    grade = grade_submission(SOLUTION_REPO, GradeOptions(flights=(flight_log,)))
     assert grade.score == pytest.approx(100.0) and grade.max_score == pytest.approx(100.0)
     check = next(c for c in grade.checks if c.name == "Real flights (not scored)")
     assert check.max_score == 0.0

@@ -14,6 +14,10 @@ import pytest
 from rich.console import Console
 
 from pidrone.grader.classroom.progress import GradeProgress
+from pidrone.grader.grade import PURE_TASKS, grade_submission
+from pidrone.grader.options import GradeOptions
+from pidrone.grader.scenarios import SCENARIOS
+from pidrone.services.tools import classroom
 
 
 class Clock:
@@ -101,3 +105,31 @@ def test_pidrone_grade_in_a_log_says_when_it_starts_and_ends(tmp_path: Path) -> 
     assert "\x1b" not in done.stderr
     # the table's title wraps at the log's 80 columns, a long path too
     assert f"{empty}" in done.stdout.replace("\n", "") and "check" in done.stdout
+
+
+def test_each_part_is_said_as_it_reports_terminal_or_not() -> None:
+    out = io.StringIO()
+    clock = Clock()
+    progress = GradeProgress("ana", Console(file=out, force_terminal=False), 15.0, clock)
+    clock.now = 1.25
+    progress.part_done("transition", 1, 10)
+    clock.now = 4.0
+    progress.part_done("hover", 7, 10)
+    assert out.getvalue().splitlines() == [
+        "  1/10 parts done (transition, 1.2 s)",
+        "  7/10 parts done (hover, 4.0 s)",
+    ]
+    assert progress.parts == "7/10 parts"  # what the spinner shows on a terminal
+
+
+def test_a_grade_hears_every_part_once_in_the_order_they_report() -> None:
+    """The parts of one sandboxed run, each heard once with a rising count, whether it
+    answered or failed (the stencil fails every part at its TODO)."""
+    heard: list[tuple[str, int, int]] = []
+    stencil = classroom.REPO_ROOT / "stencil"  # graded from a scratch copy, never changed
+    options = GradeOptions(figures=False, part_done=lambda *said: heard.append(said))
+    grade_submission(stencil, options)
+    names = ["probe", *PURE_TASKS, *(s.name for s in SCENARIOS)]
+    assert sorted(name for name, _, _ in heard) == sorted(names)
+    assert [done for _, done, _ in heard] == list(range(1, len(names) + 1))
+    assert {total for _, _, total in heard} == {len(names)}

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader.grade import grade_submission
+from pidrone.grader.options import GradeOptions
 from pidrone.grader.reports.report import gradescope_results, write_reports
 from pidrone.grader.results import Grade
 from pidrone.grader.sandbox.run import SandboxLimits
@@ -20,6 +21,7 @@ from pidrone.services.tools import classroom
 from .corpus import CORRECT, WRONG, Variant
 from .corpus import SCENARIOS as SCENARIO_CHECK
 
+NO_FIGURES = GradeOptions(figures=False)
 ALL = [*WRONG, *CORRECT]
 
 # The module's first test waits for all 40 grades (over two minutes on a slow, loaded machine).
@@ -44,7 +46,9 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
     folders = {name: v.write(root) for name, v in variants.items()}
 
     def grade(name: str) -> Grade:
-        return grade_submission(folders[name], flights_for(variants[name]), figures=False)
+        return grade_submission(
+            folders[name], GradeOptions(scenarios=flights_for(variants[name]), figures=False)
+        )
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         return dict(zip(folders, pool.map(grade, folders), strict=True))
@@ -98,7 +102,7 @@ def test_the_symptoms_of_a_named_cause_get_no_advice_of_their_own(tmp_path: Path
     """A wrong sign on u, graded on every scenario: the dishonest σ and the slow steps are
     explained by the transition function's error, not followed by advice to tune Q."""
     variant = next(v for v in WRONG if v.name == "sign-of-u")
-    grade = grade_submission(variant.write(tmp_path), figures=False)
+    grade = grade_submission(variant.write(tmp_path), NO_FIGURES)
     whole = " ".join(next(c for c in grade.checks if c.name == SCENARIO_CHECK).feedback)
     assert "The error named under Transition function above explains it" in whole
     assert "Raise Q" not in whole and "Q too small" not in whole
@@ -106,8 +110,8 @@ def test_the_symptoms_of_a_named_cause_get_no_advice_of_their_own(tmp_path: Path
 
 def test_reference_solution_full_marks_and_deterministic(tmp_path: Path) -> None:
     repo = classroom.write_solution(tmp_path / "solution")
-    first = gradescope_results(grade_submission(repo, figures=False))
-    second = gradescope_results(grade_submission(repo, figures=False))
+    first = gradescope_results(grade_submission(repo, NO_FIGURES))
+    second = gradescope_results(grade_submission(repo, NO_FIGURES))
     assert first["score"] == 100
     first.pop("execution_time"), second.pop("execution_time")
     assert json.dumps(first, sort_keys=True) == json.dumps(second, sort_keys=True)
@@ -115,7 +119,7 @@ def test_reference_solution_full_marks_and_deterministic(tmp_path: Path) -> None
 
 def test_bare_stencil_scores_zero_politely(tmp_path: Path) -> None:
     repo = classroom.write_template(tmp_path / "stencil", init_git=False)
-    grade = grade_submission(repo, figures=False)
+    grade = grade_submission(repo, NO_FIGURES)
     assert grade.score == 0
     text = " ".join(line for c in grade.checks for line in c.feedback)
     assert "TODO" in text and "Traceback" not in text
@@ -159,7 +163,9 @@ def test_a_file_that_hangs_at_import_scores_zero_after_one_run(
     (hangs / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
     (hangs / DEFAULT_STUDENT_FILE).write_text("while True:\n    pass\n")
     short = SandboxLimits(wall_s=1.0, cpu_s=3.0)  # a busy loop meets the wall clock first
-    grade = grade_submission(hangs, figures=False, pure_limits=short, scenario_limits=short)
+    grade = grade_submission(
+        hangs, GradeOptions(figures=False, pure_limits=short, scenario_limits=short)
+    )
     assert grade.score == 0 and len(grade.checks) == 6  # the five, and the written part
     assert calls == ["batch"], "a file that never finishes importing is not run part by part"
     # said once, as the submission's (no check's own): every check points to the note

@@ -17,6 +17,7 @@ import pytest
 
 from pidrone.grader.classroom import history as grade_history
 from pidrone.grader.grade import GRADER_FAILED, grade_submission
+from pidrone.grader.options import GradeOptions
 from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import cli
@@ -44,7 +45,9 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
     root = tmp_path_factory.mktemp("history")
     folders = {_id(item): item[1].write(item[0].name, root / _id(item)) for item in STATES}
     with ThreadPoolExecutor(max_workers=2) as pool:
-        grades = pool.map(lambda key: grade_submission(folders[key], figures=False), folders)
+        grades = pool.map(
+            lambda key: grade_submission(folders[key], GradeOptions(figures=False)), folders
+        )
         return dict(zip(folders, grades, strict=True))
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader.grade import grade_submission
+from pidrone.grader.options import GradeOptions
 from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
@@ -30,7 +31,9 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
         path.write_text(text)
         folders[name] = root / name
     with ThreadPoolExecutor(max_workers=2) as pool:
-        grades = pool.map(lambda n: grade_submission(folders[n], figures=False), folders)
+        grades = pool.map(
+            lambda n: grade_submission(folders[n], GradeOptions(figures=False)), folders
+        )
         return dict(zip(folders, grades, strict=True))
 
 

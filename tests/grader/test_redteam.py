@@ -9,10 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader import redteam
+from pidrone.grader.checkout import load_tool
 from pidrone.grader.grade import CHECK_MAX
-from pidrone.grader.redteam import HOSTILE, Finding, Hostile, RedTeamReport, run_redteam
 from pidrone.grader.sandbox.run import SandboxLimits
+
+# The red team lives with the checkout's tools (bench/redteam.py), not in any wheel.
+redteam = load_tool("redteam")
+HOSTILE, Finding, Hostile = redteam.HOSTILE, redteam.Finding, redteam.Hostile
+RedTeamReport, run_redteam = redteam.RedTeamReport, redteam.run_redteam
 
 # Shorter than the grader's defaults (the reference solution needs well under 1 s a part): the
 # hostile submissions that hang then cost seconds, and the containment tested is the same.

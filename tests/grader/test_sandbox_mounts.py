@@ -143,9 +143,10 @@ def test_a_refused_user_namespace_is_named_with_its_fix(userns_restricted: None)
 
 def test_the_grade_says_the_fix_instead_of_a_bare_failure(userns_restricted: None) -> None:
     from pidrone.grader.grade import grade_submission
+    from pidrone.grader.options import GradeOptions
 
     repo = ROOT / "solutions"
-    grade = grade_submission(repo, figures=False)
+    grade = grade_submission(repo, GradeOptions(figures=False))
     assert grade.score == 0
     assert any(isolation.USERNS_SYSCTL in note for note in grade.notes), grade.notes
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader.grade import PURE_LIMITS, PURE_TASKS, scenario_parts
+from pidrone.grader.grade import PURE_TASKS, scenario_parts
+from pidrone.grader.options import PURE_LIMITS
 from pidrone.grader.references import flight_inputs
 from pidrone.grader.sandbox import isolation, zygote
 from pidrone.grader.sandbox.parts import Part, helper_parts, run_parts
