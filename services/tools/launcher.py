@@ -5,21 +5,27 @@ an unfinished TODO), and all stopped cleanly together (SIGINT, then SIGTERM, the
 ``pidrone up`` (``pidrone.services.tools.up``) and ``pidrone demo`` run their services through
 it; which services to start, with which options, is ``launch_plan``'s job.
 
-Ctrl-C on a terminal signals the whole foreground process group: the launcher and every
-service at once. A service that then got SIGINT a second time from the launcher would take it
-as "stop now" (the dashboard's web server ends in a traceback), so ``stop(signalled=True)``
-sends nothing in the first round and only waits for them; ``StopSignals`` tells the two cases
-apart.
+Each service runs in a process group of its own, so a signal meant for the whole set (Ctrl-C
+on a terminal, which signals the foreground process group, or ``kill -INT -PGID``) reaches the
+launcher alone, and the launcher passes it on once. Sent to the group, a service would
+otherwise get SIGINT twice, from the signal and from the launcher, and take the second as
+"stop now" (the dashboard's web server ended in 40 lines of traceback, the others in
+``SystemExit`` at interpreter shutdown). Outside the launcher's group, nothing would stop a
+service whose launcher was killed outright: on Linux each one asks the kernel for SIGTERM
+when its launcher dies.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
+import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -33,12 +39,13 @@ STOP_GRACE_S = 5.0
 EXIT_CONFIG = 2  # what a service (and argparse) exits with for a wrong option
 STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
 SI_KERNEL = 0x80  # siginfo's si_code of a signal the kernel sent: the terminal's Ctrl-C
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent dies
 
 
 class StopSignals:
     """SIGINT, SIGTERM and SIGHUP, waited for rather than handled, so that their origin is
     known: ``wait(timeout)`` returns the signal that came (or None), and ``from_terminal`` says
-    whether it was the terminal's (sent to the whole process group, the services included)."""
+    whether it was the terminal's Ctrl-C (for the log line)."""
 
     def __init__(self) -> None:
         self.received: int | None = None
@@ -52,7 +59,8 @@ class StopSignals:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        # Still blocked: a second Ctrl-C during the stop is the services' to see, not ours.
+        # Still blocked: a second Ctrl-C while the services stop changes nothing (the stop
+        # goes on to SIGTERM, then SIGKILL, by itself).
         return None
 
     def _handled(self, signum: int, _frame: object) -> None:
@@ -81,6 +89,25 @@ class ServiceProcess:
     done: bool = False
     output: IO | None = field(default=None, repr=False)
     args: argparse.Namespace | None = field(default=None, repr=False)  # its options, parsed
+
+
+def die_with_launcher() -> Callable[[], None] | None:
+    """What a child runs before its program (Linux; None elsewhere): SIGTERM to it when the
+    launcher dies, which it then handles as a stop. A launcher killed outright (SIGKILL, a test's
+    cleanup) would otherwise leave its services running, outside any group a kill can name.
+    The kernel's "parent" is the thread that started the child: the launcher starts every
+    service from the thread that runs it."""
+    if not sys.platform.startswith("linux"):
+        return None
+    prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up here: the child only calls it
+    launcher = os.getpid()
+
+    def in_child() -> None:
+        prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        if os.getppid() != launcher:  # it died before prctl took effect
+            os._exit(1)
+
+    return in_child
 
 
 class Launcher:
@@ -128,6 +155,8 @@ class Launcher:
                 stdout=stdout,
                 stderr=subprocess.STDOUT if stdout else None,
                 stdin=subprocess.DEVNULL,
+                process_group=0,  # a group of its own: stop signals come from the launcher only
+                preexec_fn=die_with_launcher(),
             )
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
@@ -192,11 +221,9 @@ class Launcher:
     def finished(self, name: str) -> bool:
         return next(s for s in self.services if s.name == name).done
 
-    def stop(self, signalled: bool = False) -> None:
-        """SIGINT every service, then SIGTERM, then SIGKILL for any still running.
-
-        ``signalled``: the services got SIGINT already (Ctrl-C on the terminal reaches the whole
-        process group); the first round waits for them without signalling again."""
+    def stop(self) -> None:
+        """SIGINT every service, then SIGTERM, then SIGKILL for any still running: each signal
+        once, as the services hear only the launcher."""
         live = [s.proc for s in self.services if s.proc is not None and s.proc.poll() is None]
         for sig, grace in (
             (signal.SIGINT, STOP_GRACE_S),
@@ -204,7 +231,7 @@ class Launcher:
             (signal.SIGKILL, 2.0),
         ):
             for proc in live:
-                if proc.poll() is None and not (signalled and sig == signal.SIGINT):
+                if proc.poll() is None:
                     proc.send_signal(sig)
             deadline = time.monotonic() + grace
             while time.monotonic() < deadline and any(p.poll() is None for p in live):

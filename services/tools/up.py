@@ -241,7 +241,7 @@ def up_main(args: argparse.Namespace) -> int:
             if stop.received is not None:
                 how = "Ctrl-C" if stop.from_terminal else signal.Signals(stop.received).name
                 log.info("%s: stopping %d service(s)", how, len(launcher.services))
-            launcher.stop(signalled=stop.from_terminal)
+            launcher.stop()
     log.info("all services stopped")
     if launcher.failure:
         log.error("%s", launcher.failure)
