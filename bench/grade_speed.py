@@ -56,7 +56,7 @@ import benchlib
 from benchlib import Figure
 
 from pidrone.grader import grade, references, scenario_cache, scenarios
-from pidrone.grader.classroom import batch, roster
+from pidrone.grader.classroom import batch, handin, roster
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.sandbox import zygote
 from pidrone.grader.sandbox.harness import DRONE
@@ -298,7 +298,7 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             command_prepared.append(fresh_process(command, cache))
         repos = classroom_repos(root, batch_size)
         entries = roster.entries_from_repos_dir(repos)
-        config = batch.BatchConfig(out=root / "out", jobs=jobs, hide=roster.local_folders(entries))
+        config = handin.BatchConfig(out=root / "out", jobs=jobs, hide=roster.local_folders(entries))
         batch_s, rows = timed(lambda: batch.run_batch(entries, config, progress=False))
     return Result(
         bare_s=min(bare),

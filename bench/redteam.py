@@ -26,8 +26,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pidrone.grader.classroom.batch import BatchConfig, run_batch
+from pidrone.grader.classroom.batch import run_batch
 from pidrone.grader.classroom.gradebook import Row
+from pidrone.grader.classroom.handin import BatchConfig
 from pidrone.grader.classroom.roster import entries_from_repos_dir
 from pidrone.grader.grade import grade_submission
 from pidrone.grader.options import PURE_LIMITS, SCENARIO_LIMITS, GradeOptions

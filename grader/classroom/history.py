@@ -37,10 +37,10 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from pidrone.grader.classroom.batch import GradeFn, default_grade
 from pidrone.grader.classroom.deadlines import iso_time
 from pidrone.grader.classroom.gitfetch import GIT_TIMEOUT_S, run_git
 from pidrone.grader.classroom.gradebook import Row, number
+from pidrone.grader.classroom.handin import GradeFn, default_grade
 
 if TYPE_CHECKING:
     pass

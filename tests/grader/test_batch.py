@@ -25,9 +25,9 @@ from rich.console import Console
 
 from pidrone.grader import grade
 from pidrone.grader.classroom import batch
-from pidrone.grader.classroom.batch import BatchConfig
 from pidrone.grader.classroom.gitfetch import run_git
 from pidrone.grader.classroom.gradebook import BASE_COLUMNS, DEADLINE_COLUMNS, IDENTITY_COLUMNS, Row
+from pidrone.grader.classroom.handin import BatchConfig
 from pidrone.grader.classroom.roster import (
     CLASSROOM_COLUMNS,
     entries_from_repos_dir,

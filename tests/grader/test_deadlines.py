@@ -22,8 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.grader.classroom import batch
-from pidrone.grader.classroom.batch import BatchConfig, LatePolicy
+from pidrone.grader.classroom import batch, deadlines, handin
+from pidrone.grader.classroom.batch import LatePolicy
 from pidrone.grader.classroom.gitfetch import last_commit_before
 from pidrone.grader.classroom.gradebook import (
     GRADESCOPE_COLUMNS,
@@ -32,6 +32,7 @@ from pidrone.grader.classroom.gradebook import (
     unmatchable,
     write_gradescope_csv,
 )
+from pidrone.grader.classroom.handin import BatchConfig
 from pidrone.grader.classroom.roster import CLASSROOM_COLUMNS, entries_from_roster
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import cli
@@ -339,16 +340,16 @@ def test_resume_keeps_rows_of_the_same_deadline_and_policy(
     entry = entries_from_roster(roster)[0]
     deadline = batch.parse_deadline(DEADLINE)
     same = BatchConfig(out=penalty.out, deadline=deadline, late_policy=LatePolicy("penalty", 10))
-    row = batch.resumed_row(entry, same)
+    row = handin.resumed_row(entry, same)
     assert row is not None and row.resumed and row.final_score == 80
     for policy in (LatePolicy("latest"), LatePolicy("last-before"), LatePolicy("penalty", 20)):
         config = BatchConfig(out=penalty.out, deadline=deadline, late_policy=policy)
-        assert batch.resumed_row(entry, config) is None, policy
+        assert handin.resumed_row(entry, config) is None, policy
     moved = BatchConfig(
         out=penalty.out, deadline=deadline + dt.timedelta(days=3), late_policy=same.late_policy
     )
-    assert batch.resumed_row(entry, moved) is None
-    assert batch.resumed_row(entry, BatchConfig(out=penalty.out)) is None, "no deadline now"
+    assert handin.resumed_row(entry, moved) is None
+    assert handin.resumed_row(entry, BatchConfig(out=penalty.out)) is None, "no deadline now"
 
 
 # -- the pieces, without grading -----------------------------------------------------------
@@ -358,14 +359,14 @@ def test_days_late_round_up_to_started_days() -> None:
     def after(**delta: float) -> str:
         return (deadline + dt.timedelta(**delta)).isoformat()
 
-    assert batch.days_late(after(hours=-1), deadline) == 0
-    assert batch.days_late(after(), deadline) == 0, "at the deadline is on time"
-    assert batch.is_late(after(), deadline) == "no"
-    assert batch.days_late(after(seconds=1), deadline) == 1, "a second late is a day"
-    assert batch.days_late(after(days=1), deadline) == 1
-    assert batch.days_late(after(days=1, seconds=1), deadline) == 2
-    assert batch.days_late("", deadline) is None and batch.days_late(after(), None) is None
-    assert batch.days_late("2026-03-02T08:59:00+09:00", deadline) == 0, "offsets are honoured"
+    assert deadlines.days_late(after(hours=-1), deadline) == 0
+    assert deadlines.days_late(after(), deadline) == 0, "at the deadline is on time"
+    assert deadlines.is_late(after(), deadline) == "no"
+    assert deadlines.days_late(after(seconds=1), deadline) == 1, "a second late is a day"
+    assert deadlines.days_late(after(days=1), deadline) == 1
+    assert deadlines.days_late(after(days=1, seconds=1), deadline) == 2
+    assert deadlines.days_late("", deadline) is None and deadlines.days_late(after(), None) is None
+    assert deadlines.days_late("2026-03-02T08:59:00+09:00", deadline) == 0, "offsets are honoured"
 
 
 def test_late_policies_parse_and_score() -> None:
