@@ -59,7 +59,7 @@ from pidrone.grader import grade, references, scenario_cache, scenarios
 from pidrone.grader.classroom import batch, handin, roster
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.sandbox import zygote
-from pidrone.grader.sandbox.harness import DRONE
+from pidrone.grader.sandbox.handout import DRONE
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import simulator
 from pidrone.services.student import DEFAULT_STUDENT_FILE
@@ -197,7 +197,7 @@ def bare_replay(flights: list[list[Event]]) -> None:
 
 FRESH_BARE_REPLAY = """
 from pidrone.grader import references, scenarios
-from pidrone.grader.sandbox.harness import DRONE
+from pidrone.grader.sandbox.handout import DRONE
 from pidrone.services import simulator
 from pidrone.services.tools.scenario import replay_events, simulated_events
 for s in scenarios.SCENARIOS:

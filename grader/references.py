@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pidrone.grader import scenario_cache
-from pidrone.grader.sandbox.harness import DRONE
+from pidrone.grader.sandbox.handout import DRONE
 from pidrone.grader.scenarios import Scenario
 from pidrone.interfaces import Keys
 from pidrone.interfaces.eventlog import Event, EventLogError, read_events

@@ -1,5 +1,5 @@
 """Reading the calls a trace recorded (see
-:class:`pidrone.grader.sandbox.harness.CallRecorder`): the numbers in them, and what a filter
+:class:`pidrone.grader.sandbox.traces.CallRecorder`): the numbers in them, and what a filter
 never does, shared by the loop form's and the callback form's rules."""
 
 from __future__ import annotations

@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 import base64
+import html
 import json
 from pathlib import Path
 
 import jinja2
 
-from pidrone.grader.results import Grade
+from pidrone.grader.results import Figure, Grade
 
 TEMPLATES = jinja2.Environment(
     loader=jinja2.PackageLoader("pidrone.grader.reports", "templates"),
@@ -36,23 +37,51 @@ def write_reports(grade: Grade, out_dir: Path) -> list[Path]:
     return written
 
 
-def gradescope_results(grade: Grade) -> dict:
-    """Gradescope's autograder results format: total score, per-test score and output."""
-    tests = []
-    for check in grade.checks:
-        output = "\n".join(check.feedback)
-        if not check.passed and check.hint:
-            output += f"\nReread the {check.hint}."
-        tests.append(
-            {
-                "name": check.name,
-                "score": round(check.score, 4),
-                "max_score": check.max_score,
-                "status": "passed" if check.label == "passed" else "failed",
-                "output": output,
-                "visibility": check.visibility,
-            }
+# Gradescope shows a test's output as HTML when asked, and an <img> whose source is the PNG
+# itself (a data URI): the one way its page shows a figure, as it has no file of ours to link.
+# A results.json this large still loads quickly; past it, the figures stay in the report only.
+GRADESCOPE_FIGURE_BYTES = 1_500_000
+
+
+def _with_figures(lines: list[str], figures: list[Figure]) -> str:
+    """A test's output as HTML: its lines, then each figure inline with its caption."""
+    parts = [f"<p>{html.escape(line)}</p>" for line in lines]
+    for figure in figures:
+        data = base64.b64encode(figure.png).decode("ascii")
+        caption = html.escape(figure.caption)
+        parts.append(
+            f'<figure><img src="data:image/png;base64,{data}" alt="{caption}" '
+            f'style="max-width:100%"><figcaption>{caption}</figcaption></figure>'
         )
+    return "\n".join(parts)
+
+
+def gradescope_results(grade: Grade) -> dict:
+    """Gradescope's autograder results format: total score, per-test score and output; a test
+    with figures gives its output as HTML with the figures inline (while they fit in
+    ``GRADESCOPE_FIGURE_BYTES``), the others as text."""
+    tests = []
+    room = GRADESCOPE_FIGURE_BYTES
+    for check in grade.checks:
+        lines = list(check.feedback)
+        if not check.passed and check.hint:
+            lines.append(f"Reread the {check.hint}.")
+        shown = []
+        for figure in check.figures:
+            if len(figure.png) * 4 // 3 <= room:
+                room -= len(figure.png) * 4 // 3
+                shown.append(figure)
+        test = {
+            "name": check.name,
+            "score": round(check.score, 4),
+            "max_score": check.max_score,
+            "status": "passed" if check.label == "passed" else "failed",
+            "output": _with_figures(lines, shown) if shown else "\n".join(lines),
+            "visibility": check.visibility,
+        }
+        if shown:
+            test["output_format"] = "html"
+        tests.append(test)
     return {
         "score": round(grade.score, 4),
         "execution_time": round(grade.execution_time, 3),

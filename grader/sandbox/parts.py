@@ -101,6 +101,11 @@ def _run_together(
     """:func:`run_parts` without its count: one combined run, and the runs again of the
     parts after a failed one."""
     names = list(parts)
+
+    def hear_all(done: list[str]) -> None:
+        for name in done:
+            hear(name)
+
     walls = tuple(parts[n].limits.wall_s for n in names)
     cpus = sum(parts[n].limits.cpu_s for n in names)
     first = parts[names[0]].limits
@@ -119,7 +124,7 @@ def _run_together(
             part_wall_s=walls,
         ),
         hide=hide,
-        on_part=lambda done: hear(names[done - 1]) if 0 < done <= len(names) else None,
+        on_part=lambda done: hear_all(names[:done]),  # answers come in bunches
     )
     answers = together.result if together.status is Status.OK else together.parts
     if not isinstance(answers, list | tuple):

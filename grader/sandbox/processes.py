@@ -52,6 +52,17 @@ def _cpu_of(pid: int) -> float | None:
     return sum(int(v) for v in fields[11:15]) / _CLOCK_TICK
 
 
+def _run_delay_of(pid: int) -> float | None:
+    """Seconds the process's main thread has been ready to run but waiting for a CPU
+    (``/proc/PID/schedstat``), or None when it is gone or the kernel does not say."""
+    try:
+        with open(f"/proc/{pid}/schedstat", "rb") as f:
+            fields = f.read().split()
+    except OSError:
+        return None
+    return int(fields[1]) / 1e9 if len(fields) >= 2 else None
+
+
 def _children(pid: int) -> list[int]:
     try:
         with open(f"/proc/{pid}/task/{pid}/children") as f:
@@ -76,6 +87,7 @@ class Processes:
         self.init: int | None = None
         self.ns: str | None = None
         self.cpu: dict[int, float] = {}
+        self.waited: dict[int, float] = {}
 
     def _find_namespace(self) -> None:
         if self.ns is not None or not self.namespaced:
@@ -108,7 +120,7 @@ class Processes:
 
     def watch(self) -> int:
         """Count the submission's processes (the members, less the sandbox's own init) and
-        sample their CPU time.
+        sample their CPU time and how long they waited for a CPU.
 
         The samples stand in for ``wait4``'s accounting where a launcher does not reap its
         children itself (bwrap), so a child killed at the hard CPU limit still reads as
@@ -119,10 +131,18 @@ class Processes:
             used = _cpu_of(pid)
             if used is not None and pid != self.init:
                 self.cpu[pid] = max(used, self.cpu.get(pid, 0.0))
+            waited = _run_delay_of(pid)
+            if waited is not None and pid != self.init:
+                self.waited[pid] = max(waited, self.waited.get(pid, 0.0))
         return len(members) - (self.init in members)
 
     def cpu_seconds(self) -> float:
         return sum(self.cpu.values())
+
+    def cpu_wait_seconds(self) -> float:
+        """How long the run's processes have waited for a CPU, as last watched: time a busy
+        machine took from them, which the wall clock does not charge (see ``supervise``)."""
+        return sum(self.waited.values())
 
     def kill(self) -> None:
         self._find_namespace()

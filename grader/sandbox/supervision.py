@@ -25,6 +25,11 @@ if TYPE_CHECKING:
 
 _WATCHDOG_S = 0.05
 _EXIT_GRACE_S = 1.0
+# A wall clock is stretched by the time the run waited for a CPU (a busy machine's doing, not
+# the submission's), by at most this many times its own length: a wait that never ends (sleep,
+# a lock) is still ended on time, a busy loop by the CPU limit or, on a machine so busy that it
+# waits too, by three times the limit at most.
+WAIT_CREDIT_CAP = 2.0
 
 
 class Launched(Protocol):
@@ -165,10 +170,13 @@ def supervise(
     limit_s = limits.wall_s
     parts_done, scanned = 0, 0
 
+    waited_base, credit = 0.0, 0.0  # CPU wait when the deadline was set; the credit it gave
+
     def part_deadline(now: float) -> float:
         """The deadline once ``parts_done`` parts have reported: the next part's own wall
         clock, within the whole run's."""
-        nonlocal limit_s
+        nonlocal limit_s, waited_base, credit
+        waited_base, credit = processes.cpu_wait_seconds(), 0.0
         if parts_done < len(limits.part_wall_s):
             own = now + limits.part_wall_s[parts_done]
             if own < total_deadline:
@@ -200,9 +208,13 @@ def supervise(
                     processes.kill()  # something the child left behind still holds a pipe
                     if now > exited_at + 2 * _EXIT_GRACE_S:
                         break
-            elif killed is None and now >= deadline:
-                killed, killed_at = ("timeout" if head is not None else "startup"), now
-                processes.kill()
+            elif killed is None and now >= deadline + credit:
+                processes.watch()  # a fresh count of the time it waited for a CPU
+                waited = processes.cpu_wait_seconds() - waited_base
+                credit = min(waited, WAIT_CREDIT_CAP * limits.wall_s)
+                if now >= deadline + credit:
+                    killed, killed_at = ("timeout" if head is not None else "startup"), now
+                    processes.kill()
             elif killed is None and now >= next_watch:
                 next_watch = now + _WATCHDOG_S
                 if processes.watch() > limits.max_procs:
@@ -213,7 +225,7 @@ def supervise(
                 killed_at = now
             wait = _WATCHDOG_S if exited_at is None else 0.1
             if exited_at is None and killed is None:
-                wait = max(0.0, min(wait, deadline - now))
+                wait = max(0.0, min(wait, deadline + credit - now))
             for key, _ in sel.select(wait):
                 name = key.data
                 if name == "exit":

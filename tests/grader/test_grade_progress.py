@@ -130,6 +130,6 @@ def test_a_grade_hears_every_part_once_in_the_order_they_report() -> None:
     options = GradeOptions(figures=False, part_done=lambda *said: heard.append(said))
     grade_submission(stencil, options)
     names = ["probe", *PURE_TASKS, *(s.name for s in SCENARIOS)]
-    assert sorted(name for name, _, _ in heard) == sorted(names)
+    assert [name for name, _, _ in heard] == names  # in the run's order, each once
     assert [done for _, done, _ in heard] == list(range(1, len(names) + 1))
     assert {total for _, _, total in heard} == {len(names)}

@@ -3,6 +3,7 @@ the bare stencil, determinism, and the output formats."""
 
 from __future__ import annotations
 
+import html
 import json
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -133,9 +134,15 @@ def test_gradescope_format_and_reports(tmp_path: Path) -> None:
     for test in results["tests"]:
         assert set(test) >= {"name", "score", "max_score", "status", "output", "visibility"}
         assert test["status"] in ("passed", "failed")
+    # the check with a figure shows it on Gradescope's page, inline; the others stay text
+    (drawn,) = [c for c in grade.checks if c.figures]
+    (shown,) = [t for t in results["tests"] if t.get("output_format") == "html"]
+    assert shown["name"] == drawn.name
+    assert shown["output"].count('<img src="data:image/png;base64,') == len(drawn.figures)
+    assert html.escape(drawn.feedback[0]) in shown["output"]
     written = write_reports(grade, tmp_path / "report")
-    html = (tmp_path / "report" / "report.html").read_text()
-    assert "data:image/png;base64," in html and "100.0 of 100" in html
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert "data:image/png;base64," in page and "100.0 of 100" in page
     assert any(p.suffix == ".png" for p in written)
     assert "![" in (tmp_path / "report" / "report.md").read_text()
 

@@ -32,6 +32,7 @@ from pidrone.grader.sandbox.handout import KEYS, imu_msg, range_msg
 from pidrone.grader.sandbox.harness import HANDOUT_NAMES
 from pidrone.grader.sandbox.outcome import Outcome
 from pidrone.grader.sandbox.run import SandboxError, SandboxLimits, run_task
+from pidrone.grader.sandbox.supervision import WAIT_CREDIT_CAP
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 ROOT = Path(sandbox.__file__).resolve().parents[2]
@@ -781,9 +782,10 @@ def test_hostile_submission_is_contained(world: World, name: str, mode: str) -> 
     if case.check is not None:
         case.check(outcome, world.submissions / name)
     # Stopped at its limit: timed from confinement, as the limit is (the child's own start-up
-    # before it, imports included, is slow on a loaded machine and not the submission's).
+    # before it, imports included, is slow on a loaded machine and not the submission's), and
+    # stretched by the time it waited for a CPU, up to WAIT_CREDIT_CAP times the limit.
     ran_s = outcome.elapsed_s if outcome.submission_s is None else outcome.submission_s
-    assert ran_s < case.limits.wall_s + 3, outcome
+    assert ran_s < case.limits.wall_s * (1 + WAIT_CREDIT_CAP) + 3, outcome
 
 
 def test_nothing_outside_the_scratch_copies_changed(world: World) -> None:

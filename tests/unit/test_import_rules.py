@@ -1,8 +1,10 @@
 """The import rules of the architecture, on every module's syntax tree.
 
 interfaces -> nothing of ours; services -> interfaces (and services, but the services on the
-bus never the desk tools of ``services/tools/``); grader -> interfaces and services; nothing
-imports ``tests`` or ``solutions``. Every import counts: at the top, inside
+bus never the desk tools of ``services/tools/``); grader -> interfaces, services and the desk
+tools, never a device or the dashboard; within it the sandbox imports only itself, the checks
+only outcomes, results and scenarios, the reports never the classroom, the sandbox or a grade;
+nothing imports ``tests`` or ``solutions``. Every import counts: at the top, inside
 functions (the lazy ones), relative ones, and ``importlib.import_module("...")`` or
 ``__import__("...")`` with a literal name. The generated LCM code is skipped.
 """
@@ -22,11 +24,34 @@ PARTS = {
 }
 GENERATED = ROOT / "interfaces" / "lcmtypes"
 # By folder; a file follows the deepest folder listed that holds it.
+ON_THE_DRONE = ("pidrone.services.dashboard", "pidrone.services.hardware")
 FORBIDDEN = {
     "interfaces": ("pidrone.services", "pidrone.grader"),
     "services": ("pidrone.grader", "pidrone.services.tools"),
     "services/tools": ("pidrone.grader",),
-    "grader": (),
+    # the grader drives no device and no dashboard; its rooms know less than the whole of it
+    "grader": ON_THE_DRONE,
+    "grader/sandbox": ("pidrone.grader", "pidrone.services.tools", *ON_THE_DRONE),
+    "grader/checks": ("pidrone.grader", "pidrone.services.tools", *ON_THE_DRONE),
+    "grader/reports": (
+        "pidrone.grader.classroom",
+        "pidrone.grader.sandbox",
+        "pidrone.grader.grade",
+        "pidrone.grader.cli",
+        *ON_THE_DRONE,
+    ),
+}
+# Within what a folder is forbidden, what it may still import: the sandbox only itself (it knows
+# nothing of what it runs for); the checks read outcomes and score them, they start no run.
+ALLOWED = {
+    "grader/sandbox": ("pidrone.grader.sandbox",),
+    "grader/checks": (
+        "pidrone.grader.checks",
+        "pidrone.grader.results",
+        "pidrone.grader.scenarios",
+        "pidrone.grader.sandbox.outcome",
+        "pidrone.grader.sandbox.tracebacks",
+    ),
 }
 NEVER = ("tests", "solutions")
 # Scripts of the repository that are no package: they too must not import tests or solutions.
@@ -82,11 +107,13 @@ def forbidden_edges(path: Path, source: str | None = None) -> list[Edge]:
     relative = path.relative_to(ROOT)
     tree = ast.parse(path.read_text() if source is None else source, str(path))
     folders = [f for f in FORBIDDEN if relative.as_posix().startswith(f + "/")]
-    banned = FORBIDDEN[max(folders, key=len)] + NEVER if folders else NEVER
+    folder = max(folders, key=len) if folders else ""
+    banned = FORBIDDEN.get(folder, ()) + NEVER
+    allowed = ALLOWED.get(folder, ())
     edges = {
         (line, module)
         for line, module in imported(tree, package_of(path))
-        if _within(module, banned)
+        if _within(module, banned) and not _within(module, allowed)
     }
     return sorted(
         (relative.as_posix(), line, module)
@@ -206,3 +233,21 @@ def test_the_child_side_imports_only_the_files_the_child_may_read() -> None:
     assert not strays, "child-side imports of files the child cannot read:\n" + "\n".join(
         f"  grader/{name}:{line} imports {what}" for name, line, what in sorted(strays)
     )
+
+
+@pytest.mark.parametrize(
+    ("path", "source", "edges"),
+    [
+        ("grader/checks/x.py", "from pidrone.grader.classroom import batch\n", 1),
+        ("grader/checks/x.py", "from pidrone.grader.sandbox.run import run_task\n", 1),
+        ("grader/checks/x.py", "from pidrone.grader.sandbox.outcome import Outcome\n", 0),
+        ("grader/sandbox/x.py", "from pidrone.grader.checks import rubric\n", 1),
+        ("grader/sandbox/x.py", "from pidrone.grader import grade\n", 1),
+        ("grader/sandbox/x.py", "from . import outcome\n", 0),
+        ("grader/reports/x.py", "import pidrone.grader.classroom.batch\n", 1),
+        ("grader/x.py", "from pidrone.services.hardware import vl53l0x\n", 1),
+        ("grader/x.py", "from pidrone.services.tools import scenario\n", 0),
+    ],
+)
+def test_the_grader_rooms_rules(path: str, source: str, edges: int) -> None:
+    assert len(forbidden_edges(ROOT / path, source)) == edges
