@@ -156,7 +156,7 @@ def test_re_fusing_a_stale_reading_is_named_with_its_count() -> None:
 
 def test_predicting_on_the_loop_clock_is_named() -> None:
     calls, published = good_loop()
-    calls[0]["dt"] = [async_script.tick_end_s(2) - asynchronous.FIRST_RANGE_S]
+    calls[0]["dt"] = [async_script.tick_end_s(2) - async_script.FIRST_RANGE_S]
     check = check_async(Outcome("ok", {"steps": []}), loop_outcome(calls, published))
     assert "loop's clock" in " ".join(check.feedback)
 
@@ -188,7 +188,7 @@ def test_the_loop_script_has_a_tick_for_each_reading_it_must_fuse() -> None:
             tick = int((step["utime"] / 1e6 - LOOP_STEPS[0]["utime"] / 1e6) * 30) + 1
             ticks.setdefault(tick, []).append(step["value"])
     newest = {values[-1] for values in ticks.values()}
-    assert set(asynchronous.MUST_FUSE) <= newest
+    assert set(async_script.MUST_FUSE) <= newest
 
 
 # -- scenarios --------------------------------------------------------------------------------
