@@ -146,38 +146,9 @@ def run_batch(
     if todo and config.grade_fn is None:
         for scenario in scenarios.SCENARIOS:  # once, before the threads would race to do it
             prepare(scenario)
-    interrupted = False
     drawing = drawing_in_processes() if todo else contextlib.nullcontext()
     with drawing, Reporter(len(todo), console, progress) as reporter:
-
-        def work(entry: Entry) -> Row:
-            reporter.begin(entry.student)
-            row = grade_entry(entry, config)
-            reporter.end(row)
-            return row
-
-        pool = ThreadPoolExecutor(max_workers=max(1, config.jobs), thread_name_prefix="grade")
-        futures: dict[Future[Row], Entry] = {pool.submit(work, e): e for e in todo}
-        pending = set(futures)
-        try:
-            while pending:
-                done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
-                for future in done:
-                    rows[futures[future].student] = _row_of(future, futures[future])
-                reporter.tick()
-        except KeyboardInterrupt:
-            interrupted = True
-            running = [f for f in pending if not f.cancel()]
-            print(
-                f"\ninterrupted: waiting for {len(running)} running grade(s); "
-                "run again with --resume to continue",
-                file=console.file,
-                flush=True,
-            )
-            for future in wait(running).done:
-                rows[futures[future].student] = _row_of(future, futures[future])
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        interrupted = _grade_on_threads(todo, config, reporter, rows, console)
     ordered = [rows[e.student] for e in entries if e.student in rows]
     write_gradebook(ordered, config.out / "gradebook.csv")
     write_summary(
@@ -190,6 +161,47 @@ def run_batch(
     if interrupted:
         raise KeyboardInterrupt
     return ordered
+
+
+def _grade_on_threads(
+    todo: list[Entry],
+    config: BatchConfig,
+    reporter: Reporter,
+    rows: dict[str, Row],
+    console: Console,
+) -> bool:
+    """Grade ``todo`` ``config.jobs`` at a time into ``rows``; True when a Ctrl-C stopped it
+    (the running grades finished first)."""
+
+    def work(entry: Entry) -> Row:
+        reporter.begin(entry.student)
+        row = grade_entry(entry, config)
+        reporter.end(row)
+        return row
+
+    pool = ThreadPoolExecutor(max_workers=max(1, config.jobs), thread_name_prefix="grade")
+    futures: dict[Future[Row], Entry] = {pool.submit(work, e): e for e in todo}
+    pending = set(futures)
+    try:
+        while pending:
+            done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            for future in done:
+                rows[futures[future].student] = _row_of(future, futures[future])
+            reporter.tick()
+    except KeyboardInterrupt:
+        running = [f for f in pending if not f.cancel()]
+        print(
+            f"\ninterrupted: waiting for {len(running)} running grade(s); "
+            "run again with --resume to continue",
+            file=console.file,
+            flush=True,
+        )
+        for future in wait(running).done:
+            rows[futures[future].student] = _row_of(future, futures[future])
+        return True
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return False
 
 
 def _row_of(future: Future[Row], entry: Entry) -> Row:
@@ -274,30 +286,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def batch_main(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
-    if (args.repos_dir is None) == (args.roster is None):
-        console.print("[red]error:[/] give either REPOS_DIR or --roster CSV (one of them)")
-        return 2
-    if args.jobs < 1:
-        console.print("[red]error:[/] --jobs must be at least 1")
-        return 2
     out: Path = args.out.resolve()
-    try:
-        if args.repos_dir is not None:
-            repos_dir = args.repos_dir.resolve()
-            if not repos_dir.is_dir():
-                console.print(f"[red]error:[/] {args.repos_dir} is not a folder")
-                return 2
-            if repos_dir.is_relative_to(out):
-                console.print("[red]error:[/] REPOS_DIR must not be inside the --out folder")
-                return 2
-            entries = entries_from_repos_dir(repos_dir, exclude=[out])
-        else:
-            entries = entries_from_roster(args.roster)
-    except (RosterError, OSError) as exc:
-        console.print(f"[red]error:[/] {exc}")
-        return 2
-    if args.late_policy is not None and args.deadline is None:
-        console.print("[red]error:[/] --late-policy needs a --deadline")
+    entries = _students(args, out, console)
+    if entries is None:
         return 2
     if not entries:
         console.print("[yellow]nothing to grade:[/] no students found")
@@ -324,6 +315,35 @@ def batch_main(args: argparse.Namespace) -> int:
     if args.gradescope_csv:
         return _gradescope_csv(rows, args.gradescope_csv, console)
     return 0
+
+
+def _students(args: argparse.Namespace, out: Path, console: Console) -> list[Entry] | None:
+    """The students the arguments name; None, after saying why, when the arguments are wrong."""
+    if (args.repos_dir is None) == (args.roster is None):
+        console.print("[red]error:[/] give either REPOS_DIR or --roster CSV (one of them)")
+        return None
+    if args.jobs < 1:
+        console.print("[red]error:[/] --jobs must be at least 1")
+        return None
+    try:
+        if args.repos_dir is not None:
+            repos_dir = args.repos_dir.resolve()
+            if not repos_dir.is_dir():
+                console.print(f"[red]error:[/] {args.repos_dir} is not a folder")
+                return None
+            if repos_dir.is_relative_to(out):
+                console.print("[red]error:[/] REPOS_DIR must not be inside the --out folder")
+                return None
+            entries = entries_from_repos_dir(repos_dir, exclude=[out])
+        else:
+            entries = entries_from_roster(args.roster)
+    except (RosterError, OSError) as exc:
+        console.print(f"[red]error:[/] {exc}")
+        return None
+    if args.late_policy is not None and args.deadline is None:
+        console.print("[red]error:[/] --late-policy needs a --deadline")
+        return None
+    return entries
 
 
 def _gradescope_csv(rows: list[Row], path: Path, console: Console) -> int:
