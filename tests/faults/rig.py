@@ -7,15 +7,21 @@ Every case checks the same four promises:
    exit code 0 on SIGINT (it never logged an ERROR or a traceback);
 2. **nothing non-finite**: every ``state_t`` and ``ukf_stats_t`` the witness received is finite;
 3. **a sane covariance**: every ukf2d covariance is symmetric and positive definite;
-4. **nothing lost by the recorder**: on each key, from the first message the recorder logged
-   there to the last one published (the services stop before the recorder does), every message
-   the witness received (and every reading the test itself published) is in the recorder's
-   log, byte for byte.
+4. **nothing lost by the recorder, or every loss counted exactly**: on each key, from the
+   first message the recorder logged there to the last one published (the services stop
+   before the recorder does), every message the witness received (and every reading the test
+   itself published) is in the recorder's log, byte for byte, and the log has no gap in any
+   stream's ``header.seq`` (``pidrone log info --json``'s ``"lost"`` is 0 on every key). Only
+   where the test cut the recorder off on purpose (``outages``: a router restart) may the
+   log lack messages, and then each one the witness got is among those the seq accounting
+   counts lost on its key. Either way, the losses the recorder itself reported when it
+   stopped ("lost N of M on KEY") are, key by key, exactly those its log lacks.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -26,12 +32,15 @@ import numpy as np
 
 from pidrone.interfaces import Keys, codec, state_t, ukf_stats_t
 from pidrone.interfaces.eventlog import read_events
-from pidrone.interfaces.seq_gaps import read_seq
+from pidrone.interfaces.seq_gaps import GapCounter, read_seq
 from tests.support.bus import Bus, Collector, Received
 from tests.support.processes import Proc, Processes
 from tests.support.waiting import wait_until
 
 ESTIMATOR_DIMENSIONS = {"ukf2d": 2, "ema": 1}
+# The recorder's summary when it stops: a line per key that lost messages (seq_gaps.loss_text).
+RECORDED_LINE = "recorded "
+REPORTED_LOSS = re.compile(r"lost (\d+) of \d+ on (\S+)")
 
 
 def assert_positive_definite(msg: state_t) -> None:
@@ -191,7 +200,8 @@ class Rig:
     def assert_recorder_kept(
         self, published: list[tuple[str, bytes]], up_until: float = math.inf
     ) -> None:
-        """Promise 4: the log holds every message seen on the bus while the recorder was up.
+        """Promise 4: the log holds every message seen on the bus while the recorder was up,
+        or, within an outage, lacks only messages its seq accounting counts lost.
 
         "Up" runs, on each key, from the first message the recorder logged there to the end:
         the witness's copy of every message in that span, and every reading the test published
@@ -199,20 +209,62 @@ class Rig:
         events = read_events(self.log_path)
         assert events, f"the recorder logged nothing: {self.recorder and self.recorder.describe()}"
         logged = Counter((key, payload) for _, key, payload in events)
+        lost = self.log_losses(events)
         assert self.witness is not None
-        seen = [
-            (r.key, r.payload)
-            for r in self.witness.items
-            if r.arrival < up_until and not any(a <= r.arrival <= b for a, b in self.outages)
-        ]
-        for name, stream in (("witnessed", seen), ("published", published)):
+        seen = [r for r in self.witness.items if r.arrival < up_until]
+        in_outage = {
+            (r.key, r.payload) for r in seen if any(a <= r.arrival <= b for a, b in self.outages)
+        }
+        for name, stream in (
+            ("witnessed", [(r.key, r.payload) for r in seen]),
+            ("published", published),  # the test's own readings: never sent in an outage
+        ):
             expected = _from_first_logged(stream, logged)
             missing = Counter(expected) - logged
-            assert not missing, (
-                f"{sum(missing.values())} of {len(expected)} {name} messages are not in the "
-                f"recorder's log, on keys {sorted({key for key, _ in missing})}\n"
-                + _where_missing(missing, events, self.witness.items)
+            per_key = Counter(key for key, _ in missing.elements())
+            # Missing from the log and excused: seen in an outage, on a key whose seq
+            # accounting counts at least as many lost. Anything else was lost silently.
+            silent = Counter(
+                {
+                    (key, payload): n
+                    for (key, payload), n in missing.items()
+                    if (key, payload) not in in_outage or per_key[key] > lost.get(key, 0)
+                }
+            )
+            assert not silent, (
+                f"{sum(silent.values())} of {len(expected)} {name} messages are not in the "
+                f"recorder's log and not counted lost, on keys {sorted({k for k, _ in silent})}"
+                f" (lost by seq, by key: {lost})\n"
+                + _where_missing(silent, events, self.witness.items)
                 + (self.recorder.describe() if self.recorder is not None else "")
+            )
+        if not self.outages:
+            assert not any(lost.values()), f"the log has seq gaps (lost by key): {lost}"
+        self.assert_losses_reported(lost)
+
+    def log_losses(self, events: list[tuple[int, str, bytes]]) -> dict[str, int]:
+        """Per key, the seqs missing from the log, by ``pidrone log info``'s rules (one stream
+        per key); the test's hostile payloads, whose seqs are random, left out."""
+        injected = set(self.injected)
+        gaps = GapCounter()
+        for _, key, payload in events:
+            if (key, payload) not in injected:
+                gaps.add_payload(key, payload)
+        return {key: counts.lost for key, counts in gaps.items()}
+
+    def assert_losses_reported(self, lost: dict[str, int]) -> None:
+        """What the recorder said it lost when it stopped, key by key, is what its log lacks
+        (keys with hostile payloads aside: their random seqs make up losses and restarts)."""
+        assert self.recorder is not None and not self.recorder.alive()
+        stderr = self.recorder.stderr()
+        summary = stderr[stderr.rfind(RECORDED_LINE) :]
+        assert RECORDED_LINE in summary, self.recorder.describe()
+        reported = {key: int(n) for n, key in REPORTED_LOSS.findall(summary)}
+        hostile = {key for key, _ in self.injected}
+        for key in sorted((set(lost) | set(reported)) - hostile):
+            assert reported.get(key, 0) == lost.get(key, 0), (
+                f"{key}: the recorder reported {reported.get(key, 0)} lost, its log lacks "
+                f"{lost.get(key, 0)}\n{self.recorder.describe()}"
             )
 
 

@@ -4,7 +4,10 @@
 the witness watch the bus. Each service in turn is killed with SIGKILL (no chance to clean up):
 the launcher restarts it, the new process publishes again, and its first outputs are finite (a
 restarted estimator initialises from its next range, it never resumes a stale state).
-The run ends with the rig's four promises (see ``rig.py``).
+The run ends with the rig's four promises (see ``rig.py``), and the recorder's log holds every
+restarted publisher from its first message: on each key, each time the seqs start over they
+start at 0 (a restarted service whose first messages reached the witness but not the recorder
+is how this test once failed on a busy machine).
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ from pathlib import Path
 import pytest
 
 from pidrone.interfaces import Keys, codec, ukf_stats_t
+from pidrone.interfaces.eventlog import read_events
+from pidrone.interfaces.seq_gaps import read_seq
 from tests.support.bus import Bus
 from tests.support.processes import Processes, children_of, cmdline
 
@@ -35,6 +40,21 @@ def service_pid(launcher_pid: int, name: str) -> int:
         if "run" in argv and argv[argv.index("run") + 1 : argv.index("run") + 2] == [name]:
             return pid
     raise AssertionError(f"the launcher runs no {name}: {children_of(launcher_pid)}")
+
+
+def run_starts(log: Path) -> dict[str, list[int]]:
+    """Per key, the seq each run of it in the log begins with: a run starts at the key's first
+    message and wherever its seq does not go up (one publisher a key at a time here)."""
+    starts: dict[str, list[int]] = {}
+    last: dict[str, int] = {}
+    for _, key, payload in read_events(log):
+        seq = read_seq(payload, key)
+        if seq is None:
+            continue
+        if key not in last or seq <= last[key]:
+            starts.setdefault(key, []).append(seq)
+        last[key] = seq
+    return starts
 
 
 def test_each_service_killed_mid_run_is_restarted_and_starts_over_cleanly(
@@ -75,3 +95,8 @@ def test_each_service_killed_mid_run_is_restarted_and_starts_over_cleanly(
 
     rig.finish()
     assert "all services stopped" in launcher.stderr()
+    starts = run_starts(rig.log_path)
+    restarted = {key: runs[1:] for key, runs in starts.items()}
+    assert all(seqs == [0] * len(seqs) for seqs in restarted.values()), starts
+    for key in (keys.state("ukf2d"), keys.state("ema"), keys.analysis("ukf2d"), keys.range):
+        assert restarted.get(key), (key, starts)  # the recorder saw each victim start over

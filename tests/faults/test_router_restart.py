@@ -4,7 +4,8 @@ A drone's simulator, ukf2d and ema, and a base station's recorder, all in client
 (``--connect``), talk through ``pidrone router``. The router is killed with SIGKILL and started
 again on the same endpoint 2 s later: every client keeps running, reconnects by itself, and the
 estimates reach the base station again. The run ends with the rig's four promises (see
-``rig.py``); the recorder is excused only for the outage itself.
+``rig.py``): only in the outage may the recorder's log lack messages, and each message it lacks
+is counted lost by its seq, as the recorder itself reported when it stopped.
 """
 
 from __future__ import annotations
