@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import benchlib
+import classroom
 import cli_startup
 import dashboard
 import grade_speed
@@ -102,7 +103,9 @@ def write_results(
     for outcome in outcomes:
         body = outcome.lines or [f"## {outcome.name}: FAILED ({outcome.error})"]
         lines += ["```text", *body, f"  ({outcome.seconds:.1f} s)", "```", ""]
-    path.write_text("\n".join(lines))
+    # classroom.py's section (its figures take minutes to make, and are not made here) stays.
+    kept = classroom.section(path.read_text()) if path.exists() else None
+    path.write_text("\n".join([*lines, kept, ""] if kept else lines))
 
 
 def main() -> int:
