@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from pidrone.interfaces.lcmtypes.pidrone.ground_truth_t import ground_truth_t as ground_truth_t
     from pidrone.interfaces.lcmtypes.pidrone.header_t import header_t as header_t
     from pidrone.interfaces.lcmtypes.pidrone.imu_t import imu_t as imu_t
+    from pidrone.interfaces.lcmtypes.pidrone.innovation_t import innovation_t as innovation_t
     from pidrone.interfaces.lcmtypes.pidrone.range_t import range_t as range_t
     from pidrone.interfaces.lcmtypes.pidrone.state_t import state_t as state_t
     from pidrone.interfaces.lcmtypes.pidrone.ukf_stats_t import ukf_stats_t as ukf_stats_t
@@ -43,6 +44,7 @@ _HOMES = {
     "ground_truth_t": "lcmtypes.pidrone",
     "header_t": "lcmtypes.pidrone",
     "imu_t": "lcmtypes.pidrone",
+    "innovation_t": "lcmtypes.pidrone",
     "range_t": "lcmtypes.pidrone",
     "state_t": "lcmtypes.pidrone",
     "ukf_stats_t": "lcmtypes.pidrone",

@@ -31,6 +31,7 @@ MESSAGE_TYPES: tuple[type, ...] = (
     lcmtypes.ground_truth_t,
     lcmtypes.state_t,
     lcmtypes.ukf_stats_t,
+    lcmtypes.innovation_t,
 )
 _MESSAGE_TYPE_SET = frozenset(MESSAGE_TYPES)
 # What lcm-gen's encode raises for a message whose fields do not fit its type: a value out of

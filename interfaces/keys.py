@@ -5,6 +5,8 @@
     pidrone/<drone>/truth/state            ground_truth_t  simulator only
     pidrone/<drone>/state/<estimator>      state_t         ukf2d, ukf2d_student, ema, ...
     pidrone/<drone>/analysis/<estimator>   ukf_stats_t     error and 1-sigma vs truth
+    pidrone/<drone>/innovation/<estimator> innovation_t    each update's innovation and its
+                                           variance (NIS without truth)
     pidrone/<drone>/alive/<service>        liveliness token of a running service
     pidrone/<drone>/device/<device>        liveliness token of a device that answers (a sensor
                                            on I2C, the flight controller's heartbeat)
@@ -91,6 +93,9 @@ class Keys:
     def analysis(self, estimator: str = ANY) -> str:
         return f"{self.prefix}/analysis/{estimator}"
 
+    def innovation(self, estimator: str = ANY) -> str:
+        return f"{self.prefix}/innovation/{estimator}"
+
     def alive(self, service: str = ANY) -> str:
         return f"{self.prefix}/alive/{service}"
 
@@ -118,7 +123,9 @@ def absolute_key(key: str, drone: str) -> str:
 
 class ParsedKey(NamedTuple):
     drone: str
-    kind: str  # "sensor/range", "sensor/imu", "truth/state", "state", "analysis", "alive", "device"
+    # "sensor/range", "sensor/imu", "truth/state", "state", "analysis", "innovation", "alive",
+    # "device"
+    kind: str
     name: str  # estimator or service name; "" for sensors and truth
 
 
@@ -130,7 +137,7 @@ def parse(key: str) -> ParsedKey | None:
     _, drone, group, leaf = parts
     if group in ("sensor", "truth"):
         return ParsedKey(drone, f"{group}/{leaf}", "")
-    if group in ("state", "analysis", "alive", "device"):
+    if group in ("state", "analysis", "innovation", "alive", "device"):
         return ParsedKey(drone, group, leaf)
     return None
 
@@ -141,6 +148,7 @@ _TYPE_NAME_BY_KIND = {
     "truth/state": "ground_truth_t",
     "state": "state_t",
     "analysis": "ukf_stats_t",
+    "innovation": "innovation_t",
 }
 
 

@@ -29,6 +29,8 @@ from pidrone.interfaces import (
     Node,
     decode,
     ground_truth_t,
+    imu_t,
+    innovation_t,
     range_t,
     state_t,
     ukf_stats_t,
@@ -104,6 +106,10 @@ def score(track: Track, truth: TruthTrack) -> dict[str, float | int | None]:
     }
 
 
+# Messages whose content a run's summary does not read (only how often they came).
+_COUNTED_ONLY = frozenset({imu_t, ukf_stats_t, innovation_t})
+
+
 class RunCollector:
     """Collects a run's messages (live or replayed) and summarises them."""
 
@@ -121,14 +127,15 @@ class RunCollector:
         msg_type = message_type_for(key)
         if msg_type is None:
             return
+        if msg_type in _COUNTED_ONLY:  # its rate is all the summary says of it: no decoding
+            self._counted(key, received_s)
+            return
         try:
             msg: object = decode(payload, msg_type, key)  # an instance of msg_type
         except DecodeError:
             self.rejected += 1
             return
-        self._count[key] += 1
-        self._first.setdefault(key, received_s)
-        self._last[key] = received_s
+        self._counted(key, received_s)
         if isinstance(msg, ground_truth_t):
             self.truth.add(msg.header.utime, msg.z)
         elif isinstance(msg, range_t):
@@ -139,6 +146,11 @@ class RunCollector:
             assert parsed is not None  # message_type_for parsed it
             track = self.estimators[parsed.name]
             self._append(track, msg.header.utime, msg.mean[0], msg.covariance[0][0])
+
+    def _counted(self, key: str, received_s: float) -> None:
+        self._count[key] += 1
+        self._first.setdefault(key, received_s)
+        self._last[key] = received_s
 
     @staticmethod
     def _append(track: Track, utime: int, z: float, var: float) -> None:

@@ -54,6 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pidrone.interfaces import Node, header_t, imu_t, range_t, state_t
+from pidrone.services.innovations import Innovation, InnovationPublisher
 
 RESTART_BACKWARDS_S = 1.0
 MAX_GAP_S = 2.0
@@ -121,7 +122,16 @@ def values_are_finite(mean: Sequence[float], covariance: Sequence[Sequence[float
 
 
 class AltitudeEstimator(ABC):
-    """The filter itself, free of any transport: times are header times in microseconds."""
+    """The filter itself, free of any transport: times are header times in microseconds.
+
+    One that says what each update folded in (``innovations = True``) hands it over once from
+    :meth:`take_innovation` after the update; its service publishes it."""
+
+    innovations = False
+
+    def take_innovation(self) -> Innovation | None:
+        """The last update's innovation, once (None when there was none since)."""
+        return None
 
     @property
     @abstractmethod
@@ -185,6 +195,9 @@ class EstimatorService:
         self._strays = 0
         self.published = 0
         self.pub = node.publisher(node.keys.state(estimator_name), state_t)
+        self.innovations = (
+            InnovationPublisher(node, estimator_name) if estimator.innovations else None
+        )
         node.subscribe(node.keys.range, range_t, self._on_range_msg)
         if use_imu:
             node.subscribe(node.keys.imu, imu_t, self._on_imu_msg)
@@ -260,6 +273,9 @@ class EstimatorService:
                 return
             if publish:
                 self._publish()
+            update = self.filter.take_innovation()
+            if update is not None and self.innovations is not None:
+                self.innovations.publish(update)
 
     def _clock_changed(self, key: str, offset: int, step_us: int) -> bool:
         """A reading stamped ``step_us`` from where the sensor clock is (``_handle`` calls it

@@ -22,6 +22,8 @@ from types import ModuleType
 from typing import Protocol, Self
 
 from pidrone.interfaces import Node
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR
+from pidrone.services.innovations import InnovationPublisher, UpdateWatcher
 from pidrone.services.ukf2d import add_throttle_arguments, apply_throttles
 
 DEFAULT_STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
@@ -143,6 +145,8 @@ def build(node: Node, config: StudentConfig) -> StudentService:
     node.fatal_exceptions = (NotImplementedError,)
     module = load_student_module(config.path)
     cls = getattr(module, CLASS_NAME)
+    name = str(getattr(module, "ESTIMATOR_NAME", STUDENT_ESTIMATOR))
+    watcher = UpdateWatcher(node, InnovationPublisher(node, name).publish)  # hears readings first
     try:
         estimator = cls(
             node,
@@ -152,4 +156,10 @@ def build(node: Node, config: StudentConfig) -> StudentService:
         )
     except NotImplementedError as exc:
         raise unfinished(node, exc) from None
+    # each update's innovation of the student's self.ukf (the handout's name), unchanged code
+    ukf = getattr(estimator, "ukf", None)
+    if ukf is not None and callable(getattr(ukf, "update", None)):
+        watcher.watch(ukf)
+    else:
+        node.log.info("no self.ukf with an update(): innovations are not published")
     return StudentService(node, estimator)

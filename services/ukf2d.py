@@ -26,6 +26,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from pidrone.interfaces import Node
 from pidrone.services.estimator_base import AltitudeEstimator, EstimatorService
+from pidrone.services.innovations import Innovation
 
 ESTIMATOR_NAME = "ukf2d"
 DEFAULT_IR_VAR = 5e-4  # m², the simulator's default range noise
@@ -90,6 +91,8 @@ def process_noise(dt: float, accel_var: float) -> np.ndarray:
 class Ukf2d(AltitudeEstimator):
     """FilterPy UKF on the model above, initialised from the first range reading."""
 
+    innovations = True
+
     def __init__(
         self, ir_var: float = DEFAULT_IR_VAR, accel_var: float = DEFAULT_ACCEL_VAR
     ) -> None:
@@ -108,6 +111,7 @@ class Ukf2d(AltitudeEstimator):
 
     def reset(self) -> None:
         self._utime: int | None = None
+        self._innovation: Innovation | None = None
         self.u = np.zeros(1)
         self.ukf.x = np.zeros(2)
         self.ukf.P = np.diag([self.ir_var, INITIAL_VELOCITY_VAR])
@@ -142,8 +146,16 @@ class Ukf2d(AltitudeEstimator):
             self._utime = utime
             return True
         self._predict_to(utime)
+        prior_mean, prior_covariance = self.ukf.x.copy(), self.ukf.P.copy()
         self.ukf.update(np.array([z]))
+        self._innovation = Innovation(
+            utime, prior_mean, prior_covariance, self.ukf.y.copy(), self.ukf.S.copy()
+        )
         return True
+
+    def take_innovation(self) -> Innovation | None:
+        update, self._innovation = self._innovation, None
+        return update
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         return self.ukf.x, self.ukf.P  # the filter's own arrays: the caller copies them

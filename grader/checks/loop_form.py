@@ -143,7 +143,7 @@ def loop_rules(check: CheckResult, result: dict, axis_read: int | None = None) -
         "callbacks": _callbacks_rule(check, analysis),
     }
     got += sum(POINTS[rule] for rule, ok in passed.items() if ok)
-    return got / sum(POINTS.values())
+    return max(0.0, got) / sum(POINTS.values())  # a check never scores below nothing
 
 
 def _fuse_rule(check: CheckResult, analysis: LoopAnalysis, never_fuses: bool) -> bool:
@@ -179,13 +179,11 @@ def _fuse_rule(check: CheckResult, analysis: LoopAnalysis, never_fuses: bool) ->
 
 def _time_rule(check: CheckResult, analysis: LoopAnalysis, never_predicts: bool) -> bool:
     """Predictions go to the fused reading's header time, before its update."""
+    if never_predicts:
+        return True  # said above; loop_rules takes the points back (once)
     timed = [
         f for f in analysis.fused if f.reading is not None and f.reading.value not in LATE_READINGS
     ]
-    if never_predicts:
-        # Said above; loop_rules takes the points back, so with no reading timed they are lost
-        # twice (as this rule has always scored it).
-        return bool(timed)
     untimed = [f for f in timed if not f.clock_ok]
     no_predict = [
         f.reading

@@ -49,6 +49,7 @@ from pidrone.grader.sandbox.handout import (
 from pidrone.grader.sandbox.tracebacks import describe
 from pidrone.grader.sandbox.traces import CallRecorder, async_trace, loop_trace
 from pidrone.interfaces import ReplayNode, codec, state_t
+from pidrone.services.innovations import Innovation, UpdateWatcher
 from pidrone.services.student import CLASS_NAME
 
 TaskFunction = Callable[[ModuleType, dict[str, Any]], Any]
@@ -189,7 +190,9 @@ def replay(module: ModuleType, params: dict) -> dict:
     """Run the unmodified class and its ``start_loop()`` over sensor events in virtual time.
 
     ``params["events"]``: ``[utime, key, payload_hex]`` (sensor messages only: the truth stays
-    with the parent). Returns every state the student published, the shapes seen, and errors.
+    with the parent). Returns every state the student published, the shapes seen, and errors;
+    with ``params["innovations"]``, each update's ``[reading utime, y, S]`` too (as
+    ``services.innovations`` watches a live filter's ``self.ukf``).
     """
     events = [(u, k, bytes.fromhex(p)) for u, k, p in params["events"]]
     node = ReplayNode(events, drone=DRONE)
@@ -197,8 +200,12 @@ def replay(module: ModuleType, params: dict) -> dict:
     logging.getLogger("pidrone").addHandler(errors)
     node.fatal_exceptions = (NotImplementedError,)
     outcome = ""
+    updates: list[Innovation] = []
+    watcher = UpdateWatcher(node, updates.append) if params.get("innovations") else None
     try:
         estimator = build(module, node, params.get("loop_hz", 30.0))
+        if watcher is not None:
+            watcher.watch(handout_attribute(estimator, "ukf", "the handout's FilterPy filter"))
         estimator.start_loop()
         node.spin()
     except Exception as exc:
@@ -214,13 +221,26 @@ def replay(module: ModuleType, params: dict) -> dict:
         mean = list(msg.mean) + [math.nan] * (2 - msg.n)
         cov = msg.covariance[0][0] if msg.n >= 1 else math.nan
         states.append([out.utime, msg.header.utime, mean[0], mean[1], cov])
-    return {
+    answer = {
         "states": states,
         "undecodable": bad,
         "error": outcome,
         "log": errors.messages,
         "callback_failures": sum(node.stats.failed.values()),
     }
+    if watcher is not None:
+        answer["innovations"] = [_innovation_row(u) for u in updates]
+    return answer
+
+
+def _innovation_row(update: Innovation) -> list[float]:
+    """``[reading utime, y, S]`` of a 1-D update (NaN where the filter's are not 1-D numbers)."""
+    y, s = np.asarray(update.innovation).ravel(), np.asarray(update.covariance).ravel()
+    return [
+        update.utime,
+        float(y[0]) if y.size == 1 else math.nan,
+        float(s[0]) if s.size == 1 else math.nan,
+    ]
 
 
 TASKS: dict[str, TaskFunction] = {

@@ -73,6 +73,26 @@ def _object(**properties: Any) -> dict[str, Any]:
     return {"type": "object", "properties": properties, "required": list(properties)}
 
 
+REPLAY: dict[str, Any] = {
+    "states": {
+        "type": "array",
+        "items": {
+            "type": "array",
+            "items": [INT, INT, NUMBER, NUMBER, NUMBER],
+            "additionalItems": False,
+            "minItems": 5,
+        },
+    },
+    "undecodable": INT,
+    "error": TEXT,
+    "log": {"type": "array", "items": TEXT},
+    "callback_failures": INT,
+}
+INNOVATIONS = {
+    "type": "array",
+    "items": {"type": "array", "items": [INT, NUMBER, NUMBER], "additionalItems": False},
+}
+
 SCHEMAS: dict[str, dict[str, Any]] = {
     "probe": _object(names={"type": "object", "additionalProperties": FLAG}),
     "transition": {
@@ -114,21 +134,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         error=TEXT,
         hx_outputs=HX_OUTPUTS,
     ),
-    "replay": _object(
-        states={
-            "type": "array",
-            "items": {
-                "type": "array",
-                "items": [INT, INT, NUMBER, NUMBER, NUMBER],
-                "additionalItems": False,
-                "minItems": 5,
-            },
-        },
-        undecodable=INT,
-        error=TEXT,
-        log={"type": "array", "items": TEXT},
-        callback_failures=INT,
-    ),
+    "replay": {
+        **_object(**REPLAY),
+        "properties": {**REPLAY, "innovations": INNOVATIONS},  # innovations: when asked for
+    },
 }
 
 

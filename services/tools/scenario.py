@@ -98,7 +98,11 @@ def replay_events(
 
 def _is_output_of(key: str, estimators: list[str]) -> bool:
     parsed = parse(key)
-    return parsed is not None and parsed.kind in ("state", "analysis") and parsed.name in estimators
+    return (
+        parsed is not None
+        and parsed.kind in ("state", "analysis", "innovation")
+        and parsed.name in estimators
+    )
 
 
 def replay_main(args: argparse.Namespace) -> int:

@@ -88,7 +88,9 @@ def test_solution_equals_the_reference_ukf_within_1e_9() -> None:
     module.UKFStateEstimator2D(node, loop_hz=30.0).start_loop()
     mine = [decode(o.payload, state_t) for o in node.outputs]
     reference, _ = replay_events(events, ["ukf2d"], REFERENCE_CONFIGS)
-    theirs = [decode(o.payload, state_t) for o in reference.outputs]
+    theirs = [
+        decode(o.payload, state_t) for o in reference.outputs_on(reference.keys.state("ukf2d"))
+    ]
     assert len(mine) == len(theirs) > 2000
     for a, b in zip(mine, theirs, strict=True):
         assert a.header.utime == b.header.utime

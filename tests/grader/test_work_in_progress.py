@@ -28,6 +28,7 @@ from pidrone.grader.checks.async_script import (
     LOOP_STEPS,
     LOOP_TRACE_HZ,
     expected_callbacks,
+    late_readings,
 )
 from pidrone.grader.checks.measurement import check_measurement
 from pidrone.grader.checks.task_outcome import explain_failure
@@ -335,3 +336,17 @@ def test_the_loop_readings_to_fuse_come_from_the_script() -> None:
     extra = [*LOOP_STEPS, {"kind": "range", "utime": 2_290_000, "value": 0.49}]
     assert async_script.must_fuse(extra)[-1] == 0.49
     assert async_script.late_readings() == (0.455,)
+
+
+def test_a_loop_that_never_predicts_and_fuses_only_the_late_reading_scores_no_less_than_zero() -> (
+    None
+):
+    """Its missing predictions cost the time rule's points once, not twice (it once scored -3
+    of 20)."""
+    late = next(iter(late_readings()))
+    calls = [{"call": "update", "z": [late], "tick": 40, "in_callback": False}]
+    trace = {"calls": calls, "published": [], "ticks": 80, "error": "", "hx_outputs": None}
+    loop = Outcome("ok", trace)
+    callbacks = Outcome("ok", {"steps": [], "hx_outputs": None})
+    check = asynchronous.check_async(callbacks, loop)
+    assert 0.0 <= check.score <= check.max_score

@@ -22,6 +22,7 @@ from pidrone.interfaces import (
     encode,
     header_t,
     imu_t,
+    innovation_t,
     range_t,
     state_t,
 )
@@ -148,7 +149,8 @@ def test_a_recorded_log_decodes_and_encodes_to_its_own_bytes() -> None:
         assert msg_type is not None, key
         kinds.add(msg_type)
         assert encode(decode(payload, msg_type, key)) == payload, key
-    assert kinds == set(codec.MESSAGE_TYPES) - {header_t}
+    # innovation_t is younger than the recording (lcm-gen's encode is its only codec)
+    assert kinds == set(codec.MESSAGE_TYPES) - {header_t, innovation_t}
 
 
 def test_states_made_by_the_estimators_encode_to_the_recorded_bytes() -> None:

@@ -16,7 +16,7 @@ from .conftest import estimator_configs, scenario
 def test_ukf_equals_a_linear_kalman_filter() -> None:
     events = scenario("up-down", 30.0, 4)
     node, _ = replay_events(events, ["ukf2d"], estimator_configs())
-    estimates = [decode(o.payload, state_t) for o in node.outputs]
+    estimates = [decode(o.payload, state_t) for o in node.outputs_on(node.keys.state("ukf2d"))]
     kf = LinearKalman2D(
         ir_var=estimator_configs().ukf2d.ir_var,
         accel_var=estimator_configs().ukf2d.accel_var,
@@ -108,4 +108,5 @@ def test_replaying_a_recording_counts_only_the_fresh_estimates(up_down_events: l
     )
     again, collector = replay_events(recording, ["ukf2d"], estimator_configs())
     assert len(again.outputs) == len(first.outputs)
-    assert collector.summary()["estimators"]["ukf2d"]["count"] == len(first.outputs)
+    states = first.outputs_on(first.keys.state("ukf2d"))
+    assert collector.summary()["estimators"]["ukf2d"]["count"] == len(states)

@@ -7,6 +7,7 @@ lcm-gen 1.5.3
 from .ground_truth_t import ground_truth_t as ground_truth_t
 from .header_t import header_t as header_t
 from .imu_t import imu_t as imu_t
+from .innovation_t import innovation_t as innovation_t
 from .range_t import range_t as range_t
 from .state_t import state_t as state_t
 from .ukf_stats_t import ukf_stats_t as ukf_stats_t
