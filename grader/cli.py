@@ -226,6 +226,16 @@ def register() -> list[Command]:
             on_zenoh=False,
         ),
         Command(
+            "checkoff",
+            "judge a student's filter on a recorded flight without ground truth (NIS, beside "
+            "the reference)",
+            "pidrone.grader.checkoff.command",
+            "add_arguments",
+            "checkoff_main",
+            "example: pidrone checkoff --student . --log flight.lcmlog --out checkoff",
+            on_zenoh=False,
+        ),
+        Command(
             "grade redteam",
             "grade the hostile corpus as a batch: does the sandbox hold on this machine?",
             "pidrone.grader.checkout",

@@ -1,0 +1,163 @@
+"""``pidrone checkoff``: judge a student's filter on a real flight, with no ground truth.
+
+    pidrone checkoff --student REPO --log flight.lcmlog --out checkoff/
+    pidrone checkoff --student REPO --log imu.lcmlog --log-without-imu ir-only.lcmlog --out co/
+
+The flight is a recording (``pidrone record`` on the drone, ``pidrone log import`` of a
+flight controller's log, or a simulated flight). The student's filter is replayed over its
+range and IMU readings in the sandbox, as a grade replays a scenario; the reference filter and
+the EMA are replayed beside it. It is judged by its own innovations (the mean NIS within its
+χ² band, 95 % of single values under the bound), by how near it stays to the reference, and by
+whether it keeps publishing, keeps up and moves with the readings.
+
+Writes ``checkoff.json`` (``passed`` and ``criteria``: ``{name, value, bound, comparison,
+passed}`` each), ``checkoff.html`` with the figures inline, ``height_readings.png`` (the
+Written 2.3 figure), ``nis.png`` and, with ``--log-without-imu``, ``with_without_imu.png``.
+Exit status: 0 passed, 1 not passed, 2 bad input (one line says why).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import sys
+from pathlib import Path
+
+from pidrone.grader.checkoff import figures
+from pidrone.grader.checkoff.judge import Criterion, criteria, nis_of
+from pidrone.grader.checkoff.runs import FilterRun, Flight, reference_runs, student_run
+from pidrone.grader.reports.report import TEMPLATES
+from pidrone.grader.submission import located
+from pidrone.interfaces.eventlog import EventLogError
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR
+from pidrone.services.student import DEFAULT_STUDENT_FILE
+
+EXIT_PASSED, EXIT_NOT_PASSED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--student",
+        type=Path,
+        required=True,
+        metavar="PATH",
+        help=f"the student's repository (holding {DEFAULT_STUDENT_FILE}) or that file",
+    )
+    parser.add_argument(
+        "--log",
+        type=Path,
+        required=True,
+        metavar="LOG",
+        help="the flight: an LCM log from pidrone record or pidrone log import",
+    )
+    parser.add_argument(
+        "--reference",
+        choices=["ukf2d"],
+        default="ukf2d",
+        help="the filter the student's is compared with (default ukf2d)",
+    )
+    parser.add_argument(
+        "--log-without-imu",
+        type=Path,
+        metavar="LOG2",
+        help="a second flight, replayed on its range readings only: the with/without IMU figure",
+    )
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="where the report and figures go"
+    )
+
+
+def checkoff_main(args: argparse.Namespace) -> int:
+    try:
+        flight = Flight.read(args.log)
+        without = (
+            Flight.read(args.log_without_imu, without_imu=True) if args.log_without_imu else None
+        )
+    except (EventLogError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    with located(args.student.resolve()) as where:
+        if not where.found:
+            print(f"error: {DEFAULT_STUDENT_FILE} not found in {args.student}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        print(f"checkoff: replaying {args.log.name} through your filter ...", file=sys.stderr)
+        student = student_run(where.folder, flight, STUDENT_ESTIMATOR)
+        alone = student_run(where.folder, without, STUDENT_ESTIMATOR) if without else None
+    reference, ema = reference_runs(flight, args.reference)
+    judged = criteria(student, reference, flight)
+    passed = all(c.passed for c in judged) and not student.error
+    written = write_outputs(
+        args.out, flight, student, reference, ema, judged, passed, without, alone
+    )
+    for line in summary_lines(judged, student, passed):
+        print(line)
+    print(f"report: {written}", file=sys.stderr)
+    return EXIT_PASSED if passed else EXIT_NOT_PASSED
+
+
+def summary_lines(judged: list[Criterion], student: FilterRun, passed: bool) -> list[str]:
+    lines = [
+        f"{'PASS' if c.passed else 'FAIL'}  {c.name}: {_shown(c.value)} ({_bound(c)})"
+        for c in judged
+    ]
+    if student.error:
+        lines.append(f"FAIL  your filter raised: {student.error}")
+    lines.append("check-off passed" if passed else "check-off not passed")
+    return lines
+
+
+def _shown(value: float | None) -> str:
+    return "none" if value is None else f"{value:.4g}"
+
+
+def _bound(c: Criterion) -> str:
+    if isinstance(c.bound, list):
+        return f"within {c.bound[0]:.4g} to {c.bound[1]:.4g}"
+    return f"{'at least' if c.comparison == 'at_least' else 'at most'} {c.bound:.4g}"
+
+
+def write_outputs(
+    out: Path,
+    flight: Flight,
+    student: FilterRun,
+    reference: FilterRun,
+    ema: FilterRun,
+    judged: list[Criterion],
+    passed: bool,
+    without: Flight | None,
+    alone: FilterRun | None,
+) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    drawn = {
+        "height_readings.png": figures.height_readings(student, reference, ema, flight),
+        "nis.png": figures.nis_over_time(student, reference, flight),
+    }
+    if without is not None and alone is not None:
+        drawn["with_without_imu.png"] = figures.with_and_without_imu(
+            student, flight, alone, without
+        )
+    for name, png in drawn.items():
+        (out / name).write_bytes(png)
+    nis = nis_of(student)
+    report = {
+        "passed": passed,
+        "flight": str(flight.path),
+        "student": student.name,
+        "reference": reference.name,
+        "error": student.error,
+        "updates": nis.count,
+        "nis_verdict": nis.verdict,
+        "criteria": [c.as_json() for c in judged],
+        "figures": sorted(drawn),
+    }
+    (out / "checkoff.json").write_text(json.dumps(report, indent=2) + "\n")
+    page = TEMPLATES.get_template("checkoff.html.j2").render(
+        report=report,
+        criteria=judged,
+        shown=_shown,
+        bound=_bound,
+        figures={name: base64.b64encode(png).decode("ascii") for name, png in drawn.items()},
+    )
+    (out / "checkoff.html").write_text(page)
+    return out / "checkoff.html"

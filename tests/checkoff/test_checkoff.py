@@ -1,0 +1,111 @@
+"""``pidrone checkoff`` from a recorded flight: the reference passes, a filter whose R is 100x
+too large fails on its NIS, the report and figures are written, and bad input is refused with
+one line and exit status 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pidrone.interfaces.eventlog import EventLogWriter
+from pidrone.services import simulator
+from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.tools.classroom import REPO_ROOT
+from pidrone.services.tools.scenario import simulated_events
+
+SOLUTION = REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE
+R_LINE = "        self.ukf.R = np.array([[0.0005]])\n"
+
+
+def write_flight(path: Path, profile: str = "up-down", seed: int = 5, imu: bool = True) -> Path:
+    events = simulated_events(simulator.SimConfig(profile, 20.0, seed=seed), "flight")
+    with EventLogWriter(path, overwrite=True) as log:
+        for utime, key, payload in events:
+            if imu or not key.endswith("sensor/imu"):
+                log.write(utime, key, payload)
+    return path
+
+
+def student_with(folder: Path, old: str = R_LINE, new: str = R_LINE) -> Path:
+    source = SOLUTION.read_text()
+    assert old in source
+    target = folder / DEFAULT_STUDENT_FILE
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(source.replace(old, new))
+    return folder
+
+
+def checkoff(*argv: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "pidrone.services.tools.cli", "checkoff", *map(str, argv)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_flight(tmp_path_factory.mktemp("flight") / "up-down.lcmlog")
+
+
+def test_the_reference_passes_and_everything_is_written(flight: Path, tmp_path: Path) -> None:
+    without = write_flight(tmp_path / "range-only.lcmlog", seed=6, imu=False)
+    out = tmp_path / "checkoff"
+    done = checkoff(
+        "--student", student_with(tmp_path / "me"), "--log", flight,
+        "--log-without-imu", without, "--out", out,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads((out / "checkoff.json").read_text())
+    assert report["passed"] is True and report["nis_verdict"] == "consistent"
+    names = [c["name"] for c in report["criteria"]]
+    assert names[:2] == ["NIS mean", "NIS inside the 95 % bound"]
+    assert all(set(c) >= {"name", "value", "bound", "passed"} for c in report["criteria"])
+    assert all(c["passed"] for c in report["criteria"])
+    for figure in ("height_readings.png", "nis.png", "with_without_imu.png"):
+        assert (out / figure).read_bytes().startswith(b"\x89PNG"), figure
+    page = (out / "checkoff.html").read_text()
+    assert page.count("data:image/png;base64,") == 3 and "passed" in page
+    assert done.stdout.splitlines()[-1] == "check-off passed"
+
+
+def test_r_100x_too_large_fails_on_its_nis(flight: Path, tmp_path: Path) -> None:
+    student = student_with(tmp_path / "me", new="        self.ukf.R = np.array([[0.05]])\n")
+    done = checkoff("--student", student, "--log", flight, "--out", tmp_path / "co")
+    assert done.returncode == 1, done.stdout + done.stderr
+    report = json.loads((tmp_path / "co" / "checkoff.json").read_text())
+    verdicts = {c["name"]: c["passed"] for c in report["criteria"]}
+    assert verdicts["NIS mean"] is False and report["nis_verdict"] == "underconfident"
+    (nis_mean,) = [c for c in report["criteria"] if c["name"] == "NIS mean"]
+    assert nis_mean["value"] < nis_mean["bound"][0] and "measure R" in nis_mean["says"]
+    assert "FAIL  NIS mean" in done.stdout
+    assert done.stdout.splitlines()[-1] == "check-off not passed"
+
+
+@pytest.mark.parametrize("what", ["no log", "not a log", "no range", "no student file"])
+def test_bad_input_is_refused_in_one_line(what: str, flight: Path, tmp_path: Path) -> None:
+    student, log = student_with(tmp_path / "me"), flight
+    if what == "no log":
+        log = tmp_path / "missing.lcmlog"
+    elif what == "not a log":
+        log = tmp_path / "notes.txt"
+        log.write_text("not an event log\n")
+    elif what == "no range":
+        log = tmp_path / "imu-only.lcmlog"
+        with EventLogWriter(log) as writer:
+            for utime, key, payload in simulated_events(simulator.SimConfig("hover", 2.0), "d"):
+                if key.endswith("sensor/imu"):
+                    writer.write(utime, key, payload)
+    else:
+        student = tmp_path / "empty-repo"
+        student.mkdir()
+    done = checkoff("--student", student, "--log", log, "--out", tmp_path / "co")
+    assert done.returncode == 2, done.stdout + done.stderr
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert not (tmp_path / "co").exists()
