@@ -49,6 +49,7 @@ import math
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -158,14 +159,12 @@ class AltitudeEstimator(ABC):
         """Header time of the current estimate, None before initialisation."""
 
 
+@dataclass(slots=True)
 class _SensorTrack:
     """Last header seen on one sensor, to spot repeats (``EstimatorService._handle``)."""
 
-    __slots__ = ("seq", "utime")
-
-    def __init__(self) -> None:
-        self.utime: int | None = None
-        self.seq: int | None = None
+    utime: int | None = None
+    seq: int | None = None
 
 
 class EstimatorService:

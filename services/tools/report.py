@@ -57,6 +57,7 @@ def _seconds(track: Track, t0: int) -> np.ndarray:
 
 def plot_run(collector: RunCollector, path: Path, primary: str = "ukf2d", title: str = "") -> Path:
     """Height Readings (top) and UKF Analysis (bottom), as the handout's two views, to PNG."""
+    # matplotlib is a third of a second to import: only for a plot asked for (replay --plot)
     import matplotlib
 
     matplotlib.use("Agg")
