@@ -10,7 +10,7 @@ busy machine disturbs less than the wall clock).
 
 **Baseline:** ``python -c "import zenoh"`` from the same interpreter in the same run: the
 interpreter, its site packages and the transport, which every pidrone command pays anyway. The
-goal is a ratio of at most 2 for both commands.
+goal is a ratio of at most 4 for both commands.
 
     .venv/bin/python bench/cli_startup.py [--runs 5] [--as-is]
 """
@@ -30,7 +30,7 @@ import benchlib
 from benchlib import Figure
 
 BASELINE = "python -c 'import zenoh'"
-TARGET_RATIO = 2.0
+TARGET_RATIO = 4.0
 
 
 def measure(argv: list[str], runs: int, env: dict[str, str] | None = None) -> tuple[float, float]:

@@ -16,7 +16,10 @@ The lower bound is the hand-written linear Kalman filter of the same model
 (``pidrone.services.linear_kf``) over the same inputs: what one step costs in Python with numpy
 and no sigma points. It too must end on the same estimate.
 
-The overhead target is 20 %. Above it, a cProfile of one replay shows where the time goes.
+The overhead target is 30 %, on a machine where a bare FilterPy step costs under 100 µs as on
+one where it costs 150: the replay's cost a message is fixed, so the cheaper the step, the more
+it shows. The replay's figure says the step's cost beside it, so the two kinds can be told
+apart. Above the target, a cProfile of one replay shows where the time goes.
 
     .venv/bin/python bench/replay_speed.py [--repeats 7] [--profile]
 """
@@ -45,7 +48,7 @@ from pidrone.services.simulator import SimConfig
 from pidrone.services.tools.scenario import simulated_events
 
 DURATION_S = 60.0
-OVERHEAD_TARGET = 0.20
+OVERHEAD_TARGET = 0.30
 DRONE = "benchreplay"
 
 Event = tuple[int, str, bytes]
@@ -73,6 +76,11 @@ class Result:
         return self.replay_s / self.bare_s - 1.0
 
     @property
+    def step_us(self) -> float:
+        """What one step of the bare FilterPy loop costs here, in µs."""
+        return self.bare_s / self.inputs * 1e6
+
+    @property
     def figures(self) -> list[Figure]:
         met = "met" if self.overhead <= OVERHEAD_TARGET else "NOT met"
         return [
@@ -84,7 +92,7 @@ class Result:
                 "bare FilterPy loop",
                 f"{DURATION_S / self.replay_s:.0f}x vs {DURATION_S / self.bare_s:.0f}x real time;"
                 f" overhead {self.overhead * 100:+.1f} % (target <= {OVERHEAD_TARGET * 100:.0f} %"
-                f" {met})",
+                f" {met}); a bare step {self.step_us:.0f} µs",
             ),
             Figure(
                 "replay over the bare loop with its messages decoded and encoded",
@@ -97,7 +105,7 @@ class Result:
             ),
             Figure(
                 "per-step cost, bare FilterPy UKF",
-                self.bare_s / self.inputs * 1e6,
+                self.step_us,
                 self.linear_s / self.inputs * 1e6,
                 "µs",
                 "hand-written linear KF (the lower bound)",
