@@ -226,6 +226,7 @@ GITIGNORE = """\
 ir_data.txt
 out/
 feedback/
+checkoff/
 results.json
 __pycache__/
 """

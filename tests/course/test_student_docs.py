@@ -119,12 +119,13 @@ def test_the_handout_runs_in_a_students_repository(
     tmp_path: Path, env: dict[str, str], template: Path
 ) -> None:
     """Every line of the handout a student runs on a desk, from the folder they cloned into: the
-    IR variance from the simulator, the filter live and watched, a replay, the checks, and the
-    commit of the filter, the .tex and the two figures it includes."""
+    IR variance from the simulator, the filter live and watched, a replay, the check-off, the
+    checks, and the commit of the filter, the .tex and the two figures it includes."""
     repo, runner = student_tree(tmp_path, template, env)
     run = runner.run(repo / "docs" / "handout.md")
     check_run(run)
-    assert len(run.ran) == 15, run.report()
+    assert len(run.ran) == 16, run.report()
+    assert (repo / "checkoff" / "checkoff.json").is_file()
     assert [line.bare for line, _ in run.skipped if line.skip != doc_commands.HEAVY] == [
         f"git clone https://github.com/YOUR-COURSE/{REPO_NAME}.git",
         "pidrone echo sensor/range --field range -n 2000 > ir_data.txt",

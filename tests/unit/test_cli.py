@@ -230,6 +230,7 @@ def test_the_grader_adds_its_commands_by_entry_point_and_services_name_none() ->
     its ``register()`` returns, and every row names functions that exist."""
     points = importlib.metadata.entry_points(group=cli.ENTRY_POINT_GROUP)
     assert {ep.name for ep in points} == {
+        "checkoff",
         "grade",
         "grade batch",
         "grade gradescope-bundle",
