@@ -233,7 +233,6 @@ def register() -> list[Command]:
             "add_arguments",
             "checkoff_main",
             "example: pidrone checkoff --student . --log flight.lcmlog --out checkoff",
-            on_zenoh=False,
         ),
         Command(
             "grade redteam",

@@ -2,13 +2,16 @@
 
     pidrone checkoff --student REPO --log flight.lcmlog --out checkoff/
     pidrone checkoff --student REPO --log imu.lcmlog --log-without-imu ir-only.lcmlog --out co/
+    pidrone checkoff --student REPO --live --seconds 30 --drone D --out checkoff/
 
 The flight is a recording (``pidrone record`` on the drone, ``pidrone log import`` of a
 flight controller's log, or a simulated flight). The student's filter is replayed over its
 range and IMU readings in the sandbox, as a grade replays a scenario; the reference filter and
-the EMA are replayed beside it. It is judged by its own innovations (the mean NIS within its
-χ² band, 95 % of single values under the bound), by how near it stays to the reference, and by
-whether it keeps publishing, keeps up and moves with the readings.
+the EMA are replayed beside it. With ``--live`` it listens instead, for ``--seconds``, beside
+``pidrone up --student ... --others ukf2d ema ...`` running on the drone (or the simulator).
+It is judged by its own innovations (the mean NIS within its χ² band, 95 % of single values
+under the bound), by how near it stays to the reference, and by whether it keeps publishing,
+keeps up and moves with the readings.
 
 Writes ``checkoff.json`` (``passed`` and ``criteria``: ``{name, value, bound, comparison,
 passed}`` each), ``checkoff.html`` with the figures inline, ``height_readings.png`` (the
@@ -26,11 +29,14 @@ from pathlib import Path
 
 from pidrone.grader.checkoff import figures
 from pidrone.grader.checkoff.judge import Criterion, criteria, nis_of
+from pidrone.grader.checkoff.live import listen
 from pidrone.grader.checkoff.runs import FilterRun, Flight, reference_runs, student_run
 from pidrone.grader.reports.report import TEMPLATES
 from pidrone.grader.submission import located
 from pidrone.interfaces.eventlog import EventLogError
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR
+from pidrone.interfaces.transport_options import options_from_args
+from pidrone.interfaces.zenoh_node import ZenohNode
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 
 EXIT_PASSED, EXIT_NOT_PASSED, EXIT_BAD_INPUT = 0, 1, 2
@@ -44,12 +50,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help=f"the student's repository (holding {DEFAULT_STUDENT_FILE}) or that file",
     )
-    parser.add_argument(
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument(
         "--log",
         type=Path,
-        required=True,
         metavar="LOG",
         help="the flight: an LCM log from pidrone record or pidrone log import",
+    )
+    source.add_argument(
+        "--live",
+        action="store_true",
+        help="listen on the bus instead, beside pidrone up --student ... --others ukf2d ...",
+    )
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="how long --live listens (default 30)",
     )
     parser.add_argument(
         "--reference",
@@ -69,6 +87,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def checkoff_main(args: argparse.Namespace) -> int:
+    if args.live and args.log_without_imu:
+        print("error: --log-without-imu needs --log (a second recorded flight)", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.live and not args.seconds > 0:
+        print(f"error: --seconds must be positive, not {args.seconds:g}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    with located(args.student.resolve()) as where:
+        if not where.found:
+            print(f"error: {DEFAULT_STUDENT_FILE} not found in {args.student}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        judged = _judge_live(args) if args.live else _judge_log(args, where.folder)
+    if judged is None:
+        return EXIT_BAD_INPUT
+    student, reference, ema, flight, extra = judged
+    verdict = criteria(student, reference, flight)
+    passed = all(c.passed for c in verdict) and not student.error
+    page = write_outputs(args.out, flight, student, reference, ema, verdict, passed, *extra)
+    for line in summary_lines(verdict, student, passed):
+        print(line)
+    print(f"report: {page}", file=sys.stderr)
+    return EXIT_PASSED if passed else EXIT_NOT_PASSED
+
+
+Judged = tuple[FilterRun, FilterRun, FilterRun, Flight, tuple[Flight | None, FilterRun | None]]
+
+
+def _judge_log(args: argparse.Namespace, folder: Path) -> Judged | None:
+    """The student's filter replayed in the sandbox over the log (and the second log's range
+    readings), the reference and the EMA here; None after saying why the input is bad."""
     try:
         flight = Flight.read(args.log)
         without = (
@@ -76,24 +123,39 @@ def checkoff_main(args: argparse.Namespace) -> int:
         )
     except (EventLogError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    with located(args.student.resolve()) as where:
-        if not where.found:
-            print(f"error: {DEFAULT_STUDENT_FILE} not found in {args.student}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        print(f"checkoff: replaying {args.log.name} through your filter ...", file=sys.stderr)
-        student = student_run(where.folder, flight, STUDENT_ESTIMATOR)
-        alone = student_run(where.folder, without, STUDENT_ESTIMATOR) if without else None
+        return None
+    print(f"checkoff: replaying {args.log.name} through your filter ...", file=sys.stderr)
+    student = student_run(folder, flight, STUDENT_ESTIMATOR)
+    alone = student_run(folder, without, STUDENT_ESTIMATOR) if without else None
     reference, ema = reference_runs(flight, args.reference)
-    judged = criteria(student, reference, flight)
-    passed = all(c.passed for c in judged) and not student.error
-    written = write_outputs(
-        args.out, flight, student, reference, ema, judged, passed, without, alone
-    )
-    for line in summary_lines(judged, student, passed):
-        print(line)
-    print(f"report: {written}", file=sys.stderr)
-    return EXIT_PASSED if passed else EXIT_NOT_PASSED
+    return student, reference, ema, flight, (without, alone)
+
+
+def _judge_live(args: argparse.Namespace) -> Judged | None:
+    """What the bus carries of the running filters for ``--seconds``; None if nothing came."""
+    node = ZenohNode("checkoff", drone=args.drone, transport=options_from_args(args))
+    with node:
+        print(
+            f"checkoff: listening {args.seconds:g} s on drone {node.drone!r} for "
+            f"{STUDENT_ESTIMATOR} and {args.reference} ...",
+            file=sys.stderr,
+        )
+        runs, flight = listen(
+            node,
+            STUDENT_ESTIMATOR,
+            args.reference,
+            args.seconds,
+            lambda line: print(line, file=sys.stderr),
+        )
+    if not flight.readings or not runs[STUDENT_ESTIMATOR].states:
+        print(
+            f"error: heard {len(flight.readings)} range readings and "
+            f"{len(runs[STUDENT_ESTIMATOR].states)} estimates of {STUDENT_ESTIMATOR} on drone "
+            f"{args.drone!r} in {args.seconds:g} s: is pidrone up --student ... running there?",
+            file=sys.stderr,
+        )
+        return None
+    return runs[STUDENT_ESTIMATOR], runs[args.reference], runs["ema"], flight, (None, None)
 
 
 def summary_lines(judged: list[Criterion], student: FilterRun, passed: bool) -> list[str]:

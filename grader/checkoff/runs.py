@@ -37,7 +37,8 @@ class FilterRun:
 
 @dataclass(frozen=True)
 class Flight:
-    """A recorded flight on the grader's keys, and its raw range readings ``(utime, z)``."""
+    """A flight: recorded (its events on the grader's keys) or heard live (no events), and its
+    raw range readings ``(utime, z)``."""
 
     path: Path
     events: tuple[Event, ...]
@@ -63,7 +64,9 @@ class Flight:
 
     @property
     def span_us(self) -> tuple[int, int]:
-        return self.events[0][0], self.events[-1][0]
+        """First and last time of the flight: its events', or its readings' when heard live."""
+        times = [e[0] for e in self.events] or [u for u, _ in self.readings] or [0]
+        return times[0], times[-1]
 
 
 def limits_for(flight: Flight) -> SandboxLimits:
