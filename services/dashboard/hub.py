@@ -43,6 +43,7 @@ from pidrone.interfaces import (
     Node,
     ground_truth_t,
     imu_t,
+    innovation_t,
     range_t,
     state_t,
     ukf_stats_t,
@@ -51,6 +52,13 @@ from pidrone.interfaces.keys import ANY, Keys, ParsedKey, parse
 from pidrone.interfaces.node import ThrottledLog
 from pidrone.interfaces.seq_gaps import GapCounter
 from pidrone.services.dashboard.clients import Client, ClientMessageError
+from pidrone.services.dashboard.nis import (
+    NIS_BOUND_95,
+    NIS_MEAN_BAND,
+    NIS_WINDOW,
+    NisMean,
+    view_mode,
+)
 from pidrone.services.dashboard.series import (
     HISTORY_S,
     Columns,
@@ -113,13 +121,17 @@ class KeyIntake:
     """What ``Hub.ingest`` looks up once per key rather than once per message: its parts, its
     traffic, its drone, and the rate cap of the one series its rows go to (from its first row)."""
 
-    __slots__ = ("cap", "info", "parsed", "traffic")
+    __slots__ = ("cap", "info", "nis", "parsed", "traffic")
 
     def __init__(self, parsed: ParsedKey, info: DroneInfo) -> None:
         self.parsed = parsed
         self.traffic = KeyTraffic()
         self.info = info
         self.cap: RateCap | None = None
+        # an innovation key's running NIS mean, every update in it (the rows may be thinned)
+        self.nis = (
+            info.nis.setdefault(parsed.name, NisMean()) if parsed.kind == "innovation" else None
+        )
 
 
 @dataclass
@@ -129,9 +141,13 @@ class DroneInfo:
     estimators: set[str] = field(default_factory=set)
     # estimator -> [errors inside ±1σ, errors with a σ], since the dashboard started
     coverage: dict[str, list[int]] = field(default_factory=dict)
+    nis: dict[str, NisMean] = field(default_factory=dict)  # estimator -> its NIS so far
 
     def copy(self) -> DroneInfo:
-        return DroneInfo(set(self.estimators), {k: list(v) for k, v in self.coverage.items()})
+        coverage = {k: list(v) for k, v in self.coverage.items()}
+        return DroneInfo(
+            set(self.estimators), coverage, {k: v.tally() for k, v in self.nis.items()}
+        )
 
 
 class Hub:
@@ -198,6 +214,8 @@ class Hub:
                 tally = intake.info.coverage.setdefault(parsed.name, [0, 0])
                 tally[0] += abs(row[1]) <= row[2]
                 tally[1] += 1
+            elif intake.nis is not None:
+                row = (*row, intake.nis.add(row[1]))
             cap = intake.cap
             if cap is None:
                 cap = intake.cap = RateCap(now)
@@ -243,6 +261,7 @@ class Hub:
                     "status_period_s": STATUS_PERIOD_S,
                     "history_s": HISTORY_S,
                     "stale_after_s": STALE_AFTER_S,
+                    "nis": {"window": NIS_WINDOW, "band": NIS_MEAN_BAND, "bound": NIS_BOUND_95},
                     "drones": self.drones(),
                     "default_drone": self.default_drone(),
                 }
@@ -381,9 +400,17 @@ class Hub:
         return {"lost": gaps.lost, "expected": gaps.expected, "restarts": gaps.restarts}
 
     def status(self) -> dict[str, object]:
-        """The status frame's body: per drone its estimators, keys and ±1σ coverage."""
+        """The status frame's body: per drone its estimators, keys, ±1σ coverage, NIS under
+        its 95 % bound, and what its UKF Analysis view shows (``view_mode``)."""
         keys, drones, counters = self._snapshot()
-        keys_of: dict[str, dict[str, object]] = {name: {} for name in drones}
+        keys_of: dict[str, dict[str, KeySummary]] = {name: {} for name in drones}
+        ages: dict[str, dict[str, float]] = {name: {} for name in drones}
+        for key, summary in keys.items():
+            parsed = parse(key)
+            if parsed is not None and parsed.drone in keys_of:
+                keys_of[parsed.drone][key] = summary
+                age, kinds = float(summary["age_s"]), ages[parsed.drone]  # type: ignore[arg-type]
+                kinds[parsed.kind] = min(age, kinds.get(parsed.kind, age))
         by_drone: dict[str, dict[str, object]] = {
             name: {
                 "estimators": sorted(info.estimators),
@@ -391,14 +418,15 @@ class Hub:
                     est: {"inside": inside, "count": count}
                     for est, (inside, count) in sorted(info.coverage.items())
                 },
+                "nis": {
+                    est: {"inside": nis.inside, "count": nis.count}
+                    for est, nis in sorted(info.nis.items())
+                },
+                "view": view_mode(ages[name], STALE_AFTER_S),
                 "keys": keys_of[name],
             }
             for name, info in drones.items()
         }
-        for key, summary in keys.items():
-            parsed = parse(key)
-            if parsed is not None and parsed.drone in keys_of:
-                keys_of[parsed.drone][key] = summary
         return {
             "now": self._wall_clock(),
             "drones": by_drone,
@@ -438,11 +466,12 @@ def subscribed_keys() -> list[tuple[str, type]]:
         (everyone.truth, ground_truth_t),
         (everyone.state(), state_t),
         (everyone.analysis(), ukf_stats_t),
+        (everyone.innovation(), innovation_t),
     ]
 
 
 def feed(node: Node, hub: Hub) -> None:
-    """Subscribe ``hub`` to every drone's sensors, truth, states and analysis on ``node``.
+    """Subscribe ``hub`` to every drone's sensors, truth, states, analysis and innovations.
 
     Queued: a classroom's IMUs at 1 kHz are tens of thousands of messages a second, which a
     callback per message on the transport's thread could not keep up with on a 2-core machine;

@@ -7,6 +7,8 @@ Rows, by series (times are header times in seconds, values in metres)::
     "truth"               [t, z]
     "state/<estimator>"   [t, z, sigma]      sigma = sqrt(P[0][0]), 0 when the estimator has none
     "analysis/<estimator>" [t, error, stddev]
+    "nis/<estimator>"     [t, nis, mean]     from innovation/<estimator>: NIS of each update,
+                                             the hub adds the running mean (:mod:`.nis`)
 
 IMU readings make no row: no view draws them. A series faster than ``MAX_SERIES_HZ`` (a 1 kHz
 IMU makes the UKF's states and analysis that fast) is thinned to that rate for the pages.
@@ -19,7 +21,8 @@ import math
 from collections import deque
 from collections.abc import Iterable
 
-from pidrone.interfaces import ground_truth_t, range_t, state_t, ukf_stats_t
+from pidrone.interfaces import ground_truth_t, innovation_t, range_t, state_t, ukf_stats_t
+from pidrone.services.dashboard.nis import nis_of
 
 HISTORY_S = 60.0  # what a page gets when it starts watching a drone (the longest window)
 CLOCK_RESTART_S = 1.0  # a series whose header time goes back more than this starts over
@@ -46,6 +49,9 @@ def series_row(kind: str, name: str, msg: object) -> tuple[str, Row | None]:
         return f"state/{name}", (msg.header.utime / 1e6, msg.mean[0], sigma)
     if kind == "analysis" and isinstance(msg, ukf_stats_t):
         return f"analysis/{name}", (msg.header.utime / 1e6, msg.error, msg.stddev)
+    if kind == "innovation" and isinstance(msg, innovation_t):
+        nis = nis_of(msg)
+        return f"nis/{name}", None if nis is None else (msg.header.utime / 1e6, nis)
     return kind, None  # sensor/imu: counted, not drawn
 
 

@@ -11,7 +11,8 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from pidrone.interfaces import Keys
-from tests.dashboard.support import Dashboard, start_dashboard
+from pidrone.services.dashboard.hub import Hub
+from tests.dashboard.support import Dashboard, FakeClock, start_dashboard
 from tests.support.bus import Bus
 from tests.support.ports import free_port
 from tests.support.processes import Processes
@@ -43,3 +44,14 @@ def fresh_keys() -> Callable[[str], Keys]:
     """``fresh_keys("a")``: the keys of a drone name no other test uses."""
     tag = uuid.uuid4().hex[:6]
     return lambda name: Keys(f"d{tag}_{name}")
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    return FakeClock()
+
+
+@pytest.fixture
+def hub(clock: FakeClock) -> Hub:
+    """A hub on a fake clock: every rate and silence is exact."""
+    return Hub(preferred_drone="bravo", clock=clock, wall_clock=lambda: 1.7e9)

@@ -6,6 +6,7 @@ The dashboard runs as ``python -m pidrone.services.dashboard`` (what ``pidrone d
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import json
 import os
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
+import pytest
 from websockets.sync.client import ClientConnection, connect
 
 from pidrone.interfaces import (
@@ -25,10 +27,12 @@ from pidrone.interfaces import (
     encode,
     ground_truth_t,
     imu_t,
+    innovation_t,
     range_t,
     state_t,
     ukf_stats_t,
 )
+from pidrone.services.dashboard.clients import Client
 from tests.support.bus import Bus
 from tests.support.ports import free_port
 from tests.support.processes import Proc, Processes
@@ -88,6 +92,16 @@ def analysis_msg(t: float, estimator: str, error: float, stddev: float, seq: int
     return msg
 
 
+def innovation_msg(t: float, estimator: str, y: float, s: float, seq: int = 0) -> innovation_t:
+    """One range update of a 2-state filter: innovation ``y``, its variance ``s``."""
+    msg = innovation_t()
+    _stamp(msg, t, seq, "world_z_up")
+    msg.estimator, msg.sensor = estimator, "range"
+    msg.n, msg.prior_mean, msg.prior_covariance = 2, [0.4, 0.0], [[1e-4, 0.0], [0.0, 1e-4]]
+    msg.m, msg.innovation, msg.innovation_covariance = 1, [y], [[s]]
+    return msg
+
+
 def flight(keys: Keys, t: float, z: float, seq: int) -> list[tuple[str, bytes]]:
     """One instant of a drone: range, IMU, truth, a ukf2d state and its analysis (the UKF's
     error is 1 mm, its σ 2 mm, so every error lies inside ±1σ)."""
@@ -141,6 +155,28 @@ class Feeder:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(5)
+
+
+# -- the hub without a network ---------------------------------------------------------------
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def frames(client: Client) -> list[dict]:
+    """Every frame queued for ``client``, decoded (JSON with no NaN, as browsers need)."""
+
+    async def take() -> list[str]:
+        out = []
+        while client.queued:
+            out.append(await client.next_frame())
+        return out
+
+    texts = asyncio.run(take())
+    return [json.loads(t, parse_constant=pytest.fail) for t in texts]
 
 
 # -- the dashboard process -------------------------------------------------------------------

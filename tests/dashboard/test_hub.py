@@ -3,7 +3,6 @@ may send. Time is a fake clock, so every rate and silence is exact."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 
@@ -15,14 +14,15 @@ from pidrone.interfaces import Keys
 from pidrone.interfaces.keys import sanitize_chunk
 from pidrone.services.dashboard.clients import (
     CLIENT_QUEUE_FRAMES,
-    Client,
     ClientMessageError,
     parse_client_message,
 )
 from pidrone.services.dashboard.hub import Hub
 from pidrone.services.dashboard.series import HISTORY_S, MAX_SERIES_HZ, SERIES_BURST
 from tests.dashboard.support import (
+    FakeClock,
     analysis_msg,
+    frames,
     imu_msg,
     range_msg,
     series_rows,
@@ -31,37 +31,6 @@ from tests.dashboard.support import (
 )
 
 A, B = Keys("alpha"), Keys("bravo")
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 1000.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
-@pytest.fixture
-def clock() -> FakeClock:
-    return FakeClock()
-
-
-@pytest.fixture
-def hub(clock: FakeClock) -> Hub:
-    return Hub(preferred_drone="bravo", clock=clock, wall_clock=lambda: 1.7e9)
-
-
-def frames(client: Client) -> list[dict]:
-    """Every frame queued for ``client``, decoded (JSON with no NaN, as browsers need)."""
-
-    async def take() -> list[str]:
-        out = []
-        while client.queued:
-            out.append(await client.next_frame())
-        return out
-
-    texts = asyncio.run(take())
-    return [json.loads(t, parse_constant=pytest.fail) for t in texts]
 
 
 def feed_instant(hub: Hub, clock: FakeClock, keys: Keys, t: float, z: float) -> None:
