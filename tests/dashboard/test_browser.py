@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Page, sync_playwright
 
+from pidrone.services.student import DEFAULT_STUDENT_FILE
 from tests.dashboard.support import ARTIFACTS, REPO, Dashboard
 from tests.support.ports import free_port
 from tests.support.processes import CLI, Processes
@@ -32,6 +33,7 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 DOC_SCREENSHOT = REPO / "course_docs" / "img" / "dashboard-live.png"
+SOLUTION = REPO / "solutions" / DEFAULT_STUDENT_FILE  # the reference solution, as a student's
 
 pytestmark = [
     pytest.mark.zenoh,
@@ -147,11 +149,13 @@ def test_the_page_draws_both_views_switches_drones_and_shows_silence(
         if drawn or time.monotonic() > deadline:
             break
     shot = shoot(page, "dashboard-live.png")
+    assert page.evaluate("() => window.__dashboard.view") == "analysis", "truth is on the bus"
+    assert page.locator("#nis-chart").is_hidden()
     assert min(height.values()) > 50, height
     assert analysis["error"] > 100 and analysis["band"] > 2000, analysis
     coverage = page.locator("#coverage-window").inner_text()
     assert coverage.endswith("%") and 0 < float(coverage.rstrip(" %")) <= 100
-    assert page.locator("#keys tr[data-key]").count() == 7
+    assert page.locator("#keys tr[data-key]").count() == 8  # with innovation/ukf2d
     # The rates panel's lost column: each key's messages missing by header.seq, a number.
     assert page.locator("#keys thead th").nth(3).inner_text() == "lost"
     for lost in page.locator("#keys tr[data-key]").evaluate_all(
@@ -261,3 +265,97 @@ def check_window_zoom_and_pause(page: Page) -> None:
     page.click("#pause")
     page.wait_for_function(f"() => ({X_RANGE})('height')[1] > {held[1]}")
     page.click('#windows button[data-window="30"]')
+
+
+COMPANION_COLOURS = {**HEIGHT_COLOURS, "companion": [44, 160, 44, 200, 255]}
+NIS_COLOURS = {
+    "nis": [255, 127, 14, 150, 255],
+    "mean": [31, 119, 180, 200, 255],
+    "bound": [214, 39, 40, 200, 255],
+    "band": [44, 160, 44, 20, 140],
+}
+
+
+def test_a_flight_without_truth_shows_nis_and_both_filters(
+    procs: Processes, browser_page: Page, tmp_path: Path
+) -> None:
+    """A drone-like run: the student's filter (the reference solution) beside ukf2d and the EMA
+    in ``pidrone up``, no simulator: a flight's sensor readings played onto the drone, so no
+    truth and no analysis is on the bus. UKF Analysis shows NIS with its 95 % line and the mean
+    with its band; Height Readings draws the student's estimate and the reference's."""
+    page = browser_page
+    http_port = free_port()
+    drone = f"pi-{uuid.uuid4().hex[:4]}"
+    flight = tmp_path / "flight.lcmlog"
+    simulate = procs.cli(
+        *("simulate", "--profile", "up-down", "--duration", "40", "--seed", "4"),
+        *("--out", str(flight)),
+        name="simulate",
+    )
+    assert simulate.wait_exit(60.0) == 0, simulate.describe()
+    up = procs.cli(
+        *("up", "--student", str(SOLUTION), "--others", "ukf2d", "ema", "--dashboard"),
+        *("--dashboard-port", str(http_port), "--no-browser", "--drone", drone),
+        name="up",
+    )
+    up.wait_for_stderr(f"dashboard: http://127.0.0.1:{http_port}/", timeout=30.0)
+    procs.cli(
+        *("play", str(flight), "--drone", drone, "--keys", "sensor/range", "sensor/imu"),
+        name="play",
+    )
+    dashboard = Dashboard(up, http_port)
+    try:
+        health = dashboard.wait_health(
+            lambda h: (
+                h["keys"].get(f"pidrone/{drone}/innovation/ukf2d_student", {}).get("count", 0) > 50
+                and f"pidrone/{drone}/innovation/ukf2d" in h["keys"]
+            ),
+            timeout=60.0,
+        )
+    finally:
+        dashboard.close()
+    assert not any("/analysis/" in key or "/truth/" in key for key in health["keys"])
+
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(f"{dashboard.url}?drone={drone}")
+    page.click('#windows button[data-window="5"]')  # the flight has just begun: 5 s of it
+    page.wait_for_function(
+        """() => {
+          const d = window.__dashboard;
+          return d.view === "nis" && d.ukf === "ukf2d_student" && d.companion === "ukf2d" &&
+            d.points.nis > 250 && d.points.ukf > 250 && d.points.companion > 250;
+        }""",
+        timeout=30_000,
+    )
+    assert page.locator("body").get_attribute("data-view") == "nis"
+    assert page.locator("#analysis-chart").is_hidden() and page.locator("#nis-chart").is_visible()
+    deadline = time.monotonic() + 15.0
+    while True:
+        page.wait_for_timeout(300)
+        height = page.evaluate(COLOUR_COUNTS, ["height", COMPANION_COLOURS])
+        nis = page.evaluate(COLOUR_COUNTS, ["nis", NIS_COLOURS])
+        drawn = height["ukf"] > 50 and height["companion"] > 50 and min(nis.values()) > 50
+        if drawn or time.monotonic() > deadline:
+            break
+    shoot(page, "dashboard-nis.png")
+    assert height["ukf"] > 50 and height["companion"] > 50, height
+    assert height["truth"] < 10, "no truth on the bus"
+    assert min(nis.values()) > 50, nis
+    assert "innovations (no ground truth" in page.locator("#analysis-title").inner_text()
+    caption = page.locator("#coverage").inner_text()
+    assert "mean NIS of the last 50 updates" in caption and "under 3.84" in caption, caption
+    mean = float(page.locator("#nis-mean").inner_text())
+    assert 0.1 < mean < 10, "the reference solution's NIS is near 1"
+    assert "consistent filter" in page.locator("#nis-explain").inner_text()
+    legend = page.locator("#height-chart .u-legend").inner_text()
+    assert "UKF: ukf2d_student" in legend and "ukf2d" in legend, legend
+
+    page.select_option("#ukf", "ukf2d")  # the reference in blue, the student's beside it
+    page.wait_for_function(
+        """() => window.__dashboard.ukf === "ukf2d" &&
+             window.__dashboard.companion === "ukf2d_student" """
+    )
+    assert "ukf2d_student" in page.locator("#height-chart .u-legend").inner_text()
+    assert not errors, errors
+    up.stop(timeout=10.0)

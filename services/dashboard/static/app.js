@@ -8,11 +8,14 @@
  *   error    {error}                what was wrong with the last message from this page
  * series: {"range": [[t...], [z...]], "truth": [[t...], [z...]],
  *          "state/<estimator>": [[t...], [z...], [sigma...]],
- *          "analysis/<estimator>": [[t...], [error...], [stddev...]]}, t in header seconds.
+ *          "analysis/<estimator>": [[t...], [error...], [stddev...]],
+ *          "nis/<estimator>": [[t...], [nis...], [running mean...]]}, t in header seconds.
+ * The UKF Analysis view shows the error against truth, or NIS where there is no truth (the
+ * drone's status says which: view "analysis" or "nis"; the NIS chart is static/nis.js).
  * Page to server: {"subscribe": "<drone>"}.
  *
  * window.__dashboard (and data-* attributes of <body>) expose what is drawn, and
- * window.__dashboardCharts the two uPlot instances, for tests.
+ * window.__dashboardCharts the uPlot instances, for tests.
  */
 (() => {
   "use strict";
@@ -24,11 +27,17 @@
     ukf: "#1f77b4",
     band: "rgba(31, 119, 180, 0.22)",
     bandEdge: "rgba(31, 119, 180, 0.45)",
+    companion: "#2ca02c",
+    companionBand: "rgba(44, 160, 44, 0.16)",
+    companionEdge: "rgba(44, 160, 44, 0.40)",
     error: "#ff7f0e",
     sigma1: "rgba(31, 119, 180, 0.30)",
     sigma2: "rgba(31, 119, 180, 0.12)",
   };
   const PREFERRED_UKF = ["ukf2d_student", "ukf2d"];
+  // The student's filter and the reference: when both publish, Height Readings draws the one
+  // picked in blue and the other beside it in green (the comparison the check-off judges).
+  const PAIR = ["ukf2d_student", "ukf2d"];
   const RENDER_EVERY_MS = 100;
   const RECONNECT_MS = [500, 1000, 2000, 4000];
   const CLOCK_RESTART_S = 1.0;
@@ -44,6 +53,9 @@
     estimators: [],
     ukf: null, // the UKF estimator shown
     ukfChoice: null, // the one picked in the selector, kept while it publishes
+    companion: null, // the other of PAIR, drawn beside the UKF when both publish
+    view: "analysis", // what UKF Analysis shows: "analysis" (vs truth) or "nis" (no truth)
+    nisConfig: { window: 50, band: [0.647, 1.428], bound: 3.841 }, // the hello frame's
     windowS: 30,
     paused: false,
     zoomed: false,
@@ -51,7 +63,7 @@
     staleAfterS: 2,
     frames: 0,
     lagMs: null,
-    points: { range: 0, truth: 0, ukf: 0, ema: 0, error: 0 },
+    points: { range: 0, truth: 0, ukf: 0, companion: 0, ema: 0, error: 0, nis: 0 },
     stale: [], // keys of the shown drone silent for more than staleAfterS
     status: null,
   };
@@ -162,14 +174,20 @@
         },
         edge("UKF +1σ", COLORS.bandEdge),
         edge("UKF −1σ", COLORS.bandEdge),
+        edge("other +1σ", COLORS.companionEdge),
+        edge("other −1σ", COLORS.companionEdge),
         line("ground truth", COLORS.truth, 1.5),
         line("EMA", COLORS.ema, 1.2),
+        line("other UKF", COLORS.companion, 1.4, { class: "absent" }),
         line("UKF", COLORS.ukf, 1.6),
       ],
-      [{ series: [2, 3], fill: COLORS.band }],
+      [
+        { series: [2, 3], fill: COLORS.band },
+        { series: [4, 5], fill: COLORS.companionBand },
+      ],
       "height (m)",
     ),
-    [[], [], [], [], [], [], []],
+    [[], [], [], [], [], [], [], [], [], []],
     $("height-chart"),
   );
 
@@ -192,8 +210,18 @@
     [[], [], [], [], [], []],
     $("analysis-chart"),
   );
-  const charts = [heightChart, analysisChart];
-  window.__dashboardCharts = { height: heightChart, analysis: analysisChart };
+  const HEIGHT_COMPANION = 8; // heightChart's series: the companion's line, then the UKF's
+  const HEIGHT_UKF = 9;
+
+  /** A legend entry's text (uPlot draws its labels once, from the options). */
+  function setLegendLabel(chart, index, text) {
+    const label = chart.root.querySelectorAll(".u-legend .u-series")[index]?.querySelector(".u-label");
+    if (label && label.textContent !== text) label.textContent = text;
+  }
+
+  const nisView = PidroneNis.create($("nis-chart"), { chartOptions, line, edge, setLegendLabel });
+  const charts = [heightChart, analysisChart, nisView.chart];
+  window.__dashboardCharts = { height: heightChart, analysis: analysisChart, nis: nisView.chart };
 
   function chartWidth() {
     const main = document.querySelector("main");
@@ -204,6 +232,8 @@
     if (chart.select.width <= 0) return;
     const min = chart.posToVal(chart.select.left, "x");
     const max = chart.posToVal(chart.select.left + chart.select.width, "x");
+    // a hidden chart (the analysis view not shown) is handed the selection too, without a size
+    if (!Number.isFinite(min) || !Number.isFinite(max)) return;
     state.zoomed = true;
     for (const other of charts) if (other !== chart) other.setScale("x", { min, max });
     renderControls();
@@ -232,17 +262,17 @@
     const truth = since("truth", t0, 2);
     const ema = since("state/ema", t0, 3);
     const [ut, uz, us] = ukf ? since(`state/${ukf}`, t0, 3) : [[], [], []];
+    const [ct, cz, cs] = state.companion ? since(`state/${state.companion}`, t0, 3) : [[], [], []];
     const [at, ae, as] = ukf ? since(`analysis/${ukf}`, t0, 3) : [[], [], []];
+    const band = (ts, zs, ss) => [ts, zs.map((z, i) => z + ss[i]), zs.map((z, i) => z - ss[i])];
 
     const heightData = uPlot.join([
       [range[0], range[1]],
-      [
-        ut,
-        uz.map((z, i) => z + us[i]),
-        uz.map((z, i) => z - us[i]),
-      ],
+      band(ut, uz, us),
+      band(ct, cz, cs),
       [truth[0], truth[1]],
       [ema[0], ema[1]],
+      [ct, cz],
       [ut, uz],
     ]);
     const analysisData = uPlot.join([
@@ -255,24 +285,56 @@
         ae,
       ],
     ]);
-    for (const [chart, data] of [
-      [heightChart, heightData],
-      [analysisChart, analysisData],
-    ]) {
-      chart.batch(() => {
-        chart.setData(data);
-        chart.setScale("x", { min: t0, max: end });
-      });
-    }
+    const nis = state.view === "nis" && ukf ? since(`nis/${ukf}`, t0, 3) : [[], [], []];
+    heightChart.batch(() => {
+      heightChart.setData(heightData);
+      heightChart.setScale("x", { min: t0, max: end });
+    });
+    const [shown, draw] =
+      state.view === "nis"
+        ? [nisView.chart, () => nisView.render(nis, state.nisConfig)]
+        : [analysisChart, () => analysisChart.setData(analysisData)];
+    let nisSummary = null;
+    shown.batch(() => {
+      nisSummary = draw();
+      shown.setScale("x", { min: t0, max: end });
+    });
     state.points = {
       range: range[0].length,
       truth: truth[0].length,
       ukf: ut.length,
+      companion: ct.length,
       ema: ema[0].length,
       error: at.length,
+      nis: nis[0].length,
     };
     document.body.dataset.points = JSON.stringify(state.points);
-    renderCoverage(ae, as);
+    if (state.view === "nis") renderNisCaption(nisSummary);
+    else renderCoverage(ae, as);
+  }
+
+  function renderNisCaption(summary) {
+    const box = $("coverage");
+    if (!state.ukf) {
+      box.textContent = "No UKF estimator publishes on this drone.";
+      return;
+    }
+    const total = droneStatus()?.nis?.[state.ukf];
+    box.innerHTML = PidroneNis.caption(summary, total, state.nisConfig, state.windowS, { percent });
+  }
+
+  /** Which of the UKF Analysis charts shows, and the legend of Height Readings' lines. */
+  function renderView() {
+    const nis = state.view === "nis";
+    $("analysis-chart").hidden = nis;
+    $("nis-chart").hidden = !nis;
+    $("nis-explain").hidden = !nis;
+    $("nis-explain").textContent = PidroneNis.EXPLAIN;
+    document.body.dataset.view = state.view;
+    setLegendLabel(heightChart, HEIGHT_UKF, state.ukf ? `UKF: ${state.ukf}` : "UKF");
+    setLegendLabel(heightChart, HEIGHT_COMPANION, state.companion || "other UKF");
+    const entry = heightChart.root.querySelectorAll(".u-legend .u-series")[HEIGHT_COMPANION];
+    if (entry) entry.classList.toggle("absent", !state.companion);
   }
 
   function renderCoverage(errors, sigmas) {
@@ -323,8 +385,13 @@
       PREFERRED_UKF.find((name) => candidates.includes(name)) ||
       candidates[0] ||
       null;
-    if (pick !== state.ukf) {
+    // the other of the pair when both publish and one of them is the one shown
+    const companion = PAIR.includes(pick)
+      ? PAIR.find((name) => name !== pick && candidates.includes(name)) || null
+      : null;
+    if (pick !== state.ukf || companion !== state.companion) {
       state.ukf = pick;
+      state.companion = companion;
       dirty = true;
     }
     fillSelect($("ukf"), candidates, state.ukf, "(none)");
@@ -356,7 +423,13 @@
 
     const info = droneStatus();
     state.estimators = info ? info.estimators : [];
+    const view = info?.view || "analysis";
+    if (view !== state.view) {
+      state.view = view;
+      dirty = true;
+    }
     chooseUkf();
+    renderView();
     $("estimators").replaceChildren(
       ...state.estimators.map((name) => {
         const chip = document.createElement("span");
@@ -374,7 +447,7 @@
   }
 
   function keyOrder(key) {
-    const kinds = ["sensor/range", "sensor/imu", "truth/state", "state/", "analysis/"];
+    const kinds = ["sensor/range", "sensor/imu", "truth/state", "state/", "analysis/", "innovation/"];
     const short = shortKey(key);
     const i = kinds.findIndex((kind) => short.startsWith(kind));
     return `${i < 0 ? 9 : i}${short}`;
@@ -434,8 +507,10 @@
     $("keys-warning").hidden = warnings.length === 0;
     $("keys-warning").replaceChildren(...warnings.map(warningLine));
     const heightKeys = ["sensor/range", "truth/state", "state/ema", `state/${state.ukf}`];
+    if (state.companion) heightKeys.push(`state/${state.companion}`);
     staleBanner($("height-stale"), heightKeys, keys);
-    staleBanner($("analysis-stale"), [`analysis/${state.ukf}`], keys);
+    const analysisKind = state.view === "nis" ? "innovation" : "analysis";
+    staleBanner($("analysis-stale"), [`${analysisKind}/${state.ukf}`], keys);
   }
 
   // The tools' one-line warning, its `command` parts as code.
@@ -484,7 +559,8 @@
     const mode = state.paused ? " · paused" : state.zoomed ? " · zoomed" : "";
     const what = state.drone ? `drone ${state.drone}` : "no drone yet";
     $("height-title").textContent = `${what} · last ${state.windowS} s${mode}`;
-    $("analysis-title").textContent = state.ukf ? `${state.ukf} vs ground truth${mode}` : "";
+    const against = state.view === "nis" ? "innovations (no ground truth on the bus)" : "vs ground truth";
+    $("analysis-title").textContent = state.ukf ? `${state.ukf} ${against}${mode}` : "";
     document.body.dataset.drone = state.drone || "";
   }
 
@@ -516,6 +592,7 @@
       case "hello":
         state.historyS = frame.history_s;
         state.staleAfterS = frame.stale_after_s;
+        if (frame.nis) state.nisConfig = frame.nis;
         if (!state.status) state.drones = frame.drones;
         renderStatus();
         break;
