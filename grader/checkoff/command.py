@@ -17,6 +17,10 @@ Writes ``checkoff.json`` (``passed`` and ``criteria``: ``{name, value, bound, co
 passed}`` each), ``checkoff.html`` with the figures inline, ``height_readings.png`` (the
 Written 2.3 figure), ``nis.png`` and, with ``--log-without-imu``, ``with_without_imu.png``.
 Exit status: 0 passed, 1 not passed, 2 bad input (one line says why).
+
+With ``--roster roster.csv --student-id ID`` the check-off (its time, verdict, flight and
+report) is added to ``checkoffs.csv`` beside the roster; ``pidrone grade batch --roster
+roster.csv`` puts each student's latest one in the gradebook.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ from pidrone.grader.checkoff import figures
 from pidrone.grader.checkoff.judge import Criterion, criteria, nis_of
 from pidrone.grader.checkoff.live import listen
 from pidrone.grader.checkoff.runs import FilterRun, Flight, reference_runs, student_run
+from pidrone.grader.classroom import checkoffs
+from pidrone.grader.classroom.roster import RosterError
 from pidrone.grader.reports.report import TEMPLATES
 from pidrone.grader.submission import located
 from pidrone.interfaces.eventlog import EventLogError
@@ -84,12 +90,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, required=True, metavar="DIR", help="where the report and figures go"
     )
+    parser.add_argument(
+        "--roster",
+        type=Path,
+        metavar="CSV",
+        help="the classroom's roster: the check-off is added to checkoffs.csv beside it, which "
+        "pidrone grade batch --roster merges into the gradebook (needs --student-id)",
+    )
+    parser.add_argument(
+        "--student-id",
+        metavar="ID",
+        help="who was checked off: the roster's student, GitHub user name or identifier",
+    )
 
 
 def checkoff_main(args: argparse.Namespace) -> int:
     if args.live and args.log_without_imu:
         print("error: --log-without-imu needs --log (a second recorded flight)", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if (args.roster is None) != (args.student_id is None):
+        print("error: --roster and --student-id go together", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    entry = None
+    if args.roster is not None:
+        try:
+            entry = checkoffs.roster_student(args.roster, args.student_id)
+        except RosterError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     if args.live and not args.seconds > 0:
         print(f"error: --seconds must be positive, not {args.seconds:g}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -107,6 +135,10 @@ def checkoff_main(args: argparse.Namespace) -> int:
     for line in summary_lines(verdict, student, passed):
         print(line)
     print(f"report: {page}", file=sys.stderr)
+    if entry is not None:
+        flight_name = str(args.log) if args.log else flight.path.name
+        kept = checkoffs.record(args.roster, entry, passed, flight_name, page.resolve())
+        print(f"recorded for {entry.student} in {kept}", file=sys.stderr)
     return EXIT_PASSED if passed else EXIT_NOT_PASSED
 
 

@@ -55,7 +55,8 @@ What is written in DIR
     per check's score, seconds, detail, the roster's github_username and roster_identifier
     (e-mail or student ID) when the roster has them, then final_score (the late policy's
     score), late_policy, days_late, latest_commit and latest_commit_time (HEAD of the cloned
-    branch).
+    branch), and checkoff and checkoff_time: the student's latest check-off on a flight, from
+    the ``checkoffs.csv`` beside the roster that ``pidrone checkoff --roster`` keeps.
 ``students/<student>/``
     ``results.json`` (Gradescope's format), ``report.html``, ``report.md``, the figures and
     ``row.json`` (the student's gradebook row, for ``--resume``).
@@ -96,6 +97,7 @@ from pathlib import Path
 from rich.console import Console
 
 from pidrone.grader import scenarios
+from pidrone.grader.classroom import checkoffs
 from pidrone.grader.classroom.deadlines import LatePolicy, parse_deadline, parse_late_policy
 from pidrone.grader.classroom.gitfetch import CLONE_TIMEOUT_S
 from pidrone.grader.classroom.gradebook import (
@@ -150,6 +152,8 @@ def run_batch(
     with drawing, Reporter(len(todo), console, progress) as reporter:
         interrupted = _grade_on_threads(todo, config, reporter, rows, console)
     ordered = [rows[e.student] for e in entries if e.student in rows]
+    if config.checkoffs is not None:
+        checkoffs.merge(ordered, config.checkoffs)
     write_gradebook(ordered, config.out / "gradebook.csv")
     write_summary(
         ordered,
@@ -300,6 +304,7 @@ def batch_main(args: argparse.Namespace) -> int:
         resume=args.resume,
         clone_timeout=args.clone_timeout,
         hide=local_folders(entries),
+        checkoffs=checkoffs.checkoffs_beside(args.roster.resolve()) if args.roster else None,
     )
     started = time.monotonic()
     rows = run_batch(entries, config, console)

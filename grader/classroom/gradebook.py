@@ -32,6 +32,8 @@ DEADLINE_COLUMNS = (
     "latest_commit",
     "latest_commit_time",
 )
+# The latest check-off on a flight (``pidrone checkoff --roster``), when the roster has one.
+CHECKOFF_COLUMNS = ("checkoff", "checkoff_time")
 # A repository whose every commit is after the deadline, under the policy "last-before": no
 # commit is graded and the score is 0.
 NO_COMMIT_BEFORE_DEADLINE = "no-commit-before-deadline"
@@ -70,6 +72,8 @@ class Row:
     deadline: str = ""  # ISO 8601, the one this row was graded against (for --resume)
     days_late: int | None = None  # started days between the deadline and the latest commit
     final_score: float | None = None  # the score under the late policy
+    checkoff: str = ""  # the latest check-off's verdict ("passed", "not passed"), if any
+    checkoff_time: str = ""
 
     @property
     def exported(self) -> bool:
@@ -108,7 +112,15 @@ def write_gradebook(rows: list[Row], path: Path) -> Path:
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(
-            [*BASE_COLUMNS, *names, "seconds", "detail", *IDENTITY_COLUMNS, *DEADLINE_COLUMNS]
+            [
+                *BASE_COLUMNS,
+                *names,
+                "seconds",
+                "detail",
+                *IDENTITY_COLUMNS,
+                *DEADLINE_COLUMNS,
+                *CHECKOFF_COLUMNS,
+            ]
         )
         for r in rows:
             scores = [number(r.checks[n][0]) if n in r.checks else "" for n in names]
@@ -132,6 +144,8 @@ def write_gradebook(rows: list[Row], path: Path) -> Path:
                     "" if r.days_late is None else str(r.days_late),
                     r.latest_commit,
                     r.latest_commit_time,
+                    r.checkoff,
+                    r.checkoff_time,
                 ]
             )
     return path

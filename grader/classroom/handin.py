@@ -48,6 +48,7 @@ class BatchConfig:
     clone_timeout: float = CLONE_TIMEOUT_S
     hide: tuple[Path, ...] = ()  # covered in every sandbox run, besides out/
     grade_fn: GradeFn | None = None  # default: grade_submission with figures
+    checkoffs: Path | None = None  # the roster's checkoffs.csv, merged into the gradebook
 
     @property
     def repos_dir(self) -> Path:

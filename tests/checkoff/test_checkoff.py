@@ -4,6 +4,7 @@ one line and exit status 2."""
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -11,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from pidrone.grader.classroom import checkoffs
+from pidrone.grader.classroom.gradebook import Row, write_gradebook
 from pidrone.interfaces.eventlog import EventLogWriter
 from pidrone.services import simulator
 from pidrone.services.student import DEFAULT_STUDENT_FILE
@@ -109,3 +112,37 @@ def test_bad_input_is_refused_in_one_line(what: str, flight: Path, tmp_path: Pat
     errors = [line for line in done.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and "Traceback" not in done.stderr, done.stderr
     assert not (tmp_path / "co").exists()
+
+
+def test_a_check_off_for_the_roster_reaches_the_gradebook(flight: Path, tmp_path: Path) -> None:
+    roster = tmp_path / "class" / "roster.csv"
+    roster.parent.mkdir()
+    roster.write_text("student,repo\nana,../ana\nbo,../bo\n")
+    student = student_with(tmp_path / "ana")
+    for _ in range(2):  # checked off twice: the gradebook takes the latest
+        done = checkoff(
+            "--student", student, "--log", flight, "--out", tmp_path / "co",
+            "--roster", roster, "--student-id", "ana",
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+    kept = roster.parent / "checkoffs.csv"
+    rows = list(csv.DictReader(kept.open()))
+    assert [r["student"] for r in rows] == ["ana", "ana"] and rows[-1]["verdict"] == "passed"
+    assert rows[-1]["report"].endswith("checkoff.html")
+    graded = [Row("ana", "../ana", score=100.0), Row("bo", "../bo", score=80.0)]
+    checkoffs.merge(graded, kept)
+    write_gradebook(graded, tmp_path / "gradebook.csv")
+    book = {r["student"]: r for r in csv.DictReader((tmp_path / "gradebook.csv").open())}
+    assert book["ana"]["checkoff"] == "passed" and book["ana"]["checkoff_time"] == rows[-1]["time"]
+    assert book["bo"]["checkoff"] == "" and book["bo"]["checkoff_time"] == ""
+
+
+def test_a_student_the_roster_does_not_know_is_refused(flight: Path, tmp_path: Path) -> None:
+    roster = tmp_path / "roster.csv"
+    roster.write_text("student,repo\nana,../ana\n")
+    done = checkoff(
+        "--student", student_with(tmp_path / "me"), "--log", flight, "--out", tmp_path / "co",
+        "--roster", roster, "--student-id", "zed",
+    )  # fmt: skip
+    assert done.returncode == 2 and "has no student 'zed' (it has: ana)" in done.stderr
+    assert not (tmp_path / "checkoffs.csv").exists() and not (tmp_path / "co").exists()

@@ -35,7 +35,11 @@ VENV_BIN = Path(sys.executable).parent
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
 
 # What the page leaves to machines other than this one, by line text.
-SKIPPED_HERE = {"git push -u origin main"}
+CHECKOFF_ON_THE_DRONE = (
+    "./pidrone checkoff --student ../ukf2d-ana --live --seconds 30 --drone ana-drone "
+    "--out grades/checkoffs/ana --roster classroom_roster.csv --student-id ana"
+)
+SKIPPED_HERE = {"git push -u origin main", CHECKOFF_ON_THE_DRONE}
 HEAVY_ONLY = {
     "./pidrone grade redteam",
     "./pidrone grade batch --roster",
@@ -108,10 +112,10 @@ def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, 
     run = runner.run(GUIDE)
     check_run(run)
     ran = [r.line.text for r in run.ran]
-    assert len(ran) == 9, ran
+    assert len(ran) == 11, ran
     skipped = {line.bare for line, _ in run.skipped}
     assert {s for s in skipped if not s.startswith(tuple(HEAVY_ONLY))} == SKIPPED_HERE
-    assert len(skipped) == 1 + len(HEAVY_ONLY), skipped
+    assert len(skipped) == len(SKIPPED_HERE) + len(HEAVY_ONLY), skipped
 
     template = tmp_path / "ta" / "ukf2d-template"
     assert (template / DEFAULT_STUDENT_FILE).is_file()
@@ -131,6 +135,8 @@ def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, 
     results = json.loads((checkout / "results.json").read_text())
     assert results["score"] == 0 and len(results["tests"]) >= 5
     assert (checkout / "feedback" / "report.html").is_file()
+    checked_off = checkout / "grades" / "checkoffs" / "reference" / "checkoff.json"
+    assert json.loads(checked_off.read_text())["passed"] is True
     assert doc_commands.git(checkout, "status", "--porcelain", "--", "stencil") == ""
 
 
@@ -145,8 +151,9 @@ def test_the_whole_ta_guide_with_a_classroom(tmp_path: Path, env: dict[str, str]
     assert {line.bare for line, _ in run.skipped} == {
         "git push -u origin main",
         "git clone git@github.com:YOUR-ORG/ukf2d-ana.git ../ukf2d-ana",
+        CHECKOFF_ON_THE_DRONE,
     }
-    assert len(run.ran) == 14, [r.line.text for r in run.ran]
+    assert len(run.ran) == 16, [r.line.text for r in run.ran]
     gradebook = list(csv.DictReader((checkout / "grades" / "gradebook.csv").open()))
     assert {row["github_username"] for row in gradebook} >= {"ana-gh", "ben-gh"}
     gradescope = (checkout / "grades" / "gradescope.csv").read_text()

@@ -26,7 +26,13 @@ from rich.console import Console
 from pidrone.grader import grade
 from pidrone.grader.classroom import batch
 from pidrone.grader.classroom.gitfetch import run_git
-from pidrone.grader.classroom.gradebook import BASE_COLUMNS, DEADLINE_COLUMNS, IDENTITY_COLUMNS, Row
+from pidrone.grader.classroom.gradebook import (
+    BASE_COLUMNS,
+    CHECKOFF_COLUMNS,
+    DEADLINE_COLUMNS,
+    IDENTITY_COLUMNS,
+    Row,
+)
 from pidrone.grader.classroom.handin import BatchConfig
 from pidrone.grader.classroom.roster import (
     CLASSROOM_COLUMNS,
@@ -179,7 +185,9 @@ def test_gradebook_reports_and_summary(graded: Classroom) -> None:
         "detail",
         *IDENTITY_COLUMNS,
         *DEADLINE_COLUMNS,
+        *CHECKOFF_COLUMNS,
     ]
+    assert book["alice"]["checkoff"] == ""  # no check-offs beside this classroom
     assert book["alice"]["score"] == "100" and book["alice"]["status"] == "graded"
     assert book["h-returns-state"]["late"] == "yes"
     assert book["eve"]["Whole filter on scenarios"] == "0"
