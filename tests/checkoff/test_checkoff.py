@@ -146,3 +146,24 @@ def test_a_student_the_roster_does_not_know_is_refused(flight: Path, tmp_path: P
     )  # fmt: skip
     assert done.returncode == 2 and "has no student 'zed' (it has: ana)" in done.stderr
     assert not (tmp_path / "checkoffs.csv").exists() and not (tmp_path / "co").exists()
+
+
+def test_an_imported_flight_controller_log_gets_its_report(tmp_path: Path) -> None:
+    """The course's sample DataFlash log (the simulated flight controller's), imported as a
+    TA would: the check-off writes its report and figures, and its verdict is the criteria's,
+    whatever they say of the reference's R on that flight."""
+    imported = tmp_path / "hover.lcmlog"
+    done = subprocess.run(
+        [sys.executable, "-m", "pidrone.services.tools.cli", "log", "import",
+         str(REPO_ROOT / "course_docs" / "samples" / "hover.bin"), "--out", str(imported)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "co"
+    done = checkoff("--student", student_with(tmp_path / "me"), "--log", imported, "--out", out)
+    report = json.loads((out / "checkoff.json").read_text())
+    assert done.returncode == (0 if report["passed"] else 1), done.stderr
+    assert report["passed"] == all(c["passed"] for c in report["criteria"])
+    nis_mean = report["criteria"][0]
+    assert nis_mean["passed"] == (report["nis_verdict"] in ("consistent", "overconfident at times"))
+    assert (out / "height_readings.png").is_file() and (out / "nis.png").is_file()
