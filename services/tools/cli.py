@@ -154,7 +154,7 @@ def _register_run(
 
 def _entry_points() -> dict[str, EntryPoint]:
     """The commands other packages add, by name (ours win a clash); imports none of them."""
-    import importlib.metadata  # XX ms of a command's start-up: only where other packages' count
+    import importlib.metadata  # about 20 ms to import: only when other packages' commands count
 
     ours = {c.name for c in COMMANDS} | {RUN}
     found: dict[str, EntryPoint] = {}
