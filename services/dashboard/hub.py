@@ -341,10 +341,7 @@ class Hub:
         """Rates, silences and counters to every page (each with its own counters); a key that
         has two publishers now is logged once, until it has one again."""
         status = self.status()
-        shared = self.shared_keys()
-        for key in sorted(shared.keys() - self._warned):
-            log.warning("%s", shared[key][1])
-        self._warned = set(shared)
+        self._log_shared_keys()
         for client in self.clients.values():
             client.offer(dumps({"type": "status", **status, "client": client.summary()}))
 
@@ -435,11 +432,20 @@ class Hub:
             **counters,
         }
 
+    def _log_shared_keys(self) -> None:
+        """Log a key that has two publishers now, once, until it has one again: whichever of
+        the status frames and /healthz sees it first (a stalled loop must not miss it)."""
+        shared = self.shared_keys()
+        for key in sorted(shared.keys() - self._warned):
+            log.warning("%s", shared[key][1])
+        self._warned = set(shared)
+
     def health(self) -> dict[str, object]:
         """``GET /healthz``: every key with its rate, silence, count and publishers; drones,
         estimators, bad payloads, the connected clients with their frame counters, and the
         warnings (two publishers on one key)."""
         keys, drones, counters = self._snapshot()
+        self._log_shared_keys()
         return {
             "status": "ok",
             "uptime_s": round(self._clock() - self.started, 1),

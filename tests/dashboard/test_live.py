@@ -69,7 +69,18 @@ def test_two_drones_reach_healthz_and_each_page_sees_the_drone_it_picks(
         got = receive_until(ws, lambda f: f["type"] == "history" and f["drone"] == one.drone)
         history = got.of("history")[-1]
         assert set(history["series"]) == {"range", "truth", "state/ukf2d", "analysis/ukf2d"}
-        truth = series_rows([history], "truth")
+        # a row the hub had taken in but not yet moved into the history when the page asked
+        # comes in the next data frame: the page sees each row once, from one or the other
+        frames = [history]
+
+        def all_of_truth(frame: dict) -> bool:
+            if frame["type"] == "data" and frame["drone"] == one.drone:
+                frames.append(frame)
+            return len(series_rows(frames, "truth")) >= 40
+
+        if not all_of_truth(history):
+            receive_until(ws, all_of_truth)
+        truth = series_rows(frames, "truth")
         assert len(truth) == 40 and truth[-1][1] == pytest.approx(0.439)
         assert series_rows([history], "state/ukf2d")[0][2] == pytest.approx(0.002)  # √4e-6
 
