@@ -20,7 +20,7 @@ from pidrone.grader.sandbox.handout import DRONE
 from pidrone.grader.scenarios import Scenario
 from pidrone.interfaces import Keys
 from pidrone.interfaces.eventlog import Event, EventLogError, read_events
-from pidrone.interfaces.keys import parse
+from pidrone.interfaces.keys import Kind, parse
 from pidrone.services import simulator
 from pidrone.services.analytics import RunCollector
 from pidrone.services.ema import EmaConfig
@@ -123,7 +123,7 @@ def logged_events(path: Path) -> tuple[Event, ...]:
     (``EventLogError`` when it cannot be read). Read once a process: the command checks the
     log before grading, and the limits and the scenario are made from the same events."""
     keys = Keys(DRONE)
-    ours = {"sensor/range": keys.range, "sensor/imu": keys.imu, "truth/state": keys.truth}
+    ours: dict[str, str] = {Kind.RANGE: keys.range, Kind.IMU: keys.imu, Kind.TRUTH: keys.truth}
     events = []
     for utime, key, payload in read_events(path):
         parsed = parse(key)

@@ -30,6 +30,7 @@ import os
 import re
 import socket
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import NamedTuple
 
 import zenoh
@@ -121,11 +122,23 @@ def absolute_key(key: str, drone: str) -> str:
     return full
 
 
+class Kind(StrEnum):
+    """What a key carries: the part of it after the drone, less the estimator or service name
+    (a ``Kind`` is its text, so it compares equal to it)."""
+
+    RANGE = "sensor/range"
+    IMU = "sensor/imu"
+    TRUTH = "truth/state"
+    STATE = "state"
+    ANALYSIS = "analysis"
+    INNOVATION = "innovation"
+    ALIVE = "alive"
+    DEVICE = "device"
+
+
 class ParsedKey(NamedTuple):
     drone: str
-    # "sensor/range", "sensor/imu", "truth/state", "state", "analysis", "innovation", "alive",
-    # "device"
-    kind: str
+    kind: str  # a Kind, or "sensor/<name>" for a sensor the scheme has no type for
     name: str  # estimator or service name; "" for sensors and truth
 
 
@@ -135,20 +148,21 @@ def parse(key: str) -> ParsedKey | None:
     if len(parts) != 4 or parts[0] != ROOT:
         return None
     _, drone, group, leaf = parts
-    if group in ("sensor", "truth"):
-        return ParsedKey(drone, f"{group}/{leaf}", "")
+    if group in ("sensor", "truth"):  # a sensor the scheme has no type for is still one
+        return ParsedKey(drone, _KINDS.get(f"{group}/{leaf}", f"{group}/{leaf}"), "")
     if group in ("state", "analysis", "innovation", "alive", "device"):
-        return ParsedKey(drone, group, leaf)
+        return ParsedKey(drone, _KINDS[group], leaf)
     return None
 
 
-_TYPE_NAME_BY_KIND = {
-    "sensor/range": "range_t",
-    "sensor/imu": "imu_t",
-    "truth/state": "ground_truth_t",
-    "state": "state_t",
-    "analysis": "ukf_stats_t",
-    "innovation": "innovation_t",
+_KINDS = {kind.value: kind for kind in Kind}
+_TYPE_NAME_BY_KIND: dict[str, str] = {
+    Kind.RANGE: "range_t",
+    Kind.IMU: "imu_t",
+    Kind.TRUTH: "ground_truth_t",
+    Kind.STATE: "state_t",
+    Kind.ANALYSIS: "ukf_stats_t",
+    Kind.INNOVATION: "innovation_t",
 }
 
 

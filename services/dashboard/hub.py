@@ -48,7 +48,7 @@ from pidrone.interfaces import (
     state_t,
     ukf_stats_t,
 )
-from pidrone.interfaces.keys import ANY, Keys, ParsedKey, parse
+from pidrone.interfaces.keys import ANY, Keys, Kind, ParsedKey, parse
 from pidrone.interfaces.node import ThrottledLog
 from pidrone.interfaces.seq_gaps import GapCounter
 from pidrone.services.dashboard.clients import Client, ClientMessageError
@@ -130,7 +130,7 @@ class KeyIntake:
         self.cap: RateCap | None = None
         # an innovation key's running NIS mean, every update in it (the rows may be thinned)
         self.nis = (
-            info.nis.setdefault(parsed.name, NisMean()) if parsed.kind == "innovation" else None
+            info.nis.setdefault(parsed.name, NisMean()) if parsed.kind == Kind.INNOVATION else None
         )
 
 
@@ -210,7 +210,7 @@ class Hub:
             if not finite(row):
                 self.non_finite += 1
                 return
-            if parsed.kind == "analysis" and row[2] > 0:
+            if parsed.kind == Kind.ANALYSIS and row[2] > 0:
                 tally = intake.info.coverage.setdefault(parsed.name, [0, 0])
                 tally[0] += abs(row[1]) <= row[2]
                 tally[1] += 1
@@ -238,7 +238,7 @@ class Hub:
             info = self._drones.get(parsed.drone)
             if info is None:
                 info = self._drones[parsed.drone] = DroneInfo()
-            if parsed.kind in ("state", "analysis"):
+            if parsed.kind in (Kind.STATE, Kind.ANALYSIS):
                 info.estimators.add(parsed.name)
             intake = self._intake[key] = KeyIntake(parsed, info)
         return intake

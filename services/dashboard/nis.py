@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections import deque
 
 from pidrone.interfaces import innovation_t
+from pidrone.interfaces.keys import Kind
 
 NIS_WINDOW = 50
 # scipy.stats.chi2.ppf(0.95, 1), and chi2.ppf((0.025, 0.975), NIS_WINDOW) / NIS_WINDOW: the
@@ -23,7 +24,7 @@ NIS_BOUND_95 = 3.841459
 NIS_MEAN_BAND = (0.647147, 1.428404)
 
 NIS_MAX = 1e9  # a diverged filter's NIS is shown as this: its running sum stays finite JSON
-ANALYSIS, NIS = "analysis", "nis"  # what the UKF Analysis view shows
+ANALYSIS, NIS = str(Kind.ANALYSIS), "nis"  # what the UKF Analysis view shows
 
 
 def nis_of(msg: innovation_t) -> float | None:
@@ -70,7 +71,7 @@ def view_mode(ages: dict[str, float], stale_after_s: float) -> str:
 
     Analysis against ground truth while it comes (the simulator and analytics run); NIS while
     innovations come without it (a real drone); when both are silent, the one heard last."""
-    analysis, innovation = ages.get(ANALYSIS), ages.get("innovation")
+    analysis, innovation = ages.get(ANALYSIS), ages.get(Kind.INNOVATION)
     if innovation is None or (analysis is not None and analysis <= stale_after_s):
         return ANALYSIS
     return NIS if analysis is None or innovation < analysis else ANALYSIS

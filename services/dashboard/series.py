@@ -22,6 +22,7 @@ from collections import deque
 from collections.abc import Iterable
 
 from pidrone.interfaces import ground_truth_t, innovation_t, range_t, state_t, ukf_stats_t
+from pidrone.interfaces.keys import Kind
 from pidrone.services.dashboard.nis import nis_of
 
 HISTORY_S = 60.0  # what a page gets when it starts watching a drone (the longest window)
@@ -36,20 +37,20 @@ Columns = list[list[float]]
 def series_row(kind: str, name: str, msg: object) -> tuple[str, Row | None]:
     """The series a message belongs to and its row, None for what no view draws (the key's
     kind names the message's type)."""
-    if kind == "sensor/range" and isinstance(msg, range_t):
+    if kind == Kind.RANGE and isinstance(msg, range_t):
         ok = msg.min_range <= msg.range <= msg.max_range
         return "range", (msg.header.utime / 1e6, msg.range) if ok else None
-    if kind == "truth/state" and isinstance(msg, ground_truth_t):
+    if kind == Kind.TRUTH and isinstance(msg, ground_truth_t):
         return "truth", (msg.header.utime / 1e6, msg.z)
-    if kind == "state" and isinstance(msg, state_t):
+    if kind == Kind.STATE and isinstance(msg, state_t):
         if msg.n < 1:
             return f"state/{name}", None
         var = msg.covariance[0][0]
         sigma = math.sqrt(var) if var > 0 else 0.0
         return f"state/{name}", (msg.header.utime / 1e6, msg.mean[0], sigma)
-    if kind == "analysis" and isinstance(msg, ukf_stats_t):
+    if kind == Kind.ANALYSIS and isinstance(msg, ukf_stats_t):
         return f"analysis/{name}", (msg.header.utime / 1e6, msg.error, msg.stddev)
-    if kind == "innovation" and isinstance(msg, innovation_t):
+    if kind == Kind.INNOVATION and isinstance(msg, innovation_t):
         nis = nis_of(msg)
         return f"nis/{name}", None if nis is None else (msg.header.utime / 1e6, nis)
     return kind, None  # sensor/imu: counted, not drawn

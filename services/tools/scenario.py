@@ -16,7 +16,7 @@ from rich.console import Console
 
 from pidrone.interfaces import Keys, ReplayNode, encode
 from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
-from pidrone.interfaces.keys import STUDENT_ESTIMATOR, default_drone_name, parse
+from pidrone.interfaces.keys import STUDENT_ESTIMATOR, Kind, default_drone_name, parse
 from pidrone.services import ema, simulator, student, ukf2d
 from pidrone.services.analytics import RunCollector
 from pidrone.services.ema import EmaConfig
@@ -100,7 +100,7 @@ def _is_output_of(key: str, estimators: list[str]) -> bool:
     parsed = parse(key)
     return (
         parsed is not None
-        and parsed.kind in ("state", "analysis", "innovation")
+        and parsed.kind in (Kind.STATE, Kind.ANALYSIS, Kind.INNOVATION)
         and parsed.name in estimators
     )
 
