@@ -27,15 +27,21 @@ def _pid_ns(pid: int) -> str | None:
         return None
 
 
-def _stat_fields(pid: int) -> tuple[int, int, int] | None:
-    """(ppid, pgid, sid) of a process, or None when it is gone."""
+def _stat_after_name(pid: int) -> list[bytes] | None:
+    """The fields of ``/proc/PID/stat`` after the command's name (which may hold spaces and
+    parentheses: it ends at the last ``)``), from the state on; None when it is gone."""
     try:
         with open(f"/proc/{pid}/stat", "rb") as f:
             data = f.read()
     except OSError:
         return None
-    fields = data[data.rfind(b")") + 2 :].split()
-    return int(fields[1]), int(fields[2]), int(fields[3])
+    return data[data.rfind(b")") + 2 :].split()
+
+
+def _stat_fields(pid: int) -> tuple[int, int, int] | None:
+    """(ppid, pgid, sid) of a process, or None when it is gone."""
+    fields = _stat_after_name(pid)
+    return None if fields is None else (int(fields[1]), int(fields[2]), int(fields[3]))
 
 
 _CLOCK_TICK = os.sysconf("SC_CLK_TCK")
@@ -43,13 +49,8 @@ _CLOCK_TICK = os.sysconf("SC_CLK_TCK")
 
 def _cpu_of(pid: int) -> float | None:
     """CPU seconds of a process and of the children it has reaped, or None when it is gone."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            data = f.read()
-    except OSError:
-        return None
-    fields = data[data.rfind(b")") + 2 :].split()
-    return sum(int(v) for v in fields[11:15]) / _CLOCK_TICK
+    fields = _stat_after_name(pid)
+    return None if fields is None else sum(int(v) for v in fields[11:15]) / _CLOCK_TICK
 
 
 def _run_delay_of(pid: int) -> float | None:
