@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pidrone.interfaces import (
@@ -219,6 +219,7 @@ def plain(value: Any) -> Any:
 
 
 @pytest.mark.parametrize("cls", codec.MESSAGE_TYPES, ids=lambda c: c.__name__)
+@settings(deadline=None)  # nested messages drawn field by field: slow on a loaded machine
 @given(data=st.data())
 def test_every_message_round_trips_as_lcm_gen_decodes_it(cls: type, data: st.DataObject) -> None:
     payload = encode(data.draw(messages(cls)))
