@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import os
 import re
-import socket
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import NamedTuple
@@ -55,7 +54,7 @@ def sanitize_chunk(name: str) -> str:
 
 def default_drone_name() -> str:
     """``$PIDRONE_DRONE`` if set, else this host's short name, made key-safe."""
-    return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or socket.gethostname().split(".")[0])
+    return sanitize_chunk(os.environ.get("PIDRONE_DRONE") or os.uname().nodename.split(".")[0])
 
 
 @dataclass(frozen=True, slots=True)
