@@ -23,7 +23,6 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from pidrone.services.arguments import add_common_arguments
 from pidrone.services.tools.command_table import (
     COMMANDS,
     DESCRIPTION,
@@ -116,6 +115,9 @@ def _register(sub: argparse._SubParsersAction, command: Command) -> argparse.Arg
     p = _add(sub, command.name, command.help, description, command.epilog)
     getattr(module, command.add_arguments)(p)
     if command.on_zenoh:
+        # keys and transport options (zenoh, dataclasses): 12 ms that `pidrone --help` never needs
+        from pidrone.services.arguments import add_common_arguments
+
         add_common_arguments(p)
     run = getattr(module, command.run)
     if command.service:
