@@ -58,7 +58,8 @@ def test_two_publishers_on_the_range_key_are_named_and_warned_of(
     publishers = {p["service"]: p for p in entry["publishers"]}
     assert set(publishers) == {"simulator", "ir_driver"}, entry["publishers"]
     sessions = {p["session"] for p in publishers.values()}
-    assert len(sessions) == 2 and all(re.fullmatch(r"[0-9a-f]{32}", s) for s in sessions)
+    # a Zenoh id as Zenoh writes it: 128 bits in hex, without leading zeros (1 id in 16 has 31)
+    assert len(sessions) == 2 and all(re.fullmatch(r"[0-9a-f]{1,32}", s) for s in sessions)
     assert all(p["drone"] == keys.drone and p["messages"] > 0 for p in publishers.values())
     assert publishers["ir_driver"]["frame_ids"] == ["range_vertical"]
     subscribers = {s["service"] for s in entry["subscribers"]}
@@ -112,7 +113,7 @@ def test_through_a_router_a_client_still_names_the_publishing_session(
     assert wait_until(heard, 60.0, interval=0.5), answers
     (entry,) = answers[-1]["keys"]
     (publisher,) = entry["publishers"]
-    assert re.fullmatch(r"[0-9a-f]{32}", publisher["session"]), publisher
+    assert re.fullmatch(r"[0-9a-f]{1,32}", publisher["session"]), publisher
     assert entry["subscribers"] is None and entry["any_subscriber"] is True
     assert entry["warning"] is None
     for proc in (sim, ema, router):
