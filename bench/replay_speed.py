@@ -143,6 +143,7 @@ def replay_config() -> ukf2d.Ukf2dConfig:
     """ukf2d's defaults, parsed the way ``pidrone replay`` parses them."""
     parser = argparse.ArgumentParser()
     ukf2d.add_arguments(parser)
+    parser.set_defaults(innovations=False)  # as pidrone replay sets it
     return ukf2d.Ukf2dConfig.from_args(parser.parse_args([]))
 
 

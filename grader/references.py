@@ -30,7 +30,9 @@ from pidrone.services.ukf2d import Ukf2dConfig
 # Spelled out rather than taken from the services' defaults: the grades rest on them, so a
 # changed default must not move them. They are part of the scenario cache's key.
 REFERENCE_CONFIGS = EstimatorConfigs(
-    ukf2d=Ukf2dConfig(ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False),
+    ukf2d=Ukf2dConfig(
+        ir_var=5e-4, accel_var=0.05, ir_throttled=False, imu_throttled=False, innovations=False
+    ),
     ema=EmaConfig(alpha=0.2),
 )
 

@@ -125,10 +125,10 @@ def values_are_finite(mean: Sequence[float], covariance: Sequence[Sequence[float
 class AltitudeEstimator(ABC):
     """The filter itself, free of any transport: times are header times in microseconds.
 
-    One that says what each update folded in (``innovations = True``) hands it over once from
+    One that says what each update folded in (``innovations`` true) hands it over once from
     :meth:`take_innovation` after the update; its service publishes it."""
 
-    innovations = False
+    innovations: bool = False
 
     def take_innovation(self) -> Innovation | None:
         """The last update's innovation, once (None when there was none since)."""

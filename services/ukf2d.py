@@ -44,6 +44,7 @@ class Ukf2dConfig:
     accel_var: float = DEFAULT_ACCEL_VAR  # (m/s²)², q
     ir_throttled: bool = False
     imu_throttled: bool = False
+    innovations: bool = True  # each update's innovation on innovation/ukf2d
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Self:
@@ -52,6 +53,7 @@ class Ukf2dConfig:
             accel_var=args.accel_var,
             ir_throttled=args.ir_throttled,
             imu_throttled=args.imu_throttled,
+            innovations=args.innovations,
         )
 
 
@@ -91,10 +93,11 @@ def process_noise(dt: float, accel_var: float) -> np.ndarray:
 class Ukf2d(AltitudeEstimator):
     """FilterPy UKF on the model above, initialised from the first range reading."""
 
-    innovations = True
-
     def __init__(
-        self, ir_var: float = DEFAULT_IR_VAR, accel_var: float = DEFAULT_ACCEL_VAR
+        self,
+        ir_var: float = DEFAULT_IR_VAR,
+        accel_var: float = DEFAULT_ACCEL_VAR,
+        innovations: bool = True,
     ) -> None:
         if not ir_var > 0:
             raise ValueError(f"IR variance must be positive, got {ir_var}")
@@ -102,6 +105,7 @@ class Ukf2d(AltitudeEstimator):
             raise ValueError(f"acceleration variance must be non-negative, got {accel_var}")
         self.ir_var = ir_var
         self.accel_var = accel_var
+        self.innovations = innovations
         points = MerweScaledSigmaPoints(n=2, alpha=0.1, beta=2.0, kappa=1.0)
         self.ukf = UnscentedKalmanFilter(
             dim_x=2, dim_z=1, dt=0.0, hx=measurement, fx=transition, points=points
@@ -146,6 +150,9 @@ class Ukf2d(AltitudeEstimator):
             self._utime = utime
             return True
         self._predict_to(utime)
+        if not self.innovations:
+            self.ukf.update(np.array([z]))
+            return True
         prior_mean, prior_covariance = self.ukf.x.copy(), self.ukf.P.copy()
         self.ukf.update(np.array([z]))
         self._innovation = Innovation(
@@ -178,6 +185,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="Q",
         help=f"process noise q, (m/s²)² (default {DEFAULT_ACCEL_VAR})",
     )
+    parser.add_argument(
+        "--innovations",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="publish each update's innovation and its variance on innovation/ukf2d, for "
+        "judging the filter without truth (pidrone checkoff, the dashboard's NIS view; "
+        "default on, off in pidrone replay)",
+    )
 
 
 def add_throttle_arguments(parser: argparse.ArgumentParser) -> None:
@@ -199,9 +214,8 @@ def add_throttle_arguments(parser: argparse.ArgumentParser) -> None:
 def build(node: Node, config: Ukf2dConfig) -> EstimatorService:
     """The ukf2d service on ``node``."""
     apply_throttles(node, config.ir_throttled, config.imu_throttled)
-    return EstimatorService(
-        node, ESTIMATOR_NAME, Ukf2d(ir_var=config.ir_var, accel_var=config.accel_var)
-    )
+    estimator = Ukf2d(config.ir_var, config.accel_var, innovations=config.innovations)
+    return EstimatorService(node, ESTIMATOR_NAME, estimator)
 
 
 def apply_throttles(node: Node, ir_throttled: bool, imu_throttled: bool) -> None:

@@ -3,6 +3,7 @@ reference and the EMA, replayed here; each as its estimates and its updates' inn
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -103,7 +104,10 @@ def _from_outcome(name: str, outcome: Outcome) -> FilterRun:
 
 def reference_runs(flight: Flight, reference: str = "ukf2d") -> tuple[FilterRun, FilterRun]:
     """The reference filter and the EMA over the same events, in virtual time."""
-    node, _ = replay_events(list(flight.events), [reference, "ema"], REFERENCE_CONFIGS)
+    configs = dataclasses.replace(
+        REFERENCE_CONFIGS, ukf2d=dataclasses.replace(REFERENCE_CONFIGS.ukf2d, innovations=True)
+    )
+    node, _ = replay_events(list(flight.events), [reference, "ema"], configs)
     runs = []
     for name in (reference, "ema"):
         run = FilterRun(name)

@@ -119,15 +119,17 @@ def test_a_check_off_for_the_roster_reaches_the_gradebook(flight: Path, tmp_path
     roster.parent.mkdir()
     roster.write_text("student,repo\nana,../ana\nbo,../bo\n")
     student = student_with(tmp_path / "ana")
-    for _ in range(2):  # checked off twice: the gradebook takes the latest
-        done = checkoff(
-            "--student", student, "--log", flight, "--out", tmp_path / "co",
-            "--roster", roster, "--student-id", "ana",
-        )  # fmt: skip
-        assert done.returncode == 0, done.stderr
     kept = roster.parent / "checkoffs.csv"
+    entry = checkoffs.roster_student(roster, "ana")
+    checkoffs.record(roster, entry, False, "earlier.lcmlog", tmp_path / "earlier.html")
+    done = checkoff(  # checked off again: the gradebook takes the latest
+        "--student", student, "--log", flight, "--out", tmp_path / "co",
+        "--roster", roster, "--student-id", "ana",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
     rows = list(csv.DictReader(kept.open()))
     assert [r["student"] for r in rows] == ["ana", "ana"] and rows[-1]["verdict"] == "passed"
+    assert rows[0]["verdict"] == "not passed" and rows[-1]["flight"].endswith("up-down.lcmlog")
     assert rows[-1]["report"].endswith("checkoff.html")
     graded = [Row("ana", "../ana", score=100.0), Row("bo", "../bo", score=80.0)]
     checkoffs.merge(graded, kept)

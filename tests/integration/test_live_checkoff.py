@@ -13,7 +13,9 @@ from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools.classroom import REPO_ROOT
 from tests.support.processes import Processes
 
-pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(180)]
+# heavy: a pidrone up with four services and a check-off listening to it take 15-20 s of the
+# suite's budget; make test-heavy runs it (CI runs both)
+pytestmark = [pytest.mark.zenoh, pytest.mark.heavy, pytest.mark.timeout(180)]
 
 SOLUTION = REPO_ROOT / "solutions"
 

@@ -21,6 +21,7 @@ def estimator_configs() -> EstimatorConfigs:
             accel_var=0.05,
             ir_throttled=False,
             imu_throttled=False,
+            innovations=True,
         ),
         ema=EmaConfig(alpha=0.2),
     )
