@@ -90,6 +90,8 @@ def test_the_template_carries_what_a_student_reads(template: Path) -> None:
     assert {"docs/handout.md", "launch/sim.toml", "launch/drone.toml"} <= set(tracked)
 
 
+# heavy (a minute: a fresh template with its own venv and wheel): make test-heavy runs it, in CI too
+@pytest.mark.heavy
 def test_the_template_readme_runs_in_a_students_repository(
     tmp_path: Path, env: dict[str, str], template: Path
 ) -> None:
