@@ -28,8 +28,10 @@ _EXIT_GRACE_S = 1.0
 # A wall clock is stretched by the time the run waited for a CPU (a busy machine's doing, not
 # the submission's), by at most this many times its own length: a wait that never ends (sleep,
 # a lock) is still ended on time, a busy loop by the CPU limit or, on a machine so busy that it
-# waits too, by three times the limit at most.
-WAIT_CREDIT_CAP = 2.0
+# waits too, by twice the limit at most (an honest replay needs an eighth of its limit in CPU:
+# it still finishes at a sixteenth of a core; a hang in a loaded test suite costs twice, not
+# three times, its limit).
+WAIT_CREDIT_CAP = 1.0
 
 
 class Launched(Protocol):

@@ -71,9 +71,9 @@ def test_without_waiting_for_a_cpu_the_wall_clock_ends_a_sleeper_on_time() -> No
 
 
 def test_time_spent_waiting_for_a_cpu_is_not_charged() -> None:
-    """It 'waited' 60 % of the time: 1.1 s of sleep fits a 0.5 s limit stretched by what the
-    machine took (the limit's own 0.5 s of the run's time has passed after 1.25 s)."""
-    run = run_child(sleep_s=1.1, wall_s=0.5, share=0.6)
+    """It 'waited' 40 % of the time: 0.75 s of sleep fits a 0.5 s limit stretched by what the
+    machine took (the limit's own 0.5 s of the run's time has passed after 0.83 s)."""
+    run = run_child(sleep_s=0.75, wall_s=0.5, share=0.4)
     assert run.killed is None, run
     assert run.answer.endswith(ANSWER)
 
