@@ -96,18 +96,14 @@ def consistency(run: FilterRun) -> list[Criterion]:
     ]
 
 
-def _value_at(states: list[tuple[int, float, float]], utime: int) -> tuple[float, float] | None:
-    """(z, var) of the latest estimate at or before ``utime``."""
-    i = bisect.bisect_right([s[0] for s in states], utime) - 1
-    return (states[i][1], states[i][2]) if i >= 0 else None
-
-
 def agreement(student: FilterRun, reference: FilterRun) -> list[Criterion]:
+    """The student's latest estimate at each of the reference's, compared with it."""
+    times = [s[0] for s in student.states]
     pairs = []
     for utime, z_ref, _ in reference.states:
-        mine = _value_at(student.states, utime)
-        if mine is not None:
-            pairs.append((z_ref, *mine))
+        i = bisect.bisect_right(times, utime) - 1
+        if i >= 0:
+            pairs.append((z_ref, student.states[i][1], student.states[i][2]))
     if pairs:
         diff = np.array([z - z_ref for z_ref, z, _ in pairs])
         rmse = float(np.sqrt(np.mean(diff**2)))
