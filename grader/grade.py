@@ -69,9 +69,10 @@ PURE_TASKS: dict[str, dict[str, Any]] = {
 GRADER_FAILED = "The grader failed"  # how a note about the grader's own failure begins
 
 
-def flight_limits(path: Path) -> SandboxLimits:
+def flight_limits(path: Path, bytes_per_event: int = 200) -> SandboxLimits:
     """The scenario limits, stretched for a long flight: an honest filter replays a minute of
-    flight in about a second, and answers with one estimate (under 100 bytes) an input."""
+    flight in about a second, and answers with one estimate (under 100 bytes) an input (and,
+    for a check-off, an innovation too: ``bytes_per_event``)."""
     events = logged_events(path)
     minutes = (events[-1][0] - events[0][0]) / 60e6 if events else 0.0
     extra_s = 2.0 * max(0.0, minutes)
@@ -79,7 +80,7 @@ def flight_limits(path: Path) -> SandboxLimits:
         SCENARIO_LIMITS,
         wall_s=SCENARIO_LIMITS.wall_s + extra_s,
         cpu_s=SCENARIO_LIMITS.cpu_s + extra_s,
-        result_bytes=max(SCENARIO_LIMITS.result_bytes, 200 * len(events)),
+        result_bytes=max(SCENARIO_LIMITS.result_bytes, bytes_per_event * len(events)),
     )
 
 

@@ -8,11 +8,11 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pidrone.grader.grade import flight_limits
 from pidrone.grader.references import REFERENCE_CONFIGS, logged_events
 from pidrone.grader.sandbox.handout import DRONE
 from pidrone.grader.sandbox.outcome import Outcome
 from pidrone.grader.sandbox.parts import Part, run_parts
-from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.interfaces import Keys, decode, innovation_t, range_t, state_t
 from pidrone.interfaces.eventlog import Event
 from pidrone.services.tools.scenario import replay_events
@@ -20,8 +20,8 @@ from pidrone.services.tools.scenario import replay_events
 KEYS = Keys(DRONE)
 # The student's loop runs fast enough to see every reading, as in a grade's scenarios.
 LOOP_HZ = 100.0
-# An honest filter replays a minute of flight in about a second (see grade.flight_limits).
-BASE_LIMITS = SandboxLimits(wall_s=8.0, cpu_s=6.0)
+# Each input answered with an estimate and, for a range reading, an innovation.
+BYTES_PER_EVENT = 300
 
 
 @dataclass
@@ -70,20 +70,12 @@ class Flight:
         return times[0], times[-1]
 
 
-def limits_for(flight: Flight) -> SandboxLimits:
-    minutes = (flight.span_us[1] - flight.span_us[0]) / 60e6
-    extra_s = 2.0 * max(0.0, minutes)
-    return SandboxLimits(
-        wall_s=BASE_LIMITS.wall_s + extra_s,
-        cpu_s=BASE_LIMITS.cpu_s + extra_s,
-        result_bytes=max(BASE_LIMITS.result_bytes, 300 * len(flight.events)),
-    )
-
-
 def student_run(submission: Path, flight: Flight, name: str) -> FilterRun:
     """The student's filter over the flight's sensor events, in the sandbox."""
     params = {"events": flight.sensor_events, "loop_hz": LOOP_HZ, "innovations": True}
-    part = Part("replay", params, limits_for(flight), rerun=False)
+    part = Part(
+        "replay", params, flight_limits(flight.path.resolve(), BYTES_PER_EVENT), rerun=False
+    )
     outcome = run_parts(submission, {"flight": part})["flight"]
     return _from_outcome(name, outcome)
 
