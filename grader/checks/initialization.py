@@ -142,7 +142,11 @@ def check_initialization(
     p = _array(after["P"])
     if p is None or p.shape != (2, 2):
         check.say("P must stay a 2×2 matrix.")
-    elif r_value is not None and abs(p[0, 0] - r_value) <= 1e-12 + 1e-9 * abs(r_value):
+    elif (
+        r_value is not None
+        and np.isfinite(p[0, 0])
+        and abs(p[0, 0] - r_value) <= 1e-12 + 1e-9 * abs(r_value)
+    ):
         got += points["P"]
     else:
         r_shown = f" R = {shown(r_value)}" if r_value is not None and math.isfinite(r_value) else ""

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,7 +20,9 @@ import pytest
 from tests.support.waiting import wait_until
 
 CLI = [sys.executable, "-m", "pidrone.services.tools.cli"]
-STOP_TIMEOUT_S = 5.0
+# A service stops in well under a second; on two cores running the suite three files at a time
+# a process can wait seconds for a CPU. A real hang lasts forever, and ``stacks`` says where.
+STOP_TIMEOUT_S = 15.0
 RUNNING_LINE = "running on drone"
 # What a clean log never contains: an ERROR record or a Python traceback.
 BAD_LOG = re.compile(r"\bERROR\b|Traceback")
@@ -73,7 +76,23 @@ class Proc:
         try:
             return self.popen.wait(timeout)
         except subprocess.TimeoutExpired:
-            pytest.fail(f"did not exit within {timeout:g} s: {self.describe()}")
+            pytest.fail(f"did not exit within {timeout:g} s: {self.describe()}{self.stacks()}")
+
+    def stacks(self) -> str:
+        """Every thread's stack, Python and native, of a process that hangs (py-spy)."""
+        spy = shutil.which("py-spy", path=str(Path(sys.executable).parent))
+        if spy is None or not self.alive():
+            return ""
+        try:
+            dump = subprocess.run(
+                [spy, "dump", "--native", "--pid", str(self.pid)],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+        except subprocess.TimeoutExpired:
+            return "\n--- py-spy dump timed out ---"
+        return f"\n--- py-spy dump ---\n{dump.stdout[-8000:]}{dump.stderr[-2000:]}"
 
     def assert_clean_log(self) -> None:
         bad = bad_log_lines(self.stderr())
