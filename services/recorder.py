@@ -134,7 +134,14 @@ def _drone_of(key: str) -> str | None:
     return parts[1] if len(parts) == 3 and parts[0] == ROOT else None
 
 
-def _included(patterns: list[zenoh.KeyExpr], key: str) -> bool:
+def key_patterns(keys: list[str]) -> list[zenoh.KeyExpr]:
+    """The key expressions of ``--keys`` patterns (``play``'s, ``log export``'s): a relative one
+    is that part of every drone's keys. Raises ``ValueError`` for one Zenoh refuses."""
+    return [zenoh.KeyExpr(absolute_key(pattern, ANY)) for pattern in keys]
+
+
+def included(patterns: list[zenoh.KeyExpr], key: str) -> bool:
+    """Whether one of ``patterns`` includes the log channel ``key``."""
     try:
         concrete = zenoh.KeyExpr(key)
     except zenoh.ZError:  # a channel of a foreign log that is no key: no pattern takes it
@@ -173,8 +180,8 @@ def play_plan(
     ``remaps`` that matches and then given ``drone``'s name. Raises ``ValueError`` when
     nothing is left, or when ``drone`` would merge the keys of several drones into one.
     """
-    patterns = [zenoh.KeyExpr(absolute_key(pattern, ANY)) for pattern in keys or []]
-    kept = [event for event in events if not patterns or _included(patterns, event[1])]
+    patterns = key_patterns(keys or [])
+    kept = [event for event in events if not patterns or included(patterns, event[1])]
     if events and not kept:
         raise ValueError(
             f"no event of the log is on a key that --keys {' '.join(keys or [])} takes"
