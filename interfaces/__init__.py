@@ -17,6 +17,11 @@ if TYPE_CHECKING:
     from pidrone.interfaces.codec import encode as encode
     from pidrone.interfaces.keys import Keys as Keys
     from pidrone.interfaces.keys import default_drone_name as default_drone_name
+    from pidrone.interfaces.lcmtypes.pidrone.camera_pose_t import camera_pose_t as camera_pose_t
+    from pidrone.interfaces.lcmtypes.pidrone.flow_t import flow_t as flow_t
+    from pidrone.interfaces.lcmtypes.pidrone.ground_truth_7d_t import (
+        ground_truth_7d_t as ground_truth_7d_t,
+    )
     from pidrone.interfaces.lcmtypes.pidrone.ground_truth_t import ground_truth_t as ground_truth_t
     from pidrone.interfaces.lcmtypes.pidrone.header_t import header_t as header_t
     from pidrone.interfaces.lcmtypes.pidrone.imu_t import imu_t as imu_t
@@ -41,6 +46,9 @@ _HOMES = {
     "encode": "codec",
     "Keys": "keys",
     "default_drone_name": "keys",
+    "camera_pose_t": "lcmtypes.pidrone",
+    "flow_t": "lcmtypes.pidrone",
+    "ground_truth_7d_t": "lcmtypes.pidrone",
     "ground_truth_t": "lcmtypes.pidrone",
     "header_t": "lcmtypes.pidrone",
     "imu_t": "lcmtypes.pidrone",

@@ -32,6 +32,9 @@ MESSAGE_TYPES: tuple[type, ...] = (
     lcmtypes.state_t,
     lcmtypes.ukf_stats_t,
     lcmtypes.innovation_t,
+    lcmtypes.flow_t,
+    lcmtypes.camera_pose_t,
+    lcmtypes.ground_truth_7d_t,
 )
 _MESSAGE_TYPE_SET = frozenset(MESSAGE_TYPES)
 # What lcm-gen's encode raises for a message whose fields do not fit its type: a value out of

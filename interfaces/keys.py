@@ -2,8 +2,12 @@
 
     pidrone/<drone>/sensor/range           range_t         IR / ToF range
     pidrone/<drone>/sensor/imu             imu_t           IMU (control input)
-    pidrone/<drone>/truth/state            ground_truth_t  simulator only
-    pidrone/<drone>/state/<estimator>      state_t         ukf2d, ukf2d_student, ema, ...
+    pidrone/<drone>/sensor/flow            flow_t          the downward camera's optical flow
+    pidrone/<drone>/sensor/camera_pose     camera_pose_t   the camera's pose against a map
+    pidrone/<drone>/truth/state            ground_truth_t  simulator only: z, ż, z̈
+    pidrone/<drone>/truth/state7d          ground_truth_7d_t  simulator only: the 7-D state
+    pidrone/<drone>/state/<estimator>      state_t         ukf2d, ukf2d_student, ema, ukf7d,
+                                           ukf7d_student (n = 7), ...
     pidrone/<drone>/analysis/<estimator>   ukf_stats_t     error and 1-sigma vs truth
     pidrone/<drone>/innovation/<estimator> innovation_t    each update's innovation and its
                                            variance (NIS without truth)
@@ -41,6 +45,9 @@ ANY = "*"
 # The estimator name the student's filter publishes its state under (the stencil's
 # ESTIMATOR_NAME): pidrone/<drone>/state/ukf2d_student.
 STUDENT_ESTIMATOR = "ukf2d_student"
+# The 7-D filters' names (course_docs/ukf7d.md): the reference and the student's.
+ESTIMATOR_7D = "ukf7d"
+STUDENT_ESTIMATOR_7D = "ukf7d_student"
 
 # Characters Zenoh reserves in key expressions, and the separator.
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]")
@@ -80,8 +87,20 @@ class Keys:
         return f"{self.prefix}/sensor/imu"
 
     @property
+    def flow(self) -> str:
+        return f"{self.prefix}/sensor/flow"
+
+    @property
+    def camera_pose(self) -> str:
+        return f"{self.prefix}/sensor/camera_pose"
+
+    @property
     def truth(self) -> str:
         return f"{self.prefix}/truth/state"
+
+    @property
+    def truth_7d(self) -> str:
+        return f"{self.prefix}/truth/state7d"
 
     @property
     def everything(self) -> str:
@@ -127,7 +146,10 @@ class Kind(StrEnum):
 
     RANGE = "sensor/range"
     IMU = "sensor/imu"
+    FLOW = "sensor/flow"
+    CAMERA_POSE = "sensor/camera_pose"
     TRUTH = "truth/state"
+    TRUTH_7D = "truth/state7d"
     STATE = "state"
     ANALYSIS = "analysis"
     INNOVATION = "innovation"
@@ -158,7 +180,10 @@ _KINDS = {kind.value: kind for kind in Kind}
 _TYPE_NAME_BY_KIND: dict[str, str] = {
     Kind.RANGE: "range_t",
     Kind.IMU: "imu_t",
+    Kind.FLOW: "flow_t",
+    Kind.CAMERA_POSE: "camera_pose_t",
     Kind.TRUTH: "ground_truth_t",
+    Kind.TRUTH_7D: "ground_truth_7d_t",
     Kind.STATE: "state_t",
     Kind.ANALYSIS: "ukf_stats_t",
     Kind.INNOVATION: "innovation_t",

@@ -7,8 +7,9 @@
     pidrone pub state/mine state_t estimator=mine mean=[0.3,0.0]
 
 A key that does not begin with ``pidrone/`` is the drone's own (``--drone``). TYPE is one of
-the LCM types (``range_t``, ``imu_t``, ``ground_truth_t``, ``state_t``, ``ukf_stats_t``) and
-must be the one the key carries. A FIELD is a name, dotted into nested messages and arrays
+the LCM types (``range_t``, ``imu_t``, ``ground_truth_t``, ``state_t``, ``ukf_stats_t``, and the
+7-D UKF's ``flow_t``, ``camera_pose_t``, ``ground_truth_7d_t``) and must be the one the key
+carries. A FIELD is a name, dotted into nested messages and arrays
 (``header.frame_id``, ``linear_acceleration.2``); a VALUE is a number, a list (``[0,0,1]``) or,
 for a text field, any text. The header is stamped for each message, as a sensor does:
 ``header.utime`` the time now (µs), ``header.seq`` counting from 0, unless given. A range_t's
@@ -30,7 +31,16 @@ from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 if TYPE_CHECKING:
     from pidrone.interfaces import Node
 
-TYPE_NAMES = ("range_t", "imu_t", "ground_truth_t", "state_t", "ukf_stats_t")
+TYPE_NAMES = (
+    "range_t",
+    "imu_t",
+    "ground_truth_t",
+    "state_t",
+    "ukf_stats_t",
+    "flow_t",
+    "camera_pose_t",
+    "ground_truth_7d_t",
+)
 RANGE_DEFAULTS = {"min_range": 0.0, "max_range": 3.0}  # the simulator's
 WAIT_FOR_SUBSCRIBERS_S = 2.0
 
@@ -55,8 +65,13 @@ def _literal(text: str) -> Any:
 
 def _coerce(value: Any, like: Any, where: str) -> Any:
     """``value`` as the type of the field's current value ``like``."""
-    if isinstance(like, bool):
-        return bool(value)
+    if isinstance(like, bool):  # camera_pose_t's valid: true/false as typed, or 1/0
+        flag = value.lower() if isinstance(value, str) else value
+        if flag in (True, 1, "true"):
+            return True
+        if flag in (False, 0, "false"):
+            return False
+        raise FieldError(f"{where} is true or false, not {value!r}")
     if isinstance(like, str):
         return value if isinstance(value, str) else str(value)
     if isinstance(like, float | int):

@@ -17,9 +17,12 @@ from hypothesis import strategies as st
 
 from pidrone.interfaces import (
     DecodeError,
+    camera_pose_t,
     codec,
     decode,
     encode,
+    flow_t,
+    ground_truth_7d_t,
     header_t,
     imu_t,
     innovation_t,
@@ -149,8 +152,10 @@ def test_a_recorded_log_decodes_and_encodes_to_its_own_bytes() -> None:
         assert msg_type is not None, key
         kinds.add(msg_type)
         assert encode(decode(payload, msg_type, key)) == payload, key
-    # innovation_t is younger than the recording (lcm-gen's encode is its only codec)
-    assert kinds == set(codec.MESSAGE_TYPES) - {header_t, innovation_t}
+    # innovation_t and the 7-D UKF's types are younger than the recording (lcm-gen's encode is
+    # their only codec)
+    younger = {innovation_t, flow_t, camera_pose_t, ground_truth_7d_t}
+    assert kinds == set(codec.MESSAGE_TYPES) - {header_t, *younger}
 
 
 def test_states_made_by_the_estimators_encode_to_the_recorded_bytes() -> None:
@@ -178,6 +183,8 @@ def scalars(type_name: str) -> st.SearchStrategy[Any]:
         return st.sampled_from(_EXTREME_DOUBLES) | st.floats(allow_nan=True, allow_infinity=True)
     if type_name == "string":
         return st.text(max_size=12) | st.sampled_from(["", "é", "日本語", "🚁", "a\0b"])
+    if type_name == "boolean":
+        return st.booleans()
     return messages(getattr(lcmtypes, type_name.rsplit(".", 1)[-1]))
 
 

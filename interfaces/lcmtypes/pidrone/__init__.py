@@ -4,6 +4,9 @@ DO NOT MODIFY BY HAND!!!!
 lcm-gen 1.5.3
 """
 
+from .camera_pose_t import camera_pose_t as camera_pose_t
+from .flow_t import flow_t as flow_t
+from .ground_truth_7d_t import ground_truth_7d_t as ground_truth_7d_t
 from .ground_truth_t import ground_truth_t as ground_truth_t
 from .header_t import header_t as header_t
 from .imu_t import imu_t as imu_t
