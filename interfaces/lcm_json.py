@@ -76,6 +76,19 @@ def json_schema(msg_type: type) -> dict[str, Any]:
     return {"$schema": DRAFT, **schema}
 
 
+def schema_name(msg_type: type) -> str:
+    """LCM's full name of ``msg_type``, package first (``pidrone.state_t``): the schema's name
+    on an MCAP or Foxglove channel. lcm-gen puts a type in the module
+    ``<python package>.<lcm package>.<type>``.
+
+    >>> from pidrone.interfaces.lcmtypes.pidrone import state_t
+    >>> schema_name(state_t)
+    'pidrone.state_t'
+    """
+    package = msg_type.__module__.split(".")[-2]
+    return f"{package}.{msg_type.__name__}"
+
+
 def to_json_dict(msg: Any) -> dict[str, Any]:
     """``msg`` as plain JSON values (dict, list, str, int, float, bool, None), no NaN.
 

@@ -44,6 +44,7 @@ examples:
   pidrone topic info sensor/range               # who publishes and subscribes, like rostopic info
   pidrone record 'pidrone/**' --out flight.lcmlog
   pidrone log info flight.lcmlog                # keys, counts, rates, types, like rosbag info
+  pidrone log export flight.lcmlog --mcap flight.mcap   # for Foxglove
   pidrone play flight.lcmlog --speed 2
   pidrone play flight.lcmlog --drone pi7 --loop # a recorded flight, as pi7's, over and over
   pidrone classroom template ../ukf2d-template  # the GitHub Classroom template repo
@@ -249,6 +250,20 @@ COMMANDS: tuple[Command, ...] = (
         "examples:\n"
         "  pidrone log info flight.lcmlog\n"
         "  pidrone log info out/demo/run.lcmlog --json",
+        on_zenoh=False,
+    ),
+    Command(
+        "log export",
+        "an LCM log as an MCAP file of JSON messages, to open in Foxglove",
+        "pidrone.services.tools.log_export",
+        "add_arguments",
+        "export_main",
+        "examples:\n"
+        "  pidrone log export out/demo/run.lcmlog --mcap run.mcap\n"
+        "  pidrone log export flight.lcmlog --mcap flight.mcap --keys 'state/*' sensor/range\n\n"
+        "Each key is a channel (its topic the key) of JSON messages with a JSON Schema, log time\n"
+        "= header.utime, a NaN written as null. In Foxglove: Open local file, then plot e.g.\n"
+        "pidrone/vm/state/ukf2d.mean[0] and .sigma[0] (course_docs/flight_logs.md).",
         on_zenoh=False,
     ),
     Command(
