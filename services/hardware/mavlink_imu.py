@@ -56,7 +56,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 
 from pidrone.interfaces import imu_t
+from pidrone.interfaces.frames import quaternion_from_euler, rotation_from_quaternion
 from pidrone.services.hardware.mavlink_clock import FcClock
 
 GRAVITY = 9.80665  # m/s², standard gravity (what ArduPilot's GRAVITY_MSS is)
@@ -178,32 +179,9 @@ def quaternion_enu_flu(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
     It is the Z-Y-X Euler quaternion of (yaw' = π/2 − yaw, pitch' = −pitch, roll' = roll).
     """
-    half_r, half_p, half_y = roll / 2.0, -pitch / 2.0, (math.pi / 2.0 - yaw) / 2.0
-    cr, sr = math.cos(half_r), math.sin(half_r)
-    cp, sp = math.cos(half_p), math.sin(half_p)
-    cy, sy = math.cos(half_y), math.sin(half_y)
-    q = np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
+    q = quaternion_from_euler(roll, -pitch, math.pi / 2.0 - yaw)
     q /= np.linalg.norm(q)
     return -q if q[0] < 0 else q
-
-
-def rotation_from_quaternion(q: Sequence[float] | np.ndarray) -> np.ndarray:
-    """The 3×3 rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def world_acceleration(
