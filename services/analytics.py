@@ -1,7 +1,9 @@
 """Analytics: how far each estimator is from ground truth, and whether its σ is honest.
 
 The service publishes the handout's "UKF Analysis" samples (``ukf_stats_t``: error = estimate −
-truth, stddev = √P[0,0]) for every estimator it hears. ``RunCollector`` computes the run summary
+truth, stddev = √P_zz) for every estimator it hears. z is where ``pidrone.interfaces.states``
+says it is: ``mean[0]`` of a 1- or 2-D state, ``mean[2]`` of a 7-D one (``[x, y, z, ẋ, ẏ, ż,
+ψ]``), so a 7-D filter is scored on its altitude. ``RunCollector`` computes the run summary
 (the JSON that ``pidrone demo`` and ``pidrone replay`` write)::
 
     {"estimators": {"ukf2d": {"rmse": m, "coverage_1sigma": f, "count": n}, "ema": {...},
@@ -27,7 +29,10 @@ import numpy as np
 from pidrone.interfaces import (
     DecodeError,
     Node,
+    camera_pose_t,
     decode,
+    flow_t,
+    ground_truth_7d_t,
     ground_truth_t,
     imu_t,
     innovation_t,
@@ -37,6 +42,7 @@ from pidrone.interfaces import (
 )
 from pidrone.interfaces.keys import message_type_for, parse, sanitize_chunk
 from pidrone.interfaces.node import Publisher
+from pidrone.interfaces.states import altitude
 
 TRUTH_HISTORY_S = 10.0
 
@@ -107,7 +113,9 @@ def score(track: Track, truth: TruthTrack) -> dict[str, float | int | None]:
 
 
 # Messages whose content a run's summary does not read (only how often they came).
-_COUNTED_ONLY = frozenset({imu_t, ukf_stats_t, innovation_t})
+_COUNTED_ONLY = frozenset(
+    {imu_t, ukf_stats_t, innovation_t, flow_t, camera_pose_t, ground_truth_7d_t}
+)
 
 
 class RunCollector:
@@ -141,11 +149,10 @@ class RunCollector:
         elif isinstance(msg, range_t):
             if msg.min_range <= msg.range <= msg.max_range:
                 self._append(self.ir_raw, msg.header.utime, msg.range, 0.0)
-        elif isinstance(msg, state_t) and msg.n >= 1:
+        elif isinstance(msg, state_t) and (found := altitude(msg)) is not None:
             parsed = parse(key)
             assert parsed is not None  # message_type_for parsed it
-            track = self.estimators[parsed.name]
-            self._append(track, msg.header.utime, msg.mean[0], msg.covariance[0][0])
+            self._append(self.estimators[parsed.name], msg.header.utime, *found)
 
     def _counted(self, key: str, received_s: float) -> None:
         self._count[key] += 1
@@ -209,7 +216,7 @@ class AnalyticsService:
                 self._score(self._pending.popleft())
 
     def _on_state(self, msg: state_t) -> None:
-        if msg.n < 1:
+        if altitude(msg) is None:
             return
         with self._lock:
             if self.truth.utimes and msg.header.utime <= self.truth.utimes[-1]:
@@ -219,10 +226,11 @@ class AnalyticsService:
 
     def _score(self, msg: state_t) -> None:
         true_z = self.truth.at(msg.header.utime)
-        if true_z is None:
+        found = altitude(msg)  # not None: _on_state took only such states
+        if true_z is None or found is None:
             return
-        var = msg.covariance[0][0]
-        error = msg.mean[0] - true_z
+        z, var = found
+        error = z - true_z
         if not (math.isfinite(error) and math.isfinite(var) and var >= 0):
             self.node.warn.warning(
                 f"nan:{msg.estimator}", f"ignored a non-finite estimate from {msg.estimator!r}"

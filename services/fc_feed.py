@@ -3,8 +3,9 @@ ODOMETRY, so that the FC holds altitude on it (the handout's "fly with your UKF 
 altitude estimate").
 
 It subscribes to pidrone/<drone>/state/<estimator> (``state_t``, x = [z, ż]: metres and m/s,
-z up) and sends the newest estimate, at most --rate times a second, as ODOMETRY (id 331, a
-MAVLink 2 message):
+z up; of a 7-D state [x, y, z, ẋ, ẏ, ż, ψ] only z and ż, ``pidrone.interfaces.states``) and
+sends the newest estimate, at most --rate times a second, as ODOMETRY (id 331, a MAVLink 2
+message):
 
   time_usec            the estimate's header time on the FC's clock (µs since the FC booted):
                        the FC's SYSTEM_TIME is mapped onto this machine's clock the way
@@ -13,7 +14,7 @@ MAVLink 2 message):
                        MAV_FRAME_LOCAL_NED to PX4 and others (--frame to choose); z is down in
                        both, so z = -altitude
   child_frame_id       MAV_FRAME_BODY_FRD; vz = -ż
-  pose_covariance      entry 11 (z–z) is P[0][0] in m²; velocity_covariance entry 11 is P[1][1]
+  pose_covariance      entry 11 (z–z) is P_zz in m²; velocity_covariance entry 11 is P_żż
   x, y, vx, vy, q      0, 0, 0, 0 and the null rotation (1, 0, 0, 0); every other covariance
                        entry 0. Nothing here is NaN: PX4 ignores a position or velocity with a NaN
                        in any axis, ArduPilot passes them to its EKF unchecked.
@@ -51,6 +52,7 @@ from typing import Any, Self
 
 from pidrone.interfaces import Node, state_t
 from pidrone.interfaces.keys import sanitize_chunk
+from pidrone.interfaces.states import altitude_index, vertical_velocity_index
 from pidrone.services.estimator_base import state_is_finite
 from pidrone.services.hardware import mavlink_keeper
 from pidrone.services.hardware.mavlink_clock import FcClock
@@ -124,13 +126,21 @@ class FcFeedConfig:
 config_from_args = FcFeedConfig.from_args  # what `pidrone up` checks before it starts anything
 
 
+def vertical_indices(msg: state_t) -> tuple[int, int]:
+    """Where z and ż are in the mean of ``msg``, a state that ``unusable`` passed."""
+    i, j = altitude_index(msg.n), vertical_velocity_index(msg.n)
+    assert i is not None and j is not None  # unusable() refuses a state without them
+    return i, j
+
+
 def odometry_fields(msg: state_t, time_usec: int, frame_id: int, mavlink: Any) -> dict[str, Any]:
-    """The ODOMETRY fields for one 2-state estimate (z up, m; ż, m/s) in a z-down frame."""
-    z, z_dot = msg.mean[0], msg.mean[1]
+    """The ODOMETRY fields for one estimate's z (up, m) and ż (m/s) in a z-down frame."""
+    i, j = vertical_indices(msg)
+    z, z_dot = msg.mean[i], msg.mean[j]
     pose_covariance = [0.0] * COVARIANCE_LEN
     velocity_covariance = [0.0] * COVARIANCE_LEN
-    pose_covariance[ZZ] = msg.covariance[0][0]
-    velocity_covariance[ZZ] = msg.covariance[1][1]
+    pose_covariance[ZZ] = msg.covariance[i][i]
+    velocity_covariance[ZZ] = msg.covariance[j][j]
     return {
         "time_usec": time_usec,
         "frame_id": frame_id,
@@ -153,11 +163,12 @@ def odometry_fields(msg: state_t, time_usec: int, frame_id: int, mavlink: Any) -
 
 def unusable(msg: state_t) -> str:
     """Why ``msg`` cannot be sent ("" if it can)."""
-    if msg.n < 2:
+    if vertical_velocity_index(msg.n) is None:
         return f"{msg.estimator or 'this estimator'} has no velocity (n = {msg.n}): send a [z, ż]"
     if not state_is_finite(msg):
         return f"{msg.estimator} published a NaN or inf"
-    if msg.covariance[0][0] < 0 or msg.covariance[1][1] < 0:
+    i, j = vertical_indices(msg)
+    if msg.covariance[i][i] < 0 or msg.covariance[j][j] < 0:
         return f"{msg.estimator} published a negative variance"
     return ""
 

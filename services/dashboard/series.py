@@ -5,12 +5,14 @@ Rows, by series (times are header times in seconds, values in metres)::
 
     "range"               [t, z]             readings inside [min_range, max_range]
     "truth"               [t, z]
-    "state/<estimator>"   [t, z, sigma]      sigma = sqrt(P[0][0]), 0 when the estimator has none
+    "state/<estimator>"   [t, z, sigma]      sigma = sqrt(P_zz), 0 when the estimator has none;
+                                             z is mean[2] of a 7-D state (interfaces.states)
     "analysis/<estimator>" [t, error, stddev]
     "nis/<estimator>"     [t, nis, mean]     from innovation/<estimator>: NIS of each update,
                                              the hub adds the running mean (:mod:`.nis`)
 
-IMU readings make no row: no view draws them. A series faster than ``MAX_SERIES_HZ`` (a 1 kHz
+IMU readings, the 7-D UKF's sensors (flow, camera pose) and its truth make no row: no view
+draws them. A series faster than ``MAX_SERIES_HZ`` (a 1 kHz
 IMU makes the UKF's states and analysis that fast) is thinned to that rate for the pages.
 The hub (:mod:`pidrone.services.dashboard.hub`) counts every message and batches the rows.
 """
@@ -23,6 +25,7 @@ from collections.abc import Iterable
 
 from pidrone.interfaces import ground_truth_t, innovation_t, range_t, state_t, ukf_stats_t
 from pidrone.interfaces.keys import Kind
+from pidrone.interfaces.states import altitude
 from pidrone.services.dashboard.nis import nis_of
 
 HISTORY_S = 60.0  # what a page gets when it starts watching a drone (the longest window)
@@ -43,17 +46,18 @@ def series_row(kind: str, name: str, msg: object) -> tuple[str, Row | None]:
     if kind == Kind.TRUTH and isinstance(msg, ground_truth_t):
         return "truth", (msg.header.utime / 1e6, msg.z)
     if kind == Kind.STATE and isinstance(msg, state_t):
-        if msg.n < 1:
+        found = altitude(msg)
+        if found is None:
             return f"state/{name}", None
-        var = msg.covariance[0][0]
+        z, var = found
         sigma = math.sqrt(var) if var > 0 else 0.0
-        return f"state/{name}", (msg.header.utime / 1e6, msg.mean[0], sigma)
+        return f"state/{name}", (msg.header.utime / 1e6, z, sigma)
     if kind == Kind.ANALYSIS and isinstance(msg, ukf_stats_t):
         return f"analysis/{name}", (msg.header.utime / 1e6, msg.error, msg.stddev)
     if kind == Kind.INNOVATION and isinstance(msg, innovation_t):
         nis = nis_of(msg)
         return f"nis/{name}", None if nis is None else (msg.header.utime / 1e6, nis)
-    return kind, None  # sensor/imu: counted, not drawn
+    return kind, None  # sensor/imu, sensor/flow, ...: counted, not drawn
 
 
 class RateCap:
