@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import json
+import shlex
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,9 @@ from pidrone.interfaces.keys import message_type_for
 from pidrone.interfaces.lcmtypes import pidrone as lcmtypes
 from pidrone.services.tools import cli
 from pidrone.services.tools.log_export import Progress
+from tests.support.doc_commands import doc_lines
+
+GUIDE = Path(__file__).resolve().parents[2] / "course_docs" / "flight_logs.md"
 
 
 @pytest.fixture(scope="module")
@@ -218,3 +222,31 @@ def test_progress_shows_only_on_a_long_export() -> None:
     now[0] = 10.0
     quiet.update(500, 50)
     assert piped.getvalue() == ""
+
+
+def test_the_flight_log_guides_export_lines_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The guide's Foxglove section, as a reader at the checkout's root types it (in a scratch
+    folder here, the sample log found where the guide says)."""
+    lines = [line for line in doc_lines(GUIDE) if line.section.startswith("In Foxglove")]
+    assert [shlex.split(line.text)[:3] for line in lines] == [
+        ["pidrone", "log", "import"],
+        ["pidrone", "log", "export"],
+        ["pidrone", "log", "export"],
+    ]
+    monkeypatch.chdir(tmp_path)
+    root = GUIDE.parents[1]
+    for line in lines:
+        argv = [
+            str(root / w) if w.startswith("course_docs/") else w for w in shlex.split(line.text)
+        ]
+        assert cli.main(argv[1:]) == 0, line
+    said = capsys.readouterr().out
+    shown = "wrote hover.mcap: 3 channels, 1160 messages"
+    assert shown in said and shown in GUIDE.read_text()  # as the guide shows it
+    summary, _ = read_mcap(tmp_path / "hover-range.mcap")
+    assert {c.topic for c in summary.channels.values()} == {
+        "pidrone/hover/sensor/range",
+        "pidrone/hover/truth/state",
+    }
