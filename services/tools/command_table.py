@@ -232,6 +232,23 @@ COMMANDS: tuple[Command, ...] = (
         "example: pidrone router --listen tcp/0.0.0.0:7447",
     ),
     Command(
+        "bridge lcm",
+        "the live bus on LCM's UDP multicast, for lcm-spy and lcm-logger",
+        "pidrone.services.lcm_bridge",
+        "add_arguments",
+        "build",
+        "examples:\n"
+        "  pidrone bridge lcm                           # this drone's keys, to LCM's default\n"
+        "  lcm-logger bus.lcmlog                        # then: records them, as LCM channels\n"
+        "  pidrone bridge lcm --keys 'sensor/*' --url 'udpm://239.255.76.67:7668?ttl=0'\n"
+        "  pidrone bridge lcm --to-zenoh sensor/range   # and LCM's range_t into Zenoh\n\n"
+        "A channel is a Zenoh key, its payload the same LCM bytes; LCM channels are 63 bytes\n"
+        "at most (a longer key is refused). --url defaults to $LCM_DEFAULT_URL, as LCM's tools.\n"
+        "course_docs/lcm_tools.md: lcm-spy (its types jar) and lcm-logger on the bus.",
+        service="bridge",
+        config="BridgeConfig",
+    ),
+    Command(
         "log import",
         "turn a flight log (.tlog, DataFlash .bin) into a scenario to replay and grade",
         "pidrone.services.tools.log_import",
