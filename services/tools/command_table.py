@@ -216,6 +216,23 @@ COMMANDS: tuple[Command, ...] = (
         "dashboard_main",
     ),
     Command(
+        "foxglove",
+        "a Foxglove WebSocket server: every key a channel, live in Foxglove",
+        "pidrone.services.foxglove_server",
+        "add_arguments",
+        "build",
+        "examples:\n"
+        "  pidrone foxglove                             # this drone's keys on ws://127.0.0.1:8766\n"
+        "  pidrone foxglove --all-drones --silence 10   # every drone on the bus\n"
+        "  pidrone foxglove --keys sensor/range 'state/*' 'analysis/*' --drone pi7\n"
+        "  pidrone foxglove --host 0.0.0.0 --connect tcp/192.168.1.10:7447  # a classroom router\n"
+        "  pidrone up --others simulator --foxglove     # the services, and this beside them\n\n"
+        "Then in Foxglove: Open connection, Foxglove WebSocket, ws://127.0.0.1:8766, and the\n"
+        "layout course_docs/foxglove/pidrone-layout.json (Height Readings, UKF Analysis).",
+        service="foxglove",
+        config="FoxgloveConfig",
+    ),
+    Command(
         "doctor",
         "which services are alive and which keys carry data, at what rate",
         "pidrone.services.tools.doctor",

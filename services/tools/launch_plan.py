@@ -10,6 +10,7 @@ Nothing here starts a process: ``pidrone.services.tools.up`` runs the plan throu
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -17,14 +18,18 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, NoReturn
 
-from pidrone.services import dashboard
 from pidrone.services.hardware.mavlink_link import parse_mavlink_url
 from pidrone.services.runner import SERVICES, service_module
 from pidrone.services.tools.launcher import ServiceProcess
 
 DASHBOARD = "dashboard"
 DASHBOARD_MODULE = "pidrone.services.dashboard"
-LAUNCHABLE = (*sorted(SERVICES), DASHBOARD)
+FOXGLOVE = "foxglove"
+CLI_MODULE = "pidrone.services.tools.cli"
+# The viewers `pidrone up` can start beside the services, by the module whose flags and checks
+# their options go through.
+VIEWERS = {DASHBOARD: DASHBOARD_MODULE, FOXGLOVE: "pidrone.services.foxglove_server"}
+LAUNCHABLE = (*sorted(SERVICES), *VIEWERS)
 IMU = "imu"  # --without imu: the IMU stream, whoever publishes it
 # Option names a launch file may use beside a service's own flags.
 ALIASES = {("student", "path"): "student"}
@@ -126,8 +131,13 @@ def plan_from_args(args: argparse.Namespace) -> LaunchPlan:
         plan.add(DASHBOARD)
     if args.dashboard_port is not None:
         plan.update(DASHBOARD, port=args.dashboard_port)
-    if args.dashboard_host is not None:
-        plan.update(DASHBOARD, host=args.dashboard_host)
+    if args.foxglove:
+        plan.add(FOXGLOVE)
+    if args.foxglove_port is not None:
+        plan.update(FOXGLOVE, port=args.foxglove_port)
+    if args.dashboard_host is not None:  # --host: where every viewer listens
+        for viewer in VIEWERS:
+            plan.update(viewer, host=args.dashboard_host)
     for name in args.without:
         if name == IMU:
             plan.remove("imu_bridge")
@@ -176,8 +186,8 @@ class _RaisingParser(argparse.ArgumentParser):
 
 
 def _module(name: str) -> ModuleType:
-    if name == DASHBOARD:
-        return dashboard
+    if name in VIEWERS:
+        return importlib.import_module(VIEWERS[name])
     return service_module(name)
 
 
@@ -244,6 +254,10 @@ def processes_from_plan(plan: LaunchPlan) -> list[ServiceProcess]:
             # The launcher opens the page once, not each restart does.
             processes.append(
                 ServiceProcess(name, [*argv, "--no-browser"], module=DASHBOARD_MODULE, args=parsed)
+            )
+        elif name == FOXGLOVE:  # its `pidrone foxglove` command
+            processes.append(
+                ServiceProcess(name, [FOXGLOVE, *argv], module=CLI_MODULE, args=parsed)
             )
         else:
             finite = name == "simulator" and parsed.duration is not None

@@ -35,10 +35,12 @@ that exits with code 2 later (a configuration error) is not restarted: the set i
 publishes no IMU.
 
 ``--dashboard`` starts the web dashboard with them (kept alive like the others) and prints its
-address once it answers, opening it in the browser when there is a screen; ``--host 0.0.0.0``
-lets other machines open it (a Pi without a screen):
+address once it answers, opening it in the browser when there is a screen; ``--foxglove``
+starts the Foxglove WebSocket server (``pidrone foxglove``, port 8766) the same way; ``--host
+0.0.0.0`` lets other machines open either (a Pi without a screen):
 
     pidrone up --student --others simulator --dashboard --dashboard-port 8765
+    pidrone up --others simulator --foxglove --foxglove-port 8766
     pidrone up --launch course_docs/launch/drone-dashboard.toml --host 0.0.0.0
 """
 
@@ -62,11 +64,13 @@ from pidrone.services.dashboard import (
     open_browser,
     port_answers,
 )
+from pidrone.services.foxglove_server import DEFAULT_PORT as FOXGLOVE_PORT
 from pidrone.services.runner import SERVICES, setup_logging
 from pidrone.services.simulator import PROFILES
 from pidrone.services.student import DEFAULT_STUDENT_FILE, add_loop_rate_argument
 from pidrone.services.tools.launch_plan import (
     DASHBOARD,
+    FOXGLOVE,
     IMU,
     LAUNCHABLE,
     PlanError,
@@ -99,7 +103,7 @@ class DashboardAnnouncer:
             open_browser(self.url)
 
 
-def dashboard_port_taken(port: int, host: str = DEFAULT_HOST) -> bool:
+def port_taken(port: int, host: str = DEFAULT_HOST) -> bool:
     try:
         bind_socket(host, port).close()
     except PortInUseError:
@@ -107,19 +111,26 @@ def dashboard_port_taken(port: int, host: str = DEFAULT_HOST) -> bool:
     return False
 
 
+def check_viewer_port(services: list[ServiceProcess], name: str) -> tuple[str, int] | None:
+    """A planned viewer's port (``dashboard``, ``foxglove``) must be free before anything
+    starts; its host and port, or None when it is not planned."""
+    viewer = next((s for s in services if s.name == name), None)
+    if viewer is None or viewer.args is None:
+        return None
+    host, port = viewer.args.host, viewer.args.port
+    if not 0 < port <= 65535:
+        raise PlanError(f"--{name}-port must be in 1..65535, got {port}")
+    if port_taken(port, host):
+        raise PlanError(
+            f"port {port} is in use (another {name}?): choose another with --{name}-port N"
+        )
+    return host, port
+
+
 def check_dashboard(services: list[ServiceProcess], open_page: bool) -> DashboardAnnouncer | None:
     """The dashboard's port must be free before anything starts; its announcer, if planned."""
-    dashboard = next((s for s in services if s.name == DASHBOARD), None)
-    if dashboard is None or dashboard.args is None:
-        return None
-    host, port = dashboard.args.host, dashboard.args.port
-    if not 0 < port <= 65535:
-        raise PlanError(f"--dashboard-port must be in 1..65535, got {port}")
-    if dashboard_port_taken(port, host):
-        raise PlanError(
-            f"port {port} is in use (another dashboard?): choose another with --dashboard-port N"
-        )
-    return DashboardAnnouncer(host, port, open_page)
+    address = check_viewer_port(services, DASHBOARD)
+    return None if address is None else DashboardAnnouncer(*address, open_page)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -199,14 +210,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--host",
         dest="dashboard_host",
         metavar="ADDRESS",
-        help=f"the address the dashboard listens on (default {DEFAULT_HOST}, this machine only; "
-        "0.0.0.0 lets other machines open it: a Pi without a screen)",
+        help=f"the address the dashboard and the Foxglove server listen on (default "
+        f"{DEFAULT_HOST}, this machine only; 0.0.0.0 lets other machines open them: a Pi "
+        "without a screen)",
     )
     dashboard.add_argument(
         "--no-browser",
         dest="browser",
         action="store_false",
         help="with --dashboard: print the address, do not open a browser",
+    )
+    foxglove = parser.add_argument_group("Foxglove")
+    foxglove.add_argument(
+        "--foxglove",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="also start the Foxglove WebSocket server (pidrone foxglove): every key a channel",
+    )
+    foxglove.add_argument(
+        "--foxglove-port",
+        type=int,
+        metavar="N",
+        help=f"the Foxglove server's WebSocket port (default {FOXGLOVE_PORT})",
     )
 
 
@@ -217,6 +242,7 @@ def up_main(args: argparse.Namespace) -> int:
         services = processes_from_plan(plan)
         preflight(services, plan.source)
         announcer = check_dashboard(services, args.browser)
+        check_viewer_port(services, FOXGLOVE)  # it logs its own address once it listens
     except PlanError as exc:
         log.error("%s", exc)
         return EXIT_CONFIG
