@@ -51,7 +51,11 @@ def simulated_events(config: simulator.SimConfig, drone: str, start_utime: int =
 
 
 def simulate_main(args: argparse.Namespace) -> int:
-    config = simulator.config_from_args(args)
+    try:
+        config = simulator.config_from_args(args)
+    except ValueError as exc:  # a flag out of its range: one line, as `pidrone run` says it
+        Console(stderr=True).print(f"[red]error:[/] {exc}")
+        return 2
     events = simulated_events(config, args.drone)
     try:
         with EventLogWriter(args.out, overwrite=args.force) as log:
@@ -60,9 +64,10 @@ def simulate_main(args: argparse.Namespace) -> int:
     except FileExistsError as exc:
         Console(stderr=True).print(f"[red]error:[/] {exc}")
         return 2
+    sensors = ", 7-D sensors" if config.seven_d else ""
     Console().print(
         f"wrote {len(events)} events ({config.profile}, {config.duration:g} s, "
-        f"seed {config.seed}) to {args.out}"
+        f"seed {config.seed}{sensors}) to {args.out}"
     )
     return 0
 
