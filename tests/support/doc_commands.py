@@ -27,19 +27,18 @@ environment first on ``PATH`` and run ``./pidrone`` as ``pidrone`` (the checkout
 would only build a second ``.venv``).
 
 Commands that run until Ctrl-C (``pidrone up``, ``dashboard``, ``watch``, ``run SERVICE``,
-``router``, ``record``, ``echo`` without ``-n``, ``sim-fc`` without ``--seconds``, ``hz``
-without ``--count``, and any line ending in ``&``) are started on a terminal of their own (a
-pseudo-terminal; a ``&`` job in a process group of its own), and left running while the next
+``router``, ``record``, ``bridge``, ``echo`` without ``-n``, ``sim-fc`` without ``--seconds``,
+``hz`` without ``--count``, and any line ending in ``&``) are started on a terminal of their own
+(a pseudo-terminal; a ``&`` job in a process group of its own), and left running while the next
 lines run (the handout's "and in a second terminal"). One is stopped with Ctrl-C typed on its
 terminal (the kernel's SIGINT to its foreground process group; a job gets SIGINT from the
-runner, as ``kill %1`` sends it a signal), when the next command
-of the same kind starts (a reader does not run two ``pidrone up`` at once), when a block starts
-with a command that ends by itself (the reader has gone back to the first terminal), and at the
-end of the document, latest first. Each must still be
-running when it is stopped (a service that exits by itself failed), and must exit within
-:data:`STOP_TIMEOUT_S` with status 0 or 130 and no traceback. ``pidrone up`` is waited for
-until its services say they are running before the next line starts; every other one runs
-:data:`HOLD_S` seconds first.
+runner, as ``kill %1`` sends it a signal), when the next command of the same kind starts (a
+reader does not run two ``pidrone up`` at once), when a block starts with a command that ends by
+itself (the reader has gone back to the first terminal), and at the end of the document, latest
+first. Each must still be running when it is stopped (a service that exits by itself failed),
+and must exit within :data:`STOP_TIMEOUT_S` with status 0 or 130 and no traceback.
+``pidrone up`` is waited for until its services say they are running before the next line
+starts; every other one runs :data:`HOLD_S` seconds first.
 """
 
 from __future__ import annotations
@@ -65,6 +64,8 @@ SKIP_REASONS = {
     "as root": "changes the machine (sudo, system files)",
     "on Gradescope": "happens in Gradescope's web pages",
     "in the classroom": "needs the classroom's router and network",
+    "with Java": "needs a Java development kit (javac, jar)",
+    "with a display": "opens a window: needs a desktop's display",
 }
 HEAVY = "heavy"
 HEAVY_REASON = "takes minutes or installs the project: run by the heavy test"
@@ -87,8 +88,12 @@ COMMAND_WORDS = {
     "cat",
     ".",
     "source",
+    "lcm-gen",
+    "lcm-logger",
+    "lcm-logplayer",
+    "lcm-spy",
 }
-UNTIL_STOPPED = {"up", "dashboard", "watch", "run", "router", "record"}
+UNTIL_STOPPED = {"up", "dashboard", "watch", "run", "router", "record", "bridge"}
 HOLD_S = 3.0
 UP_READY_TIMEOUT_S = 45.0
 STOP_TIMEOUT_S = 20.0
