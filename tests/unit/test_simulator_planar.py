@@ -27,11 +27,12 @@ from pidrone.interfaces.eventlog import Event
 from pidrone.interfaces.frames import (
     euler_from_quaternion,
     level_acceleration,
+    quaternion_from_euler,
     rotation_from_quaternion,
     world_to_level,
     wrap_angle,
 )
-from pidrone.services import planar
+from pidrone.services import planar, simulator
 from pidrone.services.simulator import SimConfig, generate
 from pidrone.services.tools import cli
 from pidrone.services.tools.scenario import replay_events, simulated_events
@@ -313,3 +314,24 @@ def test_a_replay_of_a_planar_flight_carries_the_new_keys_and_the_2d_filters_say
         assert rates[key] > 5.0, key
     scored = collector.summary()["estimators"]["ukf2d"]
     assert scored["rmse"] < 0.02 and scored["count"] > 1000
+
+
+def test_the_gyro_is_the_rate_of_the_attitude() -> None:
+    """The IMU's angular velocity is the body-frame rate of its orientation: Rᵀ Ṙ = [ω]ₓ, with
+    Ṙ by central differences, through a side of the square (tilting) and a turn (yawing)."""
+    config = SimConfig("square")
+    rng = np.random.default_rng(1)
+    truth = simulator.Flight(
+        simulator.Trajectory(config, rng), planar.planar_profile("square", rng)
+    )
+
+    def rotation(t: float) -> np.ndarray:
+        state = truth(t)
+        return rotation_from_quaternion(quaternion_from_euler(state.roll, state.pitch, state.yaw))
+
+    h = 1e-4
+    for t in (2.4, 3.1, 4.6, 5.4, 5.9, 6.3):  # a side from 2 s to 5 s, then a turn to 6.5 s
+        spin = rotation(t).T @ (rotation(t + h) - rotation(t - h)) / (2 * h)
+        omega = (spin[2, 1], spin[0, 2], spin[1, 0])
+        np.testing.assert_allclose(truth(t).body_rates, omega, atol=2e-3)
+        assert max(map(abs, omega)) > 0.01, "it does turn"
