@@ -26,19 +26,19 @@ The doc's markers (written in the document, visible to its reader):
 environment first on ``PATH`` and run ``./pidrone`` as ``pidrone`` (the checkout's launcher
 would only build a second ``.venv``).
 
-Commands that run until Ctrl-C (``pidrone up``, ``dashboard``, ``watch``, ``run SERVICE``,
-``router``, ``record``, ``bridge``, ``echo`` without ``-n``, ``sim-fc`` without ``--seconds``,
-``hz`` without ``--count``, and any line ending in ``&``) are started on a terminal of their own
-(a pseudo-terminal; a ``&`` job in a process group of its own), and left running while the next
-lines run (the handout's "and in a second terminal"). One is stopped with Ctrl-C typed on its
-terminal (the kernel's SIGINT to its foreground process group; a job gets SIGINT from the
-runner, as ``kill %1`` sends it a signal), when the next command of the same kind starts (a
-reader does not run two ``pidrone up`` at once), when a block starts with a command that ends by
-itself (the reader has gone back to the first terminal), and at the end of the document, latest
-first. Each must still be running when it is stopped (a service that exits by itself failed),
-and must exit within :data:`STOP_TIMEOUT_S` with status 0 or 130 and no traceback.
-``pidrone up`` is waited for until its services say they are running before the next line
-starts; every other one runs :data:`HOLD_S` seconds first.
+Commands that run until Ctrl-C (``pidrone up``, ``dashboard``, ``foxglove``, ``watch``,
+``run SERVICE``, ``router``, ``record``, ``bridge``, ``echo`` without ``-n``, ``sim-fc`` without
+``--seconds``, ``hz`` without ``--count``, and any line ending in ``&``) are started on a terminal
+of their own (a pseudo-terminal; a ``&`` job in a process group of its own), and left running while
+the next lines run (the handout's "and in a second terminal"). One is stopped with Ctrl-C typed on
+its terminal (the kernel's SIGINT to its foreground process group; a job gets SIGINT from the
+runner, as ``kill %1`` sends it a signal), when the next command of the same kind starts (a reader
+does not run two ``pidrone up`` at once), when a block starts with a command that ends by itself
+(the reader has gone back to the first terminal), and at the end of the document, latest first.
+Each must still be running when it is stopped (a service that exits by itself failed), and must
+exit within :data:`STOP_TIMEOUT_S` with status 0 or 130 and no traceback. ``pidrone up`` is waited
+for until its services say they are running before the next line starts; every other one runs
+:data:`HOLD_S` seconds first.
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ COMMAND_WORDS = {
     "lcm-logplayer",
     "lcm-spy",
 }
-UNTIL_STOPPED = {"up", "dashboard", "watch", "run", "router", "record", "bridge"}
+UNTIL_STOPPED = {"up", "dashboard", "foxglove", "watch", "run", "router", "record", "bridge"}
 HOLD_S = 3.0
 UP_READY_TIMEOUT_S = 45.0
 STOP_TIMEOUT_S = 20.0
