@@ -20,7 +20,7 @@ No echo loops, by what each side says:
   opens with its header's time and sequence number, so another publisher's message never has
   the same bytes; a copy that came back later than the window would be bridged once more
   (the loopback to a Python subscriber on this machine: 61 µs median, 0.9 ms the longest of
-  500, with both cores busy).
+  500, on this shared two-core machine).
 
 LCM's receive loop runs in a thread of its own (``handle_timeout``), so Ctrl-C stops it within
 ``HANDLE_TIMEOUT_MS``. At exit the bridge logs what it bridged each way and what it refused.
