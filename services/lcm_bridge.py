@@ -17,10 +17,10 @@ No echo loops, by what each side says:
   bridge's own subscription (so that lcm-spy on this host sees it). So the bridge remembers
   what it sent on a channel that ``--to-zenoh`` takes (``RecentSends``: channel and bytes, for
   ``ECHO_WINDOW_S``) and takes each looped-back copy for its own once. Every pidrone payload
-  opens with its header's time and sequence number, so another publisher's message never has
-  the same bytes; a copy that came back later than the window would be bridged once more
-  (the loopback to a Python subscriber on this machine: 61 µs median, 0.9 ms the longest of
-  500, on this shared two-core machine).
+  opens with its header's time and sequence number, so another publisher's message has the
+  same bytes only if it replays one of the bridge's own within the window; a copy that came
+  back later than the window would be bridged once more (the loopback, measured to a Python
+  subscriber on this shared two-core machine: 61 µs median, 0.9 ms the longest of 500).
 
 LCM's receive loop runs in a thread of its own (``handle_timeout``), so Ctrl-C stops it within
 ``HANDLE_TIMEOUT_MS``. At exit the bridge logs what it bridged each way and what it refused.
