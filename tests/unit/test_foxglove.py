@@ -153,3 +153,12 @@ def test_a_launch_file_starts_it_with_its_options(tmp_path: Path) -> None:
     args = cli.build_parser().parse_args(["up", "--launch", str(path)])
     with pytest.raises(launch_plan.PlanError, match="foxglove: --silence must be a positive"):
         launch_plan.preflight(launch_plan.plan_services(args), str(path))
+
+
+def test_its_help_teaches_by_example(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["foxglove", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert "examples:\n  pidrone foxglove " in text and "--all-drones" in text
+    assert "pidrone-layout.json" in text
