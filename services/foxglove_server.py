@@ -44,8 +44,8 @@ DEFAULT_PORT = 8766  # the dashboard has 8765
 DEFAULT_HOST = "127.0.0.1"
 SILENCE_S = 5.0
 # Outgoing messages the server queues for each client before it drops that client's oldest
-# one (the SDK's own default, said here so that it is ours): at the simulator's rates (range
-# 57 Hz, IMU 26 Hz, every estimate and its analysis) about 3 s of everything of one drone.
+# one (the SDK's own default, said here so that it is ours): every key of one drone of
+# `pidrone up --others simulator` is 500 messages a second, so about 2 s of it.
 MESSAGE_BACKLOG = 1024
 REAP_PERIOD_S = 0.5  # how often silent keys are looked for (at most)
 STOP_WAIT_S = 2.0  # for the server to say goodbye to its clients, at Ctrl-C
