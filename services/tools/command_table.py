@@ -18,6 +18,7 @@ The PiDrone 2D UKF on Eclipse Zenoh: services for a simulated or real drone, the
 estimators, and tools to record, replay and inspect what they publish.
 
 Keys: pidrone/<drone>/sensor/{range,imu}, pidrone/<drone>/truth/state,
+      pidrone/<drone>/sensor/{flow,camera_pose}, pidrone/<drone>/truth/state7d (the 7-D UKF's),
       pidrone/<drone>/state/<estimator>, pidrone/<drone>/analysis/<estimator>,
       pidrone/<drone>/alive/<service>, pidrone/<drone>/device/<device>
 """
@@ -89,7 +90,10 @@ COMMANDS: tuple[Command, ...] = (
         "pidrone.services.tools.scenario",
         "add_simulate_arguments",
         "simulate_main",
-        "example: pidrone simulate --profile ir-dropout --duration 60 --seed 1 --out d.lcmlog",
+        "examples:\n"
+        "  pidrone simulate --profile ir-dropout --duration 60 --seed 1 --out d.lcmlog\n"
+        "  pidrone simulate --profile square --duration 20 --out square.lcmlog"
+        "   # 7-D: in the plane",
         on_zenoh=False,
     ),
     Command(

@@ -1,0 +1,48 @@
+"""The 7-D UKF's page (course_docs/ukf7d.md), run as its reader would, from a folder of their
+own: the square's log written and described, the 2-D filters replayed on it, a hover with the
+camera's sensors, and the camera's heading echoed while the simulator spins."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from pidrone.services.tools import classroom
+from tests.support import doc_commands
+from tests.support.doc_commands import DocRunner
+
+PAGE = classroom.REPO_ROOT / "course_docs" / "ukf7d.md"
+VENV_BIN = Path(sys.executable).parent
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
+
+
+def test_the_ukf7d_page_runs(tmp_path: Path, env: dict[str, str]) -> None:
+    home = tmp_path / "home"
+    home.mkdir()
+    runner = DocRunner(home, home, doc_commands.reader_env(home, VENV_BIN, env))
+    run = runner.run(PAGE)
+    print(run.report())
+    assert not run.failures, run.failure_report()
+    assert len(run.ran) == 7 and not run.skipped, run.report()
+    by_command = {r.command: r for r in run.ran}
+    info = by_command["pidrone log info square.lcmlog"].output
+    for type_name in ("flow_t", "camera_pose_t", "ground_truth_7d_t", "ground_truth_t"):
+        assert type_name in info, info
+    replay = by_command["pidrone replay square.lcmlog"].output
+    assert "ukf2d" in replay and "sensor/flow" in replay and "truth/state7d" in replay, replay
+    assert (home / "square.lcmlog").is_file() and (home / "hover7d.lcmlog").is_file()
+    echo = by_command["pidrone echo sensor/camera_pose --field yaw -n 5"].output
+    yaws = [float(v) for v in echo.split() if _is_number(v)]
+    assert len(yaws) == 5 and all(-math.pi <= y < math.pi for y in yaws), echo
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
