@@ -1,8 +1,11 @@
-"""What every altitude estimator service shares: input checks, header-time bookkeeping, locking
-and publishing a ``state_t`` that is never NaN.
+"""What every estimator service shares: input checks, header-time bookkeeping, locking and
+publishing a ``state_t`` that is never NaN.
 
-An estimator subclass only says what to do with a valid range or IMU reading at a given header
-time; this base decides what counts as valid and logs one clear line for everything it refuses:
+An altitude estimator (``AltitudeEstimator``) only says what to do with a valid range or IMU
+reading at a given header time; this base decides what counts as valid and logs one clear line
+for everything it refuses (an estimator of more sensors, such as the 7-D UKF, is an
+``Estimator`` whose service names each input with ``EstimatorService.add_input``: its readings
+get the same header-time rules below, its own checks say what else is refused):
 
 * non-finite readings (NaN, inf), ranges outside the sensor's [min_range, max_range] or more
   than ``MAX_RANGE_M`` either way (beyond any downward range sensor; below zero only a
@@ -50,6 +53,7 @@ import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -65,6 +69,16 @@ _MAX_CLOCK_STEP_US = round(MAX_CLOCK_STEP_S * 1e6)
 CLOCK_CHANGE_READINGS = 5  # refused readings in a row that agree: the sensor clock changed
 MAX_RANGE_M = 100.0  # beyond the longest-range lidar a drone carries
 MAX_ACCEL = 16 * 9.80665  # m/s²: the largest full scale of common MEMS accelerometers (±16 g)
+
+
+class Stamped(Protocol):
+    """A message with a header (every sensor's)."""
+
+    header: header_t
+
+
+M = TypeVar("M", bound=Stamped)  # a sensor's message type
+V = TypeVar("V")  # what a reading of it is to the filter
 
 
 def _duration_text(seconds: float) -> str:
@@ -122,7 +136,7 @@ def values_are_finite(mean: Sequence[float], covariance: Sequence[Sequence[float
     )
 
 
-class AltitudeEstimator(ABC):
+class Estimator(ABC):
     """The filter itself, free of any transport: times are header times in microseconds.
 
     One that says what each update folded in (``innovations`` true) hands it over once from
@@ -142,14 +156,6 @@ class AltitudeEstimator(ABC):
     def reset(self) -> None: ...
 
     @abstractmethod
-    def on_range(self, utime: int, z: float) -> bool:
-        """Fold in a range reading (m). Return True when there is a new estimate to publish."""
-
-    @abstractmethod
-    def on_imu(self, utime: int, accel_z: float) -> bool:
-        """Fold in a vertical acceleration (m/s², gravity removed). True to publish."""
-
-    @abstractmethod
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(mean, covariance) now; they may be the filter's own arrays: never modify them."""
 
@@ -157,6 +163,18 @@ class AltitudeEstimator(ABC):
     @abstractmethod
     def last_utime(self) -> int | None:
         """Header time of the current estimate, None before initialisation."""
+
+
+class AltitudeEstimator(Estimator):
+    """An estimator of range and vertical acceleration: its service feeds it both itself."""
+
+    @abstractmethod
+    def on_range(self, utime: int, z: float) -> bool:
+        """Fold in a range reading (m). Return True when there is a new estimate to publish."""
+
+    @abstractmethod
+    def on_imu(self, utime: int, accel_z: float) -> bool:
+        """Fold in a vertical acceleration (m/s², gravity removed). True to publish."""
 
 
 @dataclass(slots=True)
@@ -168,13 +186,17 @@ class _SensorTrack:
 
 
 class EstimatorService:
-    """Runs an ``AltitudeEstimator`` over a Node: range and IMU in, ``state_t`` out."""
+    """Runs an ``Estimator`` over a Node: its readings in, ``state_t`` out.
+
+    An ``AltitudeEstimator`` is fed the range (and, with ``use_imu``, the IMU's vertical
+    acceleration) by the service itself; any other ``Estimator`` gets what its builder names
+    with :meth:`add_input`."""
 
     def __init__(
         self,
         node: Node,
         estimator_name: str,
-        estimator: AltitudeEstimator,
+        estimator: Estimator,
         use_imu: bool = True,
     ) -> None:
         self.node = node
@@ -197,9 +219,32 @@ class EstimatorService:
         self.innovations = (
             InnovationPublisher(node, estimator_name) if estimator.innovations else None
         )
-        node.subscribe(node.keys.range, range_t, self._on_range_msg)
-        if use_imu:
-            node.subscribe(node.keys.imu, imu_t, self._on_imu_msg)
+        if isinstance(estimator, AltitudeEstimator):
+            self._fold_range, self._fold_imu = estimator.on_range, estimator.on_imu
+            node.subscribe(node.keys.range, range_t, self._on_range_msg)
+            if use_imu:
+                node.subscribe(node.keys.imu, imu_t, self._on_imu_msg)
+
+    def add_input(
+        self,
+        key: str,
+        msg_type: type[M],
+        read: Callable[[M], V | None],
+        fold_in: Callable[[int, V], bool],
+    ) -> None:
+        """Feed the filter ``fold_in(header time, read(msg))`` for each ``msg_type`` on ``key``,
+        under the header-time rules of the module docstring (repeats, steps back, gaps, clock
+        sanity) as the range and IMU of an altitude estimator are. ``read`` is the reading's
+        own check: it returns what the filter takes, or None for a reading to drop (after
+        logging why, rate-limited: ``node.warn``); ``msg_type`` must have a ``header``."""
+        track = _SensorTrack()
+
+        def on_msg(msg: M) -> None:
+            value = read(msg)
+            if value is not None:
+                self._handle(track, fold_in, key, msg.header, value)
+
+        self.node.subscribe(key, msg_type, on_msg)
 
     def run(self) -> None:
         """Driven by callbacks: serve them until the node is told to stop."""
@@ -207,42 +252,58 @@ class EstimatorService:
 
     # -- message handlers (Zenoh threads) ----------------------------------------------------
     def _on_range_msg(self, msg: range_t) -> None:
+        if self.range_ok(msg):
+            value = float(msg.range)
+            self._handle(self._ranges, self._fold_range, self._range_key, msg.header, value)
+
+    def _on_imu_msg(self, msg: imu_t) -> None:
+        accel_z = msg.linear_acceleration[2]
+        if self.accelerations_ok((accel_z,)):
+            value = float(accel_z)
+            self._handle(self._imus, self._fold_imu, self._imu_key, msg.header, value)
+
+    # -- the checks of a reading (an input of add_input may use them too) ----------------------
+    def range_ok(self, msg: range_t) -> bool:
+        """Whether ``msg`` is a range to fold in: finite, inside its own band and within
+        ``MAX_RANGE_M``; a refused one is logged (rate-limited)."""
         key = self._range_key
         if not math.isfinite(msg.range):  # header times are LCM int64: always finite
             self.node.warn.warning(
                 f"nan:{key}", f"ignored a non-finite range on {key!r}: {msg.range}"
             )
-            return
+            return False
         if not max(msg.min_range, -MAX_RANGE_M) <= msg.range <= min(msg.max_range, MAX_RANGE_M):
             self.node.warn.warning(
                 f"oor:{key}",
                 f"ignored an out-of-range reading on {key!r}: {msg.range:.3f} m outside "
                 f"[{msg.min_range:.3f}, {msg.max_range:.3f}]",
             )
-            return
-        self._handle(self._ranges, self.filter.on_range, key, msg.header, float(msg.range))
+            return False
+        return True
 
-    def _on_imu_msg(self, msg: imu_t) -> None:
+    def accelerations_ok(self, values: Sequence[float]) -> bool:
+        """Whether the IMU's accelerations ``values`` (m/s²) are finite and within ±16 g
+        (``MAX_ACCEL``); refused ones are logged (rate-limited)."""
         key = self._imu_key
-        accel_z = msg.linear_acceleration[2]
-        if not math.isfinite(accel_z):
+        if not all(map(math.isfinite, values)):
             self.node.warn.warning(f"nan:{key}", f"ignored a non-finite acceleration on {key!r}")
-            return
-        if abs(accel_z) > MAX_ACCEL:
+            return False
+        worst = max(values, key=abs)
+        if abs(worst) > MAX_ACCEL:
             self.node.warn.warning(
                 f"sat:{key}",
-                f"ignored a saturated acceleration on {key!r}: {accel_z:.4g} m/s² beyond ±16 g",
+                f"ignored a saturated acceleration on {key!r}: {worst:.4g} m/s² beyond ±16 g",
             )
-            return
-        self._handle(self._imus, self.filter.on_imu, key, msg.header, float(accel_z))
+            return False
+        return True
 
     def _handle(
         self,
         track: _SensorTrack,
-        fold_in: Callable[[int, float], bool],
+        fold_in: Callable[[int, V], bool],
         key: str,
         header: header_t,
-        value: float,
+        value: V,
     ) -> None:
         utime, seq = header.utime, header.seq
         with self._lock:
