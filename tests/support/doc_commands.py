@@ -37,8 +37,9 @@ does not run two ``pidrone up`` at once), when a block starts with a command tha
 (the reader has gone back to the first terminal), and at the end of the document, latest first.
 Each must still be running when it is stopped (a service that exits by itself failed), and must
 exit within :data:`STOP_TIMEOUT_S` with status 0 or 130 and no traceback. ``pidrone up`` is waited
-for until its services say they are running before the next line starts; every other one runs
-:data:`HOLD_S` seconds first.
+for until its services say they are running, any other one until it says it runs (at most
+:data:`HOLD_S` seconds), and then :data:`SETTLE_S` more for its first messages, before the next
+line starts.
 """
 
 from __future__ import annotations
@@ -94,7 +95,9 @@ COMMAND_WORDS = {
     "lcm-spy",
 }
 UNTIL_STOPPED = {"up", "dashboard", "foxglove", "watch", "run", "router", "record", "bridge"}
-HOLD_S = 3.0
+HOLD_S = 3.0  # the longest a started command is given to say it runs
+SETTLE_S = 1.0  # then its first messages
+RUNNING_LINE = "running on drone"
 UP_READY_TIMEOUT_S = 45.0
 STOP_TIMEOUT_S = 20.0
 COMMAND_TIMEOUT_S = 300.0
@@ -525,13 +528,15 @@ class DocRunner:
             terminal = Terminal(["bash", "-c", command], self.env, cwd=Path(self.cwd))
             running = _Running(ran, kind, terminal.popen, log, time.monotonic(), terminal)
         self._running.append(running)
-        if kind == "up":
-            deadline = time.monotonic() + UP_READY_TIMEOUT_S
-            while time.monotonic() < deadline and running.popen.poll() is None:
-                if _up_ready(running.output()):
-                    break
-                time.sleep(0.2)
-        time.sleep(HOLD_S)
+        # Wait as the reader does: until it says it runs (or HOLD_S for one that never says),
+        # then a moment for its first messages.
+        ready = _up_ready if kind == "up" else _says_it_runs
+        deadline = time.monotonic() + (UP_READY_TIMEOUT_S if kind == "up" else HOLD_S)
+        while time.monotonic() < deadline and running.popen.poll() is None:
+            if ready(running.output()):
+                time.sleep(SETTLE_S)
+                break
+            time.sleep(0.1)
 
     def _stop(self, running: _Running, result: DocRun) -> None:
         """Ctrl-C to a command's process group; it must have been running, and stop cleanly."""
@@ -576,6 +581,12 @@ class DocRunner:
     def stop_all(self, result: DocRun) -> None:
         for running in reversed(list(self._running)):
             self._stop(running, result)
+
+
+def _says_it_runs(log: str) -> bool:
+    """Whether a service or tool has said it runs: the runner's line, or the dashboard's
+    address."""
+    return RUNNING_LINE in log or "dashboard on http" in log
 
 
 def _up_ready(log: str) -> bool:
