@@ -16,6 +16,7 @@ import pytest
 
 from pidrone.interfaces import (
     Keys,
+    ReplayNode,
     camera_pose_t,
     flow_t,
     ground_truth_7d_t,
@@ -335,3 +336,21 @@ def test_the_gyro_is_the_rate_of_the_attitude() -> None:
         omega = (spin[2, 1], spin[0, 2], spin[1, 0])
         np.testing.assert_allclose(truth(t).body_rates, omega, atol=2e-3)
         assert max(map(abs, omega)) > 0.01, "it does turn"
+
+
+def test_a_replay_node_delivers_the_7d_sensors_in_time_order_to_their_subscribers() -> None:
+    """What a 7-D filter replayed in virtual time will see: every flow and camera pose of the
+    log, decoded as its type, in header-time order, the IMU's among them."""
+    events = simulated_events(SimConfig("yaw-spin", 4.0, seed=2), DRONE)
+    node = ReplayNode(events)
+    seen: list[tuple[str, int]] = []
+    for key, msg_type in (
+        (KEYS.flow, flow_t),
+        (KEYS.camera_pose, camera_pose_t),
+        (KEYS.imu, imu_t),
+    ):
+        node.subscribe(key, msg_type, lambda m, k=key: seen.append((k, m.header.utime)))
+    node.spin()
+    expected = [(k, u) for u, k, _ in events if k in (KEYS.flow, KEYS.camera_pose, KEYS.imu)]
+    assert seen == expected and not node.stats.rejected
+    assert {k for k, _ in seen} == {KEYS.flow, KEYS.camera_pose, KEYS.imu}
