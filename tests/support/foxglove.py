@@ -19,8 +19,11 @@ from websockets.sync.client import ClientConnection, connect
 ROOT = Path(__file__).resolve().parents[2]
 LAYOUT = ROOT / "course_docs" / "foxglove" / "pidrone-layout.json"
 LAYOUT_DRONE = "sim"
-# The SDK's WebSocket subprotocol: since foxglove-sdk 0.5 a handshake that does not offer it
-# (the older servers' foxglove.websocket.v1 alone) is refused with HTTP 400.
+# Foxglove's WebSocket protocol goes by two names: foxglove.websocket.v1 (the ws-protocol
+# servers and clients) and foxglove.sdk.v1 (foxglove-sdk's, the same protocol renamed). A
+# client of both kinds, as Foxglove's app and Lichtblick are, offers both; the SDK takes only
+# the second (since foxglove-sdk 0.5 a handshake offering the first alone gets HTTP 400).
+SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01  # opcode of a binary message-data frame
 _MESSAGE_HEADER = struct.Struct("<BIQ")  # opcode, subscription id, timestamp (ns)
@@ -48,7 +51,7 @@ def foxglove_client(
     # Closing a connection the server was still sending on took websockets its whole
     # close_timeout here (10 s by default), waiting for a closing handshake that never ended.
     options.setdefault("close_timeout", 0.5)
-    with connect(url, sock=sock, subprotocols=[SUBPROTOCOL], **options) as ws:
+    with connect(url, sock=sock, subprotocols=SUBPROTOCOLS, **options) as ws:
         assert ws.subprotocol == SUBPROTOCOL
         yield FoxgloveClient(ws)
 
