@@ -60,6 +60,12 @@ SERVICES: dict[str, ServiceEntry] = {
     "ema": ServiceEntry(
         "pidrone.services.ema", "the EMA altitude filter", "EmaConfig", replayable=True
     ),
+    "ukf7d": ServiceEntry(
+        "pidrone.services.ukf7d",
+        "the reference 7D UKF: position, velocity and yaw",
+        "Ukf7dConfig",
+        replayable=True,
+    ),
     "analytics": ServiceEntry(
         "pidrone.services.analytics",
         "error and 1-sigma of every estimator vs truth",
@@ -104,14 +110,24 @@ REPLAYABLE = tuple(name for name, entry in SERVICES.items() if entry.replayable)
 
 
 def install_stop_signals(stop: threading.Event | None, on_stop: Callable[[], object]) -> None:
-    """SIGINT and SIGTERM call ``on_stop()`` once; a second SIGINT exits at once."""
+    """SIGINT and SIGTERM set ``stop`` and call ``on_stop()`` once; a second one exits at once.
 
-    def handler(signum: int, _frame: object) -> None:
-        if stop is not None and stop.is_set():
-            sys.exit(128 + signum)
+    Both run in a thread of their own, never in the handler: Python runs a handler in the main
+    thread between two bytecodes, possibly just after that thread took the lock of the very
+    Event being set (inside ``Event.wait``), and ``Event.set`` would then wait for that lock
+    forever (a simulator once hung on SIGINT so, caught by py-spy in a test)."""
+    stopping: list[int] = []
+
+    def stop_now() -> None:
         if stop is not None:
             stop.set()
         on_stop()
+
+    def handler(signum: int, _frame: object) -> None:
+        if stopping:
+            sys.exit(128 + signum)
+        stopping.append(signum)
+        threading.Thread(target=stop_now, name="stop-signal", daemon=True).start()
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

@@ -30,6 +30,44 @@ def summary_table(summary: dict) -> Table:
     return table
 
 
+# The states of a 7-D summary ("states_7d", services/analytics7d.py) as the table shows them.
+_STATES_7D = (
+    ("x", "x", "mm", 1e3),
+    ("y", "y", "mm", 1e3),
+    ("z", "z", "mm", 1e3),
+    ("x_dot", "ẋ", "mm/s", 1e3),
+    ("y_dot", "ẏ", "mm/s", 1e3),
+    ("z_dot", "ż", "mm/s", 1e3),
+    ("yaw", "ψ", "°", 180 / np.pi),
+)
+
+
+def states_7d_table(states_7d: dict) -> Table:
+    """Each 7-D estimator's RMSE and ±1σ coverage per state, and its NEES, as one table."""
+    table = Table(title="7-D state against ground truth", title_justify="left")
+    table.add_column("state")
+    for name in states_7d:
+        table.add_column(f"{name} RMSE", justify="right")
+        table.add_column("inside ±1σ", justify="right")
+    for key, label, unit, scale in _STATES_7D:
+        cells = [f"{label} ({unit})"]
+        for row in states_7d.values():
+            rmse, cov = row["rmse"][key], row["coverage_1sigma"][key]
+            cells.append("–" if rmse is None else f"{rmse * scale:.1f}")
+            cells.append("–" if cov is None else f"{cov * 100:.1f} %")
+        table.add_row(*cells)
+    table.add_section()
+    band = next(iter(states_7d.values()))["nees"]["band_95"]
+    # a consistent filter: 68 % inside ±1σ; NEES mean 7, with 95 % of steps in its band
+    cells = [f"NEES: mean; in [{band[0]:.2f}, {band[1]:.2f}]"]
+    for row in states_7d.values():
+        nees = row["nees"]
+        cells.append("–" if nees["mean"] is None else f"{nees['mean']:.2f}")
+        cells.append("–" if nees["inside_band"] is None else f"{nees['inside_band'] * 100:.1f} %")
+    table.add_row(*cells)
+    return table
+
+
 def rates_table(summary: dict) -> Table:
     table = Table(title="Message rates", title_justify="left")
     table.add_column("key")
@@ -42,6 +80,8 @@ def rates_table(summary: dict) -> Table:
 def print_summary(summary: dict, console: Console | None = None) -> None:
     console = console or Console()
     console.print(summary_table(summary))
+    if summary.get("states_7d"):
+        console.print(states_7d_table(summary["states_7d"]))
     if summary["rates_hz"]:
         console.print(rates_table(summary))
 

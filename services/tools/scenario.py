@@ -17,13 +17,14 @@ from rich.console import Console
 from pidrone.interfaces import Keys, ReplayNode, encode
 from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
 from pidrone.interfaces.keys import STUDENT_ESTIMATOR, Kind, default_drone_name, parse
-from pidrone.services import ema, simulator, student, ukf2d
+from pidrone.services import analytics7d, ema, simulator, student, ukf2d, ukf7d
 from pidrone.services.analytics import RunCollector
 from pidrone.services.ema import EmaConfig
 from pidrone.services.runner import REPLAYABLE, Service, service_module, setup_logging
 from pidrone.services.student import StudentConfig
 from pidrone.services.tools.report import plot_run, print_summary, write_summary
 from pidrone.services.ukf2d import Ukf2dConfig
+from pidrone.services.ukf7d import Ukf7dConfig
 
 
 @dataclass(frozen=True)
@@ -34,11 +35,16 @@ class EstimatorConfigs:
     # a replay publishes no innovations unless asked (see add_replay_arguments)
     ukf2d: Ukf2dConfig = field(default_factory=lambda: Ukf2dConfig(innovations=False))
     ema: EmaConfig = field(default_factory=EmaConfig)
+    ukf7d: Ukf7dConfig = field(default_factory=Ukf7dConfig)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Self:
         """The estimators' flags of ``pidrone replay``."""
-        return cls(ukf2d=Ukf2dConfig.from_args(args), ema=EmaConfig.from_args(args))
+        return cls(
+            ukf2d=Ukf2dConfig.from_args(args),
+            ema=EmaConfig.from_args(args),
+            ukf7d=Ukf7dConfig.from_args(args),
+        )
 
 
 def build_replayable(node: ReplayNode, name: str, configs: EstimatorConfigs) -> Service:
@@ -131,6 +137,7 @@ def replay_main(args: argparse.Namespace) -> int:
         events, args.estimators, EstimatorConfigs.from_args(args), student_config
     )
     summary = collector.summary()
+    summary.update(analytics7d.replay_summary(events, node.outputs))  # a 7-D estimator's, if any
     print_summary(summary)
     if node.stats.rejected:
         err.print(
@@ -163,7 +170,7 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         default=["ukf2d", "ema"],
         metavar="NAME",
-        help="estimators to run (ukf2d, ema; default both)",
+        help=f"estimators to run ({', '.join(REPLAYABLE)}; default ukf2d ema)",
     )
     parser.add_argument("--summary", type=Path, metavar="PATH", help="write the summary JSON here")
     parser.add_argument("--plot", type=Path, metavar="PNG", help="write a plot of the run here")
@@ -180,3 +187,4 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
     # them; --innovations asks for them all the same.
     parser.set_defaults(innovations=False)
     ema.add_arguments(parser)
+    ukf7d.add_7d_arguments(parser)  # --ir-var and --accel-var are ukf2d's and ukf7d's both

@@ -23,6 +23,7 @@ from pidrone.services import (
     simulator,
     student,
     ukf2d,
+    ukf7d,
 )
 from pidrone.services.hardware.mavlink_link import parse_mavlink_url
 from pidrone.services.tools import echo, scenario, topics
@@ -40,6 +41,7 @@ def parsed(add_arguments: Callable[[argparse.ArgumentParser], None], *argv: str)
 # built from its class's defaults)
 CASES = [
     (ukf2d.Ukf2dConfig, ukf2d.add_arguments, (), ukf2d.Ukf2dConfig()),
+    (ukf7d.Ukf7dConfig, ukf7d.add_arguments, (), ukf7d.Ukf7dConfig()),
     (ema.EmaConfig, ema.add_arguments, (), ema.EmaConfig()),
     (analytics.AnalyticsConfig, analytics.add_arguments, (), analytics.AnalyticsConfig()),
     (router.RouterConfig, router.add_arguments, (), router.RouterConfig()),
@@ -135,7 +137,7 @@ def test_the_replay_configs_name_exactly_the_replayable_services() -> None:
     from pidrone.services.runner import REPLAYABLE, SERVICES
     from pidrone.services.tools.scenario import EstimatorConfigs
 
-    assert REPLAYABLE == ("ukf2d", "ema")
+    assert REPLAYABLE == ("ukf2d", "ema", "ukf7d")
     assert {f.name for f in fields(EstimatorConfigs)} == set(REPLAYABLE)
     for name in REPLAYABLE:
         config = getattr(EstimatorConfigs(), name)
