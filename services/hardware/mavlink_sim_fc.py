@@ -223,7 +223,11 @@ def _serve_until_stopped(
     if threading.current_thread() is threading.main_thread():
         # Explicit handlers: a background job of a script starts with SIGINT ignored.
         for signum in (signal.SIGINT, signal.SIGTERM):
-            previous[signum] = signal.signal(signum, lambda *_: stop.set())
+            # stop.set() in a thread: the handler may run while this thread holds stop's lock
+            # inside stop.wait() below (see pidrone.services.runner.install_stop_signals)
+            previous[signum] = signal.signal(
+                signum, lambda *_: threading.Thread(target=stop.set, daemon=True).start()
+            )
     print(f"simulated flight controller at {fc.address} sending to {host}:{port}; Ctrl-C stops")
     try:
         with fc:
