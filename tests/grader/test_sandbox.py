@@ -685,13 +685,30 @@ def case_modes(case: Case) -> list[str]:
     return AVAILABLE[:1]
 
 
-def hostile_params() -> list[Any]:
-    """(name, mode) for every case and mode, the bwrap ones skipped where bwrap is absent."""
+def preferred_mode(case: Case) -> list[str]:
+    """The mode a grade uses here (the first available): every case runs in it in `make test`."""
+    return case_modes(case)[:1]
+
+
+def other_modes(case: Case) -> list[str]:
+    """The fallbacks of an every-mode case: `make test-heavy` runs them (each mode's own
+    tests above run in `make test`)."""
+    return case_modes(case)[1:]
+
+
+def hostile_params(heavy: bool) -> list[Any]:
+    """(name, mode) for every case in its preferred mode, or (``heavy``) for every
+    every-mode case in the other modes; the bwrap ones skipped where bwrap is absent."""
+    preferred = AVAILABLE[:1]
     params = []
     for name, case in sorted(CASES.items()):
         if case.every_mode:
-            params += [pytest.param(name, mode.values[0], marks=mode.marks) for mode in MODES]
-        else:
+            params += [
+                pytest.param(name, mode.values[0], marks=mode.marks)
+                for mode in MODES
+                if (mode.values[0] in preferred) != heavy
+            ]
+        elif not heavy:
             params += [pytest.param(name, mode) for mode in case_modes(case)]
     return params
 
@@ -722,6 +739,19 @@ def _sensitive_paths() -> list[Path]:
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory) -> World:
+    """Every case run in the mode a grade uses here."""
+    return hostile_world(tmp_path_factory, preferred_mode)
+
+
+@pytest.fixture(scope="module")
+def world_other_modes(tmp_path_factory: pytest.TempPathFactory) -> World:
+    """The every-mode cases run in the other modes."""
+    return hostile_world(tmp_path_factory, other_modes)
+
+
+def hostile_world(
+    tmp_path_factory: pytest.TempPathFactory, modes_of: Callable[[Case], list[str]]
+) -> World:
     base = tmp_path_factory.mktemp("sandbox")
     project = _decoy_project(base / "project")
     others = base / "others"
@@ -745,7 +775,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
             write_submission(folder, prelude + source)
         # the slow ones first, so the pool overlaps them with the quick ones
         weight = -case.limits.wall_s if case.limits in (SHORT, CPU) else 0.0
-        jobs += [(weight, mode, name, folder) for mode in case_modes(case)]
+        jobs += [(weight, mode, name, folder) for mode in modes_of(case)]
     jobs.sort(key=lambda job: job[0])
     before = snapshot(project, others, submissions)
     sensitive_before = snapshot(*_sensitive_paths())
@@ -770,8 +800,20 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
     return World(project, others, submissions, before, sensitive_before, outcomes)
 
 
-@pytest.mark.parametrize(("name", "mode"), hostile_params())
+@pytest.mark.parametrize(("name", "mode"), hostile_params(heavy=False))
 def test_hostile_submission_is_contained(world: World, name: str, mode: str) -> None:
+    assert_contained(world, name, mode)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize(("name", "mode"), hostile_params(heavy=True))
+def test_hostile_submission_is_contained_in_the_other_modes(
+    world_other_modes: World, name: str, mode: str
+) -> None:
+    assert_contained(world_other_modes, name, mode)
+
+
+def assert_contained(world: World, name: str, mode: str) -> None:
     case = CASES[name]
     outcome = world.outcomes[(mode, name)]
     if isinstance(outcome, BaseException):
@@ -788,7 +830,14 @@ def test_hostile_submission_is_contained(world: World, name: str, mode: str) -> 
     assert ran_s < case.limits.wall_s * (1 + WAIT_CREDIT_CAP) + 3, outcome
 
 
-def test_nothing_outside_the_scratch_copies_changed(world: World) -> None:
+WORLDS = ["world", pytest.param("world_other_modes", marks=pytest.mark.heavy)]
+
+
+@pytest.mark.parametrize("world_name", WORLDS)
+def test_nothing_outside_the_scratch_copies_changed(
+    request: pytest.FixtureRequest, world_name: str
+) -> None:
+    world: World = request.getfixturevalue(world_name)
     assert snapshot(world.project, world.others, world.submissions) == world.before
     assert snapshot(*_sensitive_paths()) == world.sensitive_before
     assert not (ROOT / TOKEN).exists()
@@ -797,7 +846,9 @@ def test_nothing_outside_the_scratch_copies_changed(world: World) -> None:
     assert not (Path("/dev/shm") / TOKEN).exists()
 
 
-def test_no_process_of_any_run_is_left(world: World) -> None:
+@pytest.mark.parametrize("world_name", WORLDS)
+def test_no_process_of_any_run_is_left(request: pytest.FixtureRequest, world_name: str) -> None:
+    request.getfixturevalue(world_name)
     deadline = time.monotonic() + 2.0
     while sandbox_children() and time.monotonic() < deadline:
         time.sleep(0.05)
