@@ -24,8 +24,18 @@ from pidrone.grader.scenarios import SCENARIOS
 
 
 def prepare_main(args: argparse.Namespace) -> int:
-    # The reference filters' own lines (a restart after the IR dropout) are no news here.
-    logging.getLogger("pidrone").setLevel(logging.ERROR)
+    # The reference filters' own lines (a restart after the IR dropout) are no news here; the
+    # level comes back after, for a caller in the same process (a test, a benchmark).
+    log = logging.getLogger("pidrone")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        return _prepare()
+    finally:
+        log.setLevel(level)
+
+
+def _prepare() -> int:
     console = Console(stderr=True)
     folder = scenario_cache.cache_dir()
     failed = []

@@ -21,7 +21,7 @@ def start_line(caplog: pytest.LogCaptureFixture, *flags: str) -> str:
     config = ir_driver.IrDriverConfig.from_args(parser.parse_args(["--backend", "sim", *flags]))
     node = ReplayNode([(0, f"pidrone/{DRONE}/test/start", b"")], drone=DRONE, end_utime=200_000)
     caplog.clear()
-    with caplog.at_level(logging.INFO):
+    with caplog.at_level(logging.INFO, logger="pidrone"):  # whatever an earlier test left
         ir_driver.build(node, config).run()
     return next(r.getMessage() for r in caplog.records if "publishing" in r.getMessage())
 
