@@ -124,6 +124,11 @@ def replay_main(args: argparse.Namespace) -> int:
         err.print(f"[red]error:[/] unknown estimator(s) {unknown}; choose from {list(REPLAYABLE)}")
         return 2
     try:
+        configs = EstimatorConfigs.from_args(args)
+    except ValueError as exc:  # a flag its configuration refuses (ukf7d's noise levels)
+        err.print(f"[red]error:[/] {exc}")
+        return 2
+    try:
         events = read_events(args.log)
     except EventLogError as exc:
         err.print(f"[red]error:[/] {exc}")
@@ -133,9 +138,7 @@ def replay_main(args: argparse.Namespace) -> int:
         return 2
     setup_logging(args.verbose, level=logging.WARNING)
     student_config = StudentConfig.from_args(args) if args.student is not None else None
-    node, collector = replay_events(
-        events, args.estimators, EstimatorConfigs.from_args(args), student_config
-    )
+    node, collector = replay_events(events, args.estimators, configs, student_config)
     summary = collector.summary()
     summary.update(analytics7d.replay_summary(events, node.outputs))  # a 7-D estimator's, if any
     print_summary(summary)
