@@ -29,6 +29,7 @@ import imu_rate
 import latency
 import replay_speed
 import service_ready
+import ukf7d
 from benchlib import Figure
 
 RESULTS = benchlib.BENCH_DIR / "results.md"
@@ -127,6 +128,7 @@ def main() -> int:
         attempt("latency", lambda: latency.run(samples=args.samples)),
         attempt("imu_rate", lambda: imu_rate.run(seconds=args.seconds)),
         attempt("replay_speed", lambda: replay_speed.run(repeats=args.repeats)),
+        attempt("ukf7d", lambda: ukf7d.run(repeats=3, seeds=1)),  # by hand: --seeds 3
         attempt("grade_speed", grade_speed.run),
         attempt("dashboard", lambda: dashboard.run(seconds=8.0, loaded_rates=(1000.0,))),
     ]
