@@ -468,6 +468,9 @@ class Ukf7dInputs:
         return float(msg.x), float(msg.y), wrap_angle(float(msg.yaw))
 
 
+config_from_args = Ukf7dConfig.from_args  # what `pidrone up` checks before it starts anything
+
+
 def build(node: Node, config: Ukf7dConfig) -> EstimatorService:
     """The ukf7d service on ``node``: four inputs into one filter, state_t (n = 7) out."""
     estimator = Ukf7d(config)

@@ -115,6 +115,7 @@ def plan_from_args(args: argparse.Namespace) -> LaunchPlan:
         plan = handout_plan(args)
     if args.ir_var is not None:
         plan.update("ukf2d", ir_var=args.ir_var)
+        plan.update("ukf7d", ir_var=args.ir_var)
         plan.update("simulator", ir_var=args.ir_var)
     for name in ("student", "ukf2d"):
         if args.ir_throttled:

@@ -430,3 +430,12 @@ def test_sigma_is_honest_on_a_planar_flight(profile: str, config: Ukf7dConfig) -
     assert all(0.5 <= share <= 0.9 for share in coverage.values()), coverage
     assert 0.6 <= np.mean(list(coverage.values())) <= 0.78, coverage
     assert 5.0 <= row["nees"]["mean"] <= 9.0 and row["nees"]["inside_band"] >= 0.9, row["nees"]
+
+
+def test_pidrone_up_refuses_a_ukf7d_noise_before_it_starts_anything(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    argv = ["up", "--others", "simulator", "ukf7d", "--set", "ukf7d.flow_var=0", "--drone", DRONE]
+    assert cli.main(argv) == 2
+    assert "ukf7d: --flow-var must be positive, got 0.0" in caplog.text
+    assert "started" not in caplog.text
