@@ -24,7 +24,7 @@ from pidrone.interfaces import (
 )
 from pidrone.interfaces.eventlog import EventLogWriter
 from pidrone.interfaces.frames import level_to_world, quaternion_from_euler, wrap_angle
-from pidrone.interfaces.states import STATE_7D, X_DOT, Y_DOT, YAW, X, Y, Z
+from pidrone.interfaces.states import STATE_7D, X_DOT, Y_DOT, YAW, Z_DOT, X, Y, Z
 from pidrone.services import analytics7d, simulator, ukf7d
 from pidrone.services.tools import cli
 from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
@@ -439,3 +439,18 @@ def test_pidrone_up_refuses_a_ukf7d_noise_before_it_starts_anything(
     assert cli.main(argv) == 2
     assert "ukf7d: --flow-var must be positive, got 0.0" in caplog.text
     assert "started" not in caplog.text
+
+
+def test_on_a_flight_in_height_only_its_vertical_channel_is_ukf2d() -> None:
+    """Level, with no flow and no pose, z and ż of ukf7d are ukf2d's (the same R, q and
+    inputs): the vertical channel is the 2-D model, coupled to nothing else."""
+    events = simulated_events(simulator.SimConfig("up-down", 5.0, seed=2), DRONE)
+    node, _ = replay_events(events, ["ukf2d", "ukf7d"], EstimatorConfigs())
+    two = [decode(o.payload, state_t) for o in node.outputs_on(KEYS.state("ukf2d"))]
+    seven = states(node)
+    assert len(seven) == len(two) > 400
+    for a, b in zip(two, seven, strict=True):
+        assert a.header.utime == b.header.utime
+        np.testing.assert_allclose(a.mean, [b.mean[Z], b.mean[Z_DOT]], rtol=0, atol=1e-12)
+        block = np.asarray(b.covariance)[np.ix_([Z, Z_DOT], [Z, Z_DOT])]
+        np.testing.assert_allclose(a.covariance, block, rtol=0, atol=1e-12)
