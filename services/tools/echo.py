@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Self, TextIO
 
 from pidrone.interfaces import codec
 from pidrone.interfaces.keys import ANY, absolute_key, parse
+from pidrone.services.tools.progress_line import ProgressLine
 
 if TYPE_CHECKING:
     from pidrone.interfaces import Node
@@ -33,18 +34,14 @@ SILENCE_S = 3.0
 PROGRESS_EVERY_S = 0.25  # the progress line is redrawn at most this often
 
 
-class Progress:
+class Progress(ProgressLine):
     """One line on a terminal: ``done/total`` messages, their rate and the time left; redrawn in
-    place (carriage return, erase line), and erased before each message printed to the same
-    terminal."""
+    place, and erased before each message printed to the same terminal."""
 
     def __init__(self, total: int, out: TextIO, clock: Any = time.monotonic) -> None:
+        super().__init__(out, PROGRESS_EVERY_S, clock)
         self.total = total
-        self.out = out
-        self.clock = clock
         self.first: float | None = None
-        self.shown = False
-        self.drawn_at = -float("inf")
 
     def text(self, done: int, now: float) -> str:
         line = f"echo: {done}/{self.total}"
@@ -59,18 +56,9 @@ class Progress:
         now = self.clock()
         if self.first is None:
             self.first = now
-        if done < self.total and now - self.drawn_at < PROGRESS_EVERY_S:
+        if done < self.total and not self.due(now):
             return
-        self.drawn_at = now
-        self.out.write("\r\x1b[K" + self.text(done, now))
-        self.out.flush()
-        self.shown = True
-
-    def erase(self) -> None:
-        if self.shown:
-            self.out.write("\r\x1b[K")
-            self.out.flush()
-            self.shown = False
+        self.draw(self.text(done, now), now)
 
     def finish(self, done: int) -> None:
         """The last line stays: how many, in how long."""

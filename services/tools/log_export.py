@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import tempfile
@@ -44,6 +43,7 @@ from pidrone.interfaces.eventlog import Event, EventLogError, iter_events
 from pidrone.interfaces.keys import message_type_for
 from pidrone.services.recorder import included, key_patterns
 from pidrone.services.tools.log_info import size_text
+from pidrone.services.tools.progress_line import ProgressLine
 
 # An LCM log event is a 28-byte record head (sync word, event number, time, two lengths), its
 # channel and its payload: what has been read so far, for the progress line, without a
@@ -84,7 +84,7 @@ class ExportSummary:
         return sum(c.undecodable + c.untimed for c in self.channels.values())
 
 
-class Progress:
+class Progress(ProgressLine):
     """A line on standard error while a long export runs: how much of the log is read and
     about how long the rest will take. Shown only after ``PROGRESS_AFTER_S`` and only on a
     terminal (a redirected stderr gets nothing); erased when done, before the summary."""
@@ -92,12 +92,9 @@ class Progress:
     def __init__(
         self, total_bytes: int, out: TextIO, clock: Callable[[], float] = time.monotonic
     ) -> None:
+        super().__init__(out, PROGRESS_EVERY_S, clock)
         self.total = max(total_bytes, 1)
-        self.out = out
-        self.clock = clock
         self.start = clock()
-        self.drawn_at = -math.inf
-        self.shown = False
         self.live = out.isatty()
 
     def text(self, done_bytes: int, messages: int, now: float) -> str:
@@ -112,18 +109,9 @@ class Progress:
         if not self.live:
             return
         now = self.clock()
-        if now - self.start < PROGRESS_AFTER_S or now - self.drawn_at < PROGRESS_EVERY_S:
+        if now - self.start < PROGRESS_AFTER_S or not self.due(now):
             return
-        self.drawn_at = now
-        self.out.write("\r\x1b[K" + self.text(done_bytes, messages, now))
-        self.out.flush()
-        self.shown = True
-
-    def erase(self) -> None:
-        if self.shown:
-            self.out.write("\r\x1b[K")
-            self.out.flush()
-            self.shown = False
+        self.draw(self.text(done_bytes, messages, now), now)
 
 
 def _header_ns(msg: Any) -> int | None:
