@@ -93,8 +93,8 @@ The reference 7-D UKF: x, y, z, their velocities and the yaw, from the IMU (sens
 control input turned by the estimated yaw), the range (sensor/range), the optical flow
 (sensor/flow) and the camera pose (sensor/camera_pose); publishes state_t with n = 7 on
 state/ukf7d ([x, y, z, ẋ, ẏ, ż, ψ], row-major covariance). The yaw is held constant between
-camera poses, as in the original assignment (course_docs/ukf7d.md). Each R and q is a flag;
-the defaults are the simulator's noise.
+camera poses, as in the original assignment (course_docs/ukf7d.md); --yaw-from-gyro turns it
+by the gyro's rate instead. Each R and q is a flag; the R's defaults are the simulator's noise.
 
 examples:
   pidrone run ukf7d
@@ -121,8 +121,9 @@ class Ukf7dConfig:
     def __post_init__(self) -> None:
         flag = {f.name: "--" + f.name.replace("_", "-") for f in fields(self)}
         for name in ("ir_var", "flow_var", "pose_var", "pose_yaw_var"):
-            if not getattr(self, name) > 0:  # an R of 0 makes S singular; NaN is refused too
-                raise ValueError(f"{flag[name]} must be positive, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if not (value > 0 and math.isfinite(value)):  # an R of 0 makes S singular
+                raise ValueError(f"{flag[name]} must be positive and finite, got {value}")
         if not 0.0 <= self.flow_latency <= 1.0:
             raise ValueError(f"--flow-latency must be in [0, 1] s, got {self.flow_latency}")
         for name in ("accel_var", "accel_var_xy", "yaw_var"):
@@ -344,6 +345,7 @@ class Ukf7d(Estimator):
         return published
 
     def on_range(self, utime: int, reading: RangeReading) -> bool:
+        """Start the filter at the first range; then predict to ``utime`` and fuse it."""
         tilt_cos = 1.0 if reading.vertical else self.tilt_cos
         if not self.initialized:
             self._initialize(utime, reading.range * tilt_cos)
@@ -353,6 +355,7 @@ class Ukf7d(Estimator):
         return True
 
     def on_flow(self, utime: int, velocity: tuple[float, float]) -> bool:
+        """Predict to ``utime`` and fuse the level-frame velocity (vx, vy), m/s."""
         if not self.initialized:
             return False
         self._predict_to(utime)
@@ -361,6 +364,8 @@ class Ukf7d(Estimator):
         return True
 
     def on_pose(self, utime: int, pose: tuple[float, float, float]) -> bool:
+        """Predict to ``utime`` and fuse (x, y, ψ) (m, m, rad); before the start, keep it as
+        where to start."""
         if not self.initialized:
             self._pose = pose  # where the filter will start
             return False
@@ -389,7 +394,6 @@ class Ukf7dInputs:
     def __init__(self, service: EstimatorService, estimator: Ukf7d) -> None:
         self.service, self.estimator = service, estimator
         self.node = service.node
-        self.skipped_flows = self.skipped_poses = 0  # quality 0 / valid false: no reading
 
     def imu(self, msg: imu_t) -> ImuReading | None:
         if not self.service.accelerations_ok(msg.linear_acceleration):
@@ -434,8 +438,7 @@ class Ukf7dInputs:
         return RangeReading(float(msg.range), vertical)
 
     def flow(self, msg: flow_t) -> tuple[float, float] | None:
-        if msg.quality <= 0:
-            self.skipped_flows += 1
+        if msg.quality <= 0:  # no flow to be had (too low to see the floor): not a fault
             return None
         key = self.node.keys.flow
         if not (math.isfinite(msg.vx) and math.isfinite(msg.vy)):
@@ -451,8 +454,7 @@ class Ukf7dInputs:
         return float(msg.vx), float(msg.vy)
 
     def pose(self, msg: camera_pose_t) -> tuple[float, float, float] | None:
-        if not msg.valid:
-            self.skipped_poses += 1
+        if not msg.valid:  # a failed match against the map: not a fault
             return None
         key = self.node.keys.camera_pose
         if not all(map(math.isfinite, (msg.x, msg.y, msg.yaw))):

@@ -437,7 +437,7 @@ def test_pidrone_up_refuses_a_ukf7d_noise_before_it_starts_anything(
 ) -> None:
     argv = ["up", "--others", "simulator", "ukf7d", "--set", "ukf7d.flow_var=0", "--drone", DRONE]
     assert cli.main(argv) == 2
-    assert "ukf7d: --flow-var must be positive, got 0.0" in caplog.text
+    assert "ukf7d: --flow-var must be positive and finite, got 0.0" in caplog.text
     assert "started" not in caplog.text
 
 
