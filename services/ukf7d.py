@@ -510,7 +510,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_7d_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of the 7-D filter alone (``pidrone replay`` shares --ir-var and --accel-var
     with ukf2d: the same sensor, the same vertical model)."""
-    group = parser.add_argument_group("the 7-D UKF's noise and model (ukf7d)")
+    group = parser.add_argument_group(
+        "the 7-D UKF's noise and model (ukf7d)",
+        "--ir-var and --accel-var are its range R and vertical q too (its z is ukf2d's model).",
+    )
     for flag, default, metavar, text in (
         (
             "--accel-var-xy",

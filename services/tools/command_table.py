@@ -102,7 +102,10 @@ COMMANDS: tuple[Command, ...] = (
         "pidrone.services.tools.scenario",
         "add_replay_arguments",
         "replay_main",
-        "example: pidrone replay d.lcmlog --estimators ukf2d ema --summary d.json",
+        "examples:\n"
+        "  pidrone replay d.lcmlog --estimators ukf2d ema --summary d.json\n"
+        "  pidrone replay square.lcmlog --estimators ukf7d --summary square.json"
+        "   # 7-D: each state's RMSE, ±1σ and the NEES",
         on_zenoh=False,
     ),
     Command(
