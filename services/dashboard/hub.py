@@ -41,6 +41,9 @@ from dataclasses import dataclass, field
 
 from pidrone.interfaces import (
     Node,
+    camera_pose_t,
+    flow_t,
+    ground_truth_7d_t,
     ground_truth_t,
     imu_t,
     innovation_t,
@@ -60,6 +63,7 @@ from pidrone.services.dashboard.nis import (
     view_mode,
 )
 from pidrone.services.dashboard.series import (
+    CLOCK_RESTART_S,
     HISTORY_S,
     Columns,
     History,
@@ -68,6 +72,7 @@ from pidrone.services.dashboard.series import (
     finite,
     series_row,
 )
+from pidrone.services.dashboard.topview import TOP_KINDS, Decimator, top_row
 from pidrone.services.publishers import Sources
 
 PROTOCOL_VERSION = 1
@@ -121,13 +126,15 @@ class KeyIntake:
     """What ``Hub.ingest`` looks up once per key rather than once per message: its parts, its
     traffic, its drone, and the rate cap of the one series its rows go to (from its first row)."""
 
-    __slots__ = ("cap", "info", "nis", "parsed", "traffic")
+    __slots__ = ("cap", "info", "nis", "parsed", "top", "traffic")
 
     def __init__(self, parsed: ParsedKey, info: DroneInfo) -> None:
         self.parsed = parsed
         self.traffic = KeyTraffic()
         self.info = info
         self.cap: RateCap | None = None
+        # the top view's rows of a 7-D state, the 7-D truth or the camera pose, at TOP_HZ
+        self.top = Decimator(CLOCK_RESTART_S) if parsed.kind in TOP_KINDS else None
         # an innovation key's running NIS mean, every update in it (the rows may be thinned)
         self.nis = (
             info.nis.setdefault(parsed.name, NisMean()) if parsed.kind == Kind.INNOVATION else None
@@ -139,6 +146,7 @@ class DroneInfo:
     """What the hub knows of one drone beyond its rows."""
 
     estimators: set[str] = field(default_factory=set)
+    estimators_7d: set[str] = field(default_factory=set)  # those whose states are 7-D
     # estimator -> [errors inside ±1σ, errors with a σ], since the dashboard started
     coverage: dict[str, list[int]] = field(default_factory=dict)
     nis: dict[str, NisMean] = field(default_factory=dict)  # estimator -> its NIS so far
@@ -146,7 +154,10 @@ class DroneInfo:
     def copy(self) -> DroneInfo:
         coverage = {k: list(v) for k, v in self.coverage.items()}
         return DroneInfo(
-            set(self.estimators), coverage, {k: v.tally() for k, v in self.nis.items()}
+            set(self.estimators),
+            set(self.estimators_7d),
+            coverage,
+            {k: v.tally() for k, v in self.nis.items()},
         )
 
 
@@ -196,6 +207,7 @@ class Hub:
             return
         parsed = intake.parsed
         series, row = series_row(parsed.kind, parsed.name, msg)
+        top = top_row(parsed.kind, parsed.name, msg) if intake.top is not None else None
         now = self._clock()
         header = getattr(msg, "header", None)
         if header is not None:
@@ -205,6 +217,8 @@ class Hub:
             intake.traffic.add(now)
             if header is not None:
                 self._gaps.add(key, header.seq)
+            if top is not None:
+                self._take_top(intake, *top)
             if row is None:
                 return
             if not finite(row):
@@ -225,6 +239,18 @@ class Hub:
                 self.rows_dropped += 1
             else:
                 self._pending.append((parsed.drone, series, row))
+
+    def _take_top(self, intake: KeyIntake, series: str, row: Row) -> None:
+        """Queue a row of the top view, one per 1 / TOP_HZ s of header time (under _lock)."""
+        if not finite(row):
+            self.non_finite += 1
+        elif intake.top is not None and intake.top.allow(row[0]):
+            if intake.parsed.kind == Kind.STATE:
+                intake.info.estimators_7d.add(intake.parsed.name)
+            if len(self._pending) >= MAX_PENDING_ROWS:
+                self.rows_dropped += 1
+            else:
+                self._pending.append((intake.parsed.drone, series, row))
 
     def _first_heard(self, key: str) -> KeyIntake | None:
         """What ``ingest`` keeps of a key it has not heard before (its drone is registered)."""
@@ -397,8 +423,9 @@ class Hub:
         return {"lost": gaps.lost, "expected": gaps.expected, "restarts": gaps.restarts}
 
     def status(self) -> dict[str, object]:
-        """The status frame's body: per drone its estimators, keys, ±1σ coverage, NIS under
-        its 95 % bound, and what its UKF Analysis view shows (``view_mode``)."""
+        """The status frame's body: per drone its estimators (and which of them are 7-D: the
+        top view's), keys, ±1σ coverage, NIS under its 95 % bound, and what its UKF Analysis
+        view shows (``view_mode``)."""
         keys, drones, counters = self._snapshot()
         keys_of: dict[str, dict[str, KeySummary]] = {name: {} for name in drones}
         ages: dict[str, dict[str, float]] = {name: {} for name in drones}
@@ -411,6 +438,7 @@ class Hub:
         by_drone: dict[str, dict[str, object]] = {
             name: {
                 "estimators": sorted(info.estimators),
+                "estimators_7d": sorted(info.estimators_7d),
                 "coverage": {
                     est: {"inside": inside, "count": count}
                     for est, (inside, count) in sorted(info.coverage.items())
@@ -469,7 +497,10 @@ def subscribed_keys() -> list[tuple[str, type]]:
     return [
         (everyone.range, range_t),
         (everyone.imu, imu_t),
+        (everyone.flow, flow_t),
+        (everyone.camera_pose, camera_pose_t),
         (everyone.truth, ground_truth_t),
+        (everyone.truth_7d, ground_truth_7d_t),
         (everyone.state(), state_t),
         (everyone.analysis(), ukf_stats_t),
         (everyone.innovation(), innovation_t),

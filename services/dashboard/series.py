@@ -11,9 +11,10 @@ Rows, by series (times are header times in seconds, values in metres)::
     "nis/<estimator>"     [t, nis, mean]     from innovation/<estimator>: NIS of each update,
                                              the hub adds the running mean (:mod:`.nis`)
 
-IMU readings, the 7-D UKF's sensors (flow, camera pose) and its truth make no row: no view
-draws them. A series faster than ``MAX_SERIES_HZ`` (a 1 kHz
-IMU makes the UKF's states and analysis that fast) is thinned to that rate for the pages.
+A 7-D state, the 7-D truth and a valid camera pose also make a row of the top view, at 10 Hz
+(:mod:`.topview`); IMU readings and the optical flow make none: no view draws them. A series
+faster than ``MAX_SERIES_HZ`` (a 1 kHz IMU makes the UKF's states and analysis that fast) is
+thinned to that rate for the pages.
 The hub (:mod:`pidrone.services.dashboard.hub`) counts every message and batches the rows.
 """
 

@@ -24,7 +24,9 @@ from websockets.sync.client import ClientConnection, connect
 
 from pidrone.interfaces import (
     Keys,
+    camera_pose_t,
     encode,
+    ground_truth_7d_t,
     ground_truth_t,
     imu_t,
     innovation_t,
@@ -81,6 +83,44 @@ def state_msg(t: float, estimator: str, z: float, var: float, seq: int = 0) -> s
     msg.n = 2
     msg.mean = [z, 0.0]
     msg.covariance = [[var, 0.0], [0.0, var]]
+    return msg
+
+
+def state_7d_msg(
+    t: float,
+    estimator: str,
+    x: float,
+    y: float,
+    yaw: float,
+    cov_xy: list[list[float]],
+    seq: int = 0,
+) -> state_t:
+    """A 7-D state ([x, y, z, ẋ, ẏ, ż, ψ]) at height 0.4 m with ``cov_xy`` as its x, y block
+    (the rest of the covariance diagonal, 1e-4)."""
+    msg = state_t()
+    _stamp(msg, t, seq, "world_z_up")
+    msg.estimator = estimator
+    msg.n = 7
+    msg.mean = [x, y, 0.4, 0.0, 0.0, 0.0, yaw]
+    msg.covariance = [[1e-4 if i == j else 0.0 for j in range(7)] for i in range(7)]
+    for i in range(2):
+        msg.covariance[i][:2] = cov_xy[i]
+    return msg
+
+
+def truth_7d_msg(t: float, x: float, y: float, yaw: float, seq: int = 0) -> ground_truth_7d_t:
+    msg = ground_truth_7d_t()
+    _stamp(msg, t, seq, "world_z_up")
+    msg.x, msg.y, msg.z, msg.yaw = x, y, 0.4, yaw
+    return msg
+
+
+def camera_msg(
+    t: float, x: float, y: float, yaw: float, valid: bool, seq: int = 0
+) -> camera_pose_t:
+    msg = camera_pose_t()
+    _stamp(msg, t, seq, "world_z_up")
+    msg.x, msg.y, msg.yaw, msg.valid = (x, y, yaw, True) if valid else (0.0, 0.0, 0.0, False)
     return msg
 
 
