@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import pytest
 from websockets.asyncio.client import connect as async_connect
+from websockets.sync.client import ClientConnection
 
 from pidrone.interfaces import Keys, encode
 from tests.dashboard.support import (
@@ -52,6 +53,22 @@ def wait_routes(rig: Dashboard, *drones: Keys) -> None:
             rig.bus.wait_subscribed(key)
 
 
+def rows_until(ws: ClientConnection, history: dict, drone: str, series: str, count: int) -> list:
+    """The history frame and the data frames after it until ``series`` has ``count`` rows: a
+    row the hub had taken in but not yet moved into the history when the page asked comes in
+    the next data frame, so the page sees each row once, from one or the other."""
+    frames = [history]
+
+    def enough(frame: dict) -> bool:
+        if frame["type"] == "data" and frame["drone"] == drone:
+            frames.append(frame)
+        return len(series_rows(frames, series)) >= count
+
+    if not enough(history):
+        receive_until(ws, enough)
+    return frames
+
+
 def test_two_drones_reach_healthz_and_each_page_sees_the_drone_it_picks(
     rig: Dashboard, fresh_keys: KeysFor
 ) -> None:
@@ -69,24 +86,15 @@ def test_two_drones_reach_healthz_and_each_page_sees_the_drone_it_picks(
         got = receive_until(ws, lambda f: f["type"] == "history" and f["drone"] == one.drone)
         history = got.of("history")[-1]
         assert set(history["series"]) == {"range", "truth", "state/ukf2d", "analysis/ukf2d"}
-        # a row the hub had taken in but not yet moved into the history when the page asked
-        # comes in the next data frame: the page sees each row once, from one or the other
-        frames = [history]
-
-        def all_of_truth(frame: dict) -> bool:
-            if frame["type"] == "data" and frame["drone"] == one.drone:
-                frames.append(frame)
-            return len(series_rows(frames, "truth")) >= 40
-
-        if not all_of_truth(history):
-            receive_until(ws, all_of_truth)
+        frames = rows_until(ws, history, one.drone, "truth", 40)
         truth = series_rows(frames, "truth")
         assert len(truth) == 40 and truth[-1][1] == pytest.approx(0.439)
         assert series_rows([history], "state/ukf2d")[0][2] == pytest.approx(0.002)  # √4e-6
 
         ws.send(json.dumps({"subscribe": two.drone}))
         got = receive_until(ws, lambda f: f["type"] == "history" and f["drone"] == two.drone)
-        assert len(series_rows(got.of("history")[-1:], "range")) == 30
+        two_frames = rows_until(ws, got.of("history")[-1], two.drone, "range", 30)
+        assert len(series_rows(two_frames, "range")) == 30
         publish_flight(rig.bus, one, 5, start=last_two + 1.0)  # not this page's drone
         publish_flight(rig.bus, two, 5, start=last_two + 1.0)
         got = receive_until(ws, lambda f: f["type"] == "data")
