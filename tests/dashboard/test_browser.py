@@ -1,12 +1,15 @@
 """End to end in headless Chromium: ``pidrone up --others simulator --dashboard`` (simulator,
 ukf2d, EMA, analytics and the dashboard as processes) for one drone, a second simulated drone
 beside it, and the page in a browser: both views draw the live stream, the selector switches
-drones, and stopping a simulator shows "no data". Screenshots go to
-``out/test-artifacts/dashboard/``; with ``PIDRONE_UPDATE_DOC_SCREENSHOTS=1`` the first one also
-replaces ``course_docs/img/dashboard-live.png``."""
+drones, and stopping a simulator shows "no data"; a planar flight with the 7-D UKF draws the
+top view. Screenshots go to ``out/test-artifacts/dashboard/``; with
+``PIDRONE_UPDATE_DOC_SCREENSHOTS=1`` the first one and the top view also replace
+``course_docs/img/dashboard-live.png`` and ``dashboard-top-view.png``."""
 
 from __future__ import annotations
 
+import itertools
+import math
 import os
 import shutil
 import time
@@ -18,7 +21,7 @@ import pytest
 from playwright.sync_api import Page, sync_playwright
 
 from pidrone.services.student import DEFAULT_STUDENT_FILE
-from tests.dashboard.support import ARTIFACTS, REPO, Dashboard
+from tests.dashboard.support import ARTIFACTS, REPO, Dashboard, start_dashboard
 from tests.support.ports import free_port
 from tests.support.processes import CLI, Processes
 
@@ -33,6 +36,7 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 DOC_SCREENSHOT = REPO / "course_docs" / "img" / "dashboard-live.png"
+DOC_TOP_VIEW = REPO / "course_docs" / "img" / "dashboard-top-view.png"
 SOLUTION = REPO / "solutions" / DEFAULT_STUDENT_FILE  # the reference solution, as a student's
 
 pytestmark = [
@@ -151,6 +155,7 @@ def test_the_page_draws_both_views_switches_drones_and_shows_silence(
     shot = shoot(page, "dashboard-live.png")
     assert page.evaluate("() => window.__dashboard.view") == "analysis", "truth is on the bus"
     assert page.locator("#nis-chart").is_hidden()
+    assert page.locator("#top-view").is_hidden(), "no 7-D state: no top view"
     assert min(height.values()) > 50, height
     assert analysis["error"] > 100 and analysis["band"] > 2000, analysis
     coverage = page.locator("#coverage-window").inner_text()
@@ -359,3 +364,107 @@ def test_a_flight_without_truth_shows_nis_and_both_filters(
     assert "ukf2d_student" in page.locator("#height-chart .u-legend").inner_text()
     assert not errors, errors
     up.stop(timeout=10.0)
+
+
+# The top view as drawn, with what it was drawn from: the scale on its <svg>, the newest rows
+# of the estimate and the truth, and the ukf7d's ellipse, arrow, paths, dots and ticks.
+TOP_VIEW = """
+() => {
+  const svg = document.querySelector("#top-chart svg.top-svg");
+  const group = svg.querySelector('.top-estimator[data-estimator="ukf7d"]');
+  const num = (node, name) => Number(node.getAttribute(name));
+  const ellipse = group.querySelector(".top-ellipse");
+  const arrow = group.querySelector(".top-heading line");
+  const ticks = (cls, attr) => Array.from(svg.querySelectorAll(cls)).map(
+    (tick) => [Number(tick.dataset.value), num(tick, attr)]);
+  const closeup = document.querySelector("#top-closeup svg .top-ellipse");
+  return {
+    scale: Object.fromEntries(Object.entries(svg.dataset).map(([k, v]) => [k, Number(v)])),
+    drawn: window.__dashboard.top.drawn,
+    ellipse: ["cx", "cy", "rx", "ry"].map((name) => num(ellipse, name)),
+    rotation: ellipse.getAttribute("transform"),
+    arrow: ["x1", "y1", "x2", "y2"].map((name) => num(arrow, name)),
+    path: group.querySelector(".top-path").getAttribute("points").split(" ").length,
+    truthPath: svg.querySelector(".top-truth .top-path").getAttribute("points").split(" ").length,
+    dots: svg.querySelectorAll(".top-camera circle").length,
+    xTicks: ticks(".top-tick-x", "x"),
+    yTicks: ticks(".top-tick-y", "y"),
+    labels: Array.from(svg.querySelectorAll(".top-axis-label")).map((n) => n.textContent),
+    closeupRx: closeup ? num(closeup, "rx") : 0,
+  };
+}
+"""
+
+
+def test_the_top_view_draws_a_planar_flight_from_above(
+    procs: Processes, browser_page: Page
+) -> None:
+    """The square flown live (the simulator and ukf7d as processes) beside a dashboard: the top
+    view shows, drawn to one scale on both axes in metres, the estimate's path, its ±1σ
+    ellipse and its yaw arrow where the newest rows put them, the truth and the camera's
+    poses."""
+    page = browser_page
+    proc, http_port = start_dashboard(procs)  # first: the others join its rendezvous at once
+    procs.service("simulator", "--profile", "square", "--seed", "3")
+    procs.service("ukf7d")
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(f"http://127.0.0.1:{http_port}/?drone={procs.drone}")
+    # 2 s at rest at the origin, then along x: 30 rows of each (3 s at 10 Hz) and under way
+    page.wait_for_function(
+        """() => {
+          const drawn = window.__dashboard.top.drawn;
+          const ukf = drawn && drawn.estimators.ukf7d;
+          return ukf && ukf.points >= 30 && drawn.truth && drawn.truth.points >= 30 &&
+            drawn.truth.x > 0.2 && drawn.camera >= 10;
+        }""",
+        timeout=30_000,
+    )
+    page.click("#pause")  # the drawing holds still while it is read
+    top = page.evaluate(TOP_VIEW)
+    shot = ARTIFACTS / "dashboard-top-view.png"
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.locator("#top-view").screenshot(path=str(shot))
+    assert page.locator("#top-view").is_visible()
+
+    scale, ukf, truth = top["scale"], top["drawn"]["estimators"]["ukf7d"], top["drawn"]["truth"]
+    s = scale["pxPerM"]
+    px = scale["left"] + (ukf["x"] - scale["xMin"]) * s
+    py = scale["top"] + (scale["yMax"] - ukf["y"]) * s
+    assert -0.2 < ukf["x"] < 1.2 and -0.2 < ukf["y"] < 1.2, ukf  # on the 1 m square
+    assert math.hypot(ukf["x"] - truth["x"], ukf["y"] - truth["y"]) < 0.2, (ukf, truth)
+    assert 0 < ukf["minor"] <= ukf["major"] < 0.2, ukf
+    cx, cy, rx, ry = top["ellipse"]
+    assert (cx, cy) == (pytest.approx(px, abs=0.06), pytest.approx(py, abs=0.06))
+    assert (rx, ry) == (
+        pytest.approx(ukf["major"] * s, abs=0.01),
+        pytest.approx(ukf["minor"] * s, abs=0.01),
+    )
+    degrees = float(top["rotation"].removeprefix("rotate(").split()[0])
+    assert degrees == pytest.approx(-math.degrees(ukf["angle"]), abs=0.01), "y is down on screen"
+    x1, y1, x2, y2 = top["arrow"]
+    assert (x1, y1) == (pytest.approx(cx), pytest.approx(cy))
+    heading = math.atan2(-(y2 - y1), x2 - x1)  # the screen's y down, the world's up
+    assert abs(math.remainder(heading - ukf["yaw"], math.tau)) < 0.01, (heading, ukf["yaw"])
+    assert top["path"] == ukf["points"] and top["truthPath"] == truth["points"]
+    assert top["dots"] == top["drawn"]["camera"]
+    # one metre as long on both axes: the ticks are pxPerM apart per metre, down for y
+    for ticks, sign in ((top["xTicks"], 1), (top["yTicks"], -1)):
+        assert len(ticks) >= 3, ticks
+        for (v0, p0), (v1, p1) in itertools.pairwise(ticks):
+            assert sign * (p1 - p0) / (v1 - v0) == pytest.approx(s, rel=0.005)
+    assert top["labels"] == ["x (m)", "y (m)"]
+    assert top["closeupRx"] > 10, "the close-up shows the ellipse to its own scale"
+    legend = page.locator("#top-legend").inner_text()
+    for text in ("ukf7d", "ground truth", "camera poses", "from the truth"):
+        assert text in legend, legend
+    assert shot.stat().st_size > 10_000
+    assert not errors, errors
+    if os.environ.get("PIDRONE_UPDATE_DOC_SCREENSHOTS") == "1":
+        page.click("#pause")  # a whole lap of the square: 2 s at rest and 16 s
+        page.wait_for_function(
+            "() => window.__dashboard.top.drawn.truth.points > 200", timeout=60_000
+        )
+        page.click("#pause")
+        page.locator("#top-view").screenshot(path=str(DOC_TOP_VIEW))
+    proc.stop()

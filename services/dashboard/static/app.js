@@ -4,14 +4,17 @@
  *   hello    {protocol, history_s, stale_after_s, drones, default_drone}
  *   history  {drone, series}        the drone this page now shows and its last history_s seconds
  *   data     {drone, sent, series}  new rows, every ~75 ms
- *   status   {drones: {name: {estimators, keys, coverage}}, client, ...}  every second
+ *   status   {drones: {name: {estimators, estimators_7d, keys, coverage}}, client, ...}  every second
  *   error    {error}                what was wrong with the last message from this page
  * series: {"range": [[t...], [z...]], "truth": [[t...], [z...]],
  *          "state/<estimator>": [[t...], [z...], [sigma...]],
  *          "analysis/<estimator>": [[t...], [error...], [stddev...]],
- *          "nis/<estimator>": [[t...], [nis...], [running mean...]]}, t in header seconds.
+ *          "nis/<estimator>": [[t...], [nis...], [running mean...]],
+ *          "top/state/<estimator>", "top/truth", "top/camera": the top view's (static/topview.js)},
+ * t in header seconds.
  * The UKF Analysis view shows the error against truth, or NIS where there is no truth (the
- * drone's status says which: view "analysis" or "nis"; the NIS chart is static/nis.js).
+ * drone's status says which: view "analysis" or "nis"; the NIS chart is static/nis.js). The
+ * top view shows only on a drone with a 7-D estimator (its status's estimators_7d).
  * Page to server: {"subscribe": "<drone>"}.
  *
  * window.__dashboard (and data-* attributes of <body>) expose what is drawn, and
@@ -65,6 +68,7 @@
     lagMs: null,
     points: { range: 0, truth: 0, ukf: 0, companion: 0, ema: 0, error: 0, nis: 0 },
     stale: [], // keys of the shown drone silent for more than staleAfterS
+    top: { estimators: [], drawn: null }, // the 7-D estimators and what the top view drew
     status: null,
   };
   window.__dashboard = state;
@@ -221,6 +225,8 @@
 
   const nisView = PidroneNis.create($("nis-chart"), { chartOptions, line, edge, setLegendLabel });
   const charts = [heightChart, analysisChart, nisView.chart];
+  const topView = PidroneTop.create($("top-chart"), $("top-legend"), $("top-closeup"));
+  $("top-explain").textContent = PidroneTop.EXPLAIN;
   window.__dashboardCharts = { height: heightChart, analysis: analysisChart, nis: nisView.chart };
 
   function chartWidth() {
@@ -249,6 +255,7 @@
 
   window.addEventListener("resize", () => {
     for (const chart of charts) chart.setSize({ width: chartWidth(), height: chart.height });
+    dirty = true; // the top view is drawn to its width
   });
 
   function render() {
@@ -311,6 +318,26 @@
     document.body.dataset.points = JSON.stringify(state.points);
     if (state.view === "nis") renderNisCaption(nisSummary);
     else renderCoverage(ae, as);
+    renderTop(t0);
+  }
+
+  /** The top view of the window from t0: every 7-D estimator, the 7-D truth, the poses. */
+  function renderTop(t0) {
+    if (!state.top.estimators.length) return;
+    const present = (name, arity) => (buffers.has(name) ? since(name, t0, arity) : null);
+    const layout = $("top-chart").parentElement;
+    // beside its legend on a wide page, above it on a narrow one
+    const width = layout.clientWidth >= 900 ? layout.clientWidth - 380 : layout.clientWidth;
+    state.top.drawn = topView.render({
+      estimators: state.top.estimators.map((name) => ({
+        name,
+        rows: since(`top/state/${name}`, t0, 7),
+      })),
+      truth: present("top/truth", 4),
+      camera: present("top/camera", 4),
+      width: Math.min(width, 900),
+    });
+    document.body.dataset.top = JSON.stringify(state.top.drawn);
   }
 
   function renderNisCaption(summary) {
@@ -423,6 +450,12 @@
 
     const info = droneStatus();
     state.estimators = info ? info.estimators : [];
+    const top = info?.estimators_7d || [];
+    if (top.join() !== state.top.estimators.join()) {
+      state.top = { estimators: top, drawn: null };
+      dirty = true;
+    }
+    $("top-view").hidden = top.length === 0;
     const view = info?.view || "analysis";
     if (view !== state.view) {
       state.view = view;
@@ -447,7 +480,16 @@
   }
 
   function keyOrder(key) {
-    const kinds = ["sensor/range", "sensor/imu", "truth/state", "state/", "analysis/", "innovation/"];
+    const kinds = [
+      "sensor/range",
+      "sensor/imu",
+      "sensor/flow",
+      "sensor/camera_pose",
+      "truth/state",
+      "state/",
+      "analysis/",
+      "innovation/",
+    ];
     const short = shortKey(key);
     const i = kinds.findIndex((kind) => short.startsWith(kind));
     return `${i < 0 ? 9 : i}${short}`;
@@ -511,6 +553,8 @@
     staleBanner($("height-stale"), heightKeys, keys);
     const analysisKind = state.view === "nis" ? "innovation" : "analysis";
     staleBanner($("analysis-stale"), [`${analysisKind}/${state.ukf}`], keys);
+    const topKeys = ["sensor/flow", "sensor/camera_pose", "truth/state7d"];
+    staleBanner($("top-stale"), [...state.top.estimators.map((name) => `state/${name}`), ...topKeys], keys);
   }
 
   // The tools' one-line warning, its `command` parts as code.
@@ -561,6 +605,7 @@
     $("height-title").textContent = `${what} · last ${state.windowS} s${mode}`;
     const against = state.view === "nis" ? "innovations (no ground truth on the bus)" : "vs ground truth";
     $("analysis-title").textContent = state.ukf ? `${state.ukf} ${against}${mode}` : "";
+    $("top-title").textContent = `${what} · the x, y plane over the last ${state.windowS} s${mode}`;
     document.body.dataset.drone = state.drone || "";
   }
 
