@@ -9,6 +9,9 @@ you pick among those heard on ``pidrone/*/...``:
   double-click to return, and a 5/10/30/60 s window;
 * **UKF Analysis**: the UKF's error against ground truth inside its ±1σ and ±2σ envelopes, and
   the share of errors inside ±1σ (about 68 % for a well-tuned filter);
+* **Top View**, on a drone with a 7-D estimator (``ukf7d``, ``ukf7d_student``): the x, y plane
+  from above, each estimate's path, its ±1σ ellipse and yaw, the 7-D truth and the camera's
+  valid poses;
 * every key's message rate, and "no data for N s" as soon as one goes silent.
 
 It listens to ``pidrone/*/sensor/**``, ``truth/**``, ``state/**`` and ``analysis/**`` over one

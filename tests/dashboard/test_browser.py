@@ -404,12 +404,14 @@ def test_the_top_view_draws_a_planar_flight_from_above(
     ellipse and its yaw arrow where the newest rows put them, the truth and the camera's
     poses."""
     page = browser_page
+    drone = f"square-{uuid.uuid4().hex[:4]}"
     proc, http_port = start_dashboard(procs)  # first: the others join its rendezvous at once
-    procs.service("simulator", "--profile", "square", "--seed", "3")
-    procs.service("ukf7d")
+    simulator = ["run", "simulator", "--drone", drone, "--profile", "square", "--seed", "3"]
+    procs.start([*CLI, *simulator], "simulator")
+    procs.start([*CLI, "run", "ukf7d", "--drone", drone], "ukf7d")
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(f"http://127.0.0.1:{http_port}/?drone={procs.drone}")
+    page.goto(f"http://127.0.0.1:{http_port}/?drone={drone}")
     # 2 s at rest at the origin, then along x: 30 rows of each (3 s at 10 Hz) and under way
     page.wait_for_function(
         """() => {
@@ -461,10 +463,10 @@ def test_the_top_view_draws_a_planar_flight_from_above(
     assert shot.stat().st_size > 10_000
     assert not errors, errors
     if os.environ.get("PIDRONE_UPDATE_DOC_SCREENSHOTS") == "1":
-        page.click("#pause")  # a whole lap of the square: 2 s at rest and 16 s
+        page.click("#pause")  # live again, for a whole lap of the square: 2 s at rest and 16 s
         page.wait_for_function(
             "() => window.__dashboard.top.drawn.truth.points > 200", timeout=60_000
         )
-        page.click("#pause")
+        page.wait_for_timeout(300)
         page.locator("#top-view").screenshot(path=str(DOC_TOP_VIEW))
     proc.stop()

@@ -45,7 +45,8 @@ window.PidroneTop = (() => {
     return node;
   };
   const fixed = (value) => value.toFixed(1);
-  const degreesOf = (yaw) => Math.round((yaw * 180) / Math.PI);
+  const degreesOf = (yaw) => Math.round((yaw * 180) / Math.PI) || 0; // never "-0"
+  const metres = (value) => `${(Math.abs(value) < 0.005 ? 0 : value).toFixed(2)} m`;
 
   /** The truth's [x, y, yaw] at time t: its row of that time (the server keeps the truth and
    * a simulated drone's estimates at the same instants), else between its two rows around t,
@@ -208,7 +209,7 @@ window.PidroneTop = (() => {
         if (last < 0) return entry("line", colourOf(name, index), name, ["no 7-D state in the window"]);
         const [t, x, y, yaw, major, minor] = rows.map((column) => column[last]);
         const lines = [
-          `x ${x.toFixed(2)} m, y ${y.toFixed(2)} m, ψ ${degreesOf(yaw)}°`,
+          `x ${metres(x)}, y ${metres(y)}, ψ ${degreesOf(yaw)}°`,
           `±1σ ${(major * 100).toFixed(1)} × ${centimetres(minor)}`,
         ];
         const truth = truthAt(scene.truth, t);
@@ -218,7 +219,7 @@ window.PidroneTop = (() => {
       if (scene.truth) {
         const [, xs, ys, yaws] = scene.truth;
         const last = xs.length - 1;
-        const values = `x ${xs[last].toFixed(2)} m, y ${ys[last].toFixed(2)} m, ψ ${degreesOf(yaws[last])}°`;
+        const values = `x ${metres(xs[last])}, y ${metres(ys[last])}, ψ ${degreesOf(yaws[last])}°`;
         items.push(entry("line", COLORS.truth, "ground truth", [values]));
       }
       if (scene.camera && scene.camera[0].length) {
