@@ -72,7 +72,7 @@ from pidrone.services.dashboard.series import (
     finite,
     series_row,
 )
-from pidrone.services.dashboard.topview import TOP_KINDS, Decimator, top_row
+from pidrone.services.dashboard.topview import TOP_KINDS, Decimator, compact, top_row
 from pidrone.services.publishers import Sources
 
 PROTOCOL_VERSION = 1
@@ -250,7 +250,7 @@ class Hub:
             if len(self._pending) >= MAX_PENDING_ROWS:
                 self.rows_dropped += 1
             else:
-                self._pending.append((intake.parsed.drone, series, row))
+                self._pending.append((intake.parsed.drone, series, compact(row)))
 
     def _first_heard(self, key: str) -> KeyIntake | None:
         """What ``ingest`` keeps of a key it has not heard before (its drone is registered)."""

@@ -119,6 +119,9 @@ def test_the_top_view_is_decimated_by_header_time_and_its_truth_kept_beside(
     assert slots == list(range(slots[0], slots[0] + len(slots))), "the first row of each slot"
     assert [row[0] for row in truth] == [row[0] for row in states], "kept at the same instants"
     assert states[0][4:] == pytest.approx([0.02, 0.01, 0.3])
+    x, y = math.cos(0.2 * states[-1][0]) + 0.01, math.sin(0.2 * states[-1][0])
+    assert states[-1][1:3] == [round(x, 4), round(y, 4)], "sent to 0.1 mm"
+    assert truth[-1][3] == round(truth[-1][3], 4) and truth[-1][0] == states[-1][0]
     assert len(series_rows(got, CAMERA)) == 12, "the valid half of 8 Hz, none decimated"
     assert len(series_rows(got, "state/ukf7d")) == 375, "its height in full, as any state's"
     status = hub.status()["drones"]["alpha"]
