@@ -1,7 +1,10 @@
-"""Run a student's ``UKFStateEstimator2D`` (from their repo's file) as a service.
+"""Run a student's ``UKFStateEstimator2D`` or ``UKFStateEstimator7D`` (from their repo's file)
+as a service.
 
 The class is built exactly as the handout's ``state_estimator.py`` did, on a Node instead of
-rospy: ``UKFStateEstimator2D(node, loop_hz, ir_throttled, imu_throttled)``, then ``start_loop()``.
+rospy: ``UKFStateEstimator2D(node, loop_hz, ir_throttled, imu_throttled)``, then ``start_loop()``;
+the 7-D part's ``UKFStateEstimator7D`` the same way. Which of the two a file holds is read from
+its text (``assignment_of``), so that ``pidrone up`` knows it before anything runs.
 
 * An exception in one of its callbacks is logged by the Node with the line it came from, and the
   filter (and every other service) keeps running.
@@ -14,22 +17,75 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import re
 import sys
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Protocol, Self
+from typing import NamedTuple, Protocol, Self
 
 from pidrone.interfaces import Node
-from pidrone.interfaces.keys import STUDENT_ESTIMATOR
+from pidrone.interfaces.keys import ESTIMATOR_7D, STUDENT_ESTIMATOR, STUDENT_ESTIMATOR_7D
 from pidrone.services.innovations import InnovationPublisher, UpdateWatcher
 from pidrone.services.ukf2d import add_throttle_arguments, apply_throttles
 
 DEFAULT_STUDENT_FILE = Path("state_estimators/student_state_estimator_ukf_2d.py")
+STUDENT_FILE_7D = Path("state_estimators/student_state_estimator_ukf_7d.py")
 CLASS_NAME = "UKFStateEstimator2D"
+CLASS_NAME_7D = "UKFStateEstimator7D"
 EXIT_UNFINISHED = 3
 DEFAULT_LOOP_HZ = 30.0
+
+
+class Assignment(NamedTuple):
+    """A part of the course: the class a student writes, the reference filter it stands for
+    (``pidrone up --primary``), the name it publishes under unless its file sets
+    ``ESTIMATOR_NAME``, and where the stencil puts it."""
+
+    class_name: str
+    primary: str
+    estimator: str
+    default_file: Path
+
+
+ASSIGNMENTS = (
+    Assignment(CLASS_NAME, "ukf2d", STUDENT_ESTIMATOR, DEFAULT_STUDENT_FILE),
+    Assignment(CLASS_NAME_7D, ESTIMATOR_7D, STUDENT_ESTIMATOR_7D, STUDENT_FILE_7D),
+)
+CLASS_NAMES = tuple(a.class_name for a in ASSIGNMENTS)
+_CLASS_LINE = re.compile(rf"^class\s+({'|'.join(CLASS_NAMES)})\b", re.MULTILINE)
+
+
+def assignment_for(primary: str) -> Assignment:
+    """The assignment whose reference filter is ``primary`` (``ukf2d`` or ``ukf7d``)."""
+    return next(a for a in ASSIGNMENTS if a.primary == primary)
+
+
+def assignment_of(path: Path) -> Assignment | None:
+    """Which assignment the file at ``path`` holds, read from its text (its code is not run):
+    the one whose class it defines; None when it defines neither (or cannot be read).
+    ``ImportError`` when it defines both: one filter a file."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return None
+    defined = set(_CLASS_LINE.findall(text))
+    return _one_assignment(path, [a for a in ASSIGNMENTS if a.class_name in defined])
+
+
+def _one_assignment(path: Path, found: list[Assignment]) -> Assignment | None:
+    if len(found) > 1:
+        names = " and ".join(a.class_name for a in found)
+        raise ImportError(f"{path} defines both {names}: keep one filter a file")
+    return found[0] if found else None
+
+
+def estimator_name_of(path: Path) -> str:
+    """The name the student's filter in ``path`` publishes under (``state/<name>``), as far
+    as its text tells: ukf7d_student for a 7-D filter, else ukf2d_student."""
+    found = assignment_of(path)
+    return found.estimator if found is not None else STUDENT_ESTIMATOR
 
 
 @dataclass(frozen=True)
@@ -51,8 +107,9 @@ class StudentConfig:
         )
 
 
-def load_student_module(path: Path) -> ModuleType:
-    """Import the student's file as a module (its folder goes on sys.path for its imports)."""
+def load_student_module(path: Path, class_names: tuple[str, ...] = (CLASS_NAME,)) -> ModuleType:
+    """Import the student's file as a module (its folder goes on sys.path for its imports);
+    ``ImportError`` when it defines none of ``class_names``."""
     path = path.resolve()
     if not path.is_file():
         raise FileNotFoundError(f"student file not found: {path}")
@@ -62,8 +119,8 @@ def load_student_module(path: Path) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     sys.path.insert(0, str(path.parent))
     spec.loader.exec_module(module)
-    if not hasattr(module, CLASS_NAME):
-        raise ImportError(f"{path} defines no class {CLASS_NAME}")
+    if not any(hasattr(module, name) for name in class_names):
+        raise ImportError(f"{path} defines no class {' or '.join(class_names)}")
     return module
 
 
@@ -112,7 +169,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=DEFAULT_STUDENT_FILE,
         metavar="PATH",
-        help=f"the student's estimator file (default {DEFAULT_STUDENT_FILE})",
+        help=f"the student's estimator file, a {CLASS_NAME} or a {CLASS_NAME_7D} (default "
+        f"{DEFAULT_STUDENT_FILE})",
     )
 
 
@@ -138,15 +196,23 @@ def check_args(args: argparse.Namespace) -> None:
             f"student file not found: {args.student.resolve()} (run from your repository, or "
             "give its path: --student PATH)"
         )
+    assignment_of(args.student)  # a file with both classes is refused here
 
 
 def build(node: Node, config: StudentConfig) -> StudentService:
     apply_throttles(node, config.ir_throttled, config.imu_throttled)
     node.fatal_exceptions = (NotImplementedError,)
-    module = load_student_module(config.path)
-    cls = getattr(module, CLASS_NAME)
-    name = str(getattr(module, "ESTIMATOR_NAME", STUDENT_ESTIMATOR))
-    watcher = UpdateWatcher(node, InnovationPublisher(node, name).publish)  # hears readings first
+    module = load_student_module(config.path, CLASS_NAMES)
+    found = [a for a in ASSIGNMENTS if hasattr(module, a.class_name)]
+    assignment = _one_assignment(config.path, found)
+    assert assignment is not None  # load_student_module made sure of one
+    cls = getattr(module, assignment.class_name)
+    name = str(getattr(module, "ESTIMATOR_NAME", assignment.estimator))
+    # The watcher tells each update's reading by its value among the range readings: the 2-D
+    # filter's updates are all ranges, the 7-D filter's are not (its flows and poses).
+    watcher = None
+    if assignment.class_name == CLASS_NAME:
+        watcher = UpdateWatcher(node, InnovationPublisher(node, name).publish)  # hears first
     try:
         estimator = cls(
             node,
@@ -158,7 +224,9 @@ def build(node: Node, config: StudentConfig) -> StudentService:
         raise unfinished(node, exc) from None
     # each update's innovation of the student's self.ukf (the handout's name), unchanged code
     ukf = getattr(estimator, "ukf", None)
-    if ukf is not None and callable(getattr(ukf, "update", None)):
+    if watcher is None:
+        node.log.info("innovations are published for a 2-D filter only")
+    elif ukf is not None and callable(getattr(ukf, "update", None)):
         watcher.watch(ukf)
     else:
         node.log.info("no self.ukf with an update(): innovations are not published")

@@ -148,8 +148,13 @@ def write_stencil(root: Path = REPO_ROOT) -> list[Path]:
 # An answer line shorter than this (a bracket, "\\]", "return x") says nothing on its own.
 ANSWER_MIN_CHARS = 12
 # The reference estimators ship, as the original course's did: they share the model's lines
-# (its F and H) with the answers, and are tools of the course, not a student's answers.
-REFERENCE_FILES = ("pidrone/services/ukf2d.py", "pidrone/services/linear_kf.py")
+# (its F and H, the 7-D h_pose) with the answers, and are tools of the course, not a student's
+# answers.
+REFERENCE_FILES = (
+    "pidrone/services/ukf2d.py",
+    "pidrone/services/linear_kf.py",
+    "pidrone/services/ukf7d.py",
+)
 
 
 def answer_lines(root: Path = REPO_ROOT) -> set[str]:

@@ -16,7 +16,7 @@ from rich.console import Console
 
 from pidrone.interfaces import Keys, ReplayNode, encode
 from pidrone.interfaces.eventlog import Event, EventLogError, EventLogWriter, read_events
-from pidrone.interfaces.keys import STUDENT_ESTIMATOR, Kind, default_drone_name, parse
+from pidrone.interfaces.keys import Kind, default_drone_name, parse
 from pidrone.services import analytics7d, ema, simulator, student, ukf2d, ukf7d
 from pidrone.services.analytics import RunCollector
 from pidrone.services.ema import EmaConfig
@@ -92,7 +92,8 @@ def replay_events(
     ride along on their callbacks. A recording of a live run already holds the estimates of the
     live estimators: those of the estimators being re-run are left out, so only fresh ones count.
     """
-    rerun = [*estimators, *([STUDENT_ESTIMATOR] if student_config is not None else [])]
+    students = [student.estimator_name_of(student_config.path)] if student_config else []
+    rerun = [*estimators, *students]
     events = [e for e in events if not _is_output_of(e[1], rerun)]
     node = ReplayNode(events, name="replay")
     for name in estimators:
@@ -151,7 +152,7 @@ def replay_main(args: argparse.Namespace) -> int:
         write_summary(summary, args.summary)
         Console().print(f"summary written to {args.summary}")
     if args.plot:
-        primary = STUDENT_ESTIMATOR if args.student else "ukf2d"
+        primary = student.estimator_name_of(args.student) if args.student else "ukf2d"
         plot_run(collector, args.plot, primary=primary, title=f"Replay of {args.log.name}")
         Console().print(f"plot written to {args.plot}")
     return 0
@@ -181,7 +182,8 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
         "--student",
         type=Path,
         metavar="PATH",
-        help="also run a student's UKFStateEstimator2D from PATH (its start_loop drives the clock)",
+        help="also run a student's UKFStateEstimator2D or UKFStateEstimator7D from PATH (its "
+        "start_loop drives the clock)",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="show every log line")
     student.add_loop_rate_argument(parser)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
 from pidrone.services.tools import classroom
 from pidrone.services.tools.wheel import wheel_texts
 
@@ -45,8 +45,15 @@ def test_template_leaks_nothing_from_solutions(tmp_path: Path, course_wheel: Pat
     extra |= {Path(name) for name in classroom.student_files(ROOT)}
     assert {Path("docs/handout.md"), Path("docs/tuning.md"), Path("launch/sim.toml")} <= extra
     assert exported == stencil | extra, "the stencil, what students read, the course tools"
+    assert {DEFAULT_STUDENT_FILE, STUDENT_FILE_7D} <= exported
     secrets = classroom.answer_lines()
     assert len(secrets) > 10
+    # the 7-D part's answers are among those looked for (its R, its start)
+    for answer in (
+        "self.measurement_cov_camera_pose = np.diag([0.03**2, 0.03**2, 0.03**2])",
+        "self.ukf.x[[X, Y, YAW]] = self.last_camera_pose",
+    ):
+        assert answer in secrets, answer
     solution_only = {p.name for p in (ROOT / "solutions").iterdir() if p.suffix == ".png"}
     texts = {}
     for path in exported:

@@ -1,4 +1,5 @@
-"""The stencil runs before it is finished; the solution equals the reference UKF."""
+"""The stencil runs before it is finished; the solution equals the reference UKF (the 2-D part's
+and the 7-D part's)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,18 @@ import numpy as np
 import pytest
 
 from pidrone.interfaces import ReplayNode, decode, state_t
-from pidrone.interfaces.keys import STUDENT_ESTIMATOR
-from pidrone.services import simulator
+from pidrone.interfaces.frames import wrap_angle
+from pidrone.interfaces.keys import ESTIMATOR_7D, STUDENT_ESTIMATOR, STUDENT_ESTIMATOR_7D
+from pidrone.interfaces.states import STATE_7D, YAW
+from pidrone.services import analytics7d, simulator
 from pidrone.services.ema import EmaConfig
-from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
+from pidrone.services.student import (
+    CLASS_NAME_7D,
+    CLASS_NAMES,
+    DEFAULT_STUDENT_FILE,
+    STUDENT_FILE_7D,
+    load_student_module,
+)
 from pidrone.services.tools import classroom
 from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
 from pidrone.services.ukf2d import Ukf2dConfig
@@ -66,6 +75,16 @@ def test_bare_stencil_stops_politely_at_the_first_todo(scenario_log: Path) -> No
     assert "Traceback" not in result.stderr
 
 
+def test_bare_7d_stencil_stops_politely_at_its_first_todo(scenario_log: Path) -> None:
+    """The 7-D stencil is found by its class and stops at its R, as the 2-D one does (any log
+    does: it stops before its first message)."""
+    result = replay_cli(str(scenario_log), "--student", str(ROOT / "stencil" / STUDENT_FILE_7D))
+    assert result.returncode == 3
+    assert "unfinished TODO: TODO 1.3.6" in result.stderr
+    assert f"{STUDENT_FILE_7D.name}:" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
 def test_stencil_with_r_filled_stops_at_the_next_todo(scenario_log: Path, tmp_path: Path) -> None:
     student = tmp_path / "student.py"
     text = (ROOT / "stencil" / DEFAULT_STUDENT_FILE).read_text()
@@ -111,18 +130,49 @@ def test_solution_runs_through_the_replay_command(scenario_log: Path, tmp_path: 
     assert f'"{STUDENT_ESTIMATOR}"' in summary.read_text()
 
 
+def test_7d_solution_agrees_with_the_reference_ukf7d_on_a_square() -> None:
+    """30 s of the square: the 7-D solution's estimates are ukf7d's, time for time, to 1e-9
+    (the yaw on the circle), and so are its scores against the truth: ±1σ coverage near 68 %
+    on every state."""
+    events = simulated_events(simulator.SimConfig("square", 30.0, seed=3), "course")
+    module = load_student_module(ROOT / "solutions" / STUDENT_FILE_7D, CLASS_NAMES)
+    assert module.ESTIMATOR_NAME == STUDENT_ESTIMATOR_7D
+    node = ReplayNode(events)
+    getattr(module, CLASS_NAME_7D)(node, loop_hz=30.0).start_loop()
+    mine = [decode(o.payload, state_t) for o in node.outputs]
+    reference, _ = replay_events(events, [ESTIMATOR_7D], EstimatorConfigs())
+    key = reference.keys.state(ESTIMATOR_7D)
+    theirs = [decode(o.payload, state_t) for o in reference.outputs_on(key)]
+    assert len(mine) == len(theirs) > 3000
+    assert all(m.n == 7 and m.estimator == STUDENT_ESTIMATOR_7D for m in mine)
+    assert [m.header.utime for m in mine] == [t.header.utime for t in theirs]
+    diff = np.array([m.mean for m in mine]) - np.array([t.mean for t in theirs])
+    diff[:, YAW] = [wrap_angle(d) for d in diff[:, YAW]]
+    assert np.abs(diff).max() < 1e-9
+    covariances = np.array([m.covariance for m in mine]) - [t.covariance for t in theirs]
+    assert np.abs(covariances).max() < 1e-9
+    scores = analytics7d.replay_summary(events, [*node.outputs, *reference.outputs_on(key)])
+    ours, ref = scores["states_7d"][STUDENT_ESTIMATOR_7D], scores["states_7d"][ESTIMATOR_7D]
+    for state in STATE_7D:
+        assert ours["rmse"][state] == pytest.approx(ref["rmse"][state], abs=1e-9)
+        assert 0.5 < ours["coverage_1sigma"][state] < 0.8, (state, ours)
+
+
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex is not installed")
 @pytest.mark.parametrize("folder", ["stencil", "solutions"])
-def test_written_solutions_compile(folder: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize("part", ["ukf2d"])
+def test_written_solutions_compile(part: str, folder: str, tmp_path: Path) -> None:
     for path in (ROOT / folder).iterdir():
         if path.suffix in (".tex", ".png"):
             shutil.copy(path, tmp_path)
+    name = f"{part}_written_solutions"
     result = subprocess.run(
-        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "ukf2d_written_solutions.tex"],
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", f"{name}.tex"],
         cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert result.returncode == 0, result.stdout[-2000:]
-    assert (tmp_path / "ukf2d_written_solutions.pdf").stat().st_size > 10_000
+    assert (tmp_path / f"{name}.pdf").stat().st_size > 10_000
+    assert "Overfull \\hbox" not in (tmp_path / f"{name}.log").read_text(), "a line off the page"
