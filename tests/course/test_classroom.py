@@ -45,13 +45,15 @@ def test_template_leaks_nothing_from_solutions(tmp_path: Path, course_wheel: Pat
     extra |= {Path(name) for name in classroom.student_files(ROOT)}
     assert {Path("docs/handout.md"), Path("docs/tuning.md"), Path("launch/sim.toml")} <= extra
     assert exported == stencil | extra, "the stencil, what students read, the course tools"
-    assert {DEFAULT_STUDENT_FILE, STUDENT_FILE_7D} <= exported
+    assert {DEFAULT_STUDENT_FILE, STUDENT_FILE_7D, Path("ukf7d_written_solutions.tex")} <= exported
     secrets = classroom.answer_lines()
     assert len(secrets) > 10
-    # the 7-D part's answers are among those looked for (its R, its start)
+    # the 7-D part's answers are among those looked for (its R, its start, its written part)
     for answer in (
         "self.measurement_cov_camera_pose = np.diag([0.03**2, 0.03**2, 0.03**2])",
         "self.ukf.x[[X, Y, YAW]] = self.last_camera_pose",
+        "\\answer{A yaw is a point on a circle: $\\psi$ and $\\psi + 2\\pi$ are one heading, but "
+        "the filter's",
     ):
         assert answer in secrets, answer
     solution_only = {p.name for p in (ROOT / "solutions").iterdir() if p.suffix == ".png"}

@@ -160,7 +160,7 @@ def test_7d_solution_agrees_with_the_reference_ukf7d_on_a_square() -> None:
 
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex is not installed")
 @pytest.mark.parametrize("folder", ["stencil", "solutions"])
-@pytest.mark.parametrize("part", ["ukf2d"])
+@pytest.mark.parametrize("part", ["ukf2d", "ukf7d"])
 def test_written_solutions_compile(part: str, folder: str, tmp_path: Path) -> None:
     for path in (ROOT / folder).iterdir():
         if path.suffix in (".tex", ".png"):
