@@ -48,11 +48,14 @@ TEXT_SUFFIXES = {".py", ".tex", ".md", ".yml", ".yaml", ".txt", ".cfg", ".toml"}
 
 
 # What a student reads, copied into the template: the handout and the tuning guide under docs/
-# (links between them are relative, so they work in both repositories), the launch files under
-# launch/. The grader's reports point to docs/handout.md (grader/checks/rubric.py).
+# (links between them are relative, so they work in both repositories), the 7-D part's page
+# with the range driver's page it links to, the launch files under launch/. The grader's
+# reports point to docs/handout.md (grader/checks/rubric.py).
 STUDENT_DOCS = {
     "docs/handout.md": "course_docs/handout.md",
     "docs/tuning.md": "course_docs/tuning.md",
+    "docs/ukf7d.md": "course_docs/ukf7d.md",
+    "docs/ir_driver.md": "course_docs/ir_driver.md",
 }
 LAUNCH_SOURCE = "course_docs/launch"
 LAUNCH_DIR = "launch"
@@ -242,7 +245,7 @@ def write_template(
     out_dir: Path, root: Path = REPO_ROOT, init_git: bool = True, wheel: Path | None = None
 ) -> Path:
     """The student template repo: stencil/, checked to be current, the handout, the tuning
-    guide and the launch files (``docs/``, ``launch/``), with the course tools'
+    guide, the 7-D page and the launch files (``docs/``, ``launch/``), with the course tools'
     wheel in ``tools/`` (built from ``root``, or the given ``wheel``), so that the template
     installs and grades itself with no access to the course repository. Refuses, and leaves
     nothing behind, when an answer line from ``solutions/`` is in any of its files or in the
@@ -335,8 +338,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser(
         "template",
         help="write the student template repo (git-initialised), with the course tools' wheel",
-        description="Write the GitHub Classroom template: the stencil, a .gitignore, the "
-        "handout and the tuning guide in docs/, the launch files in launch/, and this "
+        description="Write the GitHub Classroom template: the stencil (the 2-D and the 7-D "
+        "part), a .gitignore, the handout, the tuning guide and the 7-D page in docs/, the "
+        "launch files in launch/, and this "
         "project's wheel in tools/, which its README and workflow install (no access to the "
         "course repository needed). Refuses if any answer line would reach it. Run it from "
         "a checkout of the course repository: it exports that checkout.",

@@ -44,6 +44,7 @@ def test_template_leaks_nothing_from_solutions(tmp_path: Path, course_wheel: Pat
     extra = {Path(".gitignore"), Path("tools") / course_wheel.name}
     extra |= {Path(name) for name in classroom.student_files(ROOT)}
     assert {Path("docs/handout.md"), Path("docs/tuning.md"), Path("launch/sim.toml")} <= extra
+    assert Path("docs/ukf7d.md") in extra, "the 7-D part's model, as the handout is"
     assert exported == stencil | extra, "the stencil, what students read, the course tools"
     assert {DEFAULT_STUDENT_FILE, STUDENT_FILE_7D, Path("ukf7d_written_solutions.tex")} <= exported
     secrets = classroom.answer_lines()

@@ -76,14 +76,18 @@ def check_run(run: DocRun) -> None:
 
 
 def test_the_template_carries_what_a_student_reads(template: Path) -> None:
-    """The handout, the tuning guide and the launch files are in the template, and the README's
-    and the handout's links to files of the repository resolve there."""
-    for name in ("docs/handout.md", "docs/tuning.md", *(f"launch/{n}" for n in ("sim.toml",))):
+    """The handout, the tuning guide, the 7-D page and the launch files are in the template, and
+    the README's, the handout's and the 7-D page's links to files of the repository resolve
+    there."""
+    for name in ("docs/handout.md", "docs/tuning.md", "docs/ukf7d.md", "launch/sim.toml"):
         assert (template / name).is_file(), name
     readme = (template / "README.md").read_text()
     assert "course_docs/" not in readme and "course repository" not in readme
     assert "git+" not in (template / "docs" / "handout.md").read_text()
-    for doc in (template / "README.md", template / "docs" / "handout.md"):
+    for doc in (
+        template / "README.md",
+        *(template / "docs" / n for n in ("handout.md", "ukf7d.md")),
+    ):
         for target in doc_commands.relative_links(doc.read_text()):
             assert (doc.parent / target).exists(), f"{doc.name}: {target}"
     tracked = doc_commands.git(template, "ls-files").split()
