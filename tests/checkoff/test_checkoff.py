@@ -150,14 +150,21 @@ def test_a_student_the_roster_does_not_know_is_refused(flight: Path, tmp_path: P
     assert not (tmp_path / "checkoffs.csv").exists() and not (tmp_path / "co").exists()
 
 
-def test_an_imported_flight_controller_log_gets_its_report(tmp_path: Path) -> None:
-    """The course's sample DataFlash log (the simulated flight controller's), imported as a
-    TA would: the check-off writes its report and figures, and its verdict is the criteria's,
-    whatever they say of the reference's R on that flight."""
-    imported = tmp_path / "hover.lcmlog"
+FLIGHT_CONTROLLER_LOGS = {
+    "the course's sample (simulated flight controller)": "course_docs/samples/hover.bin",
+    "a real ArduPilot flight (pymavlink's test.BIN)": "tests/fixtures/ardupilot/test.BIN",
+}
+
+
+@pytest.mark.parametrize("log", FLIGHT_CONTROLLER_LOGS.values(), ids=FLIGHT_CONTROLLER_LOGS)
+def test_an_imported_flight_controller_log_gets_its_report(tmp_path: Path, log: str) -> None:
+    """A DataFlash log imported as a TA would: the check-off writes its report and figures,
+    and its verdict is the criteria's, whatever they say of the reference's R on that flight
+    (on the real one, a barometer's 5 cm against the default R of an IR sensor)."""
+    imported = tmp_path / "flight.lcmlog"
     done = subprocess.run(
         [sys.executable, "-m", "pidrone.services.tools.cli", "log", "import",
-         str(REPO_ROOT / "course_docs" / "samples" / "hover.bin"), "--out", str(imported)],
+         str(REPO_ROOT / log), "--out", str(imported)],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
