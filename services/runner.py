@@ -73,7 +73,7 @@ SERVICES: dict[str, ServiceEntry] = {
     ),
     "student": ServiceEntry(
         "pidrone.services.student",
-        "a student's UKFStateEstimator2D from its file",
+        "a student's UKFStateEstimator2D or UKFStateEstimator7D from its file",
         "StudentConfig",
     ),
     "ir_driver": ServiceEntry(

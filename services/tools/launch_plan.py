@@ -20,6 +20,7 @@ from typing import Any, NoReturn
 
 from pidrone.services.hardware.mavlink_link import parse_mavlink_url
 from pidrone.services.runner import SERVICES, service_module
+from pidrone.services.student import Assignment, assignment_for, assignment_of
 from pidrone.services.tools.launcher import ServiceProcess
 
 DASHBOARD = "dashboard"
@@ -33,6 +34,11 @@ LAUNCHABLE = (*sorted(SERVICES), *VIEWERS)
 IMU = "imu"  # --without imu: the IMU stream, whoever publishes it
 # Option names a launch file may use beside a service's own flags.
 ALIASES = {("student", "path"): "student"}
+PRIMARIES = ("ukf2d", "ukf7d")
+# With a 7-D filter (--primary ukf7d, a student's 7-D file, ukf7d), the simulator flies this
+# planar profile unless told another, with the camera's sensors whatever the profile: a 7-D
+# filter has no x, y or yaw without them.
+PLANAR_DEFAULT = "square"
 
 
 class PlanError(ValueError):
@@ -86,15 +92,54 @@ def load_launch_file(path: Path) -> LaunchPlan:
     return plan
 
 
+def student_file(args: argparse.Namespace) -> Path | None:
+    """``--student``'s file: its PATH, or without one the primary's stencil file (the 2-D
+    one unless ``--primary ukf7d``); None without ``--student``."""
+    if args.student is None:
+        return None
+    if args.student:
+        return Path(args.student)
+    return assignment_for(args.primary or PRIMARIES[0]).default_file  # "": no PATH given
+
+
+def _planned_student(plan: LaunchPlan) -> Assignment | None:
+    """The part of the course the planned student's file is, by its class (None: no student,
+    or a file that names neither class, which the service itself reports when it starts)."""
+    options = plan.services.get("student", {})
+    path = options.get("student", options.get("path"))
+    if not isinstance(path, str):
+        return None
+    try:
+        return assignment_of(Path(path))
+    except ImportError as exc:  # both classes in one file
+        raise PlanError(str(exc)) from None
+
+
+def check_primary(plan: LaunchPlan, args: argparse.Namespace) -> str:
+    """The primary estimator: ``--primary``, else the planned student's part (its file's
+    class), else ukf2d. A student's file of the other part than ``--primary`` is refused."""
+    found = _planned_student(plan)
+    primary = args.primary or (found.primary if found is not None else PRIMARIES[0])
+    if found is not None and found.primary != primary:
+        wanted = assignment_for(primary)
+        raise PlanError(
+            f"--primary {primary} runs a {wanted.class_name}, and the student's file holds a "
+            f"{found.class_name}: give --student {wanted.default_file}, or --primary "
+            f"{found.primary}"
+        )
+    return primary
+
+
 def handout_plan(args: argparse.Namespace) -> LaunchPlan:
     """``--student --primary ukf2d --others ...`` as the handout's state_estimator.py ran it:
-    the primary estimator (the student's filter when --student is given, else ukf2d), the
-    others, the EMA always, and analytics whenever the simulator runs."""
+    the primary estimator (the student's filter when --student is given, else ukf2d or
+    ukf7d), the others, the EMA always, and analytics whenever the simulator runs."""
     plan = LaunchPlan()
-    if args.student is not None:
-        plan.add("student", path=str(args.student))
+    student = student_file(args)
+    if student is not None:
+        plan.add("student", path=str(student))
     else:
-        plan.add("ukf2d")
+        plan.add(args.primary or PRIMARIES[0])
     for name in [*args.others, "ema"]:
         plan.add(name)  # ukf2d beside --student: the reference, on state/ukf2d
     if "simulator" in plan.services:
@@ -109,8 +154,9 @@ def plan_from_args(args: argparse.Namespace) -> LaunchPlan:
         plan = load_launch_file(args.launch)
         for name in args.others:
             plan.add(name)
-        if args.student is not None:
-            plan.add("student", path=str(args.student))
+        student = student_file(args)
+        if student is not None:
+            plan.add("student", path=str(student))
     else:
         plan = handout_plan(args)
     if args.ir_var is not None:
@@ -128,6 +174,10 @@ def plan_from_args(args: argparse.Namespace) -> LaunchPlan:
         plan.update("simulator", profile=args.profile)
     if args.seed is not None:
         plan.update("simulator", seed=args.seed)
+    primary = check_primary(plan, args)
+    if "simulator" in plan.services and (primary == "ukf7d" or "ukf7d" in plan.services):
+        plan.services["simulator"].setdefault("profile", PLANAR_DEFAULT)
+        plan.services["simulator"].setdefault("sensors", "7d")
     if args.dashboard:
         plan.add(DASHBOARD)
     if args.dashboard_port is not None:

@@ -3,6 +3,7 @@
 
     pidrone up --student --primary ukf2d --others simulator --ir_var 0.0005
     pidrone up --student --primary ukf2d --others simulator ukf2d   # yours beside the reference
+    pidrone up --student --primary ukf7d --others simulator ukf7d   # the 7-D part, in the plane
     pidrone up --launch course_docs/launch/sim.toml                 # a launch file
     pidrone up --launch launch/sim.toml                             # the same, in a student repo
     pidrone up --launch course_docs/launch/drone.toml --set fc_feed.rate=20
@@ -11,6 +12,14 @@ The handout's spellings (``--ir_var``, ``--ir_throttled``, ``--imu_throttled``, 
 ``--loop_hz``) are accepted alongside the dashed ones. With ``--student`` your filter is the
 primary estimator (``state/ukf2d_student``); ``--others ukf2d`` adds the reference
 (``state/ukf2d``) beside it. No service is started twice.
+
+The 7-D part: ``--student`` with ``--primary ukf7d`` runs
+``state_estimators/student_state_estimator_ukf_7d.py`` (``state/ukf7d_student``), and
+``--others ukf7d`` the reference beside it. A file says which part it is by its class
+(``UKFStateEstimator2D`` or ``UKFStateEstimator7D``): ``--student FILE`` alone runs a 7-D file as
+the primary, and a file of the other part than ``--primary`` is refused. With a 7-D filter in the
+set (yours or ``ukf7d``), the simulator flies the ``square`` unless ``--profile`` (or
+``--set simulator.profile=...``) says another, with the camera's flow and pose on any profile.
 
 A launch file (TOML) lists the services, each a table of its own options, spelled as its flags
 without the dashes (``pidrone run SERVICE --help`` lists them)::
@@ -67,12 +76,13 @@ from pidrone.services.dashboard import (
 from pidrone.services.foxglove_server import DEFAULT_PORT as FOXGLOVE_PORT
 from pidrone.services.runner import SERVICES, setup_logging
 from pidrone.services.simulator import PROFILES
-from pidrone.services.student import DEFAULT_STUDENT_FILE, add_loop_rate_argument
+from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D, add_loop_rate_argument
 from pidrone.services.tools.launch_plan import (
     DASHBOARD,
     FOXGLOVE,
     IMU,
     LAUNCHABLE,
+    PRIMARIES,
     PlanError,
     plan_from_args,
     preflight,
@@ -137,17 +147,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--student",
         nargs="?",
-        const=DEFAULT_STUDENT_FILE,
-        type=Path,
+        const="",  # no PATH: the primary's file (launch_plan.student_file); a str, as typed
         metavar="PATH",
-        help=f"run the student's UKF from PATH (default {DEFAULT_STUDENT_FILE}) as the primary "
-        "estimator, on state/ukf2d_student",
+        help=f"run the student's UKF from PATH (default {DEFAULT_STUDENT_FILE}, with --primary "
+        f"ukf7d {STUDENT_FILE_7D}) as the primary estimator, on state/ukf2d_student "
+        "(state/ukf7d_student)",
     )
     parser.add_argument(
         "--primary",
-        choices=["ukf2d"],
-        default="ukf2d",
-        help="the primary estimator (default ukf2d)",
+        choices=PRIMARIES,
+        default=None,
+        help="the primary estimator: ukf2d, or ukf7d for the 7-D part (default: the student "
+        "file's part, else ukf2d)",
     )
     parser.add_argument(
         "--others",

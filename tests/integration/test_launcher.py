@@ -12,11 +12,14 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pidrone.interfaces import Keys, state_t
-from pidrone.interfaces.keys import STUDENT_ESTIMATOR
-from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.interfaces.frames import wrap_angle
+from pidrone.interfaces.keys import ESTIMATOR_7D, STUDENT_ESTIMATOR, STUDENT_ESTIMATOR_7D
+from pidrone.interfaces.states import YAW, X, Y, Z
+from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
 from pidrone.services.tools import cli, launch_plan, launcher
 from pidrone.services.tools.classroom import REPO_ROOT
 from tests.support.bus import Bus
@@ -160,6 +163,44 @@ def test_a_launch_file_runs_the_student_beside_the_reference_live(
     assert launcher.wait_exit(10.0) == 0
 
 
+def test_a_7d_student_runs_beside_ukf7d_live(
+    procs: Processes, open_bus: Callable[[], Bus], keys: Keys, drone: str, tmp_path: Path
+) -> None:
+    """``pidrone up --student --primary ukf7d --others simulator ukf7d`` from a student's
+    repository: the simulator flies the square, the student's 7-D filter publishes n = 7 on
+    state/ukf7d_student beside the reference on state/ukf7d, and the two agree on the states
+    of the same header times once both have run a few seconds (each starts at the first range
+    it hears, and live the order of two readings a few ms apart may differ between them)."""
+    shutil.copytree(REPO_ROOT / "solutions" / "state_estimators", tmp_path / "state_estimators")
+    launcher = procs.cli(
+        *("up", "--student", "--primary", "ukf7d", "--others", "simulator", "ukf7d"),
+        *("--without", "ema", "analytics", "--drone", drone),
+        name="up-7d",
+        cwd=tmp_path,
+    )
+    launcher.wait_for_stderr("running on drone", count=3, timeout=30.0)
+    bus = open_bus()
+    states = bus.collect(keys.state())
+    mine_key, theirs_key = keys.state(STUDENT_ESTIMATOR_7D), keys.state(ESTIMATOR_7D)
+    states.wait_for(mine_key, count=30, timeout=30.0)
+    first = min(m.header.utime for m in states.decoded(mine_key, state_t))
+    states.wait_for(mine_key, count=450, timeout=40.0)  # about 4 s: one for each input
+    mine = {m.header.utime: m for m in states.decoded(mine_key, state_t)}
+    theirs = {m.header.utime: m for m in states.decoded(theirs_key, state_t)}
+    assert all(m.n == 7 and len(m.mean) == 7 for m in [*mine.values(), *theirs.values()])
+    settled = sorted(u for u in set(mine) & set(theirs) if u > first + 1_500_000)
+    assert len(settled) > 150, (len(mine), len(theirs), len(settled))
+    diff = np.array([mine[u].mean for u in settled]) - [theirs[u].mean for u in settled]
+    diff[:, YAW] = [wrap_angle(d) for d in diff[:, YAW]]
+    rms = np.sqrt(np.mean(diff**2, axis=0))  # about 1e-8 of each: the same filter
+    assert np.all(rms[[X, Y, Z]] < 0.005), rms  # m
+    assert rms[YAW] < 0.01, rms  # rad
+    assert np.ptp([mine[u].mean[X] for u in settled]) > 0.1, "it flew the square"
+    assert launcher.alive()
+    os.kill(launcher.pid, signal.SIGINT)
+    assert launcher.wait_exit(10.0) == 0
+
+
 # -- composing a plan ------------------------------------------------------------------------
 def up_args(*argv: str):
     return cli.build_parser().parse_args(["up", *argv])
@@ -177,6 +218,31 @@ def test_the_student_runs_beside_the_reference_and_nothing_starts_twice() -> Non
     assert both["student"] == ["--student", str(DEFAULT_STUDENT_FILE)]
     assert list(planned("--others", "ukf2d", "ema")) == ["ukf2d", "ema"]  # ukf2d is the primary
     assert list(planned("--others", "student")) == ["ukf2d", "student", "ema"]
+
+
+def test_the_7d_part_runs_its_file_on_a_planar_flight(tmp_path: Path) -> None:
+    """``--primary ukf7d`` runs the 7-D file (``--student`` alone names it), and a 7-D file
+    alone is the 7-D part; with a 7-D filter the simulator flies the square with the camera's
+    sensors unless a profile is given (then on any profile, the sensors still)."""
+    seven = ["--student", str(STUDENT_FILE_7D)]
+    plan = planned("--student", "--primary", "ukf7d", "--others", "simulator", "ukf7d")
+    assert list(plan) == ["student", "simulator", "ukf7d", "ema", "analytics"]
+    assert plan["student"] == seven
+    assert plan["simulator"] == ["--profile", "square", "--sensors", "7d"]
+    mine = tmp_path / "mine.py"
+    mine.write_text((REPO_ROOT / "solutions" / STUDENT_FILE_7D).read_text())
+    assert planned("--student", str(mine), "--others", "simulator")["simulator"][1] == "square"
+    assert planned("--primary", "ukf7d", "--others", "simulator", "--profile", "hover")[
+        "simulator"
+    ] == ["--profile", "hover", "--sensors", "7d"]
+    spin = planned("--others", "simulator", "ukf7d", "--set", "simulator.profile=yaw-spin")
+    assert list(spin) == ["ukf2d", "simulator", "ukf7d", "ema", "analytics"]
+    assert spin["simulator"] == ["--profile", "yaw-spin", "--sensors", "7d"]
+    assert planned("--student", "--others", "simulator")["simulator"] == []  # the 2-D part's
+    both = tmp_path / "both.py"
+    both.write_text("class UKFStateEstimator2D:\n    pass\n\n\nclass UKFStateEstimator7D: ...\n")
+    with pytest.raises(launch_plan.PlanError, match="both UKFStateEstimator2D and UKFStateEst"):
+        planned("--student", str(both))
 
 
 def test_the_handout_flags_and_a_launch_file_make_the_same_plan(tmp_path: Path) -> None:
@@ -256,6 +322,12 @@ BAD_PLANS = {
         "ukf2d is not started",
     ),
     "not TOML": ("[ukf2d\n", [], "is not valid TOML"),
+    "the other part's file": (
+        "[simulator]\n",
+        ["--student", str(REPO_ROOT / "solutions" / DEFAULT_STUDENT_FILE), "--primary", "ukf7d"],
+        "--primary ukf7d runs a UKFStateEstimator7D, and the student's file holds a "
+        "UKFStateEstimator2D: give --student state_estimators/student_state_estimator_ukf_7d.py",
+    ),
 }
 
 

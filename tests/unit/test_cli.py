@@ -130,7 +130,7 @@ def test_handout_spellings_of_the_launcher_flags() -> None:
             "20",
         ]
     )
-    assert args.student == DEFAULT_STUDENT_FILE
+    assert launch_plan.student_file(args) == DEFAULT_STUDENT_FILE  # --student: the primary's
     assert (args.ir_var, args.ir_throttled, args.imu_throttled, args.hz) == (0.001, True, True, 20)
     plan = {s.name: s.argv for s in launch_plan.plan_services(args)}
     assert set(plan) == {"student", "simulator", "ema", "analytics"}
