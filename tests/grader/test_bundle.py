@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader.classroom import gradescope as bundle
-from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
 from pidrone.services.tools import classroom, cli
 
 VENV_BIN = Path(sys.executable).parent
@@ -84,6 +84,9 @@ def test_run_autograder_grades_the_reference(autograder_zip: Path, tmp_path: Pat
     root = tmp_path / "autograder"
     script = unpack_like_gradescope(autograder_zip, root)
     classroom.write_solution(root / "submission")
+    # both parts handed in: the 7-D filter and its .tex beside the 2-D ones change no grade
+    assert (root / "submission" / STUDENT_FILE_7D).is_file()
+    assert (root / "submission" / "ukf7d_written_solutions.tex").is_file()
     results = run_autograder(script, root, f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}")
     assert results["score"] == 100
     # the five scored checks and the written part, reported at no points
@@ -98,6 +101,7 @@ def test_a_zip_with_its_top_folder_is_graded(
     classroom.write_template(
         root / "submission" / "ukf2d-alice", init_git=False, wheel=course_wheel
     )
+    assert (root / "submission" / "ukf2d-alice" / STUDENT_FILE_7D).is_file(), "both stencils"
     results = run_autograder(script, root, f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}")
     assert results["score"] == 0 and len(results["tests"]) == 6
     assert "not found" not in results.get("output", ""), "the stencil's file was found"
