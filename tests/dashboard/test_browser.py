@@ -273,6 +273,15 @@ def check_window_zoom_and_pause(page: Page) -> None:
 
 
 COMPANION_COLOURS = {**HEIGHT_COLOURS, "companion": [44, 160, 44, 200, 255]}
+# Height Readings' UKF line (its series labelled "UKF..."), shown or hidden.
+SHOW_UKF_LINE = """
+(show) => {
+  const chart = window.__dashboardCharts.height;
+  const index = chart.series.findIndex((s) => String(s.label || "").startsWith("UKF"));
+  if (index < 0) throw new Error("no UKF line in Height Readings");
+  chart.setSeries(index, { show });
+}
+"""
 NIS_COLOURS = {
     "nis": [255, 127, 14, 150, 255],
     "mean": [31, 119, 180, 200, 255],
@@ -339,6 +348,14 @@ def test_a_flight_without_truth_shows_nis_and_both_filters(
     while True:
         page.wait_for_timeout(300)
         height = page.evaluate(COLOUR_COUNTS, ["height", COMPANION_COLOURS])
+        # The student's filter is the reference solution: its line covers the companion's
+        # exactly, so the companion is counted with the UKF's line hidden a moment.
+        page.evaluate(SHOW_UKF_LINE, False)
+        page.wait_for_timeout(100)
+        height["companion"] = page.evaluate(COLOUR_COUNTS, ["height", COMPANION_COLOURS])[
+            "companion"
+        ]
+        page.evaluate(SHOW_UKF_LINE, True)
         nis = page.evaluate(COLOUR_COUNTS, ["nis", NIS_COLOURS])
         drawn = height["ukf"] > 50 and height["companion"] > 50 and min(nis.values()) > 50
         if drawn or time.monotonic() > deadline:
