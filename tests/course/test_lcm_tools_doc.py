@@ -80,6 +80,7 @@ def test_the_lcm_tools_guide_runs(tmp_path: Path, env: dict[str, str], keys: Key
     assert into_zenoh and int(into_zenoh.group(1)) >= len(altitudes), bridge.output[-2000:]
 
 
+@pytest.mark.heavy  # a Java build: with the other builds, in make test-heavy
 @pytest.mark.skipif(
     shutil.which("javac") is None or shutil.which("jar") is None, reason="no JDK here"
 )
