@@ -126,7 +126,9 @@ def replay_main(args: argparse.Namespace) -> int:
         return 2
     try:
         configs = EstimatorConfigs.from_args(args)
-    except ValueError as exc:  # a flag its configuration refuses (ukf7d's noise levels)
+        if args.student is not None:
+            student.check_args(args)  # there, and one filter in it
+    except (ValueError, FileNotFoundError, ImportError) as exc:  # ukf7d's noise levels too
         err.print(f"[red]error:[/] {exc}")
         return 2
     try:

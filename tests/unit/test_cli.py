@@ -112,6 +112,20 @@ def test_replay_refuses_an_unknown_estimator(tmp_path: Path) -> None:
     assert result.returncode == 2 and "unknown estimator" in result.stderr
 
 
+def test_replay_refuses_a_student_file_it_cannot_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Exit 2 and the reason, before any log is read: no such file, or both parts' classes."""
+    both = tmp_path / "both.py"
+    both.write_text("class UKFStateEstimator2D: ...\n\n\nclass UKFStateEstimator7D: ...\n")
+    log = str(tmp_path / "never-read.lcmlog")
+    assert cli.main(["replay", log, "--student", str(tmp_path / "nope.py")]) == 2
+    assert "student file not found" in capsys.readouterr().err
+    assert cli.main(["replay", log, "--student", str(both)]) == 2
+    err = capsys.readouterr().err
+    assert "defines both UKFStateEstimator2D and" in err and "Traceback" not in err
+
+
 def test_handout_spellings_of_the_launcher_flags() -> None:
     parser = cli.build_parser()
     args = parser.parse_args(
