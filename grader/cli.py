@@ -14,6 +14,7 @@ whatever the score, and non-zero only when the grader itself could not run.
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import sys
 from pathlib import Path
@@ -45,6 +46,9 @@ def grade_table(grade: Grade) -> Table:
         )
     return table
 
+
+# The names of grader.assignments.registry(), spelled here so that --help imports no grader
+ASSIGNMENTS = ("ukf2d", "ukf7d")
 
 _LOCATION = re.compile(r"\(at ([^()]*?\.py:\d+(?:, in [^:()]+)?)")
 
@@ -83,7 +87,6 @@ def grade_main(args: argparse.Namespace) -> int:
     from pidrone.grader.sandbox.run import warm_up
 
     warm_up()
-    from pidrone.grader.grade import grade_submission
     from pidrone.grader.options import GradeOptions
     from pidrone.grader.references import logged_events
     from pidrone.grader.reports.report import write_reports, write_results
@@ -96,21 +99,31 @@ def grade_main(args: argparse.Namespace) -> int:
         except (EventLogError, OSError) as exc:
             console.print(f"[red]error:[/] --flight {path}: {exc}")
             return 2
+    from pidrone.grader.assignments import combined, to_grade
     from pidrone.grader.classroom.progress import GradeProgress
 
-    progress = GradeProgress(str(submission), console)
-    options = GradeOptions(
-        flights=flights, written_points=args.written_points, part_done=progress.part_done
-    )
-    grade = progress.run(lambda: grade_submission(submission.resolve(), options))
-    progress.end(f"{grade.score:g} / {grade.max_score:g}")
-    print_grade(grade, Console())
+    graded = []
+    chosen = to_grade(submission, args.assignment)
+    for assignment in chosen:
+        progress = GradeProgress(str(submission), console)
+        options = GradeOptions(
+            flights=flights if assignment.name == "ukf2d" else (),
+            written_points=args.written_points,
+            part_done=progress.part_done,
+        )
+        grade = progress.run(functools.partial(assignment.grade, submission.resolve(), options))
+        progress.end(f"{grade.score:g} / {grade.max_score:g}")
+        print_grade(grade, Console())
+        graded.append((assignment, grade))
     if args.results:
-        write_results(grade, args.results)
+        write_results(combined(graded), args.results)
         console.print(f"results: {args.results}")
     if args.report_dir:
-        write_reports(grade, args.report_dir)
-        console.print(f"report:  {args.report_dir / 'report.html'}")
+        # one assignment: its report where it always was; several: each in a folder of its own
+        for assignment, grade in graded:
+            folder = args.report_dir if len(graded) == 1 else args.report_dir / assignment.name
+            write_reports(grade, folder)
+            console.print(f"report:  {folder / 'report.html'}")
     return 0
 
 
@@ -121,6 +134,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SUBMISSION_DIR",
         help="a student's repository (laid out like stencil/), a folder holding it one level "
         "down (a zip with its top folder), or the student's .py file alone",
+    )
+    parser.add_argument(
+        "--assignment",
+        choices=ASSIGNMENTS,
+        default=None,
+        help="grade this part of the course alone (default: every part whose student file "
+        "is in SUBMISSION_DIR, each with its own report; in --results, the 7-D checks' names "
+        "begin with '7D: ')",
     )
     parser.add_argument(
         "--results", type=Path, metavar="PATH", help="write Gradescope's results.json here"
@@ -156,7 +177,9 @@ def register() -> list[Command]:
     entry point per name in pyproject.toml): each module is imported only when its command
     runs, and the CLI of the drone's services never imports the grader."""
     grade_epilog = (
-        "example: pidrone grade ../student-repo --results results.json --report-dir feedback\n"
+        "examples:\n"
+        "  pidrone grade ../student-repo --results results.json --report-dir feedback\n"
+        "  pidrone grade ../student-repo --assignment ukf7d --report-dir feedback7d\n"
         "see also: pidrone grade batch --help, pidrone grade gradescope-bundle --help,\n"
         "  pidrone grade prepare --help, pidrone grade history --help"
     )

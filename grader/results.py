@@ -54,6 +54,7 @@ class Grade:
     checks: list[CheckResult] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     execution_time: float = 0.0
+    title: str = "2D UKF"  # the assignment, as a report's heading names it
 
     @property
     def score(self) -> float:

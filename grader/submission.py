@@ -37,48 +37,55 @@ class Located:
         return self.how != "missing"
 
 
-def _defines_the_class(path: Path) -> bool:
+def _defines_the_class(path: Path, class_name: str = CLASS_NAME) -> bool:
     try:
         if path.stat().st_size > _SNIFF_BYTES:
             return False
         text = path.read_text(errors="replace")
     except OSError:
         return False
-    return f"class {CLASS_NAME}" in text
+    return f"class {class_name}" in text
 
 
-def _loose_file(folder: Path) -> Path | None:
+def _loose_file(folder: Path, student_file: Path, class_name: str) -> Path | None:
     """The one Python file at the top of ``folder`` that is the student's filter."""
-    named = folder / DEFAULT_STUDENT_FILE.name
+    named = folder / student_file.name
     if named.is_file():
         return named
-    candidates = [p for p in sorted(folder.glob("*.py")) if p.is_file() and _defines_the_class(p)]
+    candidates = [
+        p for p in sorted(folder.glob("*.py")) if p.is_file() and _defines_the_class(p, class_name)
+    ]
     return candidates[0] if len(candidates) == 1 else None
 
 
-def _top_folder(folder: Path) -> Path | None:
+def _top_folder(folder: Path, student_file: Path) -> Path | None:
     """The one folder directly below ``folder`` laid out as a repository."""
-    found = [
-        p for p in sorted(folder.iterdir()) if p.is_dir() and (p / DEFAULT_STUDENT_FILE).is_file()
-    ]
+    found = [p for p in sorted(folder.iterdir()) if p.is_dir() and (p / student_file).is_file()]
     return found[0] if len(found) == 1 else None
 
 
 @contextlib.contextmanager
-def located(handed_in: Path) -> Iterator[Located]:
+def located(
+    handed_in: Path,
+    student_file: Path = DEFAULT_STUDENT_FILE,
+    class_name: str = CLASS_NAME,
+    written: tuple[str, ...] = WRITTEN,
+) -> Iterator[Located]:
     """The folder to grade for ``handed_in`` (a folder or a ``.py`` file); a staging copy, if
-    one is made, is removed when the block ends. Never raises for the hand-in's shape."""
+    one is made, is removed when the block ends. Never raises for the hand-in's shape. The
+    student's file is the 2-D filter's unless another part's is named (``student_file``, whose
+    class is ``class_name``, its written part ``written``)."""
     handed_in = Path(handed_in)
-    if handed_in.is_dir() and (handed_in / DEFAULT_STUDENT_FILE).is_file():
-        yield Located(handed_in, "repository", handed_in / DEFAULT_STUDENT_FILE)
+    if handed_in.is_dir() and (handed_in / student_file).is_file():
+        yield Located(handed_in, "repository", handed_in / student_file)
         return
     loose: Path | None = None
     if handed_in.is_dir():
-        top = _top_folder(handed_in)
+        top = _top_folder(handed_in, student_file)
         if top is not None:
-            yield Located(top, "top folder", top / DEFAULT_STUDENT_FILE)
+            yield Located(top, "top folder", top / student_file)
             return
-        loose = _loose_file(handed_in)
+        loose = _loose_file(handed_in, student_file, class_name)
     elif handed_in.is_file() and handed_in.suffix == ".py":
         loose = handed_in
     if loose is None:
@@ -86,10 +93,10 @@ def located(handed_in: Path) -> Iterator[Located]:
         return
     with tempfile.TemporaryDirectory(prefix="pidrone-submission-") as scratch:
         staged = Path(scratch)
-        (staged / DEFAULT_STUDENT_FILE).parent.mkdir(parents=True)
-        shutil.copyfile(loose, staged / DEFAULT_STUDENT_FILE)
-        for name in WRITTEN:
-            written = loose.parent / name
-            if written.is_file():
-                shutil.copyfile(written, staged / name)
+        (staged / student_file).parent.mkdir(parents=True)
+        shutil.copyfile(loose, staged / student_file)
+        for name in written:
+            beside = loose.parent / name
+            if beside.is_file():
+                shutil.copyfile(beside, staged / name)
         yield Located(staged, "single file", loose)

@@ -44,10 +44,15 @@ from typing import Any, NoReturn
 
 import pidrone.interfaces
 import pidrone.services
-from pidrone.grader.sandbox import confine, harness
+from pidrone.grader.sandbox import confine, harness, harness7d
 from pidrone.grader.sandbox.tracebacks import GRADER_DIR, describe, set_scratch, student_line
 from pidrone.grader.sandbox.zygote_child import serve_zygote
-from pidrone.services.student import DEFAULT_STUDENT_FILE, load_student_module
+from pidrone.services.student import (
+    ASSIGNMENTS,
+    CLASS_NAME,
+    DEFAULT_STUDENT_FILE,
+    load_student_module,
+)
 
 CHILD_FILES = confine.CHILD_FILES  # the files of this package the sandboxed child may read
 
@@ -61,6 +66,7 @@ LOADED = b'{"loaded": true}\n'
 _write, _exit, _dumps, _getpid = os.write, os._exit, json.dumps, os.getpid
 _result_fd: int | None = None
 _student_file: Path | None = None  # the submission's file in its scratch copy, resolved
+_class_names: tuple[str, ...] = (CLASS_NAME,)  # the class that file must define
 _helper: Helper | None = None  # the run's second process, when its batch has one
 
 
@@ -196,7 +202,7 @@ def _help(config: dict[str, Any], tasks: list[Any], parts: list[int], answer_fd:
     try:
         _confine(config)
         assert _student_file is not None
-        module = load_student_module(_student_file)
+        module = load_student_module(_student_file, _class_names)
     except BaseException:  # the worker fails the same way, and says why
         _exit(3)
     for index in parts:
@@ -217,7 +223,7 @@ def _stream_part(index: int, entry: dict[str, Any]) -> None:
         _write_all(_result_fd, data.encode() + b"\n")
 
 
-TASKS: dict[str, harness.TaskFunction] = {**harness.TASKS, "batch": batch}
+TASKS: dict[str, harness.TaskFunction] = {**harness.TASKS, **harness7d.TASKS_7D, "batch": batch}
 
 
 # -- the protocol -------------------------------------------------------------------------
@@ -373,10 +379,20 @@ def main(argv: list[str] | None = None) -> NoReturn:
     _work(config)
 
 
+def _student_part(params: Any) -> tuple[Path, tuple[str, ...]]:
+    """The student's file and class a run loads: ``params["student_file"]`` when it names one
+    of the course's parts (a 7-D grade's), else the 2-D filter's, as always."""
+    named = params.get("student_file") if isinstance(params, dict) else None
+    for part in ASSIGNMENTS:
+        if named == str(part.default_file):
+            return part.default_file, (part.class_name,)
+    return DEFAULT_STUDENT_FILE, (CLASS_NAME,)
+
+
 def _work(config: dict[str, Any]) -> NoReturn:
     """Read the parameters, import the framework, confine, load the submission, run the task
     and answer: the whole life of one run (in a process of its own or forked by a zygote)."""
-    global _result_fd, _student_file, _helper
+    global _result_fd, _student_file, _class_names, _helper
     pid = _getpid()
     result_fd = _result_fd = int(config["result_fd"])
     ballast: bytearray | None = bytearray(4 << 20)  # freed to report a MemoryError
@@ -389,7 +405,8 @@ def _work(config: dict[str, Any]) -> NoReturn:
         fn = TASKS[config["task"]]
         scratch = Path(config["scratch"]).resolve()
         set_scratch(scratch)
-        _student_file = scratch / DEFAULT_STUDENT_FILE
+        student_file, _class_names = _student_part(params)
+        _student_file = scratch / student_file
         _preload()
         _helper = _fork_helper(config, params)
         confinement = _confine(config)
@@ -401,7 +418,7 @@ def _work(config: dict[str, Any]) -> NoReturn:
         _exit(3)
     _write_all(result_fd, _dumps({"confined": confinement}).encode() + b"\n")
     try:
-        module = load_student_module(_student_file)
+        module = load_student_module(_student_file, _class_names)
         _write_all(result_fd, LOADED)
         envelope["result"] = fn(module, params)
     except SystemExit as exc:

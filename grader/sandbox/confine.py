@@ -47,6 +47,7 @@ CHILD_FILES = (
     "sandbox/confine.py",
     "sandbox/handout.py",
     "sandbox/harness.py",
+    "sandbox/harness7d.py",
     "sandbox/traces.py",
     "sandbox/tracebacks.py",
     "sandbox/zygote_child.py",

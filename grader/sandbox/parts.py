@@ -64,6 +64,7 @@ def run_parts(
     hide: Iterable[Path] = (),
     split: bool = False,
     part_done: Callable[[str, int, int], None] | None = None,
+    student_file: str = "",
 ) -> dict[str, Outcome]:
     """Run several harness tasks in one sandboxed process, each on its own wall clock.
 
@@ -75,7 +76,8 @@ def run_parts(
     ``split``: half of the parallel parts run at the same time in a second process of the same
     sandboxed run (``child.Helper``), which answers through the first, in order.
     ``part_done(name, done, total)`` hears each part as it reports (a part that fails is
-    heard when its outcome is known).
+    heard when its outcome is known). ``student_file``: the file the run loads, for another
+    part of the course than the 2-D filter's (see ``child._student_part``).
     """
     total = len(parts)
     heard: list[str] = []
@@ -85,7 +87,7 @@ def run_parts(
             heard.append(name)
             part_done(name, len(heard), total)
 
-    outcomes = _run_together(submission, parts, tuple(hide), split, hear)
+    outcomes = _run_together(submission, parts, tuple(hide), split, hear, student_file)
     for name in parts:
         hear(name)  # the failed part and those its failure decided
     return outcomes
@@ -97,6 +99,7 @@ def _run_together(
     hide: tuple[Path, ...],
     split: bool,
     hear: Callable[[str], None],
+    student_file: str = "",
 ) -> dict[str, Outcome]:
     """:func:`run_parts` without its count: one combined run, and the runs again of the
     parts after a failed one."""
@@ -115,6 +118,8 @@ def _run_together(
         {
             "tasks": [(parts[n].task, parts[n].params) for n in names],
             "helper_parts": helper_parts([parts[n] for n in names]) if split else [],
+            # absent for the 2-D filter: its runs' parameters stay what they were
+            **({"student_file": student_file} if student_file else {}),
         },
         dataclasses.replace(
             first,
@@ -161,5 +166,6 @@ def _run_together(
         outcomes |= dict.fromkeys(skipped, failed)
         rest = [n for n in rest if n not in skipped]
     if rest:
-        outcomes |= _run_together(submission, {n: parts[n] for n in rest}, hide, split, hear)
+        rerun = {n: parts[n] for n in rest}
+        outcomes |= _run_together(submission, rerun, hide, split, hear, student_file)
     return {n: outcomes[n] for n in names}

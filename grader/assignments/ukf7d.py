@@ -1,0 +1,178 @@
+"""The 7-D UKF assignment (the second plug-in): its file and class, its sandbox tasks, its
+planar flights and its checks (:mod:`pidrone.grader.checks.ukf7d`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pidrone.grader.assignments import Assignment
+from pidrone.grader.checks import ukf7d as checks
+from pidrone.grader.checks.task_outcome import explain_failure
+from pidrone.grader.grade import GRADER_FAILED, one_line_per_cause
+from pidrone.grader.options import GradeOptions
+from pidrone.grader.results import Grade
+from pidrone.grader.sandbox.handout import DRONE
+from pidrone.grader.sandbox.outcome import Status
+from pidrone.grader.sandbox.parts import Part, run_parts
+from pidrone.grader.sandbox.run import warm_up
+from pidrone.grader.scenarios import Scenario
+from pidrone.grader.submission import located
+from pidrone.interfaces import Keys, state_t
+from pidrone.interfaces.keys import ESTIMATOR_7D
+from pidrone.services import analytics7d, simulator
+from pidrone.services.student import CLASS_NAME_7D, STUDENT_FILE_7D
+from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
+
+# Short planar flights: the square (turns at each corner) and the yaw spin (its yaw crosses
+# ±π); 12 s each keep a 7-D grade within twice a 2-D one.
+SCENARIOS_7D = (
+    Scenario("square", "square", 31, 12.0),
+    Scenario("yaw-spin", "yaw-spin", 33, 12.0),
+)
+TASKS_7D: dict[str, dict[str, Any]] = {
+    "transition7d": {"cases": checks.TRANSITION_CASES},
+    "measurement7d": {
+        "states": checks.MEASUREMENT_STATES,
+        "residual_cases": checks.POSE_RESIDUAL_CASES,
+    },
+}
+_SENSORS = ("range", "imu", "flow", "camera_pose")
+_UPPER = np.triu_indices(7)
+
+
+@functools.cache
+def flight_7d(scenario: Scenario) -> tuple[list[list], dict[str, Any]]:
+    """A planar flight's sensor events (what the student's filter is fed: no truth) and the
+    reference ukf7d's scores on it; kept for the process (a few seconds to make)."""
+    events = simulated_events(
+        simulator.SimConfig(scenario.profile, scenario.duration, seed=scenario.seed), DRONE
+    )
+    keys = Keys(DRONE)
+    sensor_keys = {getattr(keys, name) for name in _SENSORS}
+    sensors = [[u, k, p.hex()] for u, k, p in events if k in sensor_keys]
+    reference, _ = replay_events(events, [ESTIMATOR_7D], EstimatorConfigs())
+    key = reference.keys.state(ESTIMATOR_7D)
+    scores = analytics7d.replay_summary(events, reference.outputs_on(key))
+    return sensors, {"scores": scores["states_7d"][ESTIMATOR_7D], "events": events}
+
+
+def _scores(rows: list[list[float]], events: list) -> dict[str, Any]:
+    """The student's estimates (the replay's rows) against the flight's 7-D truth."""
+    collector = analytics7d.Collector7d()
+    keys = Keys(DRONE)
+    for _, key, payload in events:
+        if key == keys.truth_7d:
+            collector.add(key, payload)
+    track = collector.estimators["student"]
+    for row in rows:
+        cov = np.zeros((7, 7))
+        cov[_UPPER] = row[8:]
+        cov = cov + np.triu(cov, 1).T
+        msg = state_t()
+        msg.header.utime, msg.n = int(row[0]), 7
+        msg.mean, msg.covariance = list(row[1:8]), cov.tolist()
+        track.add(msg)
+    return analytics7d.score_7d(track, collector.truth)
+
+
+def grade_7d(
+    submission: Path,
+    options: GradeOptions | None = None,
+    scenarios: tuple[Scenario, ...] = SCENARIOS_7D,
+) -> Grade:
+    """Every offered 7-D check of one submission; never raises for anything it does."""
+    options = options or GradeOptions()
+    started = time.monotonic()
+    grade = Grade(submission=str(submission), title="7D UKF")
+    grade.notes.append(checks.NOT_OFFERED)
+    with located(submission, STUDENT_FILE_7D, CLASS_NAME_7D) as where:
+        if not where.found:
+            grade.notes.append(f"{STUDENT_FILE_7D} not found in the submission: nothing to grade.")
+            grade.checks = _all_zero(f"{STUDENT_FILE_7D} is missing from your repository.")
+        else:
+            if where.how != "repository":
+                grade.notes.append(f"Graded {where.source} ({where.how} hand-in).")
+            _grade_into(grade, where.folder, options, scenarios)
+    grade.checks = one_line_per_cause(grade.checks)
+    grade.execution_time = time.monotonic() - started
+    return grade
+
+
+def _grade_into(
+    grade: Grade, folder: Path, options: GradeOptions, scenarios: tuple[Scenario, ...]
+) -> None:
+    warm_up(options.hide)
+    try:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="references") as pool:
+            flights = pool.submit(lambda: [flight_7d(sc) for sc in scenarios])
+            parts = {
+                "probe": Part("probe7d", {}, options.pure_limits),
+                **{name: Part(name, p, options.pure_limits) for name, p in TASKS_7D.items()},
+            }
+            made = flights.result()  # the replays need their events
+            for sc, (sensors, _) in zip(scenarios, made, strict=True):
+                parts[sc.name] = Part(
+                    "replay7d",
+                    {"events": sensors, "loop_hz": 30.0},
+                    options.scenario_limits,
+                    rerun=False,
+                    parallel=True,
+                )
+            answers = run_parts(
+                folder,
+                parts,
+                options.hide,
+                options.splits,
+                options.part_done,
+                student_file=str(STUDENT_FILE_7D),
+            )
+        if answers["probe"].status is not Status.OK:
+            reason = explain_failure(answers["probe"])
+            grade.notes.append(f"Your file could not be loaded: {reason}")
+            grade.checks = _all_zero(
+                "Not graded: your file could not be loaded (see the note above)."
+            )
+            return
+        grade.checks.append(checks.check_transition(answers["transition7d"]))
+        grade.checks.append(checks.check_measurement(answers["measurement7d"]))
+        runs = []
+        for sc, (_, reference) in zip(scenarios, made, strict=True):
+            outcome = answers[sc.name]
+            ours = (
+                _scores(outcome.result["states"], reference["events"]) if outcome.answered else None
+            )
+            runs.append((sc.name, outcome, ours, reference["scores"]))
+        grade.checks.append(checks.check_scenarios(runs))
+    except Exception as exc:  # the grader's own failure must still give an answer
+        grade.notes.append(
+            f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it did not reach score "
+            "0. Please tell the course staff."
+        )
+        names = {c.name for c in grade.checks}
+        grade.checks += [
+            c for c in _all_zero("Not graded: the grader failed.") if c.name not in names
+        ]
+
+
+def _all_zero(reason: str) -> list:
+    return [dataclasses.replace(checks.empty(item), feedback=[reason]) for item in checks.RUBRIC]
+
+
+ASSIGNMENT = Assignment(
+    name="ukf7d",
+    title="7D UKF",
+    prefix="7D",
+    student_file=STUDENT_FILE_7D,
+    class_name=CLASS_NAME_7D,
+    rubric=checks.RUBRIC,
+    tasks=TASKS_7D,
+    scenarios=SCENARIOS_7D,
+    grade=grade_7d,
+)

@@ -1,0 +1,93 @@
+"""The 7-D assignment graded through the sandbox: the solution full marks, the bare stencil 0
+with a cause, each mistake of the corpus caught by its own check; and ``pidrone grade`` with
+both parts handed in."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from pidrone.grader.assignments import to_grade
+from pidrone.grader.assignments.ukf7d import grade_7d
+from pidrone.grader.options import GradeOptions
+from pidrone.grader.results import Grade
+from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
+from pidrone.services.tools.classroom import REPO_ROOT
+
+from .corpus7d import WRONG_7D, Variant7d
+
+NO_FIGURES = GradeOptions(figures=False)
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(scope="module")
+def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
+    root = tmp_path_factory.mktemp("corpus7d")
+    folders = {v.name: v.write(root) for v in WRONG_7D}
+    for name, source in (("solution", "solutions"), ("stencil", "stencil")):
+        (root / name / STUDENT_FILE_7D).parent.mkdir(parents=True)
+        shutil.copyfile(REPO_ROOT / source / STUDENT_FILE_7D, root / name / STUDENT_FILE_7D)
+        folders[name] = root / name
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        grades = pool.map(lambda f: grade_7d(f, NO_FIGURES), folders.values())
+        return dict(zip(folders, grades, strict=True))
+
+
+def test_the_7d_solution_scores_full_marks_and_the_stencil_0_with_a_cause(
+    graded: dict[str, Grade],
+) -> None:
+    solution, stencil = graded["solution"], graded["stencil"]
+    assert solution.score == solution.max_score == 100, solution.checks
+    assert "not offered" in solution.notes[0]
+    assert stencil.score == 0
+    assert all("NotImplementedError" in " ".join(c.feedback) for c in stencil.checks)
+
+
+@pytest.mark.parametrize("variant", WRONG_7D, ids=lambda v: v.name)
+def test_each_7d_mistake_fails_its_own_check(variant: Variant7d, graded: dict[str, Grade]) -> None:
+    failed = {c.name for c in graded[variant.name].checks if not c.passed}
+    assert variant.must_fail <= failed
+    if variant.local:
+        assert failed == variant.must_fail
+    named = next(c for c in graded[variant.name].checks if c.name in variant.must_fail)
+    assert named.feedback and named.score < named.max_score
+
+
+def test_grade_finds_each_part_handed_in(tmp_path: Path) -> None:
+    for part in (DEFAULT_STUDENT_FILE, STUDENT_FILE_7D):
+        (tmp_path / part).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(REPO_ROOT / "solutions" / part, tmp_path / part)
+    assert [a.name for a in to_grade(tmp_path)] == ["ukf2d", "ukf7d"]
+    assert [a.name for a in to_grade(tmp_path, "ukf7d")] == ["ukf7d"]
+    assert [a.name for a in to_grade(tmp_path / "empty")] == ["ukf2d"]
+    results = tmp_path / "results.json"
+    done = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "pidrone"),
+            "grade",
+            str(tmp_path),
+            "--assignment",
+            "ukf7d",
+            "--results",
+            str(results),
+            "--report-dir",
+            str(tmp_path / "out"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    tests = json.loads(results.read_text())["tests"]
+    assert [t["name"] for t in tests] == [
+        "Transition function",
+        "Measurement functions",
+        "Whole filter on scenarios",
+    ]
+    assert (tmp_path / "out" / "report.md").read_text().startswith("# 7D UKF: feedback")
