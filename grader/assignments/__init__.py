@@ -1,14 +1,18 @@
 """The course's assignments as plug-ins of one grader: each names its student file and class,
 its rubric, its sandbox tasks, its scenarios and the function that grades it.
 
-``pidrone grade DIR`` grades every assignment whose student file is in DIR (the 2-D filter's
-when none is: it then scores 0 and says the file is missing, as it always did);
-``--assignment NAME`` grades that one alone. Several grades of one hand-in are reported each in
-its own report and, for Gradescope, in one results.json (:func:`combined`).
+``pidrone grade DIR`` grades every assignment whose student file is in DIR and has been
+started (the student template carries every part's stencil, so a 2-D student's repository
+holds the 7-D stencil untouched: that part is not graded until one of its first functions is
+written), the first handed in when none is started (a bare stencil still scores 0 and says
+why), the 2-D filter's when no file is there (it then says the file is missing, as it always
+did); ``--assignment NAME`` grades that one alone. Several grades of one hand-in are reported
+each in its own report and, for Gradescope, in one results.json (:func:`combined`).
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -46,6 +50,9 @@ class Assignment:
     scenarios: tuple[Scenario, ...]
     grade: GradeFunction
     written: tuple[str, ...] = ()
+    # The functions a student writes first: while each is still the stencil's bare
+    # ``raise NotImplementedError("TODO ...")``, the part is not started.
+    first_functions: tuple[str, ...] = ()
 
     def handed_in(self, submission: Path) -> bool:
         """Whether ``submission`` (a folder or a .py file) holds this assignment's file."""
@@ -58,6 +65,45 @@ class Assignment:
         with located(submission, self.student_file, self.class_name, self.written) as where:
             return where.found
 
+    def started(self, submission: Path) -> bool:
+        """Whether this assignment's file in ``submission`` is more than its stencil: one of
+        ``first_functions`` written, or a file that does not read as the stencil at all."""
+        with located(submission, self.student_file, self.class_name, self.written) as where:
+            if where.source is None:
+                return False
+            try:
+                tree = ast.parse(where.source.read_text(errors="replace"))
+            except (OSError, SyntaxError, ValueError):
+                return True  # work in progress: graded, and the grade says what is wrong
+        classes = [
+            n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == self.class_name
+        ]
+        if not classes or not self.first_functions:
+            return True
+        methods = {n.name: n for n in classes[0].body if isinstance(n, ast.FunctionDef)}
+        return not all(
+            name in methods and _only_a_todo(methods[name]) for name in self.first_functions
+        )
+
+
+def _only_a_todo(function: ast.FunctionDef) -> bool:
+    """Whether ``function``'s body is its docstring and a ``raise NotImplementedError("TODO
+    ...")`` (comments are not in the tree), as the stencil leaves it."""
+    body = function.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]
+    if len(body) != 1 or not isinstance(body[0], ast.Raise):
+        return False
+    raised = body[0].exc
+    return (
+        isinstance(raised, ast.Call)
+        and isinstance(raised.func, ast.Name)
+        and raised.func.id == "NotImplementedError"
+        and len(raised.args) == 1
+        and isinstance(raised.args[0], ast.Constant)
+        and str(raised.args[0].value).startswith("TODO")
+    )
+
 
 def registry() -> dict[str, Assignment]:
     """Every assignment, by name, in the order their grades are reported."""
@@ -68,12 +114,14 @@ def registry() -> dict[str, Assignment]:
 
 def to_grade(submission: Path, name: str | None = None) -> list[Assignment]:
     """The assignments to grade in ``submission``: ``name``'s alone when given, else every one
-    handed in, else the 2-D filter's (which says its file is missing)."""
+    handed in and started, else the first handed in, else the 2-D filter's (which says its file
+    is missing)."""
     known = registry()
     if name is not None:
         return [known[name]]
     found = [a for a in known.values() if a.handed_in(submission)]
-    return found or [next(iter(known.values()))]
+    started = [a for a in found if a.started(submission)]
+    return started or found[:1] or [next(iter(known.values()))]
 
 
 def combined(graded: list[tuple[Assignment, Grade]]) -> Grade:

@@ -20,4 +20,5 @@ ASSIGNMENT = Assignment(
     scenarios=SCENARIOS,
     grade=grade_submission,
     written=WRITTEN,
+    first_functions=("state_transition_function", "measurement_function"),
 )

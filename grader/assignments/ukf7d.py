@@ -175,4 +175,10 @@ ASSIGNMENT = Assignment(
     tasks=TASKS_7D,
     scenarios=SCENARIOS_7D,
     grade=grade_7d,
+    first_functions=(
+        "state_transition_function",
+        "measurement_function_ir",
+        "measurement_function_optical_flow",
+        "measurement_function_camera_pose",
+    ),
 )

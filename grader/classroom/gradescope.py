@@ -43,6 +43,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from pidrone.grader.assignments import registry
 from pidrone.services.tools.classroom import REPO_ROOT
 from pidrone.services.tools.wheel import WheelError, build_wheel
 
@@ -127,7 +128,8 @@ fi
 status=127
 if [ -n "$PIDRONE" ]; then
     # Every sandbox run is bounded; this bounds the whole, should the grader itself hang.
-    timeout --kill-after=30 1200 "$PIDRONE" grade "$SUBMISSION" --results "$RESULTS"
+    timeout --kill-after=30 1200 "$PIDRONE" grade "$SUBMISSION" --assignment @ASSIGNMENT@ \
+        --results "$RESULTS"
     status=$?
 fi
 
@@ -151,17 +153,22 @@ def _add(archive: zipfile.ZipFile, name: str, data: bytes, mode: int) -> None:
     archive.writestr(info, data)
 
 
-def build_bundle(out_zip: Path, root: Path = REPO_ROOT, wheel: Path | None = None) -> list[str]:
-    """Write the autograder zip (with ``wheel``, else one built from ``root``); return its
-    member names. The zip is written beside its final name and moved there at the end, so a
-    failed build never leaves half a zip."""
+def build_bundle(
+    out_zip: Path, root: Path = REPO_ROOT, wheel: Path | None = None, assignment: str = "ukf2d"
+) -> list[str]:
+    """Write the autograder zip of ``assignment`` (with ``wheel``, else one built from
+    ``root``); return its member names. The zip is written beside its final name and moved
+    there at the end, so a failed build never leaves half a zip. One Gradescope assignment
+    grades one part: a student's repository holds both parts' files (the template carries
+    both), and each part has its own deadline and total there."""
     with tempfile.TemporaryDirectory(prefix="pidrone-bundle-") as scratch:
         wheel = wheel or build_wheel(root, Path(scratch) / "wheels")
         out_zip.parent.mkdir(parents=True, exist_ok=True)
         partial = out_zip.with_name(out_zip.name + ".partial")
         with zipfile.ZipFile(partial, "w") as archive:
             _add(archive, "setup.sh", SETUP_SH.encode(), EXECUTABLE)
-            _add(archive, "run_autograder", RUN_AUTOGRADER.encode(), EXECUTABLE)
+            run = RUN_AUTOGRADER.replace("@ASSIGNMENT@", assignment)
+            _add(archive, "run_autograder", run.encode(), EXECUTABLE)
             _add(archive, f"wheels/{wheel.name}", wheel.read_bytes(), REGULAR)
             names = archive.namelist()
         partial.replace(out_zip)
@@ -170,11 +177,18 @@ def build_bundle(out_zip: Path, root: Path = REPO_ROOT, wheel: Path | None = Non
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out_zip", type=Path, metavar="OUT.zip", help="the zip to write")
+    parser.add_argument(
+        "--assignment",
+        choices=list(registry()),
+        default="ukf2d",
+        help="the part this Gradescope assignment grades (default ukf2d; a zip for each part, "
+        "each part its own Gradescope assignment)",
+    )
 
 
 def bundle_main(args: argparse.Namespace) -> int:
     try:
-        names = build_bundle(args.out_zip)
+        names = build_bundle(args.out_zip, assignment=args.assignment)
     except (WheelError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

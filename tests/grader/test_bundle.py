@@ -63,10 +63,8 @@ def test_members_and_modes(autograder_zip: Path) -> None:
         for script in ("setup.sh", "run_autograder"):
             text = z.read(script).decode()
             assert text.startswith("#!/usr/bin/env bash\n")
-            assert (
-                text
-                == {"setup.sh": bundle.SETUP_SH, "run_autograder": bundle.RUN_AUTOGRADER}[script]
-            )
+            run = bundle.RUN_AUTOGRADER.replace("@ASSIGNMENT@", "ukf2d")  # the default part
+            assert text == {"setup.sh": bundle.SETUP_SH, "run_autograder": run}[script]
             checked = subprocess.run(
                 ["bash", "-n"], input=text, capture_output=True, text=True, timeout=30
             )
@@ -118,3 +116,18 @@ def test_without_pidrone_results_still_say_what_happened(
         pytest.skip("a pidrone is installed system-wide")
     results = run_autograder(script, root, path)
     assert results["score"] == 0 and "could not grade" in results["output"]
+
+
+def test_the_7d_parts_bundle_grades_the_7d_filter(tmp_path: Path, course_wheel: Path) -> None:
+    """One Gradescope assignment a part: the 7-D zip grades the 7-D filter of a repository that
+    holds both, its total the 7-D part's alone."""
+    archive = tmp_path / "autograder-7d.zip"
+    bundle.build_bundle(archive, wheel=course_wheel, assignment="ukf7d")
+    root = tmp_path / "autograder"
+    script = unpack_like_gradescope(archive, root)
+    assert "--assignment ukf7d" in script.read_text()
+    classroom.write_solution(root / "submission")
+    results = run_autograder(script, root, f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}")
+    assert results["score"] == 100, results
+    assert sum(t["max_score"] for t in results["tests"]) == 100
+    assert any("Transition function" in t["name"] for t in results["tests"])

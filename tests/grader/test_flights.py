@@ -80,7 +80,7 @@ def test_the_gradescope_results_carry_the_flight_at_no_points(
     results = tmp_path / "results.json"
     done = subprocess.run(
         [sys.executable, "-m", "pidrone.services.tools.cli", "grade", str(SOLUTION_REPO),
-         "--flight", str(flight_log), "--results", str(results)],
+         "--assignment", "ukf2d", "--flight", str(flight_log), "--results", str(results)],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr

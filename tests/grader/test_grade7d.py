@@ -91,3 +91,30 @@ def test_grade_finds_each_part_handed_in(tmp_path: Path) -> None:
         "Whole filter on scenarios",
     ]
     assert (tmp_path / "out" / "report.md").read_text().startswith("# 7D UKF: feedback")
+
+
+def test_a_part_still_its_stencil_is_not_graded_beside_one_begun(tmp_path: Path) -> None:
+    """The template carries both parts' stencils: a 2-D student's repository holds the 7-D one
+    untouched, which is not graded (nor counted in Gradescope's total) until one of its first
+    functions is written; a bare stencil alone is still graded (it scores 0 and says why)."""
+
+    def repo(name: str, two_d: str, seven_d: str, edit: str = "") -> Path:
+        folder = tmp_path / name
+        for part, source in ((DEFAULT_STUDENT_FILE, two_d), (STUDENT_FILE_7D, seven_d)):
+            (folder / part).parent.mkdir(parents=True, exist_ok=True)
+            (folder / part).write_text((REPO_ROOT / source / part).read_text())
+        if edit:
+            text = (folder / STUDENT_FILE_7D).read_text()
+            todo = 'raise NotImplementedError("TODO 1.3.1 in measurement_function_ir")'
+            assert text.count(todo) == 1
+            (folder / STUDENT_FILE_7D).write_text(text.replace(todo, edit))
+        return folder
+
+    assert [a.name for a in to_grade(repo("2d-done", "solutions", "stencil"))] == ["ukf2d"]
+    assert [a.name for a in to_grade(repo("both-bare", "stencil", "stencil"))] == ["ukf2d"]
+    begun = repo("7d-begun", "solutions", "stencil", edit="return np.array([x[2]])")
+    assert [a.name for a in to_grade(begun)] == ["ukf2d", "ukf7d"]
+    only_7d = tmp_path / "only-7d"
+    (only_7d / STUDENT_FILE_7D).parent.mkdir(parents=True)
+    shutil.copyfile(REPO_ROOT / "stencil" / STUDENT_FILE_7D, only_7d / STUDENT_FILE_7D)
+    assert [a.name for a in to_grade(only_7d)] == ["ukf7d"]
