@@ -19,6 +19,7 @@ import csv
 import json
 import shutil
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -112,10 +113,11 @@ def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, 
     run = runner.run(GUIDE)
     check_run(run)
     ran = [r.line.text for r in run.ran]
-    assert len(ran) == 11, ran
+    assert len(ran) == 12, ran
     skipped = {line.bare for line, _ in run.skipped}
     assert {s for s in skipped if not s.startswith(tuple(HEAVY_ONLY))} == SKIPPED_HERE
-    assert len(skipped) == len(SKIPPED_HERE) + len(HEAVY_ONLY), skipped
+    # one line each for the heavy test, but two zips, one for each part
+    assert len(skipped) == len(SKIPPED_HERE) + len(HEAVY_ONLY) + 1, skipped
 
     template = tmp_path / "ta" / "ukf2d-template"
     assert (template / DEFAULT_STUDENT_FILE).is_file()
@@ -135,6 +137,7 @@ def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, 
     results = json.loads((checkout / "results.json").read_text())
     assert results["score"] == 0 and len(results["tests"]) >= 5
     assert (checkout / "feedback" / "report.html").is_file()
+    assert "7D UKF" in (checkout / "feedback-7d" / "report.md").read_text(), "the 7-D stencil"
     checked_off = checkout / "grades" / "checkoffs" / "reference" / "checkoff.json"
     assert json.loads(checked_off.read_text())["passed"] is True
     assert doc_commands.git(checkout, "status", "--porcelain", "--", "stencil") == ""
@@ -160,3 +163,7 @@ def test_the_whole_ta_guide_with_a_classroom(tmp_path: Path, env: dict[str, str]
     assert "ana@example.edu" in gradescope
     assert (checkout / "grades" / "history" / "ana" / "history.csv").is_file()
     assert (checkout / "ukf2d-autograder.zip").is_file()
+    assert (
+        "--assignment ukf7d"
+        in zipfile.ZipFile(checkout / "ukf7d-autograder.zip").read("run_autograder").decode()
+    )
