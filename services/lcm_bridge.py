@@ -63,6 +63,10 @@ LCM_DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0"  # LCM's own default: this h
 URL_ENV = "LCM_DEFAULT_URL"  # what LCM's tools read, so they and the bridge meet
 LCM_MAX_CHANNEL = 63  # bytes: LCM_MAX_CHANNEL_NAME_LENGTH, lcm_publish refuses longer
 HANDLE_TIMEOUT_MS = 100  # how long the LCM thread may take to see that the bridge stops
+# Messages LCM keeps for a subscription between two reads: its default, 30, dropped a range
+# reading (silently) when the intake thread waited for a CPU in a loaded test run; this is
+# seconds of a 1 kHz IMU.
+LCM_QUEUE_CAPACITY = 10_000
 ECHO_WINDOW_S = 2.0  # how long a send is remembered, waiting for its looped-back copy
 ECHO_LIMIT = 8192  # sends remembered at most (2 s of a 1 kHz IMU and more)
 ROUTE_CACHE = 1024  # channels whose route is remembered; a flood of new names starts it over
@@ -237,6 +241,7 @@ class LcmBridge:
         self._thread: threading.Thread | None = None
         if self._to_zenoh:
             self._lcm_subscription = self.lcm.subscribe(lcm_channel_regex(to_zenoh), self._on_lcm)
+            self._lcm_subscription.set_queue_capacity(LCM_QUEUE_CAPACITY)
             self._thread = threading.Thread(
                 target=self._handle_loop, name="lcm-intake", daemon=True
             )

@@ -21,10 +21,11 @@ from pathlib import Path
 import lcm
 import pytest
 
-from pidrone.interfaces import Keys, codec, imu_t, range_t, state_t
+from pidrone.interfaces import Keys, ReplayNode, codec, imu_t, range_t, state_t
 from pidrone.interfaces.keys import message_type_for
 from pidrone.services.lcm_bridge import (
     LCM_DEFAULT_URL,
+    LcmBridge,
     RecentSends,
     check_url,
     lcm_channel_regex,
@@ -287,3 +288,33 @@ def test_lcm_urls_are_checked_where_the_bridge_can_tell() -> None:
     ):
         with pytest.raises(ValueError, match=why):
             check_url(bad)
+
+
+def test_a_burst_waits_in_lcm_for_the_bridges_intake() -> None:
+    """A hundred ranges sent while the bridge's intake is held (its thread starved of a CPU)
+    all reach Zenoh once it goes on: LCM's own queue of a subscription, 30 by default, lost
+    one of 40 so in a loaded test run, silently."""
+    url = f"udpm://239.255.76.67:{free_udp_port()}?ttl=0"
+    node = ReplayNode([], drone="burst")
+    held = threading.Event()
+    publish = node.publish_raw
+
+    def held_publish(key: str, payload: bytes) -> None:
+        held.wait(10.0)
+        publish(key, payload)
+
+    node.publish_raw = held_publish  # type: ignore[method-assign]
+    bridge = LcmBridge(node, url, [], [node.keys.range], "this-session")
+    sender = lcm.LCM(url)
+    sent = [range_payload(0.3 + i / 1000, 1_000_000 + i * 10_000, i) for i in range(100)]
+    for payload in sent:
+        sender.publish(node.keys.range, payload)
+    time.sleep(0.5)  # the first in the intake, held; the rest in LCM's queue
+    held.set()
+
+    def received() -> list[bytes]:
+        return [o.payload for o in node.outputs if o.key == node.keys.range]
+
+    assert wait_until(lambda: len(received()) >= len(sent), 10.0), len(received())
+    assert received() == sent
+    bridge.close()
