@@ -101,14 +101,20 @@ def open_bus(endpoint: str) -> Iterator[Callable[[], Bus]]:
             bus.close()
 
 
-# These modules grade whole corpora in module fixtures (minutes each, most of the suite's
-# CPU). Collected first, they start at once on workers of their own and overlap the rest of the
-# suite instead of trailing it.
+# The modules that take longest (corpora graded in module fixtures, whole guides run), longest
+# first, as `--durations=0` summed per file found them. Collected first, they start at once
+# and overlap the rest of the suite instead of trailing it on one worker while the others idle.
 HEAVIEST_FIRST = (
+    "tests/grader/test_batch.py",
+    "tests/checkoff/test_checkoff.py",
+    "tests/course/test_student_docs.py",
     "tests/grader/test_grading.py",
+    "tests/course/test_drone_guide.py",
+    "tests/course/test_ta_guide.py",
+    "tests/grader/test_grade7d.py",
+    "tests/grader/test_history.py",
     "tests/grader/test_realworld.py",
     "tests/grader/test_sandbox.py",
-    "tests/grader/test_batch.py",
 )
 
 
