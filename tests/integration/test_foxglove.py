@@ -101,6 +101,10 @@ def test_bad_payloads_and_silent_keys_and_a_taken_port(
         assert fox.wait_for(lambda: sensors | {keys.state("ukf2d")} <= fox.topics(), 20.0)
         bus.put(bogus, b"not an LCM message")
         assert fox.wait_for(lambda: bogus in fox.topics(), 10.0), fox.topics()
+        # A subscription sent the moment a new channel's advertisement arrived was once refused
+        # by foxglove-sdk in a loaded run ("attempted to subscribe to unknown channel", an
+        # ERROR line): the SDK's own race, not this server's; the test gives it a moment.
+        time.sleep(0.5)
         sub = fox.subscribe([fox.channel_id(bogus), fox.channel_id(keys.range)])
         rejected = f"rejected payload on {bogus!r}"
 
