@@ -24,6 +24,9 @@ VENV_BIN = Path(sys.executable).parent
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
 
 
+# The guide's lines are what tests/integration/test_foxglove.py tests in make test (up --foxglove,
+# a client on its channels); the whole guide from a fresh clone runs in make test-heavy.
+@pytest.mark.heavy
 def test_the_foxglove_guide_runs(tmp_path: Path, env: dict[str, str]) -> None:
     """The set with the server as drone ``sim``, the keys listed beside it; a simulated log
     played through the estimators; a second server on its own port and keys."""

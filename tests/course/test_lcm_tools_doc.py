@@ -50,6 +50,9 @@ def run_guide(home: Path, env: dict[str, str], guide: Path = GUIDE) -> tuple[Pat
     return checkout, run
 
 
+# The bridge, LCM's subscriber and lcm-logger are tested in make test
+# (tests/integration/test_lcm_bridge.py); the whole guide from a fresh clone in make test-heavy.
+@pytest.mark.heavy
 def test_the_lcm_tools_guide_runs(tmp_path: Path, env: dict[str, str], keys: Keys) -> None:
     """The live bus through the bridge into lcm-logger's log, which ``pidrone log info`` reads
     with the drone's keys; the log's ranges played back by lcm-logplayer through

@@ -163,6 +163,9 @@ def test_a_launch_file_runs_the_student_beside_the_reference_live(
     assert launcher.wait_exit(10.0) == 0
 
 
+# tests/course/test_ukf7d_doc.py runs the same pidrone up in make test; this one compares the
+# two filters live, in make test-heavy.
+@pytest.mark.heavy
 def test_a_7d_student_runs_beside_ukf7d_live(
     procs: Processes, open_bus: Callable[[], Bus], keys: Keys, drone: str, tmp_path: Path
 ) -> None:
