@@ -82,6 +82,17 @@ class ErrorLog(logging.Handler):
             self.messages.append(text)
 
 
+def replay_node(params: dict) -> tuple[ReplayNode, ErrorLog]:
+    """A replay node over ``params["events"]`` (``[utime, key, payload_hex]``) on which a
+    stencil's TODO stops the run, and the log of the errors its filter logs."""
+    events = [(u, k, bytes.fromhex(p)) for u, k, p in params["events"]]
+    node = ReplayNode(events, drone=DRONE)
+    errors = ErrorLog()
+    logging.getLogger("pidrone").addHandler(errors)
+    node.fatal_exceptions = (NotImplementedError,)
+    return node, errors
+
+
 def _method_owner(module: ModuleType, try_call: Callable[[Any], Any]) -> Any:
     """An instance to call a pure method on. A bare one (``__init__`` not run) first, so that
     an unfinished TODO elsewhere in the constructor does not hide a correct function; a built
@@ -194,11 +205,7 @@ def replay(module: ModuleType, params: dict) -> dict:
     with ``params["innovations"]``, each update's ``[reading utime, y, S]`` too (as
     ``services.innovations`` watches a live filter's ``self.ukf``).
     """
-    events = [(u, k, bytes.fromhex(p)) for u, k, p in params["events"]]
-    node = ReplayNode(events, drone=DRONE)
-    errors = ErrorLog()
-    logging.getLogger("pidrone").addHandler(errors)
-    node.fatal_exceptions = (NotImplementedError,)
+    node, errors = replay_node(params)
     outcome = ""
     updates: list[Innovation] = []
     watcher = UpdateWatcher(node, updates.append) if params.get("innovations") else None

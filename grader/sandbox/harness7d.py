@@ -7,16 +7,14 @@ Runs in the sandboxed child (a file of ``CHILD_FILES``); listed in the child's `
 from __future__ import annotations
 
 import functools
-import logging
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from pidrone.grader.sandbox.handout import DRONE, each
-from pidrone.grader.sandbox.harness import ErrorLog, TaskFunction, _published_states
+from pidrone.grader.sandbox.handout import each
+from pidrone.grader.sandbox.harness import TaskFunction, _published_states, replay_node
 from pidrone.grader.sandbox.tracebacks import describe
-from pidrone.interfaces import ReplayNode
 from pidrone.services.student import CLASS_NAME_7D
 
 HANDOUT_NAMES_7D = (
@@ -88,11 +86,7 @@ def measurement7d(module: ModuleType, params: dict) -> dict:
 def replay7d(module: ModuleType, params: dict) -> dict:
     """The unmodified class and its ``start_loop()`` over sensor events in virtual time: each
     7-D estimate published, ``[header utime, mean (7), P's upper triangle (28)]``."""
-    events = [(u, k, bytes.fromhex(p)) for u, k, p in params["events"]]
-    node = ReplayNode(events, drone=DRONE)
-    errors = ErrorLog()
-    logging.getLogger("pidrone").addHandler(errors)
-    node.fatal_exceptions = (NotImplementedError,)
+    node, errors = replay_node(params)
     outcome = ""
     try:
         estimator = getattr(module, CLASS_NAME_7D)(
