@@ -156,7 +156,7 @@ def test_the_whole_ta_guide_with_a_classroom(tmp_path: Path, env: dict[str, str]
         "git clone git@github.com:YOUR-ORG/ukf2d-ana.git ../ukf2d-ana",
         CHECKOFF_ON_THE_DRONE,
     }
-    assert len(run.ran) == 16, [r.line.text for r in run.ran]
+    assert len(run.ran) == 18, [r.line.text for r in run.ran]
     gradebook = list(csv.DictReader((checkout / "grades" / "gradebook.csv").open()))
     assert {row["github_username"] for row in gradebook} >= {"ana-gh", "ben-gh"}
     gradescope = (checkout / "grades" / "gradescope.csv").read_text()

@@ -251,3 +251,19 @@ def test_the_child_side_imports_only_the_files_the_child_may_read() -> None:
 )
 def test_the_grader_rooms_rules(path: str, source: str, edges: int) -> None:
     assert len(forbidden_edges(ROOT / path, source)) == edges
+
+
+def test_every_package_folder_is_in_the_wheel() -> None:
+    """A folder of ours with an ``__init__.py`` that pyproject.toml's package list misses is
+    left out of the wheel (as grader/assignments once was: every installed grade failed)."""
+    import tomllib
+
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = set()
+    for part, package in PARTS.items():
+        for init in (ROOT / part).rglob("__init__.py"):
+            relative = init.parent.relative_to(ROOT / part)
+            found.add(".".join([package, *relative.parts]))
+    assert found - listed == set(), "add these to [tool.setuptools] packages"
