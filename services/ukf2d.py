@@ -170,6 +170,22 @@ class Ukf2d(AltitudeEstimator):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_throttle_arguments(parser)
+    add_vertical_noise_arguments(parser)
+    parser.add_argument(
+        "--innovations",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="publish each update's innovation and its variance on innovation/ukf2d, for "
+        "judging the filter without truth (pidrone checkoff, the dashboard's NIS view; "
+        "default on, off in pidrone replay)",
+    )
+
+
+def add_vertical_noise_arguments(
+    parser: argparse.ArgumentParser, accel_help: str = "process noise q, (m/s²)²"
+) -> None:
+    """--ir-var (the range's R) and --accel-var (the vertical q): ukf2d's, and ukf7d's for the
+    same sensor and the same vertical model."""
     parser.add_argument(
         "--ir-var",
         "--ir_var",
@@ -183,15 +199,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=DEFAULT_ACCEL_VAR,
         metavar="Q",
-        help=f"process noise q, (m/s²)² (default {DEFAULT_ACCEL_VAR})",
-    )
-    parser.add_argument(
-        "--innovations",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="publish each update's innovation and its variance on innovation/ukf2d, for "
-        "judging the filter without truth (pidrone checkoff, the dashboard's NIS view; "
-        "default on, off in pidrone replay)",
+        help=f"{accel_help} (default {DEFAULT_ACCEL_VAR})",
     )
 
 

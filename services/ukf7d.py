@@ -488,21 +488,8 @@ def build(node: Node, config: Ukf7dConfig) -> EstimatorService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``pidrone run ukf7d``'s flags: the range's R and q_z (named as ukf2d's), and the rest."""
-    parser.add_argument(
-        "--ir-var",
-        "--ir_var",
-        type=float,
-        default=DEFAULT_IR_VAR,
-        metavar="M2",
-        help=f"range sensor variance R in m² (default {DEFAULT_IR_VAR})",
-    )
-    parser.add_argument(
-        "--accel-var",
-        type=float,
-        default=DEFAULT_ACCEL_VAR,
-        metavar="Q",
-        help=f"process noise q_z of the vertical acceleration, (m/s²)² (default "
-        f"{DEFAULT_ACCEL_VAR})",
+    ukf2d.add_vertical_noise_arguments(
+        parser, accel_help="process noise q_z of the vertical acceleration, (m/s²)²"
     )
     add_7d_arguments(parser)
 
