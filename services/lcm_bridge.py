@@ -227,6 +227,11 @@ class LcmBridge:
         self.counts = BridgeCounts()
         self._own_prefix = own_session + "/"
         self._count_lock = threading.Lock()
+        # Held over each send to LCM and its count: closing takes it once the subscriptions
+        # are gone, so a callback still running then is counted in the summary (a send after
+        # the counts were read once made them one short of what lcm-spy saw).
+        self._send_lock = threading.Lock()
+        self._closed = False
         self._keys = [zenoh.KeyExpr(key) for key in keys]
         self._first_pattern: dict[str, int] = {}  # key -> the first of _keys that takes it
         self._to_zenoh = [zenoh.KeyExpr(key) for key in to_zenoh]
@@ -265,12 +270,15 @@ class LcmBridge:
             return
         if not isinstance(self._route(key), _NotTaken):
             self._recent.add(key, payload)  # before the send: its copy may come back at once
-        try:
-            self.lcm.publish(key, payload)
-        except OSError as exc:
-            self._refuse_to_lcm(key, f"{key}: LCM could not send it ({exc})")
-            return
-        self._count("to_lcm")
+        with self._send_lock:
+            if self._closed:
+                return
+            try:
+                self.lcm.publish(key, payload)
+            except OSError as exc:
+                self._refuse_to_lcm(key, f"{key}: LCM could not send it ({exc})")
+                return
+            self._count("to_lcm")
 
     def _first_of(self, key: str) -> int:
         found = self._first_pattern.get(key)
@@ -375,6 +383,8 @@ class LcmBridge:
         """Stop both ways (Zenoh's subscriptions, then LCM's thread) and log the counts."""
         for subscription in self._subscriptions:
             subscription.close()
+        with self._send_lock:
+            self._closed = True
         self._stop.set()
         if self._thread is not None:
             self._thread.join()

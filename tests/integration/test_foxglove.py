@@ -60,7 +60,7 @@ def test_up_foxglove_serves_every_live_key_with_its_schema(procs: Processes, key
             assert json.loads(channel["schema"]) == json_schema(msg_type)
         topics = [keys.range, keys.truth, keys.state("ukf2d"), keys.analysis("ukf2d")]
         channels = {t: fox.channel(t) for t in topics}
-        ids = fox.subscribe([c["id"] for c in channels.values() if c is not None])
+        ids = fox.subscribe_flowing([c["id"] for c in channels.values() if c is not None])
         sub = {t: ids[c["id"]] for t, c in channels.items() if c is not None}
         assert fox.wait_for(lambda: all(len(fox.on(s)) >= 5 for s in sub.values()), 15.0)
         now_ns = time.time_ns()
@@ -164,7 +164,7 @@ def test_a_client_that_never_reads_does_not_slow_the_bus(
         during = count(start, start + window)
         with client(port) as other:
             assert other.wait_for(lambda: keys.state("ukf2d") in other.topics(), 10.0)
-            (sid,) = other.subscribe([other.channel_id(keys.state("ukf2d"))]).values()
+            (sid,) = other.subscribe_flowing([other.channel_id(keys.state("ukf2d"))]).values()
             assert other.wait_for(lambda: len(other.on(sid)) >= 10, 10.0)
         assert before >= 20, f"{before} estimates in {window:g} s before the slow client"
         assert during >= 0.5 * before, f"{during} estimates while it sat, {before} before"

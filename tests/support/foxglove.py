@@ -25,6 +25,7 @@ LAYOUT_DRONE = "sim"
 # the second (since foxglove-sdk 0.5 a handshake offering the first alone gets HTTP 400).
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 SUBPROTOCOL = "foxglove.sdk.v1"
+RESUBSCRIBE_S = 3.0
 MESSAGE_DATA = 0x01  # opcode of a binary message-data frame
 _MESSAGE_HEADER = struct.Struct("<BIQ")  # opcode, subscription id, timestamp (ns)
 
@@ -122,6 +123,25 @@ class FoxgloveClient:
         subscriptions = [{"id": sid, "channelId": cid} for sid, cid in new.items()]
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
         return {cid: sid for sid, cid in new.items()}
+
+    def subscribe_flowing(self, channel_ids: list[int], timeout: float = 20.0) -> dict[int, int]:
+        """Subscribe to ``channel_ids`` and wait until each has a message; channel id -> its
+        subscription id. foxglove-sdk refuses, now and then on a loaded machine, a subscription
+        sent just after the channel's advertisement ("attempted to subscribe to unknown
+        channel", its own race); a subscription still silent after ``RESUBSCRIBE_S`` is taken
+        back and sent again, as a client reconnecting would."""
+        ids = self.subscribe(channel_ids)
+        deadline = time.monotonic() + timeout
+        while True:
+            silent = [cid for cid, sid in ids.items() if not self.on(sid)]
+            if not silent or time.monotonic() > deadline:
+                return ids
+            waiting = [ids[c] for c in silent]
+            if not self.wait_for(lambda w=waiting: all(self.on(s) for s in w), RESUBSCRIBE_S):
+                still = [c for c in silent if not self.on(ids[c])]
+                stale = [ids[c] for c in still]
+                self.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": stale}))
+                ids.update(self.subscribe(still))
 
     def on(self, subscription: int) -> list[Message]:
         return [m for m in self.messages if m.subscription == subscription]
