@@ -106,15 +106,17 @@ def open_bus(endpoint: str) -> Iterator[Callable[[], Bus]]:
 # and overlap the rest of the suite instead of trailing it on one worker while the others idle.
 HEAVIEST_FIRST = (
     "tests/grader/test_batch.py",
-    "tests/checkoff/test_checkoff.py",
     "tests/course/test_student_docs.py",
+    "tests/checkoff/test_checkoff.py",
     "tests/grader/test_grading.py",
-    "tests/course/test_drone_guide.py",
-    "tests/course/test_ta_guide.py",
-    "tests/grader/test_grade7d.py",
+    "tests/dashboard/test_browser.py",
+    "tests/unit/test_cli.py",
+    "tests/grader/test_sandbox.py",
+    "tests/integration/test_ctrl_c.py",
+    "tests/integration/test_topic_info.py",
     "tests/grader/test_history.py",
     "tests/grader/test_realworld.py",
-    "tests/grader/test_sandbox.py",
+    "tests/grader/test_grade7d.py",
 )
 
 

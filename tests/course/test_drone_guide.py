@@ -9,6 +9,9 @@ project's virtual environment is first on ``PATH`` (its ``pidrone``); the instal
 heavy, runs in the heavy test (a venv in ``~/pidrone-venv`` with the clone installed in it).
 The lines marked ``# (on the drone)``, ``# (as root)``, ``# (with docker)`` and
 ``# (in the classroom)`` need what a test machine does not have; the test lists them.
+
+It is one heavy test (``make test-heavy``, run by CI after ``make test``): a fast test of the
+desk lines alone ran the same lines again in every CI run.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import pytest
 
 from pidrone.services.tools import classroom
 from tests.support import doc_commands
-from tests.support.doc_commands import HEAVY, DocRun, DocRunner
+from tests.support.doc_commands import DocRun, DocRunner
 
 ROOT = classroom.REPO_ROOT
 GUIDE = ROOT / "course_docs" / "drone.md"
@@ -30,17 +33,19 @@ VENV_BIN = Path(sys.executable).parent
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
 
 
-def test_the_drone_guide_runs_against_the_simulated_devices(
-    tmp_path: Path, env: dict[str, str]
-) -> None:
-    """The guide's desk lines: the drone's name in ~/.bashrc, the services on the simulated
-    sensor and flight controller with ``pidrone doctor`` beside them, the student's filter with
-    the reference and without the IMU, ``pidrone watch``, the launch files of the student's
-    repository (one with the dashboard), and the feed to the simulated flight controller."""
-    run = run_guide(tmp_path, env, heavy=False)
-    assert len(run.ran) == 14, run.report()
+@pytest.mark.heavy
+def test_the_drone_guide_with_its_install(tmp_path: Path, env: dict[str, str]) -> None:
+    """The guide's desk lines with its install block: ``~/pidrone-venv`` with the clone
+    installed, on ``PATH`` from ``~/.bashrc``, and every later ``pidrone`` that venv's; the
+    drone's name in ~/.bashrc, the services on the simulated sensor and flight controller with
+    ``pidrone doctor`` beside them, the student's filter with the reference and without the
+    IMU, ``pidrone watch``, the launch files of the student's repository (one with the
+    dashboard), and the feed to the simulated flight controller."""
+    run = run_guide(tmp_path, env)
+    assert len(run.ran) == 18, run.report()
+    assert (tmp_path / "home" / "pidrone-venv" / "bin" / "pidrone").is_file()
     reasons = {line.skip for line, _ in run.skipped}
-    assert reasons == {"on the drone", "as root", "with docker", "in the classroom", HEAVY}
+    assert reasons == {"on the drone", "as root", "with docker", "in the classroom"}
     hardware = [line.bare for line, _ in run.skipped if line.skip == "on the drone"]
     assert len(hardware) == 12, hardware
     home = tmp_path / "home"
@@ -55,16 +60,8 @@ def test_the_drone_guide_runs_against_the_simulated_devices(
     assert (home / "ukf2d" / "odometry.jsonl").exists()
 
 
-@pytest.mark.heavy
-def test_the_drone_guide_with_its_install(tmp_path: Path, env: dict[str, str]) -> None:
-    """The same, with the install block: ``~/pidrone-venv`` with the clone installed, on
-    ``PATH`` from ``~/.bashrc``, and every later ``pidrone`` that venv's."""
-    run = run_guide(tmp_path, env, heavy=True)
-    assert len(run.ran) == 18, run.report()
-    assert (tmp_path / "home" / "pidrone-venv" / "bin" / "pidrone").is_file()
-
-
-def run_guide(tmp_path: Path, env: dict[str, str], heavy: bool) -> DocRun:
+def run_guide(tmp_path: Path, env: dict[str, str]) -> DocRun:
+    """The whole guide, its install block too, from the reader's home."""
     home = tmp_path / "home"
     checkout = doc_commands.course_checkout(ROOT, home / "pidrone-ukf")
     # the template's files but its wheel (which no line here installs), the filter done
@@ -72,7 +69,7 @@ def run_guide(tmp_path: Path, env: dict[str, str], heavy: bool) -> DocRun:
     for target, source in classroom.student_files(checkout).items():
         (student / target).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(source, student / target)
-    runner = DocRunner(home, home, doc_commands.reader_env(home, VENV_BIN, env), heavy=heavy)
+    runner = DocRunner(home, home, doc_commands.reader_env(home, VENV_BIN, env), heavy=True)
     with doc_commands.fixed_ports():
         run = runner.run(GUIDE)
     print(run.report())

@@ -8,9 +8,12 @@ own in the checkout. ``./pidrone`` runs this project's virtual environment's ``p
 (first on ``PATH``), not a second ``.venv`` in the clone; the classroom commands act on the
 checkout they are run from, so ``pidrone classroom template`` exports the clone.
 
-The fast test leaves the blocks marked ``<!-- doc-run: heavy -->`` (the red-team corpus, the
-batch grades, the history and the Gradescope bundle) to the heavy one, which runs the whole page
-with a roster of students, a folder of clones and a student's history laid out for it.
+The whole page runs in one heavy test (``make test-heavy``, which CI runs after ``make test``):
+its desk lines and the blocks marked ``<!-- doc-run: heavy -->`` (the red-team corpus, the batch
+grades, the history and the Gradescope bundle), with a roster of students, a folder of clones
+and a student's history laid out for it. A fast test of the desk lines alone ran the same lines
+again in every CI run; ``make test`` keeps the parse of its lines
+(tests/integration/test_launcher.py).
 """
 
 from __future__ import annotations
@@ -40,18 +43,9 @@ CHECKOFF_ON_THE_DRONE = (
     "./pidrone checkoff --student ../ukf2d-ana --live --seconds 30 --drone ana-drone "
     "--out grades/checkoffs/ana --roster classroom_roster.csv --student-id ana"
 )
-SKIPPED_HERE = {"git push -u origin main", CHECKOFF_ON_THE_DRONE}
-HEAVY_ONLY = {
-    "./pidrone grade redteam",
-    "./pidrone grade batch --roster",
-    "./pidrone grade batch ../classroom-clones",
-    "git clone git@github.com:YOUR-ORG/ukf2d-ana.git",
-    "./pidrone grade history",
-    "./pidrone grade gradescope-bundle",
-}
 
 
-def ta_tree(base: Path, env: dict[str, str], heavy: bool) -> tuple[Path, DocRunner]:
+def ta_tree(base: Path, env: dict[str, str]) -> tuple[Path, DocRunner]:
     root = base / "ta"
     checkout = doc_commands.course_checkout(ROOT, root / "pidrone-ukf")
     student = root / "student-repo"
@@ -60,8 +54,7 @@ def ta_tree(base: Path, env: dict[str, str], heavy: bool) -> tuple[Path, DocRunn
     shutil.copy2(
         checkout / "stencil" / DEFAULT_STUDENT_FILE, checkout / Path(DEFAULT_STUDENT_FILE).name
     )
-    if heavy:
-        heavy_world(root, checkout)
+    heavy_world(root, checkout)
     home = base / "home"
     home.mkdir()
     runner = DocRunner(
@@ -69,7 +62,7 @@ def ta_tree(base: Path, env: dict[str, str], heavy: bool) -> tuple[Path, DocRunn
         checkout,
         doc_commands.reader_env(home, VENV_BIN, env),
         placeholders={"YOUR-ORG": "example-org"},
-        heavy=heavy,
+        heavy=True,
     )
     return checkout, runner
 
@@ -104,21 +97,38 @@ def check_run(run: DocRun) -> None:
     assert not run.failures, run.failure_report()
 
 
-def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, str]) -> None:
-    """Every line of the TA guide that runs on a desk, in a fresh clone: the template (its wheel
-    built from the clone), the remote, back with ``cd -``, the solution, the solution live
-    beside the reference (Ctrl-C after its services run), the stencil regenerated, and a
-    student's repository and file graded."""
-    checkout, runner = ta_tree(tmp_path, env, heavy=False)
+@pytest.mark.heavy
+def test_the_whole_ta_guide_with_a_classroom(tmp_path: Path, env: dict[str, str]) -> None:
+    """The whole page: every line that runs on a desk (:func:`check_desk_lines`) and the heavy
+    blocks: the red-team corpus, a roster's batch with a deadline and its Gradescope CSV, a
+    folder of clones, a student's history and the Gradescope bundle."""
+    checkout, runner = ta_tree(tmp_path, env)
     run = runner.run(GUIDE)
     check_run(run)
-    ran = [r.line.text for r in run.ran]
-    assert len(ran) == 12, ran
-    skipped = {line.bare for line, _ in run.skipped}
-    assert {s for s in skipped if not s.startswith(tuple(HEAVY_ONLY))} == SKIPPED_HERE
-    # one line each for the heavy test, but two zips, one for each part
-    assert len(skipped) == len(SKIPPED_HERE) + len(HEAVY_ONLY) + 1, skipped
+    assert {line.bare for line, _ in run.skipped} == {
+        "git push -u origin main",
+        "git clone git@github.com:YOUR-ORG/ukf2d-ana.git ../ukf2d-ana",
+        CHECKOFF_ON_THE_DRONE,
+    }
+    assert len(run.ran) == 18, [r.line.text for r in run.ran]
+    check_desk_lines(tmp_path, checkout, run)
+    gradebook = list(csv.DictReader((checkout / "grades" / "gradebook.csv").open()))
+    assert {row["github_username"] for row in gradebook} >= {"ana-gh", "ben-gh"}
+    gradescope = (checkout / "grades" / "gradescope.csv").read_text()
+    assert "ana@example.edu" in gradescope
+    assert (checkout / "grades" / "history" / "ana" / "history.csv").is_file()
+    assert (checkout / "ukf2d-autograder.zip").is_file()
+    assert (
+        "--assignment ukf7d"
+        in zipfile.ZipFile(checkout / "ukf7d-autograder.zip").read("run_autograder").decode()
+    )
 
+
+def check_desk_lines(tmp_path: Path, checkout: Path, run: DocRun) -> None:
+    """What the lines that run on a desk made, in a fresh clone: the template (its wheel built
+    from the clone), the remote, back with ``cd -``, the solution, the solution live beside the
+    reference (Ctrl-C after its services run), the stencil regenerated, a student's repository
+    and file graded, and the reference checked off."""
     template = tmp_path / "ta" / "ukf2d-template"
     assert (template / DEFAULT_STUDENT_FILE).is_file()
     assert len(list((template / "tools").glob("pidrone_ukf-*.whl"))) == 1
@@ -141,29 +151,3 @@ def test_the_ta_guide_runs_from_a_fresh_checkout(tmp_path: Path, env: dict[str, 
     checked_off = checkout / "grades" / "checkoffs" / "reference" / "checkoff.json"
     assert json.loads(checked_off.read_text())["passed"] is True
     assert doc_commands.git(checkout, "status", "--porcelain", "--", "stencil") == ""
-
-
-@pytest.mark.heavy
-def test_the_whole_ta_guide_with_a_classroom(tmp_path: Path, env: dict[str, str]) -> None:
-    """The whole page, the heavy blocks too: the red-team corpus, a roster's batch with a
-    deadline and its Gradescope CSV, a folder of clones, a student's history and the
-    Gradescope bundle."""
-    checkout, runner = ta_tree(tmp_path, env, heavy=True)
-    run = runner.run(GUIDE)
-    check_run(run)
-    assert {line.bare for line, _ in run.skipped} == {
-        "git push -u origin main",
-        "git clone git@github.com:YOUR-ORG/ukf2d-ana.git ../ukf2d-ana",
-        CHECKOFF_ON_THE_DRONE,
-    }
-    assert len(run.ran) == 18, [r.line.text for r in run.ran]
-    gradebook = list(csv.DictReader((checkout / "grades" / "gradebook.csv").open()))
-    assert {row["github_username"] for row in gradebook} >= {"ana-gh", "ben-gh"}
-    gradescope = (checkout / "grades" / "gradescope.csv").read_text()
-    assert "ana@example.edu" in gradescope
-    assert (checkout / "grades" / "history" / "ana" / "history.csv").is_file()
-    assert (checkout / "ukf2d-autograder.zip").is_file()
-    assert (
-        "--assignment ukf7d"
-        in zipfile.ZipFile(checkout / "ukf7d-autograder.zip").read("run_autograder").decode()
-    )

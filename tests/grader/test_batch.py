@@ -58,7 +58,9 @@ AFTER = "2026-03-02T10:30:00+00:00"
 QUICK_SCENARIOS = SandboxLimits(wall_s=6.0, cpu_s=5.0)
 # The module's first test waits for the whole batch (half a minute here, more when loaded).
 pytestmark = pytest.mark.timeout(400)
-HANG = "        while True:\n            pass\n"
+# A hang that sleeps: it meets the wall limit as a spinning one meets the CPU limit (the
+# sandbox's tests try both), without taking a core from the rest of the suite meanwhile.
+HANG = "        import time\n        time.sleep(3600)\n"
 LOOP = "        while self.node.ok():\n            rate.sleep()\n"
 
 

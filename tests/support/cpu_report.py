@@ -7,12 +7,16 @@ counted when the zygote exits, in whichever test that is."""
 
 from __future__ import annotations
 
+import json
+import os
 import resource
 from collections.abc import Generator
 
 import pytest
 
 SHOWN = 15
+# A file to write every test's CPU to (JSON, costliest first), for finding what to shorten.
+ALL_COSTS_ENV = "PIDRONE_CPU_REPORT"
 _STARTED = pytest.StashKey[float]()
 _costs: list[tuple[float, str]] = []
 
@@ -50,6 +54,9 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     if not _costs:
         return
     total = sum(cpu for cpu, _ in _costs)
+    if path := os.environ.get(ALL_COSTS_ENV):
+        with open(path, "w") as f:
+            json.dump(sorted(_costs, reverse=True), f, indent=0)
     terminalreporter.write_sep("=", f"costliest {SHOWN} in CPU (of {total:.0f} s in all)")
     for cpu, nodeid in sorted(_costs, reverse=True)[:SHOWN]:
         terminalreporter.write_line(f"{cpu:6.1f}s cpu  {nodeid}")
