@@ -172,7 +172,7 @@ def grade_submission(submission: Path, options: GradeOptions | None = None) -> G
             grade.notes.append(
                 f"{DEFAULT_STUDENT_FILE} not found in the submission: nothing to grade."
             )
-            grade.checks = _all_zero(f"{DEFAULT_STUDENT_FILE} is missing from your repository.")
+            grade.checks = all_zero(f"{DEFAULT_STUDENT_FILE} is missing from your repository.")
             grade.execution_time = time.monotonic() - started
             return grade
         if where.how != "repository":
@@ -308,7 +308,7 @@ def _grade_into(grade: Grade, submission: Path, options: GradeOptions) -> None:
         )
         names = {c.name for c in grade.checks}
         grade.checks += [
-            c for c in _all_zero("Not graded: the grader failed.") if c.name not in names
+            c for c in all_zero("Not graded: the grader failed.") if c.name not in names
         ]
 
 
@@ -392,5 +392,6 @@ def flight_check(submission: Path, options: GradeOptions) -> CheckResult:
 CHECK_MAX = tuple((item.name, item.points) for item in rubric.RUBRIC)
 
 
-def _all_zero(reason: str) -> list[CheckResult]:
+def all_zero(reason: str) -> list[CheckResult]:
+    """Every 2-D check at 0, each saying ``reason``."""
     return [dataclasses.replace(item.result(), feedback=[reason]) for item in rubric.RUBRIC]

@@ -12,6 +12,7 @@ each in its own report and, for Gradescope, in one results.json (:func:`combined
 
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 from collections.abc import Callable, Mapping
@@ -21,12 +22,14 @@ from typing import Any
 
 from pidrone.grader.checks.rubric import RubricItem
 from pidrone.grader.options import GradeOptions
-from pidrone.grader.results import Grade
+from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.scenarios import Scenario
 from pidrone.grader.submission import located
 from pidrone.services.student import assignment_of
 
 GradeFunction = Callable[[Path, GradeOptions], Grade]
+# Every check of the assignment at 0 with one reason (a repository with nothing to grade).
+ZeroFunction = Callable[[str], list[CheckResult]]
 
 
 @dataclass(frozen=True)
@@ -37,7 +40,9 @@ class Assignment:
     its checks are named beside another assignment's (``"7D"``: ``"7D: Transition function"``),
     empty for the 2-D filter, whose names stay what they were. ``tasks``: the sandbox tasks of
     its function checks and their parameters; ``scenarios``: the flights its whole filter is
-    replayed on.
+    replayed on; ``zero``: every check at 0 with a reason; ``prepare``: makes what every grade
+    of it needs first (its flights and the reference's scores on them), once, before a batch's
+    threads would each make it.
     """
 
     name: str
@@ -49,6 +54,8 @@ class Assignment:
     tasks: Mapping[str, dict[str, Any]]
     scenarios: tuple[Scenario, ...]
     grade: GradeFunction
+    zero: ZeroFunction
+    prepare: Callable[[], object]
     written: tuple[str, ...] = ()
     # The functions a student writes first: while each is still the stencil's bare
     # ``raise NotImplementedError("TODO ...")``, the part is not started.
@@ -110,6 +117,11 @@ def registry() -> dict[str, Assignment]:
     from pidrone.grader.assignments import ukf2d, ukf7d
 
     return {a.name: a for a in (ukf2d.ASSIGNMENT, ukf7d.ASSIGNMENT)}
+
+
+def add_assignment_argument(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """``--assignment NAME``, one of :func:`registry`'s, the 2-D filter's by default."""
+    parser.add_argument("--assignment", choices=list(registry()), default="ukf2d", help=help_text)
 
 
 def to_grade(submission: Path, name: str | None = None) -> list[Assignment]:

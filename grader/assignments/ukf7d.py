@@ -14,17 +14,18 @@ import numpy as np
 
 from pidrone.grader.assignments import Assignment
 from pidrone.grader.checks import ukf7d as checks
+from pidrone.grader.checks import ukf7d_filter
 from pidrone.grader.checks.task_outcome import explain_failure
 from pidrone.grader.grade import GRADER_FAILED, one_line_per_cause
 from pidrone.grader.options import GradeOptions
-from pidrone.grader.results import Grade
+from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.sandbox.handout import DRONE
 from pidrone.grader.sandbox.outcome import Status
 from pidrone.grader.sandbox.parts import Part, run_parts
 from pidrone.grader.sandbox.run import warm_up
 from pidrone.grader.scenarios import Scenario
 from pidrone.grader.submission import located
-from pidrone.interfaces import Keys, state_t
+from pidrone.interfaces import Keys, codec, state_t
 from pidrone.interfaces.keys import ESTIMATOR_7D
 from pidrone.services import analytics7d, simulator
 from pidrone.services.student import CLASS_NAME_7D, STUDENT_FILE_7D
@@ -36,12 +37,26 @@ SCENARIOS_7D = (
     Scenario("square", "square", 31, 12.0),
     Scenario("yaw-spin", "yaw-spin", 33, 12.0),
 )
+
+
+def script_events() -> list[list]:
+    """The initialization and asynchronous checks' scripted flight as the sandbox's replay
+    takes events: ``[arrival utime, key, payload hex]``."""
+    keys = Keys(DRONE)
+    key_of = {"range": keys.range, "imu": keys.imu, "flow": keys.flow, "pose": keys.camera_pose}
+    return [
+        [r.arrives or r.utime, key_of[r.kind], codec.encode(ukf7d_filter.message(r)).hex()]
+        for r in ukf7d_filter.SCRIPT
+    ]
+
+
 TASKS_7D: dict[str, dict[str, Any]] = {
     "transition7d": {"cases": checks.TRANSITION_CASES},
     "measurement7d": {
         "states": checks.MEASUREMENT_STATES,
         "residual_cases": checks.POSE_RESIDUAL_CASES,
     },
+    "flight7d": {"events": script_events(), "loop_hz": 30.0},
 }
 _SENSORS = ("range", "imu", "flow", "camera_pose")
 _UPPER = np.triu_indices(7)
@@ -91,7 +106,6 @@ def grade_7d(
     options = options or GradeOptions()
     started = time.monotonic()
     grade = Grade(submission=str(submission), title="7D UKF")
-    grade.notes.append(checks.NOT_OFFERED)
     with located(submission, STUDENT_FILE_7D, CLASS_NAME_7D) as where:
         if not where.found:
             grade.notes.append(f"{STUDENT_FILE_7D} not found in the submission: nothing to grade.")
@@ -142,6 +156,8 @@ def _grade_into(
             return
         grade.checks.append(checks.check_transition(answers["transition7d"]))
         grade.checks.append(checks.check_measurement(answers["measurement7d"]))
+        grade.checks.append(ukf7d_filter.check_initialization_7d(answers["flight7d"]))
+        grade.checks.append(ukf7d_filter.check_asynchronous_7d(answers["flight7d"]))
         runs = []
         for sc, (_, reference) in zip(scenarios, made, strict=True):
             outcome = answers[sc.name]
@@ -149,7 +165,13 @@ def _grade_into(
                 _scores(outcome.result["states"], reference["events"]) if outcome.answered else None
             )
             runs.append((sc.name, outcome, ours, reference["scores"]))
-        grade.checks.append(checks.check_scenarios(runs))
+        flights = checks.check_scenarios(runs)
+        if not flights.passed and any(not c.passed for c in grade.checks):
+            flights.say(
+                "The flights fly your whole filter, with the mistakes the checks above name: "
+                "fix those first, and these may well follow."
+            )
+        grade.checks.append(flights)
     except Exception as exc:  # the grader's own failure must still give an answer
         grade.notes.append(
             f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it did not reach score "
@@ -161,7 +183,7 @@ def _grade_into(
         ]
 
 
-def _all_zero(reason: str) -> list:
+def _all_zero(reason: str) -> list[CheckResult]:
     return [dataclasses.replace(checks.empty(item), feedback=[reason]) for item in checks.RUBRIC]
 
 
@@ -175,6 +197,8 @@ ASSIGNMENT = Assignment(
     tasks=TASKS_7D,
     scenarios=SCENARIOS_7D,
     grade=grade_7d,
+    zero=_all_zero,
+    prepare=lambda: [flight_7d(scenario) for scenario in SCENARIOS_7D],
     first_functions=(
         "state_transition_function",
         "measurement_function_ir",

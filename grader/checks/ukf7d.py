@@ -1,8 +1,9 @@
 """The 7-D assignment's checks, scored in the parent from the sandbox's raw numbers: the
 transition function (the kinematics and the rotation of u by the estimated yaw), the three
-measurement functions and the pose's yaw residual, and the whole filter on planar flights
-against the 7-D truth (``services.analytics7d``: ±1σ coverage per state and NEES), beside the
-reference ukf7d on the same readings.
+measurement functions and the pose's yaw residual, the initialization and the asynchronous
+inputs (:mod:`.ukf7d_filter`), and the whole filter on planar flights against the 7-D truth
+(``services.analytics7d``: ±1σ coverage per state and NEES), beside the reference ukf7d on the
+same readings.
 """
 
 from __future__ import annotations
@@ -27,15 +28,12 @@ def _item(name: str, points: float, tasks: tuple[str, ...], heading: str) -> Rub
     return RubricItem(name, points, tasks, heading)
 
 
-TRANSITION = _item("Transition function", 30.0, ("transition7d",), "State transition function")
-MEASUREMENT = _item("Measurement functions", 30.0, ("measurement7d",), "Measurement functions")
-SCENARIOS = _item("Whole filter on scenarios", 40.0, ("replay7d",), "Flights in the plane")
-RUBRIC: tuple[RubricItem, ...] = (TRANSITION, MEASUREMENT, SCENARIOS)
-# Said in every 7-D grade until their checks exist: their points are not offered, not given.
-NOT_OFFERED = (
-    "Initialization and Asynchronous inputs are not graded yet for the 7-D filter: their "
-    "points are not offered, and this grade is out of the 100 points of the checks below."
-)
+TRANSITION = _item("Transition function", 20.0, ("transition7d",), "State transition function")
+MEASUREMENT = _item("Measurement functions", 20.0, ("measurement7d",), "Measurement functions")
+INITIALIZATION = _item("Initialization", 15.0, ("flight7d",), "Initialize the filter")
+ASYNC = _item("Asynchronous inputs", 15.0, ("flight7d",), "Asynchronous inputs")
+SCENARIOS = _item("Whole filter on scenarios", 30.0, ("replay7d",), "Flights in the plane")
+RUBRIC: tuple[RubricItem, ...] = (TRANSITION, MEASUREMENT, INITIALIZATION, ASYNC, SCENARIOS)
 
 
 def hint_of(item: RubricItem) -> tuple[str, str]:

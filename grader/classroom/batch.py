@@ -96,7 +96,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from pidrone.grader import scenarios
+from pidrone.grader.assignments import add_assignment_argument, registry
 from pidrone.grader.classroom import checkoffs
 from pidrone.grader.classroom.deadlines import LatePolicy, parse_deadline, parse_late_policy
 from pidrone.grader.classroom.gitfetch import CLONE_TIMEOUT_S
@@ -116,7 +116,6 @@ from pidrone.grader.classroom.roster import (
     local_folders,
 )
 from pidrone.grader.classroom.summary import one_decimal, summarize, write_summary
-from pidrone.grader.references import prepare
 from pidrone.grader.reports.figures import drawing_in_processes
 
 
@@ -145,16 +144,16 @@ def run_batch(
             rows[entry.student] = row
     if progress and rows:
         print(f"resuming: {len(rows)} already graded, {len(todo)} to go", file=console.file)
+    assignment = registry()[config.assignment]
     if todo and config.grade_fn is None:
-        for scenario in scenarios.SCENARIOS:  # once, before the threads would race to do it
-            prepare(scenario)
+        assignment.prepare()  # once, before the threads would race to do it
     drawing = drawing_in_processes() if todo else contextlib.nullcontext()
     with drawing, Reporter(len(todo), console, progress) as reporter:
         interrupted = _grade_on_threads(todo, config, reporter, rows, console)
     ordered = [rows[e.student] for e in entries if e.student in rows]
     if config.checkoffs is not None:
         checkoffs.merge(ordered, config.checkoffs)
-    write_gradebook(ordered, config.out / "gradebook.csv")
+    write_gradebook(ordered, config.out / "gradebook.csv", [i.name for i in assignment.rubric])
     write_summary(
         ordered,
         config.out,
@@ -228,7 +227,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.usage = (
         "%(prog)s REPOS_DIR|--roster roster.csv [--deadline ISO8601]\n"
         "       [--late-policy last-before|latest|penalty:PCT] [--jobs N] [--resume]\n"
-        "       [--clone-timeout S] [--gradescope-csv PATH] --out DIR"
+        "       [--clone-timeout S] [--gradescope-csv PATH] [--assignment ukf2d|ukf7d]\n"
+        "       --out DIR"
     )
     parser.add_argument(
         "repos_dir",
@@ -286,6 +286,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "SID, Score under the late policy, Late; matched on the roster identifier). Students "
         "with no roster identifier are left out of it and listed, and the exit status is 1",
     )
+    add_assignment_argument(
+        parser,
+        "the part of the course to grade in every repository (default ukf2d; ukf7d grades "
+        "the 7-D filter, its checks the gradebook's columns)",
+    )
 
 
 def batch_main(args: argparse.Namespace) -> int:
@@ -305,6 +310,7 @@ def batch_main(args: argparse.Namespace) -> int:
         clone_timeout=args.clone_timeout,
         hide=local_folders(entries),
         checkoffs=checkoffs.checkoffs_beside(args.roster.resolve()) if args.roster else None,
+        assignment=args.assignment,
     )
     started = time.monotonic()
     rows = run_batch(entries, config, console)

@@ -94,9 +94,10 @@ def headline(detail: str) -> str:
     )
 
 
-def check_names(rows: Iterable[Row]) -> list[str]:
-    """Every check seen, in the grader's order first."""
-    names = [name for name, _ in CHECK_MAX]
+def check_names(rows: Iterable[Row], first: Iterable[str] | None = None) -> list[str]:
+    """Every check seen, the assignment's own (``first``; the 2-D filter's when None) first,
+    in the grader's order."""
+    names = list(first) if first is not None else [name for name, _ in CHECK_MAX]
     for row in rows:
         names += [n for n in row.checks if n not in names]
     return names
@@ -107,8 +108,9 @@ def number(value: float | None) -> str:
     return "" if value is None else f"{value:g}"
 
 
-def write_gradebook(rows: list[Row], path: Path) -> Path:
-    names = check_names(rows)
+def write_gradebook(rows: list[Row], path: Path, first: Iterable[str] | None = None) -> Path:
+    """The gradebook's CSV: a row per student, a column per check (``first`` first)."""
+    names = check_names(rows, first)
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(

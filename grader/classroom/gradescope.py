@@ -43,7 +43,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from pidrone.grader.assignments import registry
+from pidrone.grader.assignments import add_assignment_argument
 from pidrone.services.tools.classroom import REPO_ROOT
 from pidrone.services.tools.wheel import WheelError, build_wheel
 
@@ -177,11 +177,9 @@ def build_bundle(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out_zip", type=Path, metavar="OUT.zip", help="the zip to write")
-    parser.add_argument(
-        "--assignment",
-        choices=list(registry()),
-        default="ukf2d",
-        help="the part this Gradescope assignment grades (default ukf2d; a zip for each part, "
+    add_assignment_argument(
+        parser,
+        "the part this Gradescope assignment grades (default ukf2d; a zip for each part, "
         "each part its own Gradescope assignment)",
     )
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import datetime as dt
 import json
 import shutil
@@ -16,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from pidrone.grader.checks import rubric
+from pidrone.grader.assignments import registry
 from pidrone.grader.classroom.deadlines import LatePolicy, days_late, is_late, parse_deadline
 from pidrone.grader.classroom.gitfetch import (
     CLONE_TIMEOUT_S,
@@ -27,7 +26,7 @@ from pidrone.grader.classroom.gitfetch import (
 )
 from pidrone.grader.classroom.gradebook import NO_COMMIT_BEFORE_DEADLINE, Row
 from pidrone.grader.classroom.roster import Entry
-from pidrone.grader.grade import GRADER_FAILED, grade_submission
+from pidrone.grader.grade import GRADER_FAILED
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.reports.report import write_reports, write_results
 from pidrone.grader.results import Grade
@@ -47,7 +46,8 @@ class BatchConfig:
     resume: bool = False
     clone_timeout: float = CLONE_TIMEOUT_S
     hide: tuple[Path, ...] = ()  # covered in every sandbox run, besides out/
-    grade_fn: GradeFn | None = None  # default: grade_submission with figures
+    grade_fn: GradeFn | None = None  # default: the assignment's grade, with figures
+    assignment: str = "ukf2d"  # the part of the course graded (grader.assignments)
     checkoffs: Path | None = None  # the roster's checkoffs.csv, merged into the gradebook
 
     @property
@@ -114,8 +114,7 @@ def _no_commit_grade(row: Row, config: BatchConfig) -> Grade:
         f"commit {_short(row.latest_commit)} (committed {row.latest_commit_time}) is after it "
         "and was not graded, so every check scores 0."
     )
-    said = ["Not graded: no commit at or before the deadline."]
-    checks = [dataclasses.replace(item.result(), feedback=said) for item in rubric.RUBRIC]
+    checks = registry()[config.assignment].zero("Not graded: no commit at or before the deadline.")
     return Grade(row.repo or row.student, checks=checks, notes=[reason])
 
 
@@ -201,7 +200,7 @@ def _fetch(source: str, submission: Path, config: BatchConfig, row: Row) -> bool
 def _grade_commit(submission: Path, config: BatchConfig, row: Row, folder: Path) -> None:
     """Grade what ``submission`` holds now and write the row's scores and the report folder."""
     hide = (*config.hide, config.out.resolve())
-    grade_fn = config.grade_fn or default_grade(config.jobs)
+    grade_fn = config.grade_fn or default_grade(config.jobs, config.assignment)
     grade = grade_fn(submission, hide)
     row.score, row.max_score = grade.score, grade.max_score
     row.final_score = _final_score(row, config)
@@ -250,13 +249,14 @@ def _write_results(grade: Grade, folder: Path) -> None:
     partial.replace(folder / "results.json")
 
 
-def default_grade(jobs: int) -> GradeFn:
-    """A grade with figures, as a batch of ``jobs`` at a time makes it: with a student per
-    core already, a grade whose run used two cores would only wait for one."""
+def default_grade(jobs: int, assignment: str = "ukf2d") -> GradeFn:
+    """A grade of ``assignment`` with figures, as a batch of ``jobs`` at a time makes it: with a
+    student per core already, a grade whose run used two cores would only wait for one."""
     split = splitting_helps(jobs)
+    grade_of = registry()[assignment].grade
 
     def grade(submission: Path, hide: tuple[Path, ...]) -> Grade:
-        return grade_submission(submission, GradeOptions(hide=hide, split_runs=split))
+        return grade_of(submission, GradeOptions(hide=hide, split_runs=split))
 
     return grade
 

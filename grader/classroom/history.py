@@ -37,6 +37,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from pidrone.grader.assignments import add_assignment_argument, registry
 from pidrone.grader.classroom.deadlines import iso_time
 from pidrone.grader.classroom.gitfetch import GIT_TIMEOUT_S, run_git
 from pidrone.grader.classroom.gradebook import Row, number
@@ -202,21 +203,20 @@ def grade_history(
     jobs: int = 2,
     grade_fn: GradeFn | None = None,
     console: Console | None = None,
+    assignment: str = "ukf2d",
 ) -> list[Graded]:
-    """Grade ``commits`` of ``repo`` (``jobs`` at a time) into ``out``; oldest first, jumps
-    marked. The scenarios are prepared once, before the threads, as the batch does."""
-    from pidrone.grader import scenarios
+    """Grade ``commits`` of ``repo`` (``jobs`` at a time, the part ``assignment``) into
+    ``out``; oldest first, jumps marked. The scenarios are prepared once, before the threads,
+    as the batch does."""
     from pidrone.grader.classroom.progress import Reporter
-    from pidrone.grader.references import prepare
     from pidrone.grader.reports.figures import drawing_in_processes
 
     console = console or Console(stderr=True)
     (out / "scratch").mkdir(parents=True, exist_ok=True)
     drawing: contextlib.AbstractContextManager[None] = contextlib.nullcontext()
     if grade_fn is None:
-        grade_fn = default_grade(jobs)
-        for scenario in scenarios.SCENARIOS:
-            prepare(scenario)
+        grade_fn = default_grade(jobs, assignment)
+        registry()[assignment].prepare()
         drawing = drawing_in_processes()
     hide = (out.resolve(), repo.resolve())  # no commit's code sees the others or the reports
     with drawing, Reporter(len(commits), console) as reporter:
@@ -329,7 +329,10 @@ def jump_line(history: list[Graded]) -> str:
 
 # -- the command -----------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.usage = "%(prog)s REPO [--since DATE] [--every commit|day] [--jobs N] --out DIR"
+    parser.usage = (
+        "%(prog)s REPO [--since DATE] [--every commit|day] [--jobs N]\n"
+        "       [--assignment ukf2d|ukf7d] --out DIR"
+    )
     parser.add_argument("repo", type=Path, metavar="REPO", help="a student's git repository")
     out_help = "where to write history.csv, history.png and commits/"
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help=out_help)
@@ -339,6 +342,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--every", choices=EVERY, default="commit", help=every_help)
     jobs_help = "commits graded at a time (default 2)"
     parser.add_argument("--jobs", type=int, default=2, metavar="N", help=jobs_help)
+    add_assignment_argument(
+        parser, "the part of the course graded at each commit (default ukf2d; ukf7d: the 7-D)"
+    )
 
 
 def history_main(args: argparse.Namespace) -> int:
@@ -364,7 +370,9 @@ def history_main(args: argparse.Namespace) -> int:
         console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         return 2
     started = time.monotonic()
-    history = grade_history(repo, commits, out, args.jobs, console=console)
+    history = grade_history(
+        repo, commits, out, args.jobs, console=console, assignment=args.assignment
+    )
     write_csv(history, out / "history.csv")
     (out / "history.png").write_bytes(history_png(history))
     stdout = Console()

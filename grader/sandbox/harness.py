@@ -82,11 +82,14 @@ class ErrorLog(logging.Handler):
             self.messages.append(text)
 
 
-def replay_node(params: dict) -> tuple[ReplayNode, ErrorLog]:
-    """A replay node over ``params["events"]`` (``[utime, key, payload_hex]``) on which a
-    stencil's TODO stops the run, and the log of the errors its filter logs."""
+def replay_node(
+    params: dict, node_type: type[ReplayNode] = ReplayNode
+) -> tuple[ReplayNode, ErrorLog]:
+    """A replay node (of ``node_type``) over ``params["events"]`` (``[utime, key,
+    payload_hex]``) on which a stencil's TODO stops the run, and the log of the errors its
+    filter logs."""
     events = [(u, k, bytes.fromhex(p)) for u, k, p in params["events"]]
-    node = ReplayNode(events, drone=DRONE)
+    node = node_type(events, drone=DRONE)
     errors = ErrorLog()
     logging.getLogger("pidrone").addHandler(errors)
     node.fatal_exceptions = (NotImplementedError,)

@@ -12,9 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from pidrone.grader.sandbox.handout import each
+from pidrone.grader.sandbox.handout import each, handout_attribute, matrix
 from pidrone.grader.sandbox.harness import TaskFunction, _published_states, replay_node
 from pidrone.grader.sandbox.tracebacks import describe
+from pidrone.interfaces import ReplayNode
 from pidrone.services.student import CLASS_NAME_7D
 
 HANDOUT_NAMES_7D = (
@@ -98,6 +99,123 @@ def replay7d(module: ModuleType, params: dict) -> dict:
         outcome = describe(exc)
     if node.fatal_error is not None:
         outcome = describe(node.fatal_error)
+    states, bad = _states_7d(node)
+    return {"states": states, "undecodable": bad, "error": outcome, "log": errors.messages}
+
+
+# A pair of yaws across ±π: what the residual the pose update runs with makes of it (0.083 rad
+# when it wraps, 6.2 when it does not) says whether the hook was set.
+_ACROSS_PI = (np.array([0.0, 0.0, 3.1]), np.array([0.0, 0.0, -3.1]))
+
+
+class HeaderTimeNode(ReplayNode):
+    """A replay node that knows, while a callback runs, the header time of the message it was
+    given (None outside one: in the student's loop)."""
+
+    delivering: int | None = None
+
+    def _deliveries(self, key: str, payload: bytes) -> list[tuple[Any, Any]]:
+        return [(self._tagged(d), item) for d, item in super()._deliveries(key, payload)]
+
+    def _tagged(self, deliver: Any) -> Any:
+        def tagged(key: str, item: Any) -> None:
+            self.delivering = getattr(getattr(item, "header", None), "utime", None)
+            try:
+                deliver(key, item)
+            finally:
+                self.delivering = None
+
+        return tagged
+
+
+class FilterCalls7d:
+    """Wraps the student's ``ukf.predict`` and ``ukf.update`` to record each call: the
+    virtual time, the header time of the message being delivered (None in the student's
+    loop), dt and u of a prediction (and x before it), z and R of an update (the R passed, or
+    the one held) and what its ``residual_z`` makes of two yaws across ±π."""
+
+    def __init__(self, ukf: Any, node: HeaderTimeNode) -> None:
+        self.calls: list[dict] = []
+        self._ukf, self._node = ukf, node
+        self._wrap("predict", self._describe_predict)
+        self._wrap("update", self._describe_update)
+
+    def _describe_predict(self, args: tuple, kwargs: dict) -> dict:
+        dt = kwargs.get("dt", args[0] if args else None)
+        return {
+            "dt": _number(getattr(self._ukf, "_dt", None) if dt is None else dt),
+            "u": matrix(kwargs.get("u", args[2] if len(args) > 2 else None)),
+            "x": matrix(self._ukf.x),
+            "P": matrix(self._ukf.P),
+        }
+
+    def _describe_update(self, args: tuple, kwargs: dict) -> dict:
+        r = kwargs.get("R", args[1] if len(args) > 1 else None)
+        residual = getattr(self._ukf, "residual_z", None)
+        try:
+            across = matrix(residual(*_ACROSS_PI)) if callable(residual) else None
+        except Exception as exc:
+            across = {"error": describe(exc)}
+        return {
+            "z": matrix(args[0] if args else kwargs.get("z")),
+            "R": matrix(getattr(self._ukf, "R", None) if r is None else r),
+            "residual_is_subtract": residual is np.subtract,
+            "residual_across_pi": across,
+        }
+
+    def _wrap(self, name: str, describe_call: Any) -> None:
+        original = getattr(self._ukf, name)
+
+        def recorded(*args: Any, **kwargs: Any) -> Any:
+            entry = {
+                "call": name,
+                "now": self._node.now_utime(),
+                "header": self._node.delivering,
+                **describe_call(args, kwargs),
+            }
+            self.calls.append(entry)
+            return original(*args, **kwargs)
+
+        setattr(self._ukf, name, recorded)
+
+
+def _number(value: Any) -> float | None:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def flight7d(module: ModuleType, params: dict) -> dict:
+    """The unmodified class and its ``start_loop()`` over a short scripted flight in virtual
+    time (``params["events"]``, as :func:`replay7d` takes them): every predict and update it
+    makes (:class:`FilterCalls7d`), the filter's dimensions as built, and each estimate
+    published as :func:`replay7d` gives them. Either form of the handout (updates in the
+    callbacks, or in the loop) shows in the same record."""
+    node, errors = replay_node(params, HeaderTimeNode)
+    answer: dict[str, Any] = {"calls": [], "error": ""}
+    try:
+        estimator = getattr(module, CLASS_NAME_7D)(
+            node, loop_hz=params.get("loop_hz", 30.0), ir_throttled=False, imu_throttled=False
+        )
+        ukf = handout_attribute(estimator, "ukf", "the handout's FilterPy filter, self.ukf")
+        answer["dim_x"] = getattr(ukf, "_dim_x", None)
+        recorder = FilterCalls7d(ukf, node)
+        answer["calls"] = recorder.calls
+        estimator.start_loop()
+        node.spin()
+    except Exception as exc:
+        answer["error"] = describe(exc)
+    if node.fatal_error is not None:
+        answer["error"] = describe(node.fatal_error)
+    answer["states"] = _states_7d(node)[0]
+    answer["log"] = errors.messages
+    return answer
+
+
+def _states_7d(node: ReplayNode) -> tuple[list[list[float]], int]:
+    """Each 7-D estimate published, ``[header utime, mean (7), P's upper triangle (28)]``, and
+    how many publications were not one."""
     states, bad = [], 0
     for _, msg in _published_states(node):
         if msg is None or msg.n != 7 or len(msg.mean) != 7 or len(msg.covariance) != 7:
@@ -108,7 +226,7 @@ def replay7d(module: ModuleType, params: dict) -> dict:
             bad += 1
             continue
         states.append([int(msg.header.utime), *map(float, msg.mean), *cov[_UPPER].tolist()])
-    return {"states": states, "undecodable": bad, "error": outcome, "log": errors.messages}
+    return states, bad
 
 
 TASKS_7D: dict[str, TaskFunction] = {
@@ -116,4 +234,5 @@ TASKS_7D: dict[str, TaskFunction] = {
     "transition7d": transition7d,
     "measurement7d": measurement7d,
     "replay7d": replay7d,
+    "flight7d": flight7d,
 }

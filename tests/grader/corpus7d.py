@@ -12,6 +12,8 @@ from pidrone.services.tools.classroom import REPO_ROOT
 SOLUTION_7D = REPO_ROOT / "solutions" / STUDENT_FILE_7D
 TRANSITION = "Transition function"
 MEASUREMENT = "Measurement functions"
+INITIALIZATION = "Initialization"
+ASYNC = "Asynchronous inputs"
 SCENARIOS = "Whole filter on scenarios"
 ROTATE = "        a_world = frames.level_to_world(x[YAW], u)\n"
 
@@ -61,11 +63,31 @@ WRONG_7D = [
         MEASUREMENT,
         local=False,
     ),
-    # its own check (asynchronous inputs) is not offered yet: the flights show it
     _v(
         "pose-fused-when-invalid",
         "        if not data.valid:\n            return  # the image matched",
         "        if False:\n            return  # the image matched",
-        SCENARIOS,
+        ASYNC,
+        local=False,  # the flights' dropouts fuse zeros: they fly badly too
+    ),
+    _v(
+        "u-in-the-world-frame",
+        "            self.last_control_input = frames.level_acceleration(data)\n",
+        "            self.last_control_input = np.array(data.linear_acceleration)\n",
+        ASYNC,
+        local=False,
+    ),
+    _v(
+        "flow-r-is-std",
+        "        self.measurement_cov_optical_flow = np.diag([0.05**2, 0.05**2])\n",
+        "        self.measurement_cov_optical_flow = np.diag([0.05, 0.05])\n",
+        INITIALIZATION,
+        local=False,  # 20 times the variance: P no longer says how far off the estimate is
+    ),
+    _v(
+        "pose-not-where-it-starts",
+        "                    self.ukf.x[[X, Y, YAW]] = self.last_camera_pose\n",
+        "",
+        INITIALIZATION,
     ),
 ]

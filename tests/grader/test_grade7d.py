@@ -4,6 +4,7 @@ both parts handed in."""
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 import subprocess
@@ -15,6 +16,7 @@ import pytest
 
 from pidrone.grader.assignments import to_grade
 from pidrone.grader.assignments.ukf7d import grade_7d
+from pidrone.grader.checks import ukf7d as ukf7d_checks
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
@@ -44,7 +46,6 @@ def test_the_7d_solution_scores_full_marks_and_the_stencil_0_with_a_cause(
 ) -> None:
     solution, stencil = graded["solution"], graded["stencil"]
     assert solution.score == solution.max_score == 100, solution.checks
-    assert "not offered" in solution.notes[0]
     assert stencil.score == 0
     assert all("NotImplementedError" in " ".join(c.feedback) for c in stencil.checks)
 
@@ -88,6 +89,8 @@ def test_grade_finds_each_part_handed_in(tmp_path: Path) -> None:
     assert [t["name"] for t in tests] == [
         "Transition function",
         "Measurement functions",
+        "Initialization",
+        "Asynchronous inputs",
         "Whole filter on scenarios",
     ]
     assert (tmp_path / "out" / "report.md").read_text().startswith("# 7D UKF: feedback")
@@ -118,3 +121,27 @@ def test_a_part_still_its_stencil_is_not_graded_beside_one_begun(tmp_path: Path)
     (only_7d / STUDENT_FILE_7D).parent.mkdir(parents=True)
     shutil.copyfile(REPO_ROOT / "stencil" / STUDENT_FILE_7D, only_7d / STUDENT_FILE_7D)
     assert [a.name for a in to_grade(only_7d)] == ["ukf7d"]
+
+
+def test_a_batch_of_7d_repositories_has_the_7d_checks_as_its_columns(tmp_path: Path) -> None:
+    """``pidrone grade batch DIR --assignment ukf7d``: each folder's 7-D filter graded, the
+    gradebook's check columns the 7-D rubric's, in its order."""
+    repos = tmp_path / "repos"
+    for name, source in (("ana", "solutions"), ("ben", "stencil")):
+        (repos / name / STUDENT_FILE_7D).parent.mkdir(parents=True)
+        shutil.copyfile(REPO_ROOT / source / STUDENT_FILE_7D, repos / name / STUDENT_FILE_7D)
+    done = subprocess.run(
+        [str(Path(sys.executable).parent / "pidrone"), "grade", "batch", str(repos),
+         "--assignment", "ukf7d", "--out", str(tmp_path / "out")],
+        capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    with (tmp_path / "out" / "gradebook.csv").open(newline="") as f:
+        reader = csv.DictReader(f)
+        rows = {row["student"]: row for row in reader}
+        columns = list(reader.fieldnames or ())
+    rubric = [item.name for item in ukf7d_checks.RUBRIC]
+    start = columns.index(rubric[0])
+    assert columns[start : start + len(rubric)] == rubric
+    assert rows["ana"]["score"] == "100" and rows["ben"]["score"] == "0"
+    assert "7D UKF" in (tmp_path / "out" / "students" / "ben" / "report.md").read_text()

@@ -1,0 +1,118 @@
+"""The 7-D checks of initialization and asynchronous inputs on hand-made flight records (what
+the sandbox's ``flight7d`` task returns), and the 7-D rubric's headings; the whole chain
+through the sandbox is test_grade7d.py's."""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pidrone.grader.checks import ukf7d, ukf7d_filter
+from pidrone.grader.checks.ukf7d_filter import SCRIPT, STARTED_AT, Reading
+from pidrone.grader.sandbox.outcome import Outcome, Status
+from pidrone.interfaces import frames
+from pidrone.services.tools.classroom import REPO_ROOT
+
+R_IR, R_FLOW, R_POSE = 5e-4, np.diag([0.05**2] * 2), np.diag([0.03**2] * 3)
+
+
+def as_list(value: Any) -> dict:
+    array = np.asarray(value, dtype=float)
+    return {"shape": list(array.shape), "values": array.ravel().tolist()}
+
+
+def level(reading: Reading) -> np.ndarray:
+    return np.array(reading.values[:3])
+
+
+def good_calls(**mistakes: bool) -> list[dict]:
+    """The calls the course's callback filter makes on the script; ``mistakes`` change one
+    thing each: ``fuse_invalid`` (the invalid pose fused), ``world_u`` (u in the world frame),
+    ``wall_dt`` (every dt 1/30 s), ``plain_residual`` (the pose's update on np.subtract)."""
+    x = np.zeros(7)
+    x[[0, 1, 6]], x[2] = SCRIPT[0].values, SCRIPT[1].values[0]
+    p = np.diag([R_POSE[0, 0], R_POSE[1, 1], R_IR, 0.1, 0.1, 0.1, R_POSE[2, 2]])
+    clock, u, calls = STARTED_AT, np.zeros(3), []
+    for reading in SCRIPT[2:]:
+        skip = (reading.kind == "flow" and not reading.quality) or (
+            reading.kind == "pose" and not reading.valid and not mistakes.get("fuse_invalid")
+        )
+        if skip:
+            continue
+        now = reading.arrives or reading.utime
+        dt = max(0.0, (reading.utime - clock) / 1e6)
+        if mistakes.get("wall_dt"):
+            dt = 1 / 30
+        clock = max(clock, reading.utime)
+        calls.append(
+            {"call": "predict", "now": now, "header": reading.utime, "dt": dt,
+             "u": as_list(u), "x": as_list(x), "P": as_list(p)}
+        )  # fmt: skip
+        if reading.kind == "imu":
+            *lvl, yaw = reading.values
+            u = frames.level_to_world(yaw, lvl) if mistakes.get("world_u") else np.array(lvl)
+            continue
+        r = {"range": [[R_IR]], "flow": R_FLOW, "pose": R_POSE}[reading.kind]
+        calls.append(
+            {"call": "update", "now": now, "header": reading.utime,
+             "z": as_list(reading.values), "R": as_list(r),
+             "residual_is_subtract": reading.kind != "pose" or bool(mistakes.get("plain_residual"))}
+        )  # fmt: skip
+    return calls
+
+
+def outcome(calls: list[dict], **extra: Any) -> Outcome:
+    return Outcome(Status.OK, {"calls": calls, "dim_x": 7, "error": "", "states": [], **extra})
+
+
+def test_the_course_filter_scores_both_checks_in_full() -> None:
+    init = ukf7d_filter.check_initialization_7d(outcome(good_calls()))
+    asynchronous = ukf7d_filter.check_asynchronous_7d(outcome(good_calls()))
+    assert (init.score, asynchronous.score) == (15.0, 15.0), (init.feedback, asynchronous.feedback)
+
+
+@pytest.mark.parametrize(
+    ("mistake", "said"),
+    [
+        ("fuse_invalid", "valid false was fused"),
+        ("world_u", "in the world frame"),
+        ("wall_dt", "header times' difference"),
+        ("plain_residual", "residual_z to residual_camera_pose"),
+    ],
+)
+def test_each_asynchronous_mistake_costs_its_share_and_says_why(mistake: str, said: str) -> None:
+    check = ukf7d_filter.check_asynchronous_7d(outcome(good_calls(**{mistake: True})))
+    assert 0 < check.score < check.max_score
+    assert said in " ".join(check.feedback), check.feedback
+
+
+def test_a_flight_that_stopped_in_the_constructor_says_where_and_nothing_else() -> None:
+    stopped = outcome([], error="NotImplementedError: TODO 1.3.6: set the covariances")
+    for check in (
+        ukf7d_filter.check_initialization_7d(stopped),
+        ukf7d_filter.check_asynchronous_7d(stopped),
+    ):
+        assert check.score == 0 and len(check.feedback) == 1
+        assert "TODO 1.3.6" in check.feedback[0] and "before it predicted" in check.feedback[0]
+
+
+def test_r_as_standard_deviations_is_named() -> None:
+    calls = good_calls()
+    for call in calls:
+        if call["call"] == "update" and len(call["z"]["values"]) == 2:
+            call["R"] = as_list(np.sqrt(R_FLOW))
+    check = ukf7d_filter.check_initialization_7d(outcome(calls))
+    assert check.score == pytest.approx(14.0)
+    assert "standard deviations" in " ".join(check.feedback)
+
+
+def test_the_7d_rubric_totals_100_and_quotes_the_pages_headings() -> None:
+    page = (REPO_ROOT / ukf7d.DOC).read_text()
+    headings = {m.group(1).strip() for m in re.finditer(r"^#+ (.+)$", page, re.M)}
+    assert sum(item.points for item in ukf7d.RUBRIC) == 100
+    for item in ukf7d.RUBRIC:
+        assert item.heading in headings, item.heading
+        assert ukf7d.empty(item).link == f"docs/ukf7d.md#{item.anchor}"
