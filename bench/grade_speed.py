@@ -32,6 +32,11 @@ by the 2 jobs, the batch if it scaled perfectly and cost nothing besides grading
 that fails a check costs more than the reference (more figures; a part that fails in the
 combined run is run again alone), so the ratio includes that.
 
+The 7-D reference solution is graded as ``pidrone grade --assignment ukf7d`` grades it
+(``grade_7d``), *first* (its flights simulated and the reference ukf7d replayed on them, the
+zygote warm) and *warm* (both kept). **Baseline:** the 2-D reference's warm grade of this run.
+Goal: a 7-D grade at most 2x a 2-D one.
+
 Times are wall clock: what a person waits for, and most of a grade is spent in child
 processes. Targets: one submission <= 10 s, 40 submissions <= 3 min.
 
@@ -56,13 +61,14 @@ import benchlib
 from benchlib import Figure
 
 from pidrone.grader import grade, references, scenario_cache, scenarios
+from pidrone.grader.assignments import ukf7d
 from pidrone.grader.classroom import batch, handin, roster
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.sandbox import zygote
 from pidrone.grader.sandbox.handout import DRONE
 from pidrone.interfaces.eventlog import Event
 from pidrone.services import simulator
-from pidrone.services.student import DEFAULT_STUDENT_FILE
+from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
 from pidrone.services.tools import classroom
 from pidrone.services.tools.scenario import replay_events, simulated_events
 
@@ -82,6 +88,9 @@ class Result:
     fresh_bare_s: float  # a fresh interpreter simulating and replaying the four scenarios
     command_cold_s: float  # `pidrone grade` in a fresh process, the cache empty
     command_prepared_s: float  # `pidrone grade` in a fresh process, the cache prepared
+    first_7d_s: float  # the 7-D reference graded, its flights made for it, the zygote warm
+    warm_7d_s: float  # the same with its flights kept
+    score_7d: float
     score: float
     batch_size: int
     jobs: int
@@ -148,6 +157,22 @@ class Result:
                 "one core, as a batch with a student per core grades",
             ),
             Figure(
+                "grade the 7-D reference, first",
+                self.first_7d_s,
+                self.warm_s,
+                "s",
+                "the 2-D reference's warm grade",
+                "its flights simulated and ukf7d replayed on them first",
+            ),
+            Figure(
+                "grade the 7-D reference, warm",
+                self.warm_7d_s,
+                self.warm_s,
+                "s",
+                "the 2-D reference's warm grade",
+                f"goal <= 2x {'met' if self.warm_7d_s <= 2 * self.warm_s else 'NOT met'}",
+            ),
+            Figure(
                 f"batch of {self.batch_size} on {self.jobs} jobs",
                 self.batch_s,
                 self.ideal_batch_s,
@@ -171,10 +196,13 @@ class Result:
             ("a fresh process replaying the 4 scenarios", f"{self.fresh_bare_s:.2f} s"),
             ("pidrone grade, a fresh process, cold", f"{self.command_cold_s:.2f} s"),
             ("pidrone grade, a fresh process, prepared", f"{self.command_prepared_s:.2f} s"),
+            ("grade the 7-D reference, first", f"{self.first_7d_s:.2f} s"),
+            ("grade the 7-D reference, warm", f"{self.warm_7d_s:.2f} s"),
             (f"batch of {self.batch_size} on {self.jobs} jobs", f"{self.batch_s:.1f} s"),
         ]
         out = [
-            f"## grade_speed: the reference (score {self.score:g}), then {self.batch_size} "
+            f"## grade_speed: the reference (score {self.score:g}; the 7-D one "
+            f"{self.score_7d:g}), then {self.batch_size} "
             f"classroom hand-ins on {self.jobs} jobs ({self.graded} graded, "
             f"{self.full_marks} at full marks)",
             *[f"  {label:<50}{value}" for label, value in rows],
@@ -289,6 +317,18 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             prepared.append(timed(lambda: grade.grade_submission(reference))[0])
             warm.append(timed(lambda: grade.grade_submission(reference))[0])
             one_core.append(timed(lambda: grade.grade_submission(reference, ONE_CORE))[0])
+        solution_7d = root / "reference-7d"
+        (solution_7d / STUDENT_FILE_7D).parent.mkdir(parents=True)
+        source_7d = benchlib.ROOT / "solutions" / STUDENT_FILE_7D
+        shutil.copyfile(source_7d, solution_7d / STUDENT_FILE_7D)
+        first_7d, warm_7d = [], []
+        score_7d = 0.0
+        for _ in range(repeats):
+            ukf7d.flight_7d.cache_clear()
+            first_7d.append(timed(lambda: ukf7d.grade_7d(solution_7d))[0])
+            wall, graded_7d = timed(lambda: ukf7d.grade_7d(solution_7d))
+            warm_7d.append(wall)
+            score_7d = graded_7d.score
         fresh_bare, command_cold, command_prepared = [], [], []
         command = [*benchlib.pidrone_argv(), "grade", str(reference)]
         for repeat in range(repeats):
@@ -309,6 +349,9 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
         fresh_bare_s=min(fresh_bare),
         command_cold_s=min(command_cold),
         command_prepared_s=min(command_prepared),
+        first_7d_s=min(first_7d),
+        warm_7d_s=min(warm_7d),
+        score_7d=score_7d,
         score=score,
         batch_size=batch_size,
         jobs=jobs,

@@ -47,7 +47,10 @@ class Reading:
 
     @property
     def fused(self) -> bool:
-        """Whether the filter must update with it (once it has started)."""
+        """Whether the filter must update with it (once it has started). A late one may be
+        fused over dt = 0 or dropped: either is right."""
+        if self.arrives is not None:
+            return False
         if self.kind == "flow":
             return self.quality > 0
         return (self.kind == "pose" and self.valid) or self.kind == "range"
@@ -69,6 +72,8 @@ SCRIPT = (
     Reading("range", T0 + 150_000, (0.425,), arrives=T0 + 170_000),  # late
     Reading("imu", T0 + 190_000, (0.1, 0.0, 0.0, 3.05)),
     Reading("range", T0 + 210_000, (0.435,)),
+    # the replay runs to its last event: a loop that fuses at its next tick has one more
+    Reading("imu", T0 + 280_000, (0.1, 0.0, 0.0, 3.05)),
 )
 STARTED_AT = SCRIPT[1].utime  # the first range: the filter's clock starts at its time
 
@@ -344,9 +349,10 @@ def _judge_predictions(check: CheckResult, record: FilterRecord) -> float:
         clock += dt
         if dt > 0 and not _on_time(clock, call):
             check.say(
-                f"After a prediction the filter's clock reads {clock:.3f} s, where the "
-                f"reading it handled is stamped {_stamp(call)}: dt must be the header times' "
-                "difference (update_input_time), not the wall clock's or the loop's period."
+                f"After a prediction the filter's clock reads {clock:.3f} s, the header time "
+                f"of no reading it had heard (it was at {_stamp(call)}): dt must be the header "
+                "times' difference (update_input_time), not the wall clock's or the loop's "
+                "period."
             )
             return 0.0
     return ASYNC_POINTS["clock"]
@@ -380,8 +386,11 @@ def _judge_control(check: CheckResult, record: FilterRecord) -> float:
 
 # -- shared ---------------------------------------------------------------------------------
 def _on_time(clock_s: float, call: dict) -> bool:
-    times = [t for t in (call.get("header"), call["now"]) if t is not None]
-    return any(abs(clock_s - t / 1e6) <= CLOCK_TOLERANCE_S for t in times)
+    """Whether a prediction ended at a time it may end at: the header time of a reading
+    heard by then (the one a callback handles, or one the loop takes up later), or the
+    virtual now (a loop that predicts to its tick)."""
+    heard = [r.utime for r in SCRIPT if (r.arrives or r.utime) <= call["now"]]
+    return any(abs(clock_s - t / 1e6) <= CLOCK_TOLERANCE_S for t in (*heard, call["now"]))
 
 
 def _stamp(call: dict) -> str:

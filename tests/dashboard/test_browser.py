@@ -350,11 +350,14 @@ def test_a_flight_without_truth_shows_nis_and_both_filters(
         height = page.evaluate(COLOUR_COUNTS, ["height", COMPANION_COLOURS])
         # The student's filter is the reference solution: its line covers the companion's
         # exactly, so the companion is counted with the UKF's line hidden a moment.
+        # Once the redraw has taken the UKF's line off (a loaded machine's page redraws late).
         page.evaluate(SHOW_UKF_LINE, False)
-        page.wait_for_timeout(100)
-        height["companion"] = page.evaluate(COLOUR_COUNTS, ["height", COMPANION_COLOURS])[
-            "companion"
-        ]
+        for _ in range(20):
+            page.wait_for_timeout(100)
+            hidden = page.evaluate(COLOUR_COUNTS, ["height", COMPANION_COLOURS])
+            if hidden["ukf"] < 10:
+                break
+        height["companion"] = hidden["companion"]
         page.evaluate(SHOW_UKF_LINE, True)
         nis = page.evaluate(COLOUR_COUNTS, ["nis", NIS_COLOURS])
         drawn = height["ukf"] > 50 and height["companion"] > 50 and min(nis.values()) > 50

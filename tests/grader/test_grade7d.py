@@ -25,6 +25,10 @@ from pidrone.services.tools.classroom import REPO_ROOT
 from .corpus7d import WRONG_7D, Variant7d
 
 NO_FIGURES = GradeOptions(figures=False)
+# 7-D filters written as students write them: data files, never imported.
+REALWORLD_7D = sorted(
+    p for p in (Path(__file__).parent / "realworld7d").glob("*.py") if p.name != "__init__.py"
+)
 pytestmark = pytest.mark.timeout(300)
 
 
@@ -32,9 +36,13 @@ pytestmark = pytest.mark.timeout(300)
 def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
     root = tmp_path_factory.mktemp("corpus7d")
     folders = {v.name: v.write(root) for v in WRONG_7D}
-    for name, source in (("solution", "solutions"), ("stencil", "stencil")):
+    for name, source in (
+        ("solution", REPO_ROOT / "solutions" / STUDENT_FILE_7D),
+        ("stencil", REPO_ROOT / "stencil" / STUDENT_FILE_7D),
+        *((f"realworld-{p.stem}", p) for p in REALWORLD_7D),
+    ):
         (root / name / STUDENT_FILE_7D).parent.mkdir(parents=True)
-        shutil.copyfile(REPO_ROOT / source / STUDENT_FILE_7D, root / name / STUDENT_FILE_7D)
+        shutil.copyfile(source, root / name / STUDENT_FILE_7D)
         folders[name] = root / name
     with ThreadPoolExecutor(max_workers=2) as pool:
         grades = pool.map(lambda f: grade_7d(f, NO_FIGURES), folders.values())
@@ -48,6 +56,14 @@ def test_the_7d_solution_scores_full_marks_and_the_stencil_0_with_a_cause(
     assert solution.score == solution.max_score == 100, solution.checks
     assert stencil.score == 0
     assert all("NotImplementedError" in " ".join(c.feedback) for c in stencil.checks)
+
+
+@pytest.mark.parametrize("shape", REALWORLD_7D, ids=lambda p: p.stem)
+def test_each_real_world_7d_shape_scores_full_marks(shape: Path, graded: dict[str, Grade]) -> None:
+    grade = graded[f"realworld-{shape.stem}"]
+    assert grade.score == grade.max_score == 100, [
+        (c.name, c.score, c.feedback) for c in grade.checks if not c.passed
+    ]
 
 
 @pytest.mark.parametrize("variant", WRONG_7D, ids=lambda v: v.name)
