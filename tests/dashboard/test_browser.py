@@ -273,11 +273,12 @@ def check_window_zoom_and_pause(page: Page) -> None:
 
 
 COMPANION_COLOURS = {**HEIGHT_COLOURS, "companion": [44, 160, 44, 200, 255]}
-# Height Readings' UKF line (its series labelled "UKF..."), shown or hidden.
+# Height Readings' UKF line, shown or hidden.
 SHOW_UKF_LINE = """
 (show) => {
   const chart = window.__dashboardCharts.height;
-  const index = chart.series.findIndex((s) => String(s.label || "").startsWith("UKF"));
+  // the line itself, labelled "UKF" ("UKF +1σ" and "UKF −1σ" are its band's edges)
+  const index = chart.series.findIndex((s) => s.label === "UKF");
   if (index < 0) throw new Error("no UKF line in Height Readings");
   chart.setSeries(index, { show });
 }
