@@ -33,8 +33,8 @@ that fails a check costs more than the reference (more figures; a part that fail
 combined run is run again alone), so the ratio includes that.
 
 The 7-D reference solution is graded as ``pidrone grade --assignment ukf7d`` grades it
-(``grade_7d``), *first* (its flights simulated and the reference ukf7d replayed on them, the
-zygote warm) and *warm* (both kept). **Baseline:** the 2-D reference's warm grade of this run.
+(``grade_7d``), *first* (the cache empty: its flights simulated and the reference ukf7d
+replayed on them, the zygote warm) and *warm* (both kept). **Baseline:** the 2-D reference's warm grade of this run.
 Goal: a 7-D grade at most 2x a 2-D one.
 
 Times are wall clock: what a person waits for, and most of a grade is spent in child
@@ -323,8 +323,9 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
         shutil.copyfile(source_7d, solution_7d / STUDENT_FILE_7D)
         first_7d, warm_7d = [], []
         score_7d = 0.0
-        for _ in range(repeats):
+        for repeat in range(repeats):
             ukf7d.flight_7d.cache_clear()
+            os.environ[scenario_cache.CACHE_ENV] = str(root / f"cache-7d-{repeat}")  # empty
             first_7d.append(timed(lambda: ukf7d.grade_7d(solution_7d))[0])
             wall, graded_7d = timed(lambda: ukf7d.grade_7d(solution_7d))
             warm_7d.append(wall)

@@ -1,5 +1,6 @@
-"""``pidrone grade prepare``: simulate the canned flights and replay the reference filters on
-them once, into the on-disk scenario cache, so that no grade has to.
+"""``pidrone grade prepare``: simulate the canned flights (the 2-D filter's and the 7-D one's)
+and replay the reference filters on them once, into the on-disk scenario cache, so that no
+grade has to.
 
     pidrone grade prepare                      # into $PIDRONE_CACHE, else ~/.cache/pidrone
     PIDRONE_CACHE=/autograder/cache pidrone grade prepare
@@ -20,6 +21,8 @@ import time
 from rich.console import Console
 
 from pidrone.grader import references, scenario_cache
+from pidrone.grader.assignments import ukf7d
+from pidrone.grader.assignments.ukf7d import SCENARIOS_7D
 from pidrone.grader.scenarios import SCENARIOS
 
 
@@ -50,8 +53,20 @@ def _prepare() -> int:
             continue
         how = "already there" if already else f"made in {time.monotonic() - started:.1f} s"
         console.print(f"{scenario.name:<22} {how}")
+    for scenario in SCENARIOS_7D:
+        started = time.monotonic()
+        name = ukf7d.cache_name_7d(scenario)
+        already = scenario_cache.load_json(name) is not None
+        ukf7d.flight_7d(scenario)
+        if scenario_cache.load_json(name) is None:
+            failed.append(scenario.name)
+            console.print(f"[red]not cached:[/] 7-D {scenario.name} (is {folder} writable?)")
+            continue
+        how = "already there" if already else f"made in {time.monotonic() - started:.1f} s"
+        console.print(f"{'7-D ' + scenario.name:<22} {how}")
     if failed:
-        console.print(f"[red]error:[/] {len(failed)} of {len(SCENARIOS)} scenarios not cached")
+        total = len(SCENARIOS) + len(SCENARIOS_7D)
+        console.print(f"[red]error:[/] {len(failed)} of {total} scenarios not cached")
         return 1
     console.print(f"scenario cache: {folder}")
     return 0

@@ -79,23 +79,34 @@ def _load_collector(data: dict) -> RunCollector:
 
 def load(name: str) -> tuple[list[list], RunCollector] | None:
     """The sensor events and the reference run stored under ``name``, or None."""
-    path = cache_dir() / f"{name}.json"
+    data = load_json(name)
     try:
-        data = json.loads(path.read_text())
-        if data.get("format") != FORMAT:
-            return None
-        return data["sensors"], _load_collector(data["collector"])
-    except (OSError, ValueError, KeyError, TypeError):
+        return (data["sensors"], _load_collector(data["collector"])) if data else None
+    except (KeyError, TypeError, ValueError):
         return None
 
 
 def store(name: str, sensors: list[list], collector: RunCollector) -> None:
     """Keep them under ``name``, written whole or not at all."""
+    store_json(name, {"sensors": sensors, "collector": _dump_collector(collector)})
+
+
+def load_json(name: str) -> dict[str, Any] | None:
+    """What :func:`store_json` kept under ``name``, or None (absent, unreadable, another
+    format)."""
+    try:
+        data = json.loads((cache_dir() / f"{name}.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and data.get("format") == FORMAT else None
+
+
+def store_json(name: str, data: dict[str, Any]) -> None:
+    """Keep ``data`` (JSON) under ``name``, written whole or not at all."""
     folder = cache_dir()
-    data = {"format": FORMAT, "sensors": sensors, "collector": _dump_collector(collector)}
     with contextlib.suppress(OSError):
         folder.mkdir(parents=True, exist_ok=True, mode=0o700)
         handle, partial = tempfile.mkstemp(prefix=f".{name}.", dir=folder)
         with os.fdopen(handle, "w") as f:
-            json.dump(data, f)
+            json.dump({"format": FORMAT, **data}, f)
         os.replace(partial, folder / f"{name}.json")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -12,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from pidrone.grader import scenario_cache
 from pidrone.grader.assignments import Assignment
 from pidrone.grader.checks import ukf7d as checks
 from pidrone.grader.checks import ukf7d_filter
@@ -64,27 +66,53 @@ _UPPER = np.triu_indices(7)
 
 @functools.cache
 def flight_7d(scenario: Scenario) -> tuple[list[list], dict[str, Any]]:
-    """A planar flight's sensor events (what the student's filter is fed: no truth) and the
-    reference ukf7d's scores on it; kept for the process (a few seconds to make)."""
+    """A planar flight's sensor events (what the student's filter is fed: no truth), the
+    reference ukf7d's scores on it and the flight's 7-D truth (``[utime, key, payload hex]``
+    rows), kept for the process and on disk beside the 2-D flights
+    (:mod:`pidrone.grader.scenario_cache`, made by ``pidrone grade prepare``): a few seconds to
+    make, the same every time."""
+    name = cache_name_7d(scenario)
+    cached = scenario_cache.load_json(name)
+    if cached is not None and {"sensors", "scores", "truth"} <= cached.keys():
+        return cached["sensors"], {"scores": cached["scores"], "truth": cached["truth"]}
     events = simulated_events(
         simulator.SimConfig(scenario.profile, scenario.duration, seed=scenario.seed), DRONE
     )
     keys = Keys(DRONE)
     sensor_keys = {getattr(keys, name) for name in _SENSORS}
     sensors = [[u, k, p.hex()] for u, k, p in events if k in sensor_keys]
+    truth = [[u, k, p.hex()] for u, k, p in events if k == keys.truth_7d]
     reference, _ = replay_events(events, [ESTIMATOR_7D], EstimatorConfigs())
     key = reference.keys.state(ESTIMATOR_7D)
-    scores = analytics7d.replay_summary(events, reference.outputs_on(key))
-    return sensors, {"scores": scores["states_7d"][ESTIMATOR_7D], "events": events}
+    scores = analytics7d.replay_summary(events, reference.outputs_on(key))["states_7d"]
+    made = {"sensors": sensors, "scores": scores[ESTIMATOR_7D], "truth": truth}
+    scenario_cache.store_json(name, made)
+    return sensors, {"scores": made["scores"], "truth": truth}
 
 
-def _scores(rows: list[list[float]], events: list) -> dict[str, Any]:
+def cache_name_7d(scenario: Scenario) -> str:
+    """The on-disk cache's name of a planar flight: the scenario and what makes it."""
+    return f"7d-{scenario.name}-{scenario.seed}-{scenario.duration:g}-{_code_digest_7d()}"
+
+
+@functools.cache
+def _code_digest_7d() -> str:
+    from pidrone.interfaces import codec as codec_module
+    from pidrone.interfaces import frames, replay_node, states
+    from pidrone.services import estimator_base, planar, ukf7d
+    from pidrone.services.tools import scenario
+
+    modules = [simulator, planar, ukf7d, estimator_base, analytics7d, scenario, replay_node]
+    modules += [codec_module, frames, states]
+    settings = json.dumps(dataclasses.asdict(EstimatorConfigs()), sort_keys=True, default=str)
+    return scenario_cache.source_digest(modules, extra=settings)
+
+
+def _scores(rows: list[list[float]], truth: list[list]) -> dict[str, Any]:
     """The student's estimates (the replay's rows) against the flight's 7-D truth."""
     collector = analytics7d.Collector7d()
-    keys = Keys(DRONE)
-    for _, key, payload in events:
-        if key == keys.truth_7d:
-            collector.add(key, payload)
+    for _, key, payload in truth:
+        collector.add(key, bytes.fromhex(payload))
     track = collector.estimators["student"]
     for row in rows:
         cov = np.zeros((7, 7))
@@ -162,7 +190,7 @@ def _grade_into(
         for sc, (_, reference) in zip(scenarios, made, strict=True):
             outcome = answers[sc.name]
             ours = (
-                _scores(outcome.result["states"], reference["events"]) if outcome.answered else None
+                _scores(outcome.result["states"], reference["truth"]) if outcome.answered else None
             )
             runs.append((sc.name, outcome, ours, reference["scores"]))
         flights = checks.check_scenarios(runs)

@@ -31,11 +31,12 @@ def test_the_ukf7d_page_runs(tmp_path: Path, env: dict[str, str]) -> None:
     shutil.copytree(
         classroom.REPO_ROOT / "solutions" / "state_estimators", home / "state_estimators"
     )
+    shutil.copytree(classroom.REPO_ROOT / classroom.LAUNCH_SOURCE, home / classroom.LAUNCH_DIR)
     runner = DocRunner(home, home, doc_commands.reader_env(home, VENV_BIN, env))
     run = runner.run(PAGE)
     print(run.report())
     assert not run.failures, run.failure_report()
-    assert len(run.ran) == 9 and not run.skipped, run.report()
+    assert len(run.ran) == 10 and not run.skipped, run.report()
     by_command = {r.command: r for r in run.ran}
     info = by_command["pidrone log info square.lcmlog"].output
     for type_name in ("flow_t", "camera_pose_t", "ground_truth_7d_t", "ground_truth_t"):

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader import prepare, references, scenario_cache, scenarios
+from pidrone.grader.assignments import ukf7d
 from pidrone.services.ema import EmaConfig
 from pidrone.services.tools import cli
 
@@ -83,14 +84,24 @@ def test_grade_prepare_fills_the_cache_once(
     fresh: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     short = tuple(dataclasses.replace(s, duration=2.0) for s in scenarios.SCENARIOS)
+    short_7d = tuple(dataclasses.replace(s, duration=2.0) for s in ukf7d.SCENARIOS_7D)
     monkeypatch.setattr(prepare, "SCENARIOS", short)  # the command, not the flights' length
+    monkeypatch.setattr(prepare, "SCENARIOS_7D", short_7d)
     assert cli.main(["grade", "prepare"]) == 0
     made = {p.name: p.stat().st_mtime_ns for p in fresh.glob("*.json")}
-    assert len(made) == len(short)
+    assert len(made) == len(short) + len(short_7d)
+    assert len([name for name in made if name.startswith("7d-")]) == len(short_7d)
     references.clear_caches()
+    ukf7d.flight_7d.cache_clear()
     assert cli.main(["grade", "prepare"]) == 0
     assert {p.name: p.stat().st_mtime_ns for p in fresh.glob("*.json")} == made
-    assert capsys.readouterr().err.count("already there") == len(short)
+    assert capsys.readouterr().err.count("already there") == len(short) + len(short_7d)
+    # a 7-D grade's flights come from the disk now: nothing is simulated again
+    ukf7d.flight_7d.cache_clear()
+    monkeypatch.setattr(ukf7d, "simulated_events", lambda *a: pytest.fail("simulated again"))
+    sensors, reference = ukf7d.flight_7d(short_7d[0])
+    assert sensors and reference["truth"] and reference["scores"]["count"] > 0
+    ukf7d.flight_7d.cache_clear()
 
 
 def test_grade_prepare_says_when_it_cannot_write(
@@ -100,6 +111,7 @@ def test_grade_prepare_says_when_it_cannot_write(
     blocker.write_text("not a folder")
     monkeypatch.setenv(scenario_cache.CACHE_ENV, str(blocker / "cache"))
     monkeypatch.setattr(prepare, "SCENARIOS", (SCENARIO,))
+    monkeypatch.setattr(prepare, "SCENARIOS_7D", ())
     references.clear_caches()
     try:
         assert cli.main(["grade", "prepare"]) == 1
