@@ -34,8 +34,8 @@ combined run is run again alone), so the ratio includes that.
 
 The 7-D reference solution is graded as ``pidrone grade --assignment ukf7d`` grades it
 (``grade_7d``), *first* (the cache empty: its flights simulated and the reference ukf7d
-replayed on them, the zygote warm) and *warm* (both kept). **Baseline:** the 2-D reference's warm grade of this run.
-Goal: a 7-D grade at most 2x a 2-D one.
+replayed on them, the zygote warm) and *warm* (both kept). **Baseline:** the 2-D reference's
+warm grade of this run. Goal: a 7-D grade at most 2x a 2-D one.
 
 Times are wall clock: what a person waits for, and most of a grade is spent in child
 processes. Targets: one submission <= 10 s, 40 submissions <= 3 min.
