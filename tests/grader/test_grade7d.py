@@ -15,14 +15,14 @@ from pathlib import Path
 import pytest
 
 from pidrone.grader.assignments import to_grade
-from pidrone.grader.assignments.ukf7d import grade_7d
+from pidrone.grader.assignments.ukf7d import SCENARIOS_7D, grade_7d
 from pidrone.grader.checks import ukf7d as ukf7d_checks
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
 from pidrone.services.tools.classroom import REPO_ROOT
 
-from .corpus7d import WRONG_7D, Variant7d
+from .corpus7d import SCENARIOS, WRONG_7D, Variant7d
 
 NO_FIGURES = GradeOptions(figures=False)
 # 7-D filters written as students write them: data files, never imported.
@@ -44,9 +44,16 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
         (root / name / STUDENT_FILE_7D).parent.mkdir(parents=True)
         shutil.copyfile(source, root / name / STUDENT_FILE_7D)
         folders[name] = root / name
+    # A mistake that is not local also wrecks the flights, and its test asserts only its own
+    # check: it is graded without them (the flights are most of a grade's time).
+    no_flights = {v.name for v in WRONG_7D if not v.local and SCENARIOS not in v.must_fail}
+
+    def grade(name: str) -> Grade:
+        flights = () if name in no_flights else SCENARIOS_7D
+        return grade_7d(folders[name], NO_FIGURES, flights)
+
     with ThreadPoolExecutor(max_workers=2) as pool:
-        grades = pool.map(lambda f: grade_7d(f, NO_FIGURES), folders.values())
-        return dict(zip(folders, grades, strict=True))
+        return dict(zip(folders, pool.map(grade, folders), strict=True))
 
 
 def test_the_7d_solution_scores_full_marks_and_the_stencil_0_with_a_cause(
