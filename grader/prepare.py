@@ -15,7 +15,6 @@ hash of that code, so ``prepare`` after an upgrade writes new ones.
 from __future__ import annotations
 
 import argparse
-import logging
 import time
 
 from rich.console import Console
@@ -27,15 +26,9 @@ from pidrone.grader.scenarios import SCENARIOS
 
 
 def prepare_main(args: argparse.Namespace) -> int:
-    # The reference filters' own lines (a restart after the IR dropout) are no news here; the
-    # level comes back after, for a caller in the same process (a test, a benchmark).
-    log = logging.getLogger("pidrone")
-    level = log.level
-    log.setLevel(logging.ERROR)
-    try:
+    # The reference filters' own lines (a restart after the IR dropout) are no news here.
+    with references.quiet_replay():
         return _prepare()
-    finally:
-        log.setLevel(level)
 
 
 def _prepare() -> int:

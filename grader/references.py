@@ -9,9 +9,13 @@ processes (:mod:`pidrone.grader.scenario_cache`), under a key that changes with 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
+import logging
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,11 +96,36 @@ def prepare(scenario: Scenario) -> Prepared:
     collector = found.collector
     if collector is None:
         assert found.events is not None
-        _, collector = replay_events(list(found.events), ["ukf2d", "ema"], REFERENCE_CONFIGS)
+        with quiet_replay():
+            _, collector = replay_events(list(found.events), ["ukf2d", "ema"], REFERENCE_CONFIGS)
         name = cache_name(scenario)
         if name is not None:
             scenario_cache.store(name, found.sensors, collector)
     return Prepared(scenario, found.sensors, collector)
+
+
+@contextlib.contextmanager
+def quiet_replay() -> Iterator[None]:
+    """Keep the reference filters' own lines below ERROR (ukf2d starting over after the IR
+    dropout flight's gap, as it should) off a grade's output, from this thread only: what
+    the grader says meanwhile on its other threads still shows."""
+    thread = threading.get_ident()
+
+    def keep(record: logging.LogRecord) -> bool:
+        return record.thread != thread or record.levelno >= logging.ERROR
+
+    logger = logging.getLogger("pidrone")
+    # lastResort prints where no handler is set up (``pidrone grade`` sets none)
+    handlers = [*logger.handlers, *logging.getLogger().handlers, logging.lastResort]
+    for handler in handlers:
+        if handler is not None:
+            handler.addFilter(keep)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            if handler is not None:
+                handler.removeFilter(keep)
 
 
 def clear_caches() -> None:

@@ -20,6 +20,7 @@ from pidrone.grader.checks import ukf7d_filter
 from pidrone.grader.checks.task_outcome import explain_failure
 from pidrone.grader.grade import GRADER_FAILED, one_line_per_cause
 from pidrone.grader.options import GradeOptions
+from pidrone.grader.references import quiet_replay
 from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.sandbox.handout import DRONE
 from pidrone.grader.sandbox.outcome import Status
@@ -82,7 +83,8 @@ def flight_7d(scenario: Scenario) -> tuple[list[list], dict[str, Any]]:
     sensor_keys = {getattr(keys, name) for name in _SENSORS}
     sensors = [[u, k, p.hex()] for u, k, p in events if k in sensor_keys]
     truth = [[u, k, p.hex()] for u, k, p in events if k == keys.truth_7d]
-    reference, _ = replay_events(events, [ESTIMATOR_7D], EstimatorConfigs())
+    with quiet_replay():
+        reference, _ = replay_events(events, [ESTIMATOR_7D], EstimatorConfigs())
     key = reference.keys.state(ESTIMATOR_7D)
     scores = analytics7d.replay_summary(events, reference.outputs_on(key))["states_7d"]
     made = {"sensors": sensors, "scores": scores[ESTIMATOR_7D], "truth": truth}

@@ -4,6 +4,7 @@ is made again, and a change to the code that makes the flights is a new file."""
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -118,3 +119,17 @@ def test_grade_prepare_says_when_it_cannot_write(
     finally:
         references.clear_caches()
     assert "not cached: hover" in capsys.readouterr().err
+
+
+def test_the_reference_filters_own_lines_stay_off_a_grades_output(
+    fresh: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """ukf2d starts over after the IR dropout flight's gap, as it should; a grade making that
+    flight's reference run says nothing of it (it printed two lines in every cold grade)."""
+    dropout = next(s for s in scenarios.SCENARIOS if s.profile == "ir-dropout")
+    with caplog.at_level(logging.INFO, logger="pidrone"):
+        references.prepare(dropout)
+        logging.getLogger("pidrone.grader").warning("the grader's own line")
+    said = [r.getMessage() for r in caplog.records]
+    assert not [m for m in said if "starting over" in m], said
+    assert "the grader's own line" in said
