@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from pidrone.grader.assignments.ukf7d import SCENARIOS_7D
 from pidrone.grader.classroom import gradescope as bundle
 from pidrone.grader.scenarios import SCENARIOS
 from pidrone.services.student import DEFAULT_STUDENT_FILE
@@ -107,7 +108,8 @@ def test_setup_prepares_the_cache_that_every_grade_reads(autograder: Path, tmp_p
     """setup.sh runs `pidrone grade prepare` into /autograder/cache; run_autograder grades with
     it: the files stay as they were and no other cache is made (in a fresh HOME)."""
     cached = {p.name: p.stat().st_mtime_ns for p in (autograder / "cache").glob("*.json")}
-    assert len(cached) == len(SCENARIOS), sorted(cached)
+    # the 2-D flights and the 7-D ones (a bundle of either part is prepared for both)
+    assert len(cached) == len(SCENARIOS) + len(SCENARIOS_7D), sorted(cached)
     _hand_in(autograder, SOLUTION, "repository")
     home = tmp_path / "home"
     home.mkdir()
