@@ -331,7 +331,9 @@ def _run(repeats: int, batch_size: int, jobs: int) -> Result:
             warm_7d.append(wall)
             score_7d = graded_7d.score
         fresh_bare, command_cold, command_prepared = [], [], []
-        command = [*benchlib.pidrone_argv(), "grade", str(reference)]
+        # the 2-D part alone: the reference folder holds both parts' solutions, and the baseline
+        # replays the 2-D flights
+        command = [*benchlib.pidrone_argv(), "grade", str(reference), "--assignment", "ukf2d"]
         for repeat in range(repeats):
             cache = root / f"command-cache-{repeat}"
             fresh_bare.append(fresh_process([benchlib.PYTHON, "-c", FRESH_BARE_REPLAY], cache))

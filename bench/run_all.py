@@ -33,6 +33,7 @@ import ukf7d
 from benchlib import Figure
 
 RESULTS = benchlib.BENCH_DIR / "results.md"
+STEP_FIGURE = "per-step cost, bare FilterPy UKF"  # replay_speed's
 
 
 @dataclass
@@ -80,6 +81,18 @@ def attempt(name: str, fn: Callable[[], object]) -> Outcome:
     return outcome
 
 
+def step_cost(outcomes: list[Outcome]) -> str:
+    """What a bare FilterPy step costs on this machine: the figures of a machine where it is
+    cheap weigh the fixed per-message costs more, so every results file says which kind it is."""
+    steps = [f for o in outcomes for f in o.figures if f.name == STEP_FIGURE]
+    if not steps:
+        return "a bare FilterPy UKF step: not measured (replay_speed failed)"
+    return (
+        f"a bare FilterPy UKF step here: {steps[0].value:.0f} µs (the figures' machine kind: "
+        "under 100 µs the replay's and the grader's fixed costs weigh more)"
+    )
+
+
 def write_results(
     path: Path, outcomes: list[Outcome], started: dt.datetime, total_s: float, host: list[str]
 ) -> None:
@@ -90,6 +103,7 @@ def write_results(
         f"- command: `{command_line()}` (run from the checkout root), {total_s:.0f} s in all",
         *[f"- {line}" for line in host],
         f"- load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}",
+        f"- {step_cost(outcomes)}",
         "",
         "## Figures",
         "",
