@@ -24,8 +24,9 @@ test: setup
 	$(PY) -m ruff format --check .
 	$(PYTEST) -m "not heavy"
 
-# What installs the project (the Gradescope bundle's setup.sh, the student template's workflow)
-# or grades the hostile corpus as a batch: minutes each, run by CI after `make test`.
+# What installs the project (the Gradescope bundle's setup.sh, the student template's workflow),
+# grades the hostile corpus as a batch, or runs a guide from its reader's folder (the handout,
+# the TA, drone, 7-D, Foxglove and LCM guides): minutes each, run by CI after `make test`.
 test-heavy: setup
 	$(PYTEST) -m heavy
 

@@ -106,7 +106,6 @@ def open_bus(endpoint: str) -> Iterator[Callable[[], Bus]]:
 # and overlap the rest of the suite instead of trailing it on one worker while the others idle.
 HEAVIEST_FIRST = (
     "tests/grader/test_batch.py",
-    "tests/course/test_student_docs.py",
     "tests/checkoff/test_checkoff.py",
     "tests/grader/test_grading.py",
     "tests/dashboard/test_browser.py",

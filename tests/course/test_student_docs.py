@@ -121,6 +121,8 @@ def test_the_template_readme_runs_in_a_students_repository(
     assert doc_commands.git(repo, "log", "--format=%s", "-1").strip() == "handin"
 
 
+# heavy, as every guide's run from its reader's folder (make test parses every line of it)
+@pytest.mark.heavy
 def test_the_handout_runs_in_a_students_repository(
     tmp_path: Path, env: dict[str, str], template: Path
 ) -> None:

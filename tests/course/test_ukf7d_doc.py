@@ -22,7 +22,8 @@ from tests.support.doc_commands import DocRunner
 PAGE = classroom.REPO_ROOT / "course_docs" / "ukf7d.md"
 VENV_BIN = Path(sys.executable).parent
 
-pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
+# heavy, as every guide's run from its reader's folder (make test parses every line of it)
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.heavy]
 
 
 def test_the_ukf7d_page_runs(tmp_path: Path, env: dict[str, str]) -> None:
