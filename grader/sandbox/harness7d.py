@@ -103,11 +103,6 @@ def replay7d(module: ModuleType, params: dict) -> dict:
     return {"states": states, "undecodable": bad, "error": outcome, "log": errors.messages}
 
 
-# A pair of yaws across ±π: what the residual the pose update runs with makes of it (0.083 rad
-# when it wraps, 6.2 when it does not) says whether the hook was set.
-_ACROSS_PI = (np.array([0.0, 0.0, 3.1]), np.array([0.0, 0.0, -3.1]))
-
-
 class HeaderTimeNode(ReplayNode):
     """A replay node that knows, while a callback runs, the header time of the message it was
     given (None outside one: in the student's loop)."""
@@ -131,8 +126,8 @@ class HeaderTimeNode(ReplayNode):
 class FilterCalls7d:
     """Wraps the student's ``ukf.predict`` and ``ukf.update`` to record each call: the
     virtual time, the header time of the message being delivered (None in the student's
-    loop), dt and u of a prediction (and x before it), z and R of an update (the R passed, or
-    the one held) and what its ``residual_z`` makes of two yaws across ±π."""
+    loop), dt and u of a prediction (and x and P before it), z and R of an update (the R
+    passed, or the one held) and whether its ``residual_z`` is still FilterPy's plain one."""
 
     def __init__(self, ukf: Any, node: HeaderTimeNode) -> None:
         self.calls: list[dict] = []
@@ -151,16 +146,11 @@ class FilterCalls7d:
 
     def _describe_update(self, args: tuple, kwargs: dict) -> dict:
         r = kwargs.get("R", args[1] if len(args) > 1 else None)
-        residual = getattr(self._ukf, "residual_z", None)
-        try:
-            across = matrix(residual(*_ACROSS_PI)) if callable(residual) else None
-        except Exception as exc:
-            across = {"error": describe(exc)}
         return {
             "z": matrix(args[0] if args else kwargs.get("z")),
             "R": matrix(getattr(self._ukf, "R", None) if r is None else r),
-            "residual_is_subtract": residual is np.subtract,
-            "residual_across_pi": across,
+            # FilterPy's default residual: the pose's update left without its hook
+            "residual_is_subtract": getattr(self._ukf, "residual_z", None) is np.subtract,
         }
 
     def _wrap(self, name: str, describe_call: Any) -> None:
