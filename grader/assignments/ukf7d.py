@@ -195,13 +195,13 @@ def _grade_into(
                 _scores(outcome.result["states"], reference["truth"]) if outcome.answered else None
             )
             runs.append((sc.name, outcome, ours, reference["scores"]))
-        flights = checks.check_scenarios(runs)
-        if not flights.passed and any(not c.passed for c in grade.checks):
-            flights.say(
+        whole = checks.check_scenarios(runs)
+        if not whole.passed and any(not c.passed for c in grade.checks):
+            whole.say(
                 "The flights fly your whole filter, with the mistakes the checks above name: "
                 "fix those first, and these may well follow."
             )
-        grade.checks.append(flights)
+        grade.checks.append(whole)
     except Exception as exc:  # the grader's own failure must still give an answer
         grade.notes.append(
             f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it did not reach score "

@@ -78,26 +78,48 @@ SCRIPT = (
 STARTED_AT = SCRIPT[1].utime  # the first range: the filter's clock starts at its time
 
 
-def message(reading: Reading) -> Any:
+def message(reading: Reading) -> range_t | imu_t | flow_t | camera_pose_t:
+    """The scripted reading as the LCM message its sensor publishes."""
+    msg: range_t | imu_t | flow_t | camera_pose_t
     if reading.kind == "range":
-        msg = range_t()
-        msg.range, msg.min_range, msg.max_range = reading.values[0], 0.0, 3.0
-        msg.header.frame_id = "range_vertical"
+        msg = _range(reading.values[0])
     elif reading.kind == "imu":
         *level, yaw = reading.values
-        msg = imu_t()
-        msg.orientation = list(frames.quaternion_from_euler(0.0, 0.0, yaw))
-        msg.linear_acceleration = list(frames.level_to_world(yaw, level))
-        msg.header.frame_id = "body_z_up"
+        msg = _imu(level, yaw)
     elif reading.kind == "flow":
-        msg = flow_t()
-        msg.vx, msg.vy = reading.values
-        msg.quality = reading.quality
+        msg = _flow(reading.values, reading.quality)
     else:
-        msg = camera_pose_t()
-        msg.x, msg.y, msg.yaw = reading.values
-        msg.valid = reading.valid
+        msg = _pose(reading.values, reading.valid)
     msg.header.utime = reading.utime
+    return msg
+
+
+def _range(value: float) -> range_t:
+    msg = range_t()
+    msg.range, msg.min_range, msg.max_range = value, 0.0, 3.0
+    msg.header.frame_id = "range_vertical"
+    return msg
+
+
+def _imu(level: list[float], yaw: float) -> imu_t:
+    msg = imu_t()
+    msg.orientation = list(frames.quaternion_from_euler(0.0, 0.0, yaw))
+    msg.linear_acceleration = list(frames.level_to_world(yaw, level))
+    msg.header.frame_id = "body_z_up"
+    return msg
+
+
+def _flow(values: tuple[float, ...], quality: int) -> flow_t:
+    msg = flow_t()
+    msg.vx, msg.vy = values
+    msg.quality = quality
+    return msg
+
+
+def _pose(values: tuple[float, ...], valid: bool) -> camera_pose_t:
+    msg = camera_pose_t()
+    msg.x, msg.y, msg.yaw = values
+    msg.valid = valid
     return msg
 
 
@@ -394,8 +416,8 @@ def _on_time(clock_s: float, call: dict) -> bool:
 
 
 def _stamp(call: dict) -> str:
-    at = call.get("header") if call.get("header") is not None else call["now"]
-    return f"{at / 1e6:.3f} s"
+    at = call.get("header")
+    return f"{(call['now'] if at is None else at) / 1e6:.3f} s"
 
 
 def _stopped(answer: dict) -> str:

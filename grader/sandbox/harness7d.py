@@ -183,6 +183,7 @@ def flight7d(module: ModuleType, params: dict) -> dict:
     published as :func:`replay7d` gives them. Either form of the handout (updates in the
     callbacks, or in the loop) shows in the same record."""
     node, errors = replay_node(params, HeaderTimeNode)
+    assert isinstance(node, HeaderTimeNode)
     answer: dict[str, Any] = {"calls": [], "error": ""}
     try:
         estimator = getattr(module, CLASS_NAME_7D)(
