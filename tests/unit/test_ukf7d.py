@@ -25,7 +25,7 @@ from pidrone.interfaces import (
 from pidrone.interfaces.eventlog import EventLogWriter
 from pidrone.interfaces.frames import level_to_world, quaternion_from_euler, wrap_angle
 from pidrone.interfaces.states import STATE_7D, X_DOT, Y_DOT, YAW, Z_DOT, X, Y, Z
-from pidrone.services import analytics7d, simulator, ukf7d
+from pidrone.services import analytics7d, simulator, ukf7d, ukf7d_model
 from pidrone.services.tools import cli
 from pidrone.services.tools.scenario import EstimatorConfigs, replay_events, simulated_events
 from pidrone.services.ukf7d import ImuReading, RangeReading, Ukf7d, Ukf7dConfig
@@ -211,12 +211,12 @@ def test_the_hooks_take_angles_on_the_circle() -> None:
     sigmas[:, YAW] = [math.pi - 0.01, -math.pi + 0.03, math.pi - 0.05]
     weights = np.array([-1.0, 1.5, 0.5])  # one negative, as Merwe's central weight is
     # taken on the line, the same points and weights would make -2π + 0.03, that is 0.03
-    assert ukf7d.state_mean(sigmas, weights)[YAW] == pytest.approx(-math.pi + 0.03)
-    assert ukf7d.state_residual(sigmas[1], sigmas[0])[YAW] == pytest.approx(0.04)
-    assert ukf7d.pose_residual(np.array([0, 0, -3.1]), np.array([0, 0, 3.1]))[2] == pytest.approx(
-        2 * math.pi - 6.2
-    )
-    assert ukf7d.state_add(sigmas[0], np.eye(7)[YAW] * 0.02)[YAW] == pytest.approx(-math.pi + 0.01)
+    assert ukf7d_model.state_mean(sigmas, weights)[YAW] == pytest.approx(-math.pi + 0.03)
+    assert ukf7d_model.state_residual(sigmas[1], sigmas[0])[YAW] == pytest.approx(0.04)
+    across = ukf7d_model.pose_residual(np.array([0, 0, -3.1]), np.array([0, 0, 3.1]))
+    assert across[2] == pytest.approx(2 * math.pi - 6.2)
+    wrapped = ukf7d_model.state_add(sigmas[0], np.eye(7)[YAW] * 0.02)
+    assert wrapped[YAW] == pytest.approx(-math.pi + 0.01)
 
 
 def test_a_slant_range_is_the_height_over_the_tilt() -> None:
