@@ -157,6 +157,7 @@ REFERENCE_FILES = (
     "pidrone/services/ukf2d.py",
     "pidrone/services/linear_kf.py",
     "pidrone/services/ukf7d.py",
+    "pidrone/services/ukf7d_model.py",  # the reference 7-D filter's model functions
 )
 
 
