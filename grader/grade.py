@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -302,14 +302,18 @@ def _grade_into(grade: Grade, submission: Path, options: GradeOptions) -> None:
         if options.flights:
             grade.checks.append(flight_check(submission, options))
     except Exception as exc:  # the grader's own failure must still give an answer
-        grade.notes.append(
-            f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it "
-            "did not reach score 0. Please tell the course staff."
-        )
-        names = {c.name for c in grade.checks}
-        grade.checks += [
-            c for c in all_zero("Not graded: the grader failed.") if c.name not in names
-        ]
+        grader_failed(grade, exc, all_zero)
+
+
+def grader_failed(grade: Grade, exc: Exception, zero: Callable[[str], list[CheckResult]]) -> None:
+    """Say that the grader itself failed (``exc``) and score 0 every check it did not reach
+    (``zero``: the assignment's all-zero checks)."""
+    grade.notes.append(
+        f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it "
+        "did not reach score 0. Please tell the course staff."
+    )
+    names = {c.name for c in grade.checks}
+    grade.checks += [c for c in zero("Not graded: the grader failed.") if c.name not in names]
 
 
 # The check that a function's code belongs to, for an error that stops the file's import there.

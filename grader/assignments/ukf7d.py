@@ -18,7 +18,7 @@ from pidrone.grader.assignments import Assignment
 from pidrone.grader.checks import ukf7d as checks
 from pidrone.grader.checks import ukf7d_filter
 from pidrone.grader.checks.task_outcome import explain_failure
-from pidrone.grader.grade import GRADER_FAILED, one_line_per_cause
+from pidrone.grader.grade import grader_failed, one_line_per_cause
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.references import quiet_replay
 from pidrone.grader.results import CheckResult, Grade
@@ -203,14 +203,7 @@ def _grade_into(
             )
         grade.checks.append(whole)
     except Exception as exc:  # the grader's own failure must still give an answer
-        grade.notes.append(
-            f"{GRADER_FAILED} ({type(exc).__name__}: {exc}); the checks it did not reach score "
-            "0. Please tell the course staff."
-        )
-        names = {c.name for c in grade.checks}
-        grade.checks += [
-            c for c in _all_zero("Not graded: the grader failed.") if c.name not in names
-        ]
+        grader_failed(grade, exc, _all_zero)
 
 
 def _all_zero(reason: str) -> list[CheckResult]:

@@ -200,6 +200,20 @@ def _state_stamps(node: ReplayNode) -> list[int]:
     return [int(msg.header.utime) for _, msg in _published_states(node) if msg is not None]
 
 
+def run_filter(node: ReplayNode, make: Callable[[], Any]) -> str:
+    """Build the student's filter (``make()``), run its ``start_loop()`` and then every event
+    left on ``node``; what stopped it, as :func:`describe` says it ("" when nothing did)."""
+    outcome = ""
+    try:
+        make().start_loop()
+        node.spin()
+    except Exception as exc:
+        outcome = describe(exc)
+    if node.fatal_error is not None:
+        outcome = describe(node.fatal_error)
+    return outcome
+
+
 def replay(module: ModuleType, params: dict) -> dict:
     """Run the unmodified class and its ``start_loop()`` over sensor events in virtual time.
 
@@ -209,19 +223,16 @@ def replay(module: ModuleType, params: dict) -> dict:
     ``services.innovations`` watches a live filter's ``self.ukf``).
     """
     node, errors = replay_node(params)
-    outcome = ""
     updates: list[Innovation] = []
     watcher = UpdateWatcher(node, updates.append) if params.get("innovations") else None
-    try:
+
+    def make() -> Any:
         estimator = build(module, node, params.get("loop_hz", 30.0))
         if watcher is not None:
             watcher.watch(handout_attribute(estimator, "ukf", "the handout's FilterPy filter"))
-        estimator.start_loop()
-        node.spin()
-    except Exception as exc:
-        outcome = describe(exc)
-    if node.fatal_error is not None:
-        outcome = describe(node.fatal_error)
+        return estimator
+
+    outcome = run_filter(node, make)
     states = []
     bad = 0
     for out, msg in _published_states(node):

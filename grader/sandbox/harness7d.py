@@ -13,8 +13,12 @@ from typing import Any
 import numpy as np
 
 from pidrone.grader.sandbox.handout import each, handout_attribute, matrix
-from pidrone.grader.sandbox.harness import TaskFunction, _published_states, replay_node
-from pidrone.grader.sandbox.tracebacks import describe
+from pidrone.grader.sandbox.harness import (
+    TaskFunction,
+    _published_states,
+    replay_node,
+    run_filter,
+)
 from pidrone.interfaces import ReplayNode
 from pidrone.services.student import CLASS_NAME_7D
 
@@ -88,17 +92,7 @@ def replay7d(module: ModuleType, params: dict) -> dict:
     """The unmodified class and its ``start_loop()`` over sensor events in virtual time: each
     7-D estimate published, ``[header utime, mean (7), P's upper triangle (28)]``."""
     node, errors = replay_node(params)
-    outcome = ""
-    try:
-        estimator = getattr(module, CLASS_NAME_7D)(
-            node, loop_hz=params.get("loop_hz", 30.0), ir_throttled=False, imu_throttled=False
-        )
-        estimator.start_loop()
-        node.spin()
-    except Exception as exc:
-        outcome = describe(exc)
-    if node.fatal_error is not None:
-        outcome = describe(node.fatal_error)
+    outcome = run_filter(node, lambda: _build_7d(module, node, params))
     states, bad = _states_7d(node)
     return {"states": states, "undecodable": bad, "error": outcome, "log": errors.messages}
 
@@ -184,24 +178,26 @@ def flight7d(module: ModuleType, params: dict) -> dict:
     callbacks, or in the loop) shows in the same record."""
     node, errors = replay_node(params, HeaderTimeNode)
     assert isinstance(node, HeaderTimeNode)
-    answer: dict[str, Any] = {"calls": [], "error": ""}
-    try:
-        estimator = getattr(module, CLASS_NAME_7D)(
-            node, loop_hz=params.get("loop_hz", 30.0), ir_throttled=False, imu_throttled=False
-        )
+    answer: dict[str, Any] = {"calls": []}
+
+    def make() -> Any:
+        estimator = _build_7d(module, node, params)
         ukf = handout_attribute(estimator, "ukf", "the handout's FilterPy filter, self.ukf")
         answer["dim_x"] = getattr(ukf, "_dim_x", None)
-        recorder = FilterCalls7d(ukf, node)
-        answer["calls"] = recorder.calls
-        estimator.start_loop()
-        node.spin()
-    except Exception as exc:
-        answer["error"] = describe(exc)
-    if node.fatal_error is not None:
-        answer["error"] = describe(node.fatal_error)
+        answer["calls"] = FilterCalls7d(ukf, node).calls
+        return estimator
+
+    answer["error"] = run_filter(node, make)
     answer["states"] = _states_7d(node)[0]
     answer["log"] = errors.messages
     return answer
+
+
+def _build_7d(module: ModuleType, node: ReplayNode, params: dict) -> Any:
+    """``UKFStateEstimator7D(node, loop_hz=..., ir_throttled=False, imu_throttled=False)``."""
+    return getattr(module, CLASS_NAME_7D)(
+        node, loop_hz=params.get("loop_hz", 30.0), ir_throttled=False, imu_throttled=False
+    )
 
 
 def _states_7d(node: ReplayNode) -> tuple[list[list[float]], int]:
