@@ -18,6 +18,7 @@ from pidrone.grader.assignments import Assignment
 from pidrone.grader.checks import ukf7d as checks
 from pidrone.grader.checks import ukf7d_filter
 from pidrone.grader.checks.task_outcome import explain_failure
+from pidrone.grader.checks.ukf7d_stand_ins import StandIns
 from pidrone.grader.grade import grader_failed, one_line_per_cause
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.references import quiet_replay
@@ -161,14 +162,7 @@ def _grade_into(
                 **{name: Part(name, p, options.pure_limits) for name, p in TASKS_7D.items()},
             }
             made = flights.result()  # the replays need their events
-            for sc, (sensors, _) in zip(scenarios, made, strict=True):
-                parts[sc.name] = Part(
-                    "replay7d",
-                    {"events": sensors, "loop_hz": 30.0},
-                    options.scenario_limits,
-                    rerun=False,
-                    parallel=True,
-                )
+            parts |= _flight_parts(scenarios, made, options)
             answers = run_parts(
                 folder,
                 parts,
@@ -184,10 +178,19 @@ def _grade_into(
                 "Not graded: your file could not be loaded (see the note above)."
             )
             return
-        grade.checks.append(checks.check_transition(answers["transition7d"]))
+        transition = checks.check_transition(answers["transition7d"])
+        grade.checks.append(transition)
         grade.checks.append(checks.check_measurement(answers["measurement7d"]))
         grade.checks.append(ukf7d_filter.check_initialization_7d(answers["flight7d"]))
         grade.checks.append(ukf7d_filter.check_asynchronous_7d(answers["flight7d"]))
+        # The flights judge the rest of the filter: what a check above found wrong they run
+        # as the course's, in a second sandboxed run (a correct filter needs none).
+        stand_ins = StandIns.of(transition, answers["measurement7d"], answers["flight7d"])
+        if stand_ins:
+            again = _flight_parts(scenarios, made, options, stand_ins)
+            answers |= run_parts(
+                folder, again, options.hide, options.splits, student_file=str(STUDENT_FILE_7D)
+            )
         runs = []
         for sc, (_, reference) in zip(scenarios, made, strict=True):
             outcome = answers[sc.name]
@@ -196,14 +199,37 @@ def _grade_into(
             )
             runs.append((sc.name, outcome, ours, reference["scores"]))
         whole = checks.check_scenarios(runs)
+        if stand_ins:
+            whole.feedback.insert(0, stand_ins.sentence())
         if not whole.passed and any(not c.passed for c in grade.checks):
             whole.say(
-                "The flights fly your whole filter, with the mistakes the checks above name: "
-                "fix those first, and these may well follow."
+                "Fix the mistakes the checks above name first, and these may well follow."
+                if stand_ins
+                else "The flights fly your whole filter, with the mistakes the checks above "
+                "name: fix those first, and these may well follow."
             )
         grade.checks.append(whole)
     except Exception as exc:  # the grader's own failure must still give an answer
         grader_failed(grade, exc, _all_zero)
+
+
+def _flight_parts(
+    scenarios: tuple[Scenario, ...],
+    made: list[tuple[list[list], dict[str, Any]]],
+    options: GradeOptions,
+    stand_ins: StandIns | None = None,
+) -> dict[str, Part]:
+    """One replay of the student's class a planar flight, as it is or with ``stand_ins``."""
+    keys = Keys(DRONE)
+    parts = {}
+    for sc, (sensors, _) in zip(scenarios, made, strict=True):
+        params: dict[str, Any] = {"events": sensors, "loop_hz": 30.0}
+        if stand_ins:
+            params |= {"events": stand_ins.events(sensors, keys), "stand_ins": stand_ins.params()}
+        parts[sc.name] = Part(
+            "replay7d", params, options.scenario_limits, rerun=False, parallel=True
+        )
+    return parts
 
 
 def _all_zero(reason: str) -> list[CheckResult]:

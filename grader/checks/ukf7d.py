@@ -193,6 +193,43 @@ def _flow_mistake(values: list[np.ndarray]) -> str:
     return "does not give R_z(ψ)ᵀ[ẋ, ẏ]"
 
 
+def measurement_verdicts(outcome: Outcome) -> dict[str, str]:
+    """What is wrong with each of the three measurement functions and the pose's residual
+    (``"ir"``, ``"flow"``, ``"pose"``, ``"residual"``): a sentence, or ``""`` when it is right.
+    ``outcome`` must have answered."""
+    verdicts = {}
+    for sensor, function in FUNCTIONS.items():
+        got = [_values(e, SIZES[sensor]) for e in outcome.result[sensor]]
+        if bad := next((why for v, why in got if v is None), ""):
+            verdicts[sensor] = f"{function} {bad}."
+            continue
+        values = [v for v, _ in got if v is not None]
+        wanted = [expected_measurements(c["x"])[sensor] for c in MEASUREMENT_STATES]
+        if all(_close(v, w) for v, w in zip(values, wanted, strict=True)):
+            verdicts[sensor] = ""
+        elif sensor == "flow":
+            verdicts[sensor] = f"{function} {_flow_mistake(values)}."
+        else:
+            what = "[z]" if sensor == "ir" else "[x, y, ψ]"
+            verdicts[sensor] = f"{function} does not return {what} of the state."
+    got = [_values(e, 3) for e in outcome.result["residual"]]
+    if bad := next((why for v, why in got if v is None), ""):
+        verdicts["residual"] = f"residual_camera_pose {bad}."
+    else:
+        values = [v for v, _ in got if v is not None]
+        wanted = [expected_residual(c) for c in POSE_RESIDUAL_CASES]
+        if all(_close(v, w) for v, w in zip(values, wanted, strict=True)):
+            verdicts["residual"] = ""
+        elif _close(values[2], wanted[2]):
+            verdicts["residual"] = (
+                "residual_camera_pose does not wrap the yaw's difference: a heading of 3.1 rad "
+                "measured as -3.1 is 0.08 rad off, not 6.2 (frames.wrap_angle)."
+            )
+        else:
+            verdicts["residual"] = "residual_camera_pose does not give a - b of two poses."
+    return verdicts
+
+
 def check_measurement(outcome: Outcome) -> CheckResult:
     """A quarter of the points each: the range, the flow, the pose and the pose's residual
     (its yaw wrapped at ±π)."""
@@ -200,36 +237,11 @@ def check_measurement(outcome: Outcome) -> CheckResult:
     if not outcome.answered:
         check.say(f"The measurement functions could not be run: {explain_failure(outcome)}")
         return check
-    share = check.max_score / 4
-    for sensor, function in FUNCTIONS.items():
-        got = [_values(e, SIZES[sensor]) for e in outcome.result[sensor]]
-        if bad := next((why for v, why in got if v is None), ""):
-            check.say(f"{function} {bad}.")
-            continue
-        values = [v for v, _ in got if v is not None]
-        wanted = [expected_measurements(c["x"])[sensor] for c in MEASUREMENT_STATES]
-        if all(_close(v, w) for v, w in zip(values, wanted, strict=True)):
-            check.score += share
-        elif sensor == "flow":
-            check.say(f"{function} {_flow_mistake(values)}.")
+    for wrong in measurement_verdicts(outcome).values():
+        if wrong:
+            check.say(wrong)
         else:
-            what = "[z]" if sensor == "ir" else "[x, y, ψ]"
-            check.say(f"{function} does not return {what} of the state.")
-    got = [_values(e, 3) for e in outcome.result["residual"]]
-    if bad := next((why for v, why in got if v is None), ""):
-        check.say(f"residual_camera_pose {bad}.")
-    else:
-        values = [v for v, _ in got if v is not None]
-        wanted = [expected_residual(c) for c in POSE_RESIDUAL_CASES]
-        if all(_close(v, w) for v, w in zip(values, wanted, strict=True)):
-            check.score += share
-        elif _close(values[2], wanted[2]):
-            check.say(
-                "residual_camera_pose does not wrap the yaw's difference: a heading of 3.1 rad "
-                "measured as -3.1 is 0.08 rad off, not 6.2 (frames.wrap_angle)."
-            )
-        else:
-            check.say("residual_camera_pose does not give a - b of two poses.")
+            check.score += check.max_score / 4
     check.score = round(check.score, 6)
     return check
 

@@ -76,6 +76,7 @@ SCRIPT = (
     Reading("imu", T0 + 280_000, (0.1, 0.0, 0.0, 3.05)),
 )
 STARTED_AT = SCRIPT[1].utime  # the first range: the filter's clock starts at its time
+QUALITY_0_FLOW, INVALID_POSE = SCRIPT[4], SCRIPT[5]  # the two readings never to fuse
 
 
 def message(reading: Reading) -> range_t | imu_t | flow_t | camera_pose_t:
@@ -213,9 +214,8 @@ def check_initialization_7d(outcome: Outcome) -> CheckResult:
         )
     else:
         check.say("The velocities do not start at 0.")
-    r_ir, r_flow, r_pose = record.r_of(1), record.r_of(2), record.r_of(3)
-    check.score += _judge_start_p(check, p0, r_ir, r_pose)
-    check.score += _judge_covariances(check, r_ir, r_flow, r_pose)
+    check.score += _judge_start_p(check, p0, record.r_of(1), record.r_of(3))
+    check.score += _judge_covariances(check, record)
     clock_end = STARTED_AT / 1e6 + (first["dt"] or 0.0)
     if first["dt"] is not None and _on_time(clock_end, first):
         check.score += INIT_POINTS["clock"]
@@ -247,25 +247,25 @@ def _judge_start_p(
     return 0.0
 
 
-def _judge_covariances(
-    check: CheckResult,
-    r_ir: np.ndarray | None,
-    r_flow: np.ndarray | None,
-    r_pose: np.ndarray | None,
-) -> float:
-    """A third of the points for each sensor's R: the right size, variances (not standard
-    deviations) of about the sensor's noise, no correlation between its axes."""
-    share, points = INIT_POINTS["R"] / 3, 0.0
-    for name, r, size, variances in (
-        ("range", r_ir, 1, None),
-        ("optical flow", r_flow, 2, [FLOW_VAR] * 2),
-        ("camera pose", r_pose, 3, [POSE_VAR] * 3),
-    ):
+NOISE_SENSORS = {  # a sensor's words, the size of its readings, the variances R should hold
+    "ir": ("range", 1, None),
+    "flow": ("optical flow", 2, [FLOW_VAR] * 2),
+    "pose": ("camera pose", 3, [POSE_VAR] * 3),
+}
+
+
+def noise_verdicts(record: FilterRecord) -> dict[str, str]:
+    """What is wrong with each sensor's R as the filter fused its readings (``"ir"``,
+    ``"flow"``, ``"pose"``): a sentence, or ``""`` when it is the right size and holds
+    variances (not standard deviations) of about the sensor's noise, its axes uncorrelated."""
+    verdicts = {}
+    for sensor, (name, size, variances) in NOISE_SENSORS.items():
+        r = record.r_of(size)
         if r is None:
-            check.say(f"No {name} reading was fused, so its R could not be judged.")
+            verdicts[sensor] = f"No {name} reading was fused, so its R could not be judged."
             continue
         if r.size != size * size:
-            check.say(f"The {name}'s R has {r.size} entries, not {size} × {size}.")
+            verdicts[sensor] = f"The {name}'s R has {r.size} entries, not {size} × {size}."
             continue
         r = r.reshape(size, size)
         diagonal = np.diag(r)
@@ -279,14 +279,25 @@ def _judge_covariances(
             ok = ok and bool(np.allclose(r - np.diag(diagonal), 0.0))
             wanted = f"diag({', '.join(f'{v:g}' for v in variances)}), the simulator's noise"
         if ok:
-            points += share
+            verdicts[sensor] = ""
         elif variances is not None and _same(np.sqrt(np.array(variances)), diagonal, 1e-4):
-            check.say(
+            verdicts[sensor] = (
                 f"The {name}'s R holds standard deviations ({', '.join(map(str, diagonal))}): "
                 "R holds variances, their squares."
             )
         else:
-            check.say(f"The {name}'s R is {np.round(r, 6).tolist()}, not {wanted}.")
+            verdicts[sensor] = f"The {name}'s R is {np.round(r, 6).tolist()}, not {wanted}."
+    return verdicts
+
+
+def _judge_covariances(check: CheckResult, record: FilterRecord) -> float:
+    """A third of the points for each sensor's R (:func:`noise_verdicts`)."""
+    points = 0.0
+    for wrong in noise_verdicts(record).values():
+        if wrong:
+            check.say(wrong)
+        else:
+            points += INIT_POINTS["R"] / 3
     return points
 
 
@@ -325,9 +336,9 @@ def check_asynchronous_7d(outcome: Outcome) -> CheckResult:
             check.say(f"{len(missed)} of {len(due)} {what} were not fused.")
     skipped = ASYNC_POINTS["skipped"] / 2
     for reading, why in (
-        (SCRIPT[4], "A flow of quality 0 was fused: it has no velocity in it (skip it)."),
+        (QUALITY_0_FLOW, "A flow of quality 0 was fused: it has no velocity in it (skip it)."),
         (
-            SCRIPT[5],
+            INVALID_POSE,
             "A camera pose with valid false was fused: its x, y and yaw are 0 and mean "
             "nothing (skip it).",
         ),
@@ -338,16 +349,20 @@ def check_asynchronous_7d(outcome: Outcome) -> CheckResult:
             check.score += skipped
     check.score += _judge_predictions(check, record)
     check.score += _judge_control(check, record)
-    poses = record.updates[3]
-    if poses and all(not u.get("residual_is_subtract", False) for u in poses):
+    if record.updates[3] and not plain_pose_residual(record):
         check.score += ASYNC_POINTS["residual"]
-    elif poses:
+    elif record.updates[3]:
         check.say(
             "The pose's update runs with FilterPy's plain residual (np.subtract): set "
             "self.ukf.residual_z to residual_camera_pose for it, so a yaw across ±π is a small "
             "innovation."
         )
     return _rounded(check)
+
+
+def plain_pose_residual(record: FilterRecord) -> bool:
+    """Whether a pose's update ran with FilterPy's plain residual (np.subtract), not its hook."""
+    return any(u.get("residual_is_subtract", False) for u in record.updates[3])
 
 
 def _judge_predictions(check: CheckResult, record: FilterRecord) -> float:
@@ -380,9 +395,11 @@ def _judge_predictions(check: CheckResult, record: FilterRecord) -> float:
     return ASYNC_POINTS["clock"]
 
 
-def _judge_control(check: CheckResult, record: FilterRecord) -> float:
-    """Each prediction's u is the level-frame acceleration of an IMU reading heard before it
-    (zero before the first)."""
+def control_mistake(record: FilterRecord) -> tuple[str, str]:
+    """The first prediction whose u is not the level-frame acceleration of an IMU reading
+    heard before it (zero before the first): ``(kind, sentence)``, kind ``"world"`` (imu_t's
+    world-frame acceleration as it comes), ``"missing"`` or ``"other"``; ``("", "")`` when
+    every u is right."""
     imus = [r for r in SCRIPT if r.kind == "imu"]
     for call in record.predicts:
         u = _array(call["u"])
@@ -391,17 +408,23 @@ def _judge_control(check: CheckResult, record: FilterRecord) -> float:
         if u is not None and any(_same(u, level) for level in levels):
             continue
         if u is not None and any(_same(u, _level_and_world(r)[1]) for r in heard):
-            check.say(
+            return "world", (
                 "u is imu_t's acceleration as the message carries it, in the world frame: the "
                 "model's control input is the level frame's (frames.level_acceleration)."
             )
-        elif u is None:
-            check.say("predict is called without u: pass the last IMU's acceleration.")
-        else:
-            check.say(
-                f"A prediction's u is {np.round(u, 4).tolist()}, not the level-frame "
-                "acceleration of the last IMU reading."
-            )
+        if u is None:
+            return "missing", "predict is called without u: pass the last IMU's acceleration."
+        return "other", (
+            f"A prediction's u is {np.round(u, 4).tolist()}, not the level-frame "
+            "acceleration of the last IMU reading."
+        )
+    return "", ""
+
+
+def _judge_control(check: CheckResult, record: FilterRecord) -> float:
+    _, wrong = control_mistake(record)
+    if wrong:
+        check.say(wrong)
         return 0.0
     return ASYNC_POINTS["u"]
 

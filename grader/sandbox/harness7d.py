@@ -20,6 +20,7 @@ from pidrone.grader.sandbox.harness import (
     run_filter,
 )
 from pidrone.interfaces import ReplayNode
+from pidrone.services import ukf7d_model
 from pidrone.services.student import CLASS_NAME_7D
 
 HANDOUT_NAMES_7D = (
@@ -89,12 +90,82 @@ def measurement7d(module: ModuleType, params: dict) -> dict:
 
 
 def replay7d(module: ModuleType, params: dict) -> dict:
-    """The unmodified class and its ``start_loop()`` over sensor events in virtual time: each
-    7-D estimate published, ``[header utime, mean (7), P's upper triangle (28)]``."""
+    """The class and its ``start_loop()`` over sensor events in virtual time: each 7-D estimate
+    published, ``[header utime, mean (7), P's upper triangle (28)]``. Unmodified, unless
+    ``params["stand_ins"]`` names parts to run as the course's (:func:`stand_in`)."""
     node, errors = replay_node(params)
-    outcome = run_filter(node, lambda: _build_7d(module, node, params))
+
+    def make() -> Any:
+        estimator = _build_7d(module, node, params)
+        if params.get("stand_ins"):
+            ukf = handout_attribute(estimator, "ukf", "the handout's FilterPy filter, self.ukf")
+            stand_in(ukf, params["stand_ins"])
+        return estimator
+
+    outcome = run_filter(node, make)
     states, bad = _states_7d(node)
     return {"states": states, "undecodable": bad, "error": outcome, "log": errors.messages}
+
+
+def _course_h(h: Any) -> Any:
+    """A course measurement function as FilterPy calls ``hx`` (the filter's own arguments to
+    it ignored: the course's needs none)."""
+
+    def hx(x: Any, **_: Any) -> np.ndarray:
+        return np.asarray(h(np.asarray(x, dtype=float)))
+
+    return hx
+
+
+# The course's measurement functions by the size of the reading an update fuses.
+_COURSE_H = {
+    1: ("ir", _course_h(ukf7d_model.range_measurement)),
+    2: ("flow", _course_h(ukf7d_model.flow_measurement)),
+    3: ("pose", _course_h(ukf7d_model.pose_measurement)),
+}
+
+
+def _course_transition(x: Any, dt: float, u: Any = None, **_: Any) -> np.ndarray:
+    level = np.zeros(3) if u is None else np.asarray(u, dtype=float).ravel()
+    return ukf7d_model.transition(np.asarray(x, dtype=float), dt, level)
+
+
+def stand_in(ukf: Any, stand_ins: dict) -> None:
+    """Run the parts the parent names as the course's model, in this FilterPy filter's predict
+    and update (whatever the filter passes them): ``stand_ins["functions"]`` of
+    ``"transition"``, ``"ir"``, ``"flow"``, ``"pose"`` (a measurement function, told by the
+    size of z) and ``"residual"`` (the pose update's residual and mean), and
+    ``stand_ins["noise"]``, an R by sensor."""
+    functions = set(stand_ins.get("functions", ()))
+    noise = {sensor: np.array(r, dtype=float) for sensor, r in stand_ins.get("noise", {}).items()}
+    predict, update = ukf.predict, ukf.update
+    if "transition" in functions:
+
+        def predict_as_course(
+            dt: Any = None, UT: Any = None, fx: Any = None, **fx_args: Any
+        ) -> Any:
+            return predict(dt, UT, _course_transition, **fx_args)
+
+        ukf.predict = predict_as_course
+
+    def update_as_course(
+        z: Any, R: Any = None, UT: Any = None, hx: Any = None, **hx_args: Any
+    ) -> Any:
+        sensor, course_hx = _COURSE_H.get(int(np.size(z)), ("", None))
+        if sensor in functions:
+            hx = course_hx
+        R = noise.get(sensor, R)
+        if sensor != "pose" or "residual" not in functions:
+            return update(z, R, UT, hx, **hx_args)
+        held = ukf.residual_z, ukf.z_mean
+        ukf.residual_z, ukf.z_mean = ukf7d_model.pose_residual, ukf7d_model.pose_mean
+        try:
+            return update(z, R, UT, hx, **hx_args)
+        finally:
+            ukf.residual_z, ukf.z_mean = held
+
+    if functions - {"transition"} or noise:
+        ukf.update = update_as_course
 
 
 class HeaderTimeNode(ReplayNode):

@@ -1,5 +1,7 @@
 """The 7-D grader's mistake corpus: the 7-D solution with one deliberate change each, as
-:mod:`.corpus` is the 2-D one's (each edit must match the solution exactly once)."""
+:mod:`.corpus` is the 2-D one's (each edit must match the solution exactly once). Each must
+lose its own check's points and no other: the flights run what a check found wrong as the
+course's (``stood_in`` is what their feedback says they ran so; empty when nothing was)."""
 
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ class Variant7d:
     name: str
     edit: tuple[str, str]
     must_fail: frozenset[str]
-    local: bool  # fails these checks and no other
+    stood_in: str  # the words of the flights' stand-in sentence that name this mistake
 
     def write(self, root: Path) -> Path:
         text = SOLUTION_7D.read_text()
@@ -36,8 +38,8 @@ class Variant7d:
         return root / self.name
 
 
-def _v(name: str, old: str, new: str, *fails: str, local: bool = True) -> Variant7d:
-    return Variant7d(name, (old, new), frozenset(fails), local)
+def _v(name: str, old: str, new: str, fails: str, stood_in: str = "") -> Variant7d:
+    return Variant7d(name, (old, new), frozenset({fails}), stood_in)
 
 
 WRONG_7D = [
@@ -46,43 +48,49 @@ WRONG_7D = [
         ROTATE,
         "        a_world = frames.level_to_world(-x[YAW], u)\n",
         TRANSITION,
-        local=False,  # a wrong model also flies badly
+        stood_in="the course's own state transition function",
     ),
     _v(
         "body-world-mix-up",
         ROTATE,
         "        a_world = np.asarray(u, dtype=float)\n",
         TRANSITION,
-        local=False,
+        stood_in="the course's own state transition function",
     ),
-    _v("yaw-not-wrapped", "        y[2] = frames.wrap_angle(y[2])\n", "", MEASUREMENT, local=False),
+    _v(
+        "yaw-not-wrapped",
+        "        y[2] = frames.wrap_angle(y[2])\n",
+        "",
+        MEASUREMENT,
+        stood_in="yaw-aware residual and mean for the pose's update",
+    ),
     _v(
         "flow-not-scaled",
         "        return frames.world_to_level(x[YAW], x[VELOCITY][:2])\n",
         "        return frames.world_to_level(x[YAW], x[VELOCITY][:2]) / x[Z]\n",
         MEASUREMENT,
-        local=False,
+        stood_in="optical flow measurement function",
     ),
     _v(
         "pose-fused-when-invalid",
         "        if not data.valid:\n            return  # the image matched",
         "        if False:\n            return  # the image matched",
         ASYNC,
-        local=False,  # the flights' dropouts fuse zeros: they fly badly too
+        stood_in="without the invalid camera poses",
     ),
     _v(
         "u-in-the-world-frame",
         "            self.last_control_input = frames.level_acceleration(data)\n",
         "            self.last_control_input = np.array(data.linear_acceleration)\n",
         ASYNC,
-        local=False,
+        stood_in="each IMU acceleration handed over in the level frame",
     ),
     _v(
         "flow-r-is-std",
         "        self.measurement_cov_optical_flow = np.diag([0.05**2, 0.05**2])\n",
         "        self.measurement_cov_optical_flow = np.diag([0.05, 0.05])\n",
         INITIALIZATION,
-        local=False,  # 20 times the variance: P no longer says how far off the estimate is
+        stood_in="R for the optical flow",
     ),
     _v(
         "pose-not-where-it-starts",

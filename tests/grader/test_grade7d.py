@@ -44,13 +44,9 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
         (root / name / STUDENT_FILE_7D).parent.mkdir(parents=True)
         shutil.copyfile(source, root / name / STUDENT_FILE_7D)
         folders[name] = root / name
-    # A mistake that is not local also wrecks the flights, and its test asserts only its own
-    # check: it is graded without them (the flights are most of a grade's time).
-    no_flights = {v.name for v in WRONG_7D if not v.local and SCENARIOS not in v.must_fail}
 
     def grade(name: str) -> Grade:
-        flights = () if name in no_flights else SCENARIOS_7D
-        return grade_7d(folders[name], NO_FIGURES, flights)
+        return grade_7d(folders[name], NO_FIGURES, SCENARIOS_7D)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         return dict(zip(folders, pool.map(grade, folders), strict=True))
@@ -74,13 +70,22 @@ def test_each_real_world_7d_shape_scores_full_marks(shape: Path, graded: dict[st
 
 
 @pytest.mark.parametrize("variant", WRONG_7D, ids=lambda v: v.name)
-def test_each_7d_mistake_fails_its_own_check(variant: Variant7d, graded: dict[str, Grade]) -> None:
-    failed = {c.name for c in graded[variant.name].checks if not c.passed}
-    assert variant.must_fail <= failed
-    if variant.local:
-        assert failed == variant.must_fail
-    named = next(c for c in graded[variant.name].checks if c.name in variant.must_fail)
+def test_each_7d_mistake_loses_only_its_own_checks_points(
+    variant: Variant7d, graded: dict[str, Grade]
+) -> None:
+    """The flights run what a check found wrong as the course's, say so, and then pass: the
+    rest of the filter is right."""
+    checks = {c.name: c for c in graded[variant.name].checks}
+    failed = {name for name, c in checks.items() if not c.passed}
+    assert failed == variant.must_fail, [(n, checks[n].feedback) for n in failed]
+    named = checks[next(iter(variant.must_fail))]
     assert named.feedback and named.score < named.max_score
+    flights = checks[SCENARIOS].feedback
+    if variant.stood_in:
+        assert flights[0].startswith("These flights judge the rest of your filter: they ran ")
+        assert variant.stood_in in flights[0], flights
+    else:
+        assert not flights, flights  # nothing was wrong that the flights could run otherwise
 
 
 def test_grade_finds_each_part_handed_in(tmp_path: Path) -> None:
