@@ -11,6 +11,7 @@ import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -21,6 +22,7 @@ from pidrone.grader.options import GradeOptions
 from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE, STUDENT_FILE_7D
 from pidrone.services.tools.classroom import REPO_ROOT
+from tests.support.corpus_tiers import entry_name, needed, tiered, uses
 
 from .corpus7d import SCENARIOS, WRONG_7D, Variant7d
 
@@ -30,17 +32,29 @@ REALWORLD_7D = sorted(
     p for p in (Path(__file__).parent / "realworld7d").glob("*.py") if p.name != "__init__.py"
 )
 pytestmark = pytest.mark.timeout(300)
+# make test grades these (a mistake of the model, of a callback, of an R; the loop form); make
+# test-heavy the rest
+FAST = ("rotation-direction", "pose-fused-when-invalid", "flow-r-is-std", "realworld-loop_form")
+
+
+def _entry(value: Any) -> str:
+    return f"realworld-{value.stem}" if isinstance(value, Path) else entry_name(value)
 
 
 @pytest.fixture(scope="module")
-def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
+def graded(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Grade]:
     root = tmp_path_factory.mktemp("corpus7d")
-    folders = {v.name: v.write(root) for v in WRONG_7D}
+    wanted = needed(request, _entry)
+    folders = {v.name: v.write(root) for v in WRONG_7D if v.name in wanted}
     for name, source in (
         ("solution", REPO_ROOT / "solutions" / STUDENT_FILE_7D),
         ("stencil", REPO_ROOT / "stencil" / STUDENT_FILE_7D),
-        *((f"realworld-{p.stem}", p) for p in REALWORLD_7D),
+        *((_entry(p), p) for p in REALWORLD_7D),
     ):
+        if name not in wanted:
+            continue
         (root / name / STUDENT_FILE_7D).parent.mkdir(parents=True)
         shutil.copyfile(source, root / name / STUDENT_FILE_7D)
         folders[name] = root / name
@@ -52,6 +66,7 @@ def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
         return dict(zip(folders, pool.map(grade, folders), strict=True))
 
 
+@uses("solution", "stencil")
 def test_the_7d_solution_scores_full_marks_and_the_stencil_0_with_a_cause(
     graded: dict[str, Grade],
 ) -> None:
@@ -61,7 +76,7 @@ def test_the_7d_solution_scores_full_marks_and_the_stencil_0_with_a_cause(
     assert all("NotImplementedError" in " ".join(c.feedback) for c in stencil.checks)
 
 
-@pytest.mark.parametrize("shape", REALWORLD_7D, ids=lambda p: p.stem)
+@pytest.mark.parametrize("shape", tiered(REALWORLD_7D, FAST, _entry))
 def test_each_real_world_7d_shape_scores_full_marks(shape: Path, graded: dict[str, Grade]) -> None:
     grade = graded[f"realworld-{shape.stem}"]
     assert grade.score == grade.max_score == 100, [
@@ -69,7 +84,7 @@ def test_each_real_world_7d_shape_scores_full_marks(shape: Path, graded: dict[st
     ]
 
 
-@pytest.mark.parametrize("variant", WRONG_7D, ids=lambda v: v.name)
+@pytest.mark.parametrize("variant", tiered(WRONG_7D, FAST))
 def test_each_7d_mistake_loses_only_its_own_checks_points(
     variant: Variant7d, graded: dict[str, Grade]
 ) -> None:

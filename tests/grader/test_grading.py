@@ -18,12 +18,18 @@ from pidrone.grader.sandbox.run import SandboxLimits
 from pidrone.grader.scenarios import SCENARIOS, Scenario
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import classroom
+from tests.support.corpus_tiers import needed, tiered, uses
 
 from .corpus import CORRECT, WRONG, Variant
 from .corpus import SCENARIOS as SCENARIO_CHECK
 
 NO_FIGURES = GradeOptions(figures=False)
 ALL = [*WRONG, *CORRECT]
+# make test grades these of the variants its flights take long to judge (and every variant
+# without flights); make test-heavy the others
+FAST_CORRECT = ("reference", "handout-form", "other-names")
+FAST_WRONG = {v.name for v in WRONG if not v.local and SCENARIO_CHECK not in v.must_fail}
+FAST_WRONG |= {"p0-not-r", "ignores-in-callback", "q-far-too-small"}
 
 # The module's first test waits for all 40 grades (over two minutes on a slow, loaded machine).
 pytestmark = pytest.mark.timeout(600)
@@ -40,10 +46,13 @@ def flights_for(variant: Variant) -> tuple[Scenario, ...]:
 
 
 @pytest.fixture(scope="module")
-def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
-    """Every variant graded once, two at a time (the machine has two cores)."""
+def graded(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Grade]:
+    """Every variant the selected tests read graded once, two at a time (two cores)."""
     root = tmp_path_factory.mktemp("corpus")
-    variants = {v.name: v for v in ALL}
+    wanted = needed(request)
+    variants = {v.name: v for v in ALL if v.name in wanted}
     folders = {name: v.write(root) for name, v in variants.items()}
 
     def grade(name: str) -> Grade:
@@ -64,7 +73,7 @@ def test_the_corpus_is_big_enough() -> None:
     assert len({v.name for v in ALL}) == len(ALL)
 
 
-@pytest.mark.parametrize("variant", WRONG, ids=lambda v: v.name)
+@pytest.mark.parametrize("variant", tiered(WRONG, FAST_WRONG))
 def test_each_wrong_variant_fails_its_check(variant: Variant, graded: dict[str, Grade]) -> None:
     grade = graded[variant.name]
     failed = failed_checks(grade)
@@ -76,7 +85,7 @@ def test_each_wrong_variant_fails_its_check(variant: Variant, graded: dict[str, 
     assert grade.score < grade.max_score
 
 
-@pytest.mark.parametrize("variant", CORRECT, ids=lambda v: v.name)
+@pytest.mark.parametrize("variant", tiered(CORRECT, FAST_CORRECT))
 def test_each_correct_variant_scores_full_marks(variant: Variant, graded: dict[str, Grade]) -> None:
     grade = graded[variant.name]
     assert grade.score == grade.max_score == 100, [
@@ -84,6 +93,17 @@ def test_each_correct_variant_scores_full_marks(variant: Variant, graded: dict[s
     ]
 
 
+@uses(
+    "sign-of-u",
+    "missing-half",
+    "h-measures-velocity",
+    "r-is-std",
+    "forgot-initialize-input-time",
+    "wall-clock-dt",
+    "ignores-in-callback",
+    "q-far-too-small",
+    "handout-form",
+)
 def test_feedback_names_the_cause(graded: dict[str, Grade]) -> None:
     def feedback(name: str, check: str) -> str:
         return " ".join(next(c for c in graded[name].checks if c.name == check).feedback)

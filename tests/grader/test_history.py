@@ -12,6 +12,7 @@ import re
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -22,6 +23,7 @@ from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools import cli
 from pidrone.services.tools.classroom import REPO_ROOT
+from tests.support.corpus_tiers import needed, tiered, uses
 
 from .history import ANY, ASYNC, DT_NONE, HERE, HISTORIES, WRITTEN, History, State
 
@@ -40,10 +42,27 @@ def _id(item: tuple[History, State]) -> str:
     return f"{item[0].name}/{item[1].file}"
 
 
+def _entry(value: Any) -> str:
+    return _id(value) if isinstance(value, tuple) else str(value)
+
+
+# make test grades one history whole (the loop rewrite) and each other's first state (without
+# the written part); make test-heavy the rest
+FIRSTS = [f"{h.name}/{h.states[0].file}" for h in HISTORIES]
+FAST = {_id(item) for item in STATES if item[0].name == "loop_rewrite"} | set(FIRSTS)
+
+
 @pytest.fixture(scope="module")
-def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
+def graded(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Grade]:
     root = tmp_path_factory.mktemp("history")
-    folders = {_id(item): item[1].write(item[0].name, root / _id(item)) for item in STATES}
+    wanted = needed(request, _entry)
+    folders = {
+        _id(item): item[1].write(item[0].name, root / _id(item))
+        for item in STATES
+        if _id(item) in wanted
+    }
     with ThreadPoolExecutor(max_workers=2) as pool:
         grades = pool.map(
             lambda key: grade_submission(folders[key], GradeOptions(figures=False)), folders
@@ -83,7 +102,7 @@ def test_each_history_ends_finished_and_starts_without_the_written_part() -> Non
         assert history.states[-1].written == "answered"
 
 
-@pytest.mark.parametrize("item", STATES, ids=_id)
+@pytest.mark.parametrize("item", tiered(STATES, FAST, _id))
 def test_each_state_scores_in_its_band(item: tuple[History, State], graded: dict) -> None:
     grade = graded[_id(item)]
     lo, hi = item[1].band
@@ -91,7 +110,7 @@ def test_each_state_scores_in_its_band(item: tuple[History, State], graded: dict
     assert lo <= grade.score <= hi, f"{grade.score:g} not in [{lo}, {hi}]: {lost}"
 
 
-@pytest.mark.parametrize("item", STATES, ids=_id)
+@pytest.mark.parametrize("item", tiered(STATES, FAST, _id))
 def test_each_state_names_its_causes(item: tuple[History, State], graded: dict) -> None:
     grade = graded[_id(item)]
     missing = []
@@ -130,6 +149,7 @@ def test_no_feedback_prints_a_missing_number(graded: dict) -> None:
     assert not found, found
 
 
+@uses("loop_rewrite/04_update_in_loop_print")
 def test_the_syntax_error_names_the_students_file_and_line(graded: dict) -> None:
     grade = graded["loop_rewrite/04_update_in_loop_print"]
     line = 1 + next(
@@ -141,11 +161,13 @@ def test_the_syntax_error_names_the_students_file_and_line(graded: dict) -> None
     assert f"{DEFAULT_STUDENT_FILE.name}:{line}" in "\n".join(_lines(grade))
 
 
+@uses("loop_rewrite/03_loop_predicts_only")
 def test_the_loop_that_never_updates_is_told_so(graded: dict) -> None:
     said = _feedback(graded["loop_rewrite/03_loop_predicts_only"], ASYNC)
     assert "never calls update()" in said
 
 
+@uses(*FIRSTS)
 def test_the_missing_written_part_is_said_missing(graded: dict) -> None:
     for history in HISTORIES:
         said = _feedback(graded[f"{history.name}/{history.states[0].file}"], WRITTEN)

@@ -13,17 +13,31 @@ from pidrone.grader.grade import grade_submission
 from pidrone.grader.options import GradeOptions
 from pidrone.grader.results import Grade
 from pidrone.services.student import DEFAULT_STUDENT_FILE
+from tests.support.corpus_tiers import needed, tiered, uses
 
 from .realworld import CORRECT, HERE, MISTAKES, Mistake
 
 pytestmark = pytest.mark.timeout(600)
+# make test grades these (each form, the course's code, a ROS 2 port); make test-heavy the rest
+FAST = (
+    "loop_form",
+    "course_style",
+    "ros2_port",
+    "original-course-loop",
+    "r-is-a-standard-deviation",
+    "ros2-port-never-sets-ukf-r",
+    "loop-refuses-stale-readings",
+)
 
 
 @pytest.fixture(scope="module")
-def graded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Grade]:
+def graded(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Grade]:
     root = tmp_path_factory.mktemp("realworld")
-    sources = {name: (HERE / f"{name}.py").read_text() for name in CORRECT}
-    sources |= {m.name: m.source() for m in MISTAKES}
+    wanted = needed(request)
+    sources = {name: (HERE / f"{name}.py").read_text() for name in CORRECT if name in wanted}
+    sources |= {m.name: m.source() for m in MISTAKES if m.name in wanted}
     folders = {}
     for name, text in sources.items():
         path = root / name / DEFAULT_STUDENT_FILE
@@ -46,26 +60,26 @@ def test_the_corpus_has_eight_of_each() -> None:
     assert len({m.name for m in MISTAKES}) == len(MISTAKES)
 
 
-@pytest.mark.parametrize("name", CORRECT)
+@pytest.mark.parametrize("name", tiered(CORRECT, FAST))
 def test_each_real_world_shape_scores_full_marks(name: str, graded: dict[str, Grade]) -> None:
     grade = graded[name]
     assert grade.score == grade.max_score == 100, _lost(grade)
 
 
-@pytest.mark.parametrize("name", ["loop_form", "loop_coasting", "course_loop"])
+@pytest.mark.parametrize("name", tiered(["loop_form", "loop_coasting", "course_loop"], FAST))
 def test_the_report_says_the_loop_form_was_seen(name: str, graded: dict[str, Grade]) -> None:
     checks = {c.name: " ".join(c.feedback) for c in graded[name].checks}
     assert "graded by the loop form's rules" in checks["Asynchronous inputs"]
     assert "ran its loop at 100 Hz" in checks["Whole filter on scenarios"]
 
 
-@pytest.mark.parametrize("name", ["course_style", "ros2_port", "q_discrete"])
+@pytest.mark.parametrize("name", tiered(["course_style", "ros2_port", "q_discrete"], FAST))
 def test_the_report_says_the_callback_form_was_seen(name: str, graded: dict[str, Grade]) -> None:
     checks = {c.name: " ".join(c.feedback) for c in graded[name].checks}
     assert "graded by the callback form's rules" in checks["Asynchronous inputs"]
 
 
-@pytest.mark.parametrize("mistake", MISTAKES, ids=lambda m: m.name)
+@pytest.mark.parametrize("mistake", tiered(MISTAKES, FAST))
 def test_each_mistake_loses_points_only_where_named(
     mistake: Mistake, graded: dict[str, Grade]
 ) -> None:
@@ -76,6 +90,7 @@ def test_each_mistake_loses_points_only_where_named(
     assert mistake.cause in said, said
 
 
+@uses("ros2-port-never-sets-ukf-r")
 def test_a_port_that_never_sets_ukf_r_loses_one_point_and_is_told(
     graded: dict[str, Grade],
 ) -> None:
@@ -97,6 +112,7 @@ def test_no_feedback_takes_points_while_saying_the_value_was_right(
             assert "nan·z" not in text, (name, check.name, text)
 
 
+@uses("loop-refuses-stale-readings")
 def test_stale_refusing_also_costs_honesty(graded: dict[str, Grade]) -> None:
     whole = next(
         c
@@ -112,6 +128,8 @@ def test_the_realworld_folder_holds_only_listed_files() -> None:
     assert files == set(CORRECT)
 
 
+@pytest.mark.heavy
+@uses("measurement-without-return", "update-before-predict", "course-filterpy-argument")
 def test_no_report_carries_an_answer_line(graded: dict[str, Grade], tmp_path: Path) -> None:
     from pidrone.grader.reports.report import write_reports
     from pidrone.services.tools import classroom
