@@ -29,7 +29,7 @@ examples:
   pidrone simulate --profile step --duration 60 --seed 3 --out step.lcmlog
   pidrone replay step.lcmlog --summary step.json --plot step.png
   pidrone up --student --primary ukf2d --others simulator --ir_var 0.0005
-  pidrone up --launch course_docs/launch/sim.toml   # services and options from a file
+  pidrone up --launch launch/sim.toml           # services and options from a student repo's file
   pidrone run ukf2d --ir-var 0.0005             # one service alone
   pidrone run ir_driver --backend sim           # the range sensor, no hardware
   pidrone sim-fc --udp 127.0.0.1:14550 &        # a simulated flight controller, then:
