@@ -7,6 +7,7 @@ Runs in the sandboxed child (a file of ``CHILD_FILES``), shared by :mod:`.harnes
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from types import ModuleType
 from typing import Any
@@ -38,6 +39,16 @@ def handout_attribute(estimator: Any, name: str, what: str) -> Any:
         raise HandoutNameMissing(
             f"your {CLASS_NAME} has no attribute {name!r} ({what}): {exc}"
         ) from None
+
+
+def control_input(args: tuple, kwargs: dict) -> Any:
+    """The u of a FilterPy ``predict(dt, UT, fx, **fx_args)`` call: ``u=``, or the ``u`` bound
+    into an ``fx`` passed as a ``functools.partial`` (a lambda's cannot be read); None when
+    neither is there."""
+    if "u" in kwargs:
+        return kwargs["u"]
+    fx = kwargs.get("fx", args[2] if len(args) > 2 else None)
+    return fx.keywords.get("u") if isinstance(fx, functools.partial) else None
 
 
 def as_list(value: Any) -> Any:

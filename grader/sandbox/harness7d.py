@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from pidrone.grader.sandbox.handout import each, handout_attribute, matrix
+from pidrone.grader.sandbox.handout import control_input, each, handout_attribute, matrix
 from pidrone.grader.sandbox.harness import (
     TaskFunction,
     _published_states,
@@ -144,7 +144,8 @@ def stand_in(ukf: Any, stand_ins: dict) -> None:
         def predict_as_course(
             dt: Any = None, UT: Any = None, fx: Any = None, **fx_args: Any
         ) -> Any:
-            return predict(dt, UT, _course_transition, **fx_args)
+            u = control_input((dt, UT, fx), fx_args)
+            return predict(dt, UT, _course_transition, **{**fx_args, "u": u})
 
         ukf.predict = predict_as_course
 
@@ -204,7 +205,7 @@ class FilterCalls7d:
         dt = kwargs.get("dt", args[0] if args else None)
         return {
             "dt": _number(getattr(self._ukf, "_dt", None) if dt is None else dt),
-            "u": matrix(kwargs.get("u", args[2] if len(args) > 2 else None)),
+            "u": matrix(control_input(args, kwargs)),
             "x": matrix(self._ukf.x),
             "P": matrix(self._ukf.P),
         }

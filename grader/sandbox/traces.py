@@ -20,6 +20,7 @@ from pidrone.grader.sandbox.handout import (
     DRONE,
     KEYS,
     build,
+    control_input,
     each,
     handout_attribute,
     imu_msg,
@@ -87,7 +88,7 @@ class CallRecorder:
                 "dt": _plain(kw.get("dt", a[0] if a else None)),
                 # what FilterPy predicts over when dt is None: the constructor's dt
                 "dt_default": _plain(getattr(ukf, "_dt", None)),
-                "u": _plain(kw.get("u")),
+                "u": _plain(control_input(a, kw)),
                 "Q": matrix(getattr(ukf, "Q", None)),  # the noise this prediction adds
             },
         )

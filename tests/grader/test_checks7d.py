@@ -4,6 +4,7 @@ through the sandbox is test_grade7d.py's."""
 
 from __future__ import annotations
 
+import functools
 import re
 from typing import Any
 
@@ -15,7 +16,7 @@ from pidrone.grader.checks import ukf7d, ukf7d_filter
 from pidrone.grader.checks.ukf7d_filter import SCRIPT, STARTED_AT, Reading
 from pidrone.grader.checks.ukf7d_stand_ins import StandIns
 from pidrone.grader.results import CheckResult
-from pidrone.grader.sandbox.handout import DRONE
+from pidrone.grader.sandbox.handout import DRONE, control_input
 from pidrone.grader.sandbox.outcome import Outcome, Status
 from pidrone.interfaces import Keys, codec, frames, imu_t
 from pidrone.services.tools.classroom import REPO_ROOT
@@ -209,9 +210,22 @@ def test_the_sandbox_runs_the_named_parts_as_the_courses() -> None:
     stand_in(ours, {"functions": ["transition", "flow"], "noise": {"flow": [[4e-4, 0], [0, 4e-4]]}})
     course.fx = lambda x, dt, u=None: ukf7d_model.transition(x, dt, u)
     u = np.array([0.2, -0.1, 0.05])
-    ours.predict(dt=0.1, u=u, fx=lambda x, dt, u=None: x)  # its own fx passed: still the course's
+    # its own fx passed, u bound into it: still the course's, with that u
+    ours.predict(dt=0.1, fx=functools.partial(lambda x, dt, u=None: x, u=u))
     course.predict(dt=0.1, u=u)
     z = np.array([0.3, 0.1])
     ours.update(z, R=np.eye(2), hx=lambda x: np.zeros(2))
     course.update(z, R=np.eye(2) * 4e-4, hx=ukf7d_model.flow_measurement)
     assert np.allclose(ours.x, course.x) and np.allclose(ours.P, course.P)
+
+
+def test_the_u_of_a_prediction_is_read_from_a_keyword_or_a_partial() -> None:
+    def fx(x: Any, dt: float, u: Any = None) -> Any:
+        return x
+
+    u = [0.1, 0.2, 0.3]
+    assert control_input((0.1,), {"u": u}) is u
+    assert control_input((), {"dt": 0.1, "fx": functools.partial(fx, u=u)}) is u
+    assert control_input((0.1, None, functools.partial(fx, u=u)), {}) is u
+    assert control_input((0.1, None, fx), {}) is None  # fx positional, not u
+    assert control_input((0.1,), {"fx": lambda x, dt: fx(x, dt, u)}) is None  # unreadable

@@ -34,7 +34,13 @@ REALWORLD_7D = sorted(
 pytestmark = pytest.mark.timeout(300)
 # make test grades these (a mistake of the model, of a callback, of an R; the loop form); make
 # test-heavy the rest
-FAST = ("rotation-direction", "pose-fused-when-invalid", "flow-r-is-std", "realworld-loop_form")
+FAST = (
+    "rotation-direction",
+    "pose-fused-when-invalid",
+    "flow-r-is-std",
+    "realworld-loop_form",
+    "realworld-partial_fx",
+)
 
 
 def _entry(value: Any) -> str:
