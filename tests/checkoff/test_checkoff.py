@@ -156,7 +156,14 @@ FLIGHT_CONTROLLER_LOGS = {
 }
 
 
-@pytest.mark.parametrize("log", FLIGHT_CONTROLLER_LOGS.values(), ids=FLIGHT_CONTROLLER_LOGS)
+# make test imports the real flight; make test-heavy the course's sample too
+@pytest.mark.parametrize(
+    "log",
+    [
+        pytest.param(log, id=name, marks=() if "ArduPilot" in name else pytest.mark.heavy)
+        for name, log in FLIGHT_CONTROLLER_LOGS.items()
+    ],
+)
 def test_an_imported_flight_controller_log_gets_its_report(tmp_path: Path, log: str) -> None:
     """A DataFlash log imported as a TA would: the check-off writes its report and figures,
     and its verdict is the criteria's, whatever they say of the reference's R on that flight

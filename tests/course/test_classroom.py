@@ -138,6 +138,7 @@ def test_the_classroom_workflow_runs_commands_that_exist() -> None:
         assert args.func is not None
 
 
+@pytest.mark.heavy  # three wheel builds; the TA guide's heavy run takes the relative path too
 def test_template_and_wheel_take_paths_relative_to_the_working_directory(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -16,6 +16,7 @@ import pytest
 
 from pidrone.services.student import DEFAULT_STUDENT_FILE
 from pidrone.services.tools.launcher import STOP_GRACE_S
+from tests.support.corpus_tiers import tiered
 from tests.support.ports import free_port
 from tests.support.processes import CLI, Processes, children_of, cmdline, exists
 from tests.support.terminal import Terminal
@@ -73,7 +74,9 @@ def stop_lines(after: str, services: list[str]) -> list[str]:
     return lines
 
 
-@pytest.mark.parametrize("name", list(configurations()))
+# make test stops the set with the dashboard (its server has a stop of its own); make test-heavy
+# the other configurations too
+@pytest.mark.parametrize("name", tiered(configurations(), ("dashboard",)))
 def test_ctrl_c_stops_up_in_a_few_lines(name: str, env: dict[str, str], drone: str) -> None:
     flags, services = flags_of(name)
     argv = [*CLI, "up", *flags, "--drone", drone]
@@ -92,7 +95,7 @@ def test_ctrl_c_stops_up_in_a_few_lines(name: str, env: dict[str, str], drone: s
     assert any(f"Ctrl-C: stopping {len(services)} service(s)" in line for line in lines), after
 
 
-@pytest.mark.parametrize("name", ["launch file", "dashboard"])
+@pytest.mark.parametrize("name", tiered(["launch file", "dashboard"], ("launch file",)))
 def test_sigint_to_the_process_group_stops_up_in_a_few_lines(
     name: str, procs: Processes, drone: str
 ) -> None:

@@ -1,6 +1,6 @@
-"""A grading corpus in two tiers: ``make test`` grades a few representatives of each kind of
-submission, ``make test-heavy`` the rest (CI runs both, so every entry is graded once), and a
-module's fixture grades only the entries its selected tests read.
+"""Parametrized tests in two tiers: ``make test`` runs a few representatives of each kind
+(of submission, of configuration), ``make test-heavy`` the rest (CI runs both, so each runs
+once), and a corpus module's fixture grades only the entries its selected tests read.
 
 A test names what it reads by its parameter (``tiered(...)``) or by ``@uses("name", ...)``;
 a test that reads every graded entry (``for name, grade in graded.items()``) reads those of its

@@ -414,10 +414,11 @@ def test_the_scores_of_a_7d_estimate() -> None:
     # drift holds its heading: a held yaw needs little q_ψ (the default lets it turn as far as
     # the square's corners); a spin needs the gyro
     [
-        ("drift", Ukf7dConfig(yaw_var=ukf7d.GYRO_YAW_VAR)),
-        ("yaw-spin", Ukf7dConfig(yaw_from_gyro=True)),
+        pytest.param(
+            "drift", Ukf7dConfig(yaw_var=ukf7d.GYRO_YAW_VAR), id="drift", marks=pytest.mark.heavy
+        ),
+        pytest.param("yaw-spin", Ukf7dConfig(yaw_from_gyro=True), id="yaw-spin-gyro"),
     ],
-    ids=["drift", "yaw-spin-gyro"],
 )
 def test_sigma_is_honest_on_a_planar_flight(profile: str, config: Ukf7dConfig) -> None:
     """30 s of a flight in the plane: about 68 % of each state's errors inside ±1σ, the NEES
