@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import html
 import json
+import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -213,3 +214,31 @@ def test_the_grade_command_takes_the_students_file_alone(tmp_path: Path) -> None
     assert graded["score"] == 0
     assert "single file hand-in" in graded.get("output", ""), graded.get("output")
     assert cli.main(["grade", str(tmp_path / "notes.txt")]) == 2
+
+
+GOLDEN = Path(__file__).parent / "golden"
+UPDATE_GOLDEN_ENV = "PIDRONE_UPDATE_GOLDEN"
+
+
+@uses("reference")
+def test_the_reports_of_the_reference_and_the_stencil_are_as_kept(
+    graded: dict[str, Grade], tmp_path: Path
+) -> None:
+    """What a student reads, byte for byte: the Markdown report and the Gradescope results
+    (but their time) of the reference solution and of the bare stencil, as kept in golden/.
+    A change of wording meant: ``PIDRONE_UPDATE_GOLDEN=1`` writes them again, for the diff."""
+    stencil = grade_submission(
+        classroom.write_template(tmp_path / "stencil", init_git=False), NO_FIGURES
+    )
+    for name, grade in (("reference", graded["reference"]), ("stencil", stencil)):
+        write_reports(grade, tmp_path / name)
+        results = gradescope_results(grade)
+        del results["execution_time"]
+        made = {
+            f"{name}.report.md": (tmp_path / name / "report.md").read_text(),
+            f"{name}.results.json": json.dumps(results, indent=1, ensure_ascii=False) + "\n",
+        }
+        for file, text in made.items():
+            if os.environ.get(UPDATE_GOLDEN_ENV):
+                (GOLDEN / file).write_text(text)
+            assert text == (GOLDEN / file).read_text(), f"{file} changed: {text}"
