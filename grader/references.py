@@ -139,12 +139,12 @@ def _code_digest() -> str:
     """What the canned flights and their reference runs are made of, and how they are set."""
     from pidrone.grader import scenarios
     from pidrone.interfaces import codec, eventlog, replay_node, states
-    from pidrone.services import analytics, ema, estimator_base, planar, ukf2d
+    from pidrone.services import analytics, ema, estimator_base, heights, planar, ukf2d
     from pidrone.services.tools import scenario
 
     modules = [simulator, ukf2d, ema, estimator_base, scenario, analytics, replay_node, codec]
-    # planar holds the minimum-jerk moves of the 2-D profiles too; states says where z is
-    modules += [eventlog, scenarios, planar, states]
+    # heights holds the 2-D profiles, planar their minimum-jerk moves; states says where z is
+    modules += [eventlog, scenarios, heights, planar, states]
     settings = json.dumps(dataclasses.asdict(REFERENCE_CONFIGS), sort_keys=True)
     return scenario_cache.source_digest(modules, extra=settings)
 

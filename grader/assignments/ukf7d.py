@@ -102,10 +102,11 @@ def cache_name_7d(scenario: Scenario) -> str:
 def _code_digest_7d() -> str:
     from pidrone.interfaces import codec as codec_module
     from pidrone.interfaces import frames, replay_node, states
-    from pidrone.services import estimator_base, planar, ukf7d, ukf7d_model
+    from pidrone.services import estimator_base, heights, planar, ukf7d, ukf7d_model
     from pidrone.services.tools import scenario
 
-    modules = [simulator, planar, ukf7d, ukf7d_model, estimator_base, analytics7d, scenario]
+    modules = [simulator, heights, planar, ukf7d, ukf7d_model, estimator_base, analytics7d]
+    modules += [scenario]
     modules += [replay_node, codec_module, frames, states]
     settings = json.dumps(dataclasses.asdict(EstimatorConfigs()), sort_keys=True, default=str)
     return scenario_cache.source_digest(modules, extra=settings)
