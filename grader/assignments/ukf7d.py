@@ -24,7 +24,7 @@ from pidrone.grader.options import GradeOptions
 from pidrone.grader.references import quiet_replay
 from pidrone.grader.results import CheckResult, Grade
 from pidrone.grader.sandbox.handout import DRONE
-from pidrone.grader.sandbox.outcome import Status
+from pidrone.grader.sandbox.outcome import Outcome, Status
 from pidrone.grader.sandbox.parts import Part, run_parts
 from pidrone.grader.sandbox.run import warm_up
 from pidrone.grader.scenarios import Scenario
@@ -184,23 +184,16 @@ def _grade_into(
         grade.checks.append(checks.check_measurement(answers["measurement7d"]))
         grade.checks.append(ukf7d_filter.check_initialization_7d(answers["flight7d"]))
         grade.checks.append(ukf7d_filter.check_asynchronous_7d(answers["flight7d"]))
-        # The flights judge the rest of the filter: what a check above found wrong they run
-        # as the course's, in a second sandboxed run (a correct filter needs none).
+        whole = _check_flights(scenarios, made, answers)
+        # The flights judge the rest of the filter: what a check above found wrong they fly
+        # again as the course's, in a second sandboxed run (only where it made them fail).
         stand_ins = StandIns.of(transition, answers["measurement7d"], answers["flight7d"])
-        if stand_ins:
+        if stand_ins and not whole.passed:
             again = _flight_parts(scenarios, made, options, stand_ins)
             answers |= run_parts(
                 folder, again, options.hide, options.splits, student_file=str(STUDENT_FILE_7D)
             )
-        runs = []
-        for sc, (_, reference) in zip(scenarios, made, strict=True):
-            outcome = answers[sc.name]
-            ours = (
-                _scores(outcome.result["states"], reference["truth"]) if outcome.answered else None
-            )
-            runs.append((sc.name, outcome, ours, reference["scores"]))
-        whole = checks.check_scenarios(runs)
-        if stand_ins:
+            whole = _check_flights(scenarios, made, answers)
             whole.feedback.insert(0, stand_ins.sentence())
         if not whole.passed and any(not c.passed for c in grade.checks):
             whole.say(
@@ -212,6 +205,20 @@ def _grade_into(
         grade.checks.append(whole)
     except Exception as exc:  # the grader's own failure must still give an answer
         grader_failed(grade, exc, _all_zero)
+
+
+def _check_flights(
+    scenarios: tuple[Scenario, ...],
+    made: list[tuple[list[list], dict[str, Any]]],
+    answers: dict[str, Outcome],
+) -> CheckResult:
+    """The whole filter on the planar flights, from their replays' outcomes."""
+    runs = []
+    for sc, (_, reference) in zip(scenarios, made, strict=True):
+        outcome = answers[sc.name]
+        ours = _scores(outcome.result["states"], reference["truth"]) if outcome.answered else None
+        runs.append((sc.name, outcome, ours, reference["scores"]))
+    return checks.check_scenarios(runs)
 
 
 def _flight_parts(
