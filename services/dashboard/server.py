@@ -11,7 +11,6 @@ import argparse
 import asyncio
 import contextlib
 import logging
-import threading
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 
@@ -166,8 +165,9 @@ def run_dashboard(args: argparse.Namespace) -> int:
     with node:
         feed(node, hub)
         # uvicorn handles SIGINT/SIGTERM while it serves, then raises the signal again once it
-        # has stopped: this handler takes that one, so the exit is clean.
-        install_stop_signals(threading.Event(), lambda: None)
+        # has stopped: this handler takes that one, so the exit is clean. A Ctrl-C before
+        # uvicorn's handlers are in (a slow start) tells the server to stop as soon as it is up.
+        install_stop_signals(None, lambda: setattr(server, "should_exit", True))
         log.info("dashboard on %s (Ctrl-C stops it)", url)
         if args.host in ("0.0.0.0", "::"):
             log.info("listening on every interface: other machines use this one's address")

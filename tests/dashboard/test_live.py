@@ -10,6 +10,8 @@ import json
 import signal
 import socket
 import struct
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -276,3 +278,31 @@ def test_a_bad_port_or_zenoh_endpoint_is_a_clear_error(procs: Processes) -> None
     assert bad_zenoh.wait_exit(20.0) == 2
     assert "cannot open a Zenoh session" in bad_zenoh.stderr()
     assert "Traceback" not in bad_zenoh.stderr()
+
+
+# A Ctrl-C typed while the dashboard starts, after its own stop handler is in but before
+# uvicorn has put in its own (a slow start on a loaded machine): the server is told to stop.
+_EARLY_CTRL_C = """
+import signal, sys, time
+import uvicorn
+from pidrone.services.dashboard.__main__ import main
+serve = uvicorn.Server.serve
+async def after_a_ctrl_c(self, *args, **kwargs):
+    signal.raise_signal(signal.SIGINT)
+    time.sleep(0.5)  # the stop handler's thread runs meanwhile
+    return await serve(self, *args, **kwargs)
+uvicorn.Server.serve = after_a_ctrl_c
+sys.exit(main(["--port", "0", "--no-browser"]))
+"""
+
+
+def test_a_ctrl_c_while_it_starts_stops_it_once_it_is_up(env: dict[str, str]) -> None:
+    done = subprocess.run(
+        [sys.executable, "-c", _EARLY_CTRL_C],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "dashboard stopped" in done.stderr and "Traceback" not in done.stderr, done.stderr
