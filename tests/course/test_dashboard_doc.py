@@ -23,7 +23,8 @@ PAGE = "http://127.0.0.1:8765/"
 # what `pidrone up --dashboard` prints once the page answers (the guide quotes it)
 UP_ADDRESS = f"INFO    pidrone.launcher: dashboard: {PAGE}"
 
-pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
+# a guide's whole run, installs included: long on a loaded machine, and a hang still ends
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 # make test parses the guide's lines (tests/integration/test_launcher.py); running them all

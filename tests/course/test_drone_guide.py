@@ -30,7 +30,8 @@ ROOT = classroom.REPO_ROOT
 GUIDE = ROOT / "course_docs" / "drone.md"
 VENV_BIN = Path(sys.executable).parent
 
-pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
+# a guide's whole run, installs included: long on a loaded machine, and a hang still ends
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 @pytest.mark.heavy

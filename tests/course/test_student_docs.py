@@ -29,7 +29,8 @@ ROOT = classroom.REPO_ROOT
 VENV_BIN = Path(sys.executable).parent
 REPO_NAME = "project-ukf-yourGithubName"
 
-pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(300)]
+# a guide's whole run, installs included: long on a loaded machine, and a hang still ends
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,8 @@ PAGE = classroom.REPO_ROOT / "course_docs" / "ukf7d.md"
 VENV_BIN = Path(sys.executable).parent
 
 # heavy, as every guide's run from its reader's folder (make test parses every line of it)
-pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.heavy]
+# the page's whole run (a 7-D replay among its lines): long on a loaded machine
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow, pytest.mark.heavy, pytest.mark.timeout(600)]
 
 
 def test_the_ukf7d_page_runs(tmp_path: Path, env: dict[str, str]) -> None:
