@@ -20,6 +20,7 @@ import numpy as np
 from pidrone.grader.checks.ukf7d import measurement_verdicts
 from pidrone.grader.checks.ukf7d_filter import (
     INVALID_POSE,
+    NOISE_SENSORS,
     QUALITY_0_FLOW,
     FilterRecord,
     control_mistake,
@@ -84,11 +85,10 @@ class StandIns:
         level_imu = False
         if flight.answered and flight.result.get("calls"):
             record = FilterRecord.read(flight.result["calls"])
-            sizes = {"ir": 1, "flow": 2, "pose": 3}
-            noise = [
+            noise = [  # an R fused but wrong (one never fused cannot be stood in for)
                 sensor
                 for sensor, wrong in noise_verdicts(record).items()
-                if wrong and record.r_of(sizes[sensor]) is not None
+                if wrong and record.r_of(NOISE_SENSORS[sensor][1]) is not None
             ]
             withheld = [
                 sensor
