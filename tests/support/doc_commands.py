@@ -99,7 +99,9 @@ HOLD_S = 3.0  # the longest a started command is given to say it runs
 SETTLE_S = 1.0  # then its first messages
 RUNNING_LINE = "running on drone"
 UP_READY_TIMEOUT_S = 45.0
-STOP_TIMEOUT_S = 20.0
+# a stop can take long on a loaded machine (a fresh venv's first plot builds matplotlib's font
+# cache after the Ctrl-C): one that never comes still fails
+STOP_TIMEOUT_S = 60.0
 COMMAND_TIMEOUT_S = 300.0
 OUTPUT_TAIL = 3000
 
