@@ -128,6 +128,14 @@ class Ukf7dConfig:
     flow_latency: float = 0.0  # s: the age of the motion a flow describes (0: the assignment's h)
     yaw_from_gyro: bool = False  # turn the yaw by the gyro's rate (False: held, as the original)
 
+    def measurement_noise(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """R of the range (1 × 1), of the flow (2 × 2) and of the pose (3 × 3)."""
+        return (
+            np.array([[self.ir_var]]),
+            np.eye(2) * self.flow_var,
+            np.diag([self.pose_var, self.pose_var, self.pose_yaw_var]),
+        )
+
     def __post_init__(self) -> None:
         flag = {f.name: "--" + f.name.replace("_", "-") for f in fields(self)}
         for name in ("ir_var", "flow_var", "pose_var", "pose_yaw_var"):
@@ -199,9 +207,7 @@ class Ukf7d(Estimator):
             residual_x=state_residual,
             state_add=state_add,
         )
-        self.r_range = np.array([[c.ir_var]])
-        self.r_flow = np.eye(2) * c.flow_var
-        self.r_pose = np.diag([c.pose_var, c.pose_var, c.pose_yaw_var])
+        self.r_range, self.r_flow, self.r_pose = c.measurement_noise()
         self.reset()
 
     def reset(self) -> None:

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from pidrone.grader.checks.ukf7d import measurement_verdicts
 from pidrone.grader.checks.ukf7d_filter import (
     INVALID_POSE,
@@ -46,13 +44,8 @@ WITHHELD_WORDS = {"flow": "the flows of quality 0", "pose": "the invalid camera 
 
 def course_noise() -> dict[str, list[list[float]]]:
     """Each sensor's R as the reference ukf7d holds it: the simulator's noise."""
-    c = Ukf7dConfig()
-    r = {
-        "ir": np.array([[c.ir_var]]),
-        "flow": np.eye(2) * c.flow_var,
-        "pose": np.diag([c.pose_var, c.pose_var, c.pose_yaw_var]),
-    }
-    return {sensor: matrix.tolist() for sensor, matrix in r.items()}
+    noise = zip(("ir", "flow", "pose"), Ukf7dConfig().measurement_noise(), strict=True)
+    return {sensor: matrix.tolist() for sensor, matrix in noise}
 
 
 @dataclass(frozen=True)
